@@ -191,6 +191,7 @@ def run_pipeline(
 
     # 1. path
     say(0.02, "preparing path")
+    mesh = None
     if spec.path is not None:
         path = spec.path
     else:
@@ -263,9 +264,23 @@ def run_pipeline(
     if res.clearance is not None and np.size(res.clearance):
         summary["min_clearance_mm"] = round(float(np.min(res.clearance)) * 1e3, 2)
     if res.ok:
-        span = robot.q_max - robot.q_min
-        m = np.minimum(res.q - robot.q_min, robot.q_max - res.q) / span
-        summary["min_joint_margin"] = round(float(m.min()), 4)
+        # One definition everywhere (report, plan JSON, summary): 1 - max|q_bar| of (3.66)
+        # over the limits the planner used.
+        from cellsvc.planning.fast import cell_kinematics, joint_margin
+
+        _, q_lo, q_hi = cell_kinematics(spec.cell, opts.get("q_min"), opts.get("q_max"))
+        summary["min_joint_margin"] = round(float(joint_margin(res.q, q_lo, q_hi).min()), 4)
+        if res.deviations is not None and np.size(res.deviations):
+            from cellsvc.viewer import tolerance_use
+
+            _, use = tolerance_use(np.asarray(res.deviations, dtype=float), process, path)
+            summary["max_tolerance_use"] = round(float(use.max()), 4)
+    if traj is not None:
+        split = {"process": 0.0, "air": 0.0}
+        for s in traj.segments:
+            dt = float(traj.t[min(s.stop, len(traj.t) - 1)] - traj.t[s.start])
+            split["process" if s.kind == "process" else "air"] += dt
+        summary["cycle_time_split_s"] = {k: round(v, 3) for k, v in split.items()}
     images: list[tuple[str, bytes]] = []
     if spec.feasibility_map:
         say(0.9, "feasibility map")
@@ -275,9 +290,16 @@ def run_pipeline(
         timings["feasibility_map_s"] = time.perf_counter() - t4
     summary["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
     say(0.95, "report")
+    from cellsvc.planning.fast import cell_kinematics
+
+    _, q_lo, q_hi = cell_kinematics(spec.cell, opts.get("q_min"), opts.get("q_max"))
+    limits = (traj.report.get("limits") or {}) if traj is not None else {}
     report = build_report(title=f"cellsvc plan {spec.name}", summary=summary, plan=res,
-                          traj=traj, files=sorted(files), q_min=robot.q_min,
-                          q_max=robot.q_max, v_max=robot.v_max, extra_images=images)
+                          traj=traj, files=sorted(files), q_min=q_lo, q_max=q_hi,
+                          v_max=np.asarray(limits.get("v_max", robot.v_max)),
+                          a_max=np.asarray(limits.get("a_max", robot.a_max)),
+                          extra_images=images, cell=spec.cell, path=path, process=process,
+                          mesh=mesh)
     files[f"{spec.name}_report.html"] = report.encode()
     files[f"{spec.name}_plan.json"] = json.dumps(
         {"summary": summary, "plan": res.to_dict(), "path_report": path.report},
@@ -288,14 +310,10 @@ def run_pipeline(
 
 def _feasibility_png(cell: Cell, path: ManufacturingPath, process: ProcessSpec,
                      res: Any) -> bytes:
-    import tempfile
-
     from cellsvc.planning.feasibility import feasibility_map
 
     fm = feasibility_map(cell, path, axis="rz", max_poses=60, plan=res, process=process)
-    with tempfile.TemporaryDirectory() as tmp:
-        out = fm.save_png(str(Path(tmp) / "map.png"))
-        return Path(out).read_bytes()
+    return fm.to_png()
 
 
 def _json_default(o: Any) -> Any:

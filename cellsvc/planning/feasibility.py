@@ -218,7 +218,11 @@ class FeasibilityMap:
                 "chosen": None if self.chosen is None else self.chosen.tolist(),
                 "labels": {str(k): v for k, v in self.labels.items()}}
 
-    def save_png(self, path: str, title: str | None = None) -> str:
+    def to_png(self, title: str | None = None) -> bytes:
+        """The map as PNG bytes: pose (x) against the sampled axis value (y), each cell
+        coloured by why it is (not) reachable, the plan's chosen value drawn on top."""
+        import io
+
         import matplotlib
 
         matplotlib.use("Agg")
@@ -227,25 +231,39 @@ class FeasibilityMap:
 
         cmap = ListedColormap(["#2c7fb8", "#fdae61", "#d7191c", "#7f7f7f", "#984ea3"])
         norm = BoundaryNorm(np.arange(-0.5, 5.5, 1.0), cmap.N)
-        fig, ax = plt.subplots(figsize=(8, 3.5), dpi=100)
-        scale = 180 / np.pi if self.axis.startswith("r") else 1000.0
-        unit = "deg" if self.axis.startswith("r") else "mm"
+        fig, ax = plt.subplots(figsize=(8.5, 3.6), dpi=100)
+        rot = self.axis.startswith("r")
+        scale = 180 / np.pi if rot else 1000.0
+        unit = "deg" if rot else "mm"
         vals = self.values * scale
-        ext = [self.poses[0] - 0.5, self.poses[-1] + 0.5, vals[0], vals[-1]]
+        half = (vals[1] - vals[0]) / 2 if len(vals) > 1 else 1.0
+        ext = [self.poses[0] - 0.5, self.poses[-1] + 0.5, vals[0] - half, vals[-1] + half]
         im = ax.imshow(self.codes, aspect="auto", origin="lower", cmap=cmap, norm=norm,
                        extent=ext, interpolation="nearest")
         if self.chosen is not None:
-            ax.plot(self.poses, self.chosen * scale, "w-", lw=2)
-            ax.plot(self.poses, self.chosen * scale, "k--", lw=1, label="chosen")
-            ax.legend(loc="upper right", fontsize=8)
+            ax.plot(self.poses, self.chosen * scale, "w-", lw=2.4)
+            ax.plot(self.poses, self.chosen * scale, "k--", lw=1.1, label="the plan's choice")
+            ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
         cb = fig.colorbar(im, ax=ax, ticks=range(5))
-        cb.ax.set_yticklabels([LABELS[i] for i in range(5)], fontsize=8)
-        ax.set_xlabel("pose index")
-        ax.set_ylabel(f"{self.axis} ({unit})")
-        ax.set_title(title or f"feasibility map over {self.axis}")
+        human = {"reachable": "reachable", "singularity": "near a singularity",
+                 "joint_limit": "outside joint limits", "reach": "out of reach",
+                 "collision": "in collision"}
+        cb.ax.set_yticklabels([human.get(LABELS[i], LABELS[i]) for i in range(5)], fontsize=8)
+        ax.set_xlabel("pose index along the path")
+        what = "rotation about the tool axis" if self.axis == "rz" else f"offset along {self.axis}"
+        ax.set_ylabel(f"{what} ({unit})", fontsize=9)
+        share = self.fraction("reachable")
+        ax.set_title(title or f"Feasibility: {share:.0%} of pose × {self.axis} samples "
+                     "reachable", fontsize=10)
         fig.tight_layout()
-        fig.savefig(path)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
         plt.close(fig)
+        return buf.getvalue()
+
+    def save_png(self, path: str, title: str | None = None) -> str:
+        with open(path, "wb") as f:
+            f.write(self.to_png(title))
         return path
 
 

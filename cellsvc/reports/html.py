@@ -1,124 +1,106 @@
 """A self-contained HTML report of one planned program: what an integrator checks before
-sending a program to the controller (feasibility, margins, deviations, clearance, timing).
+sending a program to the controller -- the 3D cell with the motion played back, feasibility,
+margins, deviations inside their bands, clearance, timing.
+
+A function over data (plan result, trajectory, cell, path); no files. Everything is inlined
+(three.js, plots as PNG data URIs), so the report opens offline from disk or from the
+service.
 """
 
 from __future__ import annotations
 
 import base64
 import html
-import io
 from typing import Any
 
 import numpy as np
 
+from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.planning.result import PlanResult
+from cellsvc.reports import format as fmt
+from cellsvc.reports import plots
 from cellsvc.timing.trajectory import TimedTrajectory
 
-
-def _png(fig: Any) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode()
-
-
-def _figures(plan: PlanResult, traj: TimedTrajectory | None, q_min: np.ndarray | None,
-             q_max: np.ndarray | None, v_max: np.ndarray | None) -> list[tuple[str, str]]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figs: list[tuple[str, str]] = []
-    q = np.asarray(plan.q)
-    if q.size:
-        fig, ax = plt.subplots(figsize=(8, 3))
-        deg = np.degrees(q)
-        for j in range(q.shape[1]):
-            ax.plot(deg[:, j], label=f"A{j + 1}")
-        ax.set_xlabel("pose index")
-        ax.set_ylabel("joint value [deg]")
-        ax.legend(ncol=q.shape[1], fontsize=7)
-        ax.set_title("Joint path")
-        figs.append(("Joint path", _png(fig)))
-        if q_min is not None and q_max is not None:
-            span = np.asarray(q_max) - np.asarray(q_min)
-            margin = np.minimum(q - q_min, q_max - q) / span
-            fig, ax = plt.subplots(figsize=(8, 2.5))
-            ax.plot(margin.min(axis=1))
-            ax.set_xlabel("pose index")
-            ax.set_ylabel("min joint margin [-]")
-            ax.set_ylim(0, 0.5)
-            ax.set_title("Joint-limit margin (0 = at a limit, 0.5 = centred)")
-            figs.append(("Joint margin", _png(fig)))
-    if plan.deviations is not None and np.size(plan.deviations):
-        d = np.asarray(plan.deviations)
-        fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 2.5))
-        for i, n in enumerate("xyz"):
-            a1.plot(d[:, i] * 1e3, label=n)
-        for i, n in enumerate(("rx", "ry", "rz")):
-            a2.plot(np.degrees(d[:, 3 + i]), label=n)
-        a1.set_ylabel("position deviation [mm]")
-        a2.set_ylabel("orientation deviation [deg]")
-        a1.legend(fontsize=7)
-        a2.legend(fontsize=7)
-        figs.append(("Deviations used", _png(fig)))
-    if plan.clearance is not None and np.size(plan.clearance):
-        c = np.asarray(plan.clearance)
-        fig, ax = plt.subplots(figsize=(8, 2.5))
-        for i in range(c.shape[1]):
-            name = plan.obstacle_names[i] if i < len(plan.obstacle_names) else str(i)
-            ax.plot(c[:, i] * 1e3, label=name)
-        ax.set_ylabel("clearance [mm]")
-        ax.set_xlabel("pose index")
-        ax.legend(fontsize=7)
-        figs.append(("Clearance to obstacles", _png(fig)))
-    if traj is not None and len(traj.t) > 1:
-        fig, ax = plt.subplots(figsize=(8, 2.5))
-        qd = np.abs(traj.qd)
-        if v_max is not None:
-            qd = qd / np.asarray(v_max)
-        for j in range(traj.dof):
-            ax.plot(traj.t, qd[:, j], label=f"A{j + 1}")
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel("|qd| / v_max" if v_max is not None else "|qd| [rad/s]")
-        ax.legend(ncol=traj.dof, fontsize=7)
-        ax.set_title("Joint velocity utilisation")
-        figs.append(("Velocity utilisation", _png(fig)))
-    return figs
+CSS = """
+body{font:14px/1.45 system-ui,-apple-system,Segoe UI,sans-serif;margin:0;color:#1d232b;
+background:#fafbfc}
+main{max-width:72em;margin:0 auto;padding:1.2em 2em 3em}
+h1{font-size:1.5em;margin:.3em 0}h2{font-size:1.15em;margin:1.6em 0 .5em;
+border-bottom:1px solid #e1e4e8;padding-bottom:.2em}
+table.kv{border-collapse:collapse;width:100%}table.kv th,table.kv td{border-bottom:1px solid
+#eceef1;padding:4px 8px;text-align:left;vertical-align:top}table.kv th{width:34%;
+font-weight:600;color:#444}
+.badge{display:inline-block;padding:2px 10px;border-radius:10px;font-weight:600}
+.ok{background:#dcf3e0;color:#145c25}.fail{background:#fbdada;color:#8a1010}
+.failbox{border-left:4px solid #c00;background:#fff3f3;padding:.6em 1em;margin:.8em 0}
+figure{margin:.6em 0 1.2em}figure img{max-width:100%;border:1px solid #eceef1;
+background:#fff}figcaption{color:#555;font-size:.9em}
+.files li{font-family:ui-monospace,monospace}
+.note{color:#555;font-size:.92em}
+"""
 
 
-def _fmt(v: Any) -> str:
-    """A summary value as a person reads it (the JSON artifact keeps the raw values)."""
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    if isinstance(v, dict):
-        return "; ".join(f"{k}: {_fmt(x)}" for k, x in v.items())
-    if isinstance(v, list | tuple):
-        if v and all(isinstance(x, dict) for x in v):
-            return " | ".join(_fmt_entry(x) for x in v)
-        return "[" + ", ".join(_fmt(x) for x in v) + "]"
-    return str(v)
+def _img(png: bytes, alt: str) -> str:
+    return (f"<img alt='{html.escape(alt)}' src='data:image/png;base64,"
+            f"{base64.b64encode(png).decode()}'>")
 
 
-def _fmt_entry(d: dict[str, Any]) -> str:
-    # speed_not_held entries: say which segment, how far below the requested speed, why
-    if "requested_m_s" in d:
-        why = sorted({s.get("reason", "") for s in d.get("slow", [])} - {""})
-        return (f"segment {d.get('name') or d.get('segment')}: requested "
-                f"{d['requested_m_s']:.3g} m/s, mean {d.get('mean_m_s', 0):.3g}, min "
-                f"{d.get('min_m_s', 0):.3g} ({', '.join(why) or 'stops'})")
-    return _fmt(d)
+def _figure(title: str, png: bytes, caption: str = "") -> str:
+    cap = f"<figcaption>{html.escape(caption)}</figcaption>" if caption else ""
+    return f"<h2>{html.escape(title)}</h2><figure>{_img(png, title)}{cap}</figure>"
 
 
-def _table(rows: list[tuple[str, Any]]) -> str:
+def summary_table(summary: dict[str, Any]) -> str:
     cells = "".join(
-        f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(_fmt(v))}</td></tr>"
-        for k, v in rows
-    )
-    return f"<table>{cells}</table>"
+        f"<tr><th>{html.escape(k)}</th><td title='{html.escape(raw)}'>{html.escape(v)}</td></tr>"
+        for k, v, raw in fmt.rows(summary))
+    return f"<table class='kv'>{cells}</table>"
+
+
+def figures(plan: PlanResult, traj: TimedTrajectory | None, *, path: ManufacturingPath | None,
+            process: ProcessSpec | None, q_min: np.ndarray | None, q_max: np.ndarray | None,
+            v_max: np.ndarray | None, a_max: np.ndarray | None
+            ) -> list[tuple[str, bytes, str]]:
+    """(title, png, caption) of every plot the data allows."""
+    from cellsvc.planning.fast import joint_margin
+
+    process = process or ProcessSpec()
+    out: list[tuple[str, bytes, str]] = []
+    q = np.asarray(plan.q)
+    have_q = q.ndim == 2 and q.size > 0
+    if traj is not None and len(traj.t) > 1:
+        png, _ = plots.cycle_time_split(traj)
+        out.append(("Cycle time: process vs air moves", png, ""))
+    if have_q and q_min is not None and q_max is not None:
+        if traj is not None and len(traj.t) > 1:
+            out.append(("Joints normalised to their limits (3.66), along the motion",
+                        plots.joints_normalised(traj.q, q_min, q_max, t=traj.t, traj=traj),
+                        "Every joint scaled to its range: −1 and +1 are the joint limits."))
+        else:
+            out.append(("Joints normalised to their limits (3.66), per pose",
+                        plots.joints_normalised(q, q_min, q_max, path=path),
+                        "Every joint scaled to its range: −1 and +1 are the joint limits."))
+        m = joint_margin(q, q_min, q_max)
+        out.append(("Joint margin per pose", plots.joint_margin_plot(m, path),
+                    "Margin = 1 − max |normalised joint| (the same definition as in the "
+                    "summary and the plan JSON)."))
+    if traj is not None and len(traj.t) > 1 and v_max is not None:
+        out.append(("Joint velocity and acceleration against their limits",
+                    plots.limits_utilisation(traj, np.asarray(v_max),
+                                             None if a_max is None else np.asarray(a_max)),
+                    "1.0 is the limit; the timing keeps every joint below it."))
+    dev = plan.deviations
+    if dev is not None and np.size(dev) and path is not None and len(dev) == len(path):
+        out.append(("Deviations used, inside their tolerance bands",
+                    plots.deviations_vs_tolerance(np.asarray(dev, dtype=float), process, path),
+                    "Green: the process tolerance band per component (Fig. 5.9/5.12); "
+                    "black: the deviation the plan uses."))
+    cl = plan.clearance
+    if cl is not None and np.size(cl):
+        out.append(("Clearance to obstacles",
+                    plots.clearance_plot(np.asarray(cl, dtype=float), plan.obstacle_names,
+                                         process, path), ""))
+    return out
 
 
 def build_report(
@@ -131,36 +113,56 @@ def build_report(
     q_min: np.ndarray | None = None,
     q_max: np.ndarray | None = None,
     v_max: np.ndarray | None = None,
+    a_max: np.ndarray | None = None,
     extra_images: list[tuple[str, bytes]] | None = None,
+    cell: Cell | None = None,
+    path: ManufacturingPath | None = None,
+    process: ProcessSpec | None = None,
+    mesh: Any = None,
+    scene: dict[str, Any] | None = None,
 ) -> str:
-    """Return the report as one HTML document (images embedded)."""
+    """The report as one HTML document (viewer, plots and data inlined).
+
+    With ``cell`` (or a prepared ``scene``) the report embeds the 3D viewer."""
+    from cellsvc.viewer import scene_data, viewer_html
+
+    if scene is None and cell is not None:
+        scene = scene_data(cell, path, plan, traj, process, mesh, q_min=q_min, q_max=q_max,
+                           title=title)
+    status = ("<span class='badge ok'>executable</span>" if plan.ok
+              else "<span class='badge fail'>FAILED</span>")
     parts = [
-        "<!doctype html><html><head><meta charset='utf-8'>",
-        f"<title>{html.escape(title)}</title>",
-        "<style>body{font-family:sans-serif;margin:2em;max-width:60em}"
-        "table{border-collapse:collapse}th,td{border:1px solid #ccc;padding:3px 8px;"
-        "text-align:left}th{background:#f4f4f4}.fail{color:#b00}.ok{color:#070}</style>",
-        "</head><body>",
+        "<!doctype html><html lang='en'><head><meta charset='utf-8'>",
+        "<meta name='viewport' content='width=device-width,initial-scale=1'>",
+        f"<title>{html.escape(title)}</title><style>{CSS}</style></head><body><main>",
         f"<h1>{html.escape(title)}</h1>",
+        f"<p>Plan status: {status} · planner {html.escape(plan.planner)}</p>",
     ]
-    status = "<span class='ok'>executable</span>" if plan.ok else "<span class='fail'>FAILED</span>"
-    parts.append(f"<p>Plan status: {status} (planner: {html.escape(plan.planner)})</p>")
     if plan.failure is not None:
         f = plan.failure
-        parts.append(
-            f"<p class='fail'>Failure at pose {f.pose_index}: {html.escape(f.reason)} — "
-            f"{html.escape(f.message)}</p>"
-        )
+        where = f"pose {f.pose_index}" if f.pose_index is not None else "the path"
+        cons = (f" ({html.escape(str(f.constraint))} = {fmt.num(float(f.value))})"
+                if f.constraint and f.value is not None else "")
+        parts.append(f"<div class='failbox'><b>Fails at {where}: {html.escape(f.reason)}"
+                     f"{cons}</b><br>{html.escape(f.message)}<br><span class='note'>The "
+                     "failing pose is marked in red in the 3D view.</span></div>")
+    if scene is not None:
+        parts.append("<h2>Cell and motion</h2>")
+        parts.append("<p class='note'>Drag to orbit, right-drag (or shift-drag) to pan, wheel "
+                     "to zoom. Orange: the robot's collision envelopes (capsules) posed by "
+                     "forward kinematics; dashed: the TCP's trace (blue process, orange air "
+                     "moves); axes: red x, green y, blue z.</p>")
+        parts.append(viewer_html(scene))
     parts.append("<h2>Summary</h2>")
-    parts.append(_table(list(summary.items())))
+    parts.append(summary_table(summary))
     if files:
-        parts.append("<h2>Programs</h2><ul>")
+        parts.append("<h2>Programs and files</h2><ul class='files'>")
         parts.extend(f"<li>{html.escape(n)}</li>" for n in files)
         parts.append("</ul>")
-    for name, b64 in _figures(plan, traj, q_min, q_max, v_max):
-        parts.append(f"<h2>{html.escape(name)}</h2><img src='data:image/png;base64,{b64}'>")
+    for name, png, caption in figures(plan, traj, path=path, process=process, q_min=q_min,
+                                      q_max=q_max, v_max=v_max, a_max=a_max):
+        parts.append(_figure(name, png, caption))
     for name, png in extra_images or []:
-        b64 = base64.b64encode(png).decode()
-        parts.append(f"<h2>{html.escape(name)}</h2><img src='data:image/png;base64,{b64}'>")
-    parts.append("</body></html>")
+        parts.append(_figure(name, png))
+    parts.append("</main></body></html>")
     return "\n".join(parts)

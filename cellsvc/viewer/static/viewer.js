@@ -1,0 +1,523 @@
+/* cellsvc 3D cell and motion viewer (needs the global THREE of the vendored three.js).
+ *
+ * cellsvcMountViewer(root, scene) draws the cell of a `scene` (cellsvc.viewer.scene_data)
+ * into `root` and plays its trajectory. The robot is posed by forward kinematics of the
+ * shipped chain at the joint values q(t), linearly interpolated between trajectory samples.
+ * window.cellsvcViewer exposes the state for tests and scripts (time, q, link poses).
+ */
+(function () {
+  "use strict";
+
+  function m4(rows) { // row-major 4x4 (nested or flat) -> THREE.Matrix4
+    const f = rows.flat ? rows.flat() : rows;
+    const m = new THREE.Matrix4();
+    m.set(f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], f[9], f[10], f[11],
+      f[12], f[13], f[14], f[15]);
+    return m;
+  }
+  function rowMajor(m) { // THREE.Matrix4 (column-major storage) -> row-major 16 numbers
+    const e = m.elements;
+    return [e[0], e[4], e[8], e[12], e[1], e[5], e[9], e[13], e[2], e[6], e[10], e[14],
+      e[3], e[7], e[11], e[15]];
+  }
+  function b64(s, Type) {
+    const bin = atob(s);
+    const buf = new ArrayBuffer(bin.length);
+    const u8 = new Uint8Array(buf);
+    for (let i = 0; i < bin.length; i++) u8[i] = bin.charCodeAt(i);
+    return new Type(buf);
+  }
+  function el(tag, attrs, parent, text) {
+    const e = document.createElement(tag);
+    for (const k in attrs || {}) e.setAttribute(k, attrs[k]);
+    if (text !== undefined) e.textContent = text;
+    if (parent) parent.appendChild(e);
+    return e;
+  }
+  function fmt(v, d) { return Number.isFinite(v) ? v.toFixed(d) : "–"; }
+
+  // ------------------------------------------------------------------ kinematics
+  function makeFK(scene) {
+    const base = m4(scene.base);
+    const joints = scene.chain.joints.map(j => ({
+      parent: j.parent, placement: m4(j.placement), type: j.type, qi: j.q_index,
+      axis: new THREE.Vector3(j.axis[0], j.axis[1], j.axis[2]),
+    }));
+    const flangeJ = scene.chain.flange_joint;
+    const flangeP = m4(scene.chain.flange_placement);
+    const motion = new THREE.Matrix4();
+    return function fk(q) {
+      const links = [];
+      for (const j of joints) {
+        const parent = j.parent < 0 ? base : links[j.parent];
+        if (j.type === "R") motion.makeRotationAxis(j.axis, q[j.qi]);
+        else motion.makeTranslation(j.axis.x * q[j.qi], j.axis.y * q[j.qi], j.axis.z * q[j.qi]);
+        links.push(parent.clone().multiply(j.placement).multiply(motion));
+      }
+      const flange = (flangeJ < 0 ? base : links[flangeJ]).clone().multiply(flangeP);
+      return { links, flange };
+    };
+  }
+
+  // ------------------------------------------------------------------ colours
+  const KIND_COLOURS = { process: 0x1f6fd1, approach: 0xe08a00, retract: 0xe08a00,
+    transition: 0xe08a00, air: 0xe08a00 };
+  function ramp(x) { // 0 = bad (red) .. 0.5 (yellow) .. 1 = good (green)
+    x = Math.min(1, Math.max(0, x));
+    const c = new THREE.Color();
+    c.setHSL(x * 0.33, 0.85, 0.45);
+    return c;
+  }
+
+  // ------------------------------------------------------------------ geometry
+  function shapeMesh(s, material) {
+    let g = null;
+    if (s.type === "box") g = new THREE.BoxGeometry(s.size[0], s.size[1], s.size[2]);
+    else if (s.type === "sphere") g = new THREE.SphereGeometry(s.radius, 24, 16);
+    else if (s.type === "cylinder") {
+      g = new THREE.CylinderGeometry(s.radius, s.radius, s.length, 32);
+      g.rotateX(Math.PI / 2); // three's cylinders run along y; cellsvc's along z
+    } else if (s.type === "mesh") {
+      g = new THREE.BufferGeometry();
+      g.setAttribute("position", new THREE.BufferAttribute(b64(s.vertices, Float32Array), 3));
+      g.setIndex(new THREE.BufferAttribute(b64(s.faces, Uint32Array), 1));
+      g.computeVertexNormals();
+    }
+    if (!g) return null;
+    const mesh = new THREE.Mesh(g, material);
+    mesh.matrixAutoUpdate = false;
+    mesh.matrix.copy(m4(s.pose));
+    mesh.name = s.name;
+    return mesh;
+  }
+  function capsuleMesh(c, material) {
+    const p0 = new THREE.Vector3(...c.p0), p1 = new THREE.Vector3(...c.p1);
+    const d = p1.clone().sub(p0);
+    const len = d.length();
+    const g = len > 1e-6 ? new THREE.CapsuleGeometry(c.radius, len, 6, 20)
+      : new THREE.SphereGeometry(c.radius, 20, 12);
+    const mesh = new THREE.Mesh(g, material);
+    mesh.position.copy(p0.clone().add(p1).multiplyScalar(0.5));
+    if (len > 1e-6) mesh.quaternion.setFromUnitVectors(new THREE.Vector3(0, 1, 0),
+      d.normalize());
+    return mesh;
+  }
+  function axes(size) {
+    const a = new THREE.AxesHelper(size);
+    a.matrixAutoUpdate = false;
+    return a;
+  }
+
+  // ------------------------------------------------------------------ the viewer
+  function mount(root, scene) {
+    root.classList.add("cv-root");
+    const stage = el("div", { class: "cv-stage" }, root);
+    const overlay = el("div", { class: "cv-overlay" }, stage);
+    const panel = el("div", { class: "cv-panel" }, root);
+    const fk = makeFK(scene);
+    const traj = scene.trajectory || null;
+    const dof = scene.dof;
+    const state = { t: 0, playing: false, speed: 1, measure: "segment", q: null, pose: null };
+    let needsRender = true;
+
+    // --- WebGL, or an honest message without it (the hook still works: FK is plain JS)
+    let renderer = null;
+    const probe = document.createElement("canvas");
+    const gl = probe.getContext("webgl2") || probe.getContext("webgl");
+    if (gl) {
+      renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+      renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
+      stage.insertBefore(renderer.domElement, overlay);
+    } else {
+      el("p", { class: "cv-nogl" }, stage, "3D view unavailable: this browser has no WebGL.");
+    }
+
+    const world = new THREE.Scene();
+    world.background = new THREE.Color(0xf3f4f6);
+    world.add(new THREE.HemisphereLight(0xffffff, 0x8a8f99, 1.6));
+    const sun = new THREE.DirectionalLight(0xffffff, 1.4);
+    sun.position.set(2, -3, 4);
+    world.add(sun);
+    const grid = new THREE.GridHelper(4, 40, 0xb0b4bb, 0xd5d8dd);
+    grid.rotateX(Math.PI / 2); // floor in the world x-y plane (z up)
+    world.add(grid);
+    const camera = new THREE.PerspectiveCamera(40, 1, 0.01, 100);
+    camera.up.set(0, 0, 1);
+
+    const labels = [];
+    function label(text, obj, offset, cls) {
+      const d = el("div", { class: "cv-label " + (cls || "") }, overlay, text);
+      labels.push({ d, obj, offset: offset || new THREE.Vector3() });
+      return d;
+    }
+
+    // --- frames
+    const worldAxes = axes(0.3); world.add(worldAxes); label("W", worldAxes);
+    const baseAxes = axes(0.25); baseAxes.matrix.copy(m4(scene.base)); world.add(baseAxes);
+    label("B (base)", baseAxes);
+
+    // --- robot: a group per link, posed each frame from FK
+    const linkMat = new THREE.MeshStandardMaterial({ color: 0xf08c00, roughness: 0.55,
+      metalness: 0.1 });
+    const linkGroups = [];
+    for (let i = 0; i < scene.chain.joints.length; i++) {
+      const g = new THREE.Group(); g.matrixAutoUpdate = false; world.add(g); linkGroups.push(g);
+    }
+    for (const c of scene.capsules) linkGroups[c.link].add(capsuleMesh(c, linkMat));
+    const pedestal = new THREE.Mesh(new THREE.CylinderGeometry(0.13, 0.15, 0.12, 32),
+      new THREE.MeshStandardMaterial({ color: 0x555a63 }));
+    pedestal.rotateX(Math.PI / 2); pedestal.position.set(0, 0, 0.06);
+    const baseGroup = new THREE.Group(); baseGroup.matrixAutoUpdate = false;
+    baseGroup.matrix.copy(m4(scene.base)); baseGroup.add(pedestal); world.add(baseGroup);
+
+    // --- tool on the flange (or fixed in the world) and the TCP frame
+    const toolMat = new THREE.MeshStandardMaterial({ color: 0x3b4a5a, roughness: 0.4 });
+    const flangeGroup = new THREE.Group(); flangeGroup.matrixAutoUpdate = false;
+    world.add(flangeGroup);
+    const toolGroup = scene.mounting === "flange" ? flangeGroup : world;
+    const tcpM = m4(scene.tool.tcp);
+    const tcpP = new THREE.Vector3().setFromMatrixPosition(tcpM);
+    const toolStart = scene.mounting === "flange" ? new THREE.Vector3() : null;
+    if (toolStart && tcpP.length() > 1e-4) {
+      toolGroup.add(capsuleMesh({ p0: [0, 0, 0], p1: [tcpP.x, tcpP.y, tcpP.z], radius: 0.012 },
+        toolMat));
+    }
+    for (const s of scene.tool.shapes) { const m = shapeMesh(s, toolMat); if (m) toolGroup.add(m); }
+    const tcpAxes = axes(0.1); tcpAxes.matrix.copy(tcpM); toolGroup.add(tcpAxes);
+    label("TCP", tcpAxes, null, "cv-tcp");
+
+    // --- obstacles
+    const obsMat = new THREE.MeshStandardMaterial({ color: 0xa83a3a, transparent: true,
+      opacity: 0.55, roughness: 0.8 });
+    for (const s of scene.obstacles) {
+      const m = shapeMesh(s, obsMat);
+      if (m) { world.add(m); label(s.name, m, null, "cv-obs"); }
+    }
+
+    // --- the part (workpiece mesh, path, path frames): fixed in W or on the flange
+    const part = new THREE.Group(); part.matrixAutoUpdate = false; world.add(part);
+    const partM = m4(scene.workpiece_pose);
+    const partAxes = axes(0.15); part.add(partAxes); label("P (workpiece)", partAxes);
+    if (scene.workpiece) {
+      const g = new THREE.BufferGeometry();
+      g.setAttribute("position", new THREE.BufferAttribute(
+        b64(scene.workpiece.vertices, Float32Array), 3));
+      g.setIndex(new THREE.BufferAttribute(b64(scene.workpiece.faces, Uint32Array), 1));
+      g.computeVertexNormals();
+      part.add(new THREE.Mesh(g, new THREE.MeshStandardMaterial({ color: 0xc9b99a,
+        roughness: 0.9, side: THREE.DoubleSide })));
+    }
+    let pathGeom = null, pathKinds = null;
+    if (scene.path) {
+      const P = scene.path.positions;
+      pathGeom = new THREE.BufferGeometry();
+      pathGeom.setAttribute("position", new THREE.Float32BufferAttribute(P.flat(), 3));
+      pathGeom.setAttribute("color", new THREE.Float32BufferAttribute(new Array(P.length * 3)
+        .fill(0), 3));
+      pathKinds = new Array(P.length).fill("process");
+      for (const s of scene.path.segments)
+        for (let i = s.start; i < s.stop; i++) pathKinds[i] = s.kind;
+      part.add(new THREE.Line(pathGeom, new THREE.LineBasicMaterial({ vertexColors: true })));
+      part.add(new THREE.Points(pathGeom, new THREE.PointsMaterial({ size: 5,
+        sizeAttenuation: false, vertexColors: true })));
+      for (const f of scene.path.frames) {
+        const a = axes(0.02); a.matrix.copy(m4(f.H)); part.add(a);
+      }
+      if (scene.failure && scene.failure.pose_index !== null &&
+        scene.failure.pose_index < P.length) {
+        const p = P[scene.failure.pose_index];
+        const mk = new THREE.Mesh(new THREE.SphereGeometry(0.012, 20, 12),
+          new THREE.MeshBasicMaterial({ color: 0xd00000 }));
+        mk.position.set(p[0], p[1], p[2]); part.add(mk);
+        label(`✖ pose ${scene.failure.pose_index}: ${scene.failure.reason}`, mk, null,
+          "cv-fail");
+      }
+    }
+    // The TCP's trace in the world along the whole trajectory (air moves included)
+    if (traj && scene.mounting === "flange") {
+      const g = new THREE.BufferGeometry();
+      g.setAttribute("position", new THREE.Float32BufferAttribute(traj.tcp_world.flat(), 3));
+      const cols = [];
+      for (const p of traj.process) {
+        const c = new THREE.Color(p ? 0x1f6fd1 : 0xe08a00); cols.push(c.r, c.g, c.b);
+      }
+      g.setAttribute("color", new THREE.Float32BufferAttribute(cols, 3));
+      world.add(new THREE.Line(g, new THREE.LineDashedMaterial({ vertexColors: true,
+        dashSize: 0.01, gapSize: 0.006, transparent: true, opacity: 0.7 }))
+        .computeLineDistances());
+    }
+
+    // --- colour the path by a measure
+    const measures = scene.measures || {};
+    function colourBy(name) {
+      if (!pathGeom) return;
+      if (name !== "segment" && !measures[name]) name = "segment";
+      state.measure = name;
+      const col = pathGeom.getAttribute("color");
+      const m = measures[name];
+      for (let i = 0; i < col.count; i++) {
+        let c;
+        if (!m) c = new THREE.Color(KIND_COLOURS[pathKinds[i]] || 0x888888);
+        else {
+          const [lo, hi] = m.range;
+          let x = (m.values[i] - lo) / Math.max(hi - lo, 1e-12);
+          if (m.good === "low") x = 1 - x;
+          c = ramp(x);
+        }
+        col.setXYZ(i, c.r, c.g, c.b);
+      }
+      col.needsUpdate = true;
+      drawLegend();
+      needsRender = true;
+    }
+
+    // --- camera fit (bounding sphere of the robot, the part and the obstacles) and a small
+    // orbit control (drag rotate, right-drag/shift-drag pan, wheel zoom)
+    const target = new THREE.Vector3();
+    const orbit = { r: 2.5, az: -0.9, el: 0.45 };
+    function fitCamera() {
+      const box = new THREE.Box3();
+      box.expandByPoint(new THREE.Vector3().setFromMatrixPosition(m4(scene.base)));
+      for (const M of state.pose.links) box.expandByPoint(new THREE.Vector3()
+        .setFromMatrixPosition(M));
+      box.expandByPoint(new THREE.Vector3().setFromMatrixPosition(state.pose.flange));
+      box.expandByPoint(new THREE.Vector3().setFromMatrixPosition(part.matrix));
+      for (const s of scene.obstacles) box.expandByPoint(new THREE.Vector3()
+        .setFromMatrixPosition(m4(s.pose)));
+      const sphere = box.getBoundingSphere(new THREE.Sphere());
+      target.copy(sphere.center);
+      const r = Math.max(sphere.radius + 0.25, 0.4);
+      orbit.r = r / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2)) * 0.9;
+      placeCamera();
+    }
+    function placeCamera() {
+      camera.position.set(
+        target.x + orbit.r * Math.cos(orbit.el) * Math.cos(orbit.az),
+        target.y + orbit.r * Math.cos(orbit.el) * Math.sin(orbit.az),
+        target.z + orbit.r * Math.sin(orbit.el));
+      camera.lookAt(target);
+      needsRender = true;
+    }
+    if (renderer) {
+      const c = renderer.domElement;
+      let drag = null;
+      c.addEventListener("contextmenu", e => e.preventDefault());
+      c.addEventListener("pointerdown", e => {
+        drag = { x: e.clientX, y: e.clientY, pan: e.button === 2 || e.shiftKey };
+        c.setPointerCapture(e.pointerId);
+      });
+      c.addEventListener("pointerup", () => { drag = null; });
+      c.addEventListener("pointermove", e => {
+        if (!drag) return;
+        const dx = e.clientX - drag.x, dy = e.clientY - drag.y;
+        drag.x = e.clientX; drag.y = e.clientY;
+        if (drag.pan) {
+          const right = new THREE.Vector3().subVectors(camera.position, target)
+            .cross(camera.up).normalize();
+          const up = new THREE.Vector3().copy(camera.up);
+          const k = orbit.r * 0.0015;
+          target.addScaledVector(right, dx * k).addScaledVector(up, dy * k);
+        } else {
+          orbit.az -= dx * 0.008;
+          orbit.el = Math.min(1.5, Math.max(-1.5, orbit.el + dy * 0.008));
+        }
+        placeCamera();
+      });
+      c.addEventListener("wheel", e => {
+        e.preventDefault();
+        orbit.r = Math.min(20, Math.max(0.2, orbit.r * Math.exp(e.deltaY * 0.001)));
+        placeCamera();
+      }, { passive: false });
+    }
+
+    // --- controls panel
+    const bar = el("div", { class: "cv-bar" }, panel);
+    const playBtn = el("button", { type: "button", class: "cv-play" }, bar, "▶ Play");
+    const slider = el("input", { type: "range", min: "0", max: "1000", value: "0",
+      class: "cv-scrub", "aria-label": "time" }, bar);
+    const speedSel = el("select", { class: "cv-speed", "aria-label": "playback speed" }, bar);
+    for (const s of [0.25, 0.5, 1, 2, 4]) {
+      const o = el("option", { value: String(s) }, speedSel, `×${s}`);
+      if (s === 1) o.selected = true;
+    }
+    const timeOut = el("span", { class: "cv-time" }, bar);
+    const row2 = el("div", { class: "cv-bar" }, panel);
+    el("label", {}, row2, "Colour path by ");
+    const measSel = el("select", { class: "cv-measure", "aria-label": "colour path by" }, row2);
+    el("option", { value: "segment" }, measSel, "segment type (process / air)");
+    for (const k in measures) el("option", { value: k }, measSel, measures[k].label);
+    const legend = el("span", { class: "cv-legend" }, row2);
+    const readout = el("div", { class: "cv-readout" }, panel);
+    if (!traj) { playBtn.disabled = true; slider.disabled = true; speedSel.disabled = true; }
+
+    function drawLegend() {
+      legend.innerHTML = "";
+      const m = measures[state.measure];
+      if (!m) {
+        el("span", { class: "cv-sw", style: "background:#1f6fd1" }, legend);
+        el("span", {}, legend, " process  ");
+        el("span", { class: "cv-sw", style: "background:#e08a00" }, legend);
+        el("span", {}, legend, " air move (approach / retract / transition)");
+        return;
+      }
+      const [lo, hi] = m.range, u = m.unit ? " " + m.unit : "";
+      const left = m.good === "low" ? "good" : "bad", right = m.good === "low" ? "bad" : "good";
+      const grad = m.good === "low" ? "linear-gradient(90deg,#1fa33a,#d6c21a,#d42020)"
+        : "linear-gradient(90deg,#d42020,#d6c21a,#1fa33a)";
+      el("span", {}, legend, `${fmt(lo, 3)}${u} (${left}) `);
+      el("span", { class: "cv-grad", style: `background:${grad}` }, legend);
+      el("span", {}, legend, ` ${fmt(hi, 3)}${u} (${right})`);
+      if (m.safety_mm !== undefined) el("span", {}, legend,
+        ` · safety distance ${fmt(m.safety_mm, 0)} mm`);
+      const v = m.values.filter(Number.isFinite);
+      if (v.length) {
+        const worst = m.good === "low" ? Math.max(...v) : Math.min(...v);
+        el("span", {}, legend, ` · worst ${fmt(worst, 3)}${u}`);
+      }
+    }
+
+    // --- playback state
+    function qAt(t) {
+      if (!traj) return scene.static_q.slice();
+      const T = traj.t, n = T.length;
+      if (t <= T[0]) return traj.q[0].slice();
+      if (t >= T[n - 1]) return traj.q[n - 1].slice();
+      let lo = 0, hi = n - 1;
+      while (hi - lo > 1) { const mid = (lo + hi) >> 1; if (T[mid] <= t) lo = mid; else hi = mid; }
+      const s = (t - T[lo]) / (T[hi] - T[lo]);
+      return traj.q[lo].map((a, j) => a + s * (traj.q[hi][j] - a));
+    }
+    function sampleAt(arr, t) {
+      const T = traj.t, n = T.length;
+      if (t <= T[0]) return arr[0];
+      if (t >= T[n - 1]) return arr[n - 1];
+      let lo = 0, hi = n - 1;
+      while (hi - lo > 1) { const mid = (lo + hi) >> 1; if (T[mid] <= t) lo = mid; else hi = mid; }
+      const s = (t - T[lo]) / (T[hi] - T[lo]);
+      return arr[lo] + s * (arr[hi] - arr[lo]);
+    }
+    const duration = traj ? traj.duration : 0;
+    const jointNames = Array.from({ length: dof }, (_, j) => `A${j + 1}`);
+    const ctl = scene.controller;
+    function controllerValue(q, j) {
+      const a = ctl.sign[j] * q + ctl.offset[j];
+      return ctl.prismatic.includes(j) ? `${fmt(a * 1000, 1)} mm` : `${fmt(a * 180 / Math.PI, 2)}°`;
+    }
+    function seek(t) {
+      state.t = Math.min(Math.max(t, 0), duration);
+      state.q = qAt(state.t);
+      state.pose = fk(state.q);
+      state.pose.links.forEach((M, i) => linkGroups[i].matrix.copy(M));
+      flangeGroup.matrix.copy(state.pose.flange);
+      part.matrix.copy(scene.mounting === "flange" ? partM
+        : state.pose.flange.clone().multiply(partM));
+      if (traj) slider.value = String(Math.round(1000 * state.t / Math.max(duration, 1e-9)));
+      const qmin = scene.q_min, qmax = scene.q_max;
+      const cells = state.q.map((q, j) => {
+        const qbar = (2 * q - (qmax[j] + qmin[j])) / (qmax[j] - qmin[j]);
+        const warn = Math.abs(qbar) > 0.9 ? " class='cv-warn'" : "";
+        return `<td${warn} title="normalised ${fmt(qbar, 2)} of ±1">${jointNames[j]} ` +
+          `${controllerValue(q, j)}</td>`;
+      }).join("");
+      let extra = "";
+      if (traj) {
+        const v = sampleAt(traj.tcp_speed, state.t) * 1000;
+        const proc = traj.process[Math.min(traj.t.length - 1,
+          Math.round(state.t / Math.max(duration, 1e-9) * (traj.t.length - 1)))];
+        extra = `<td>TCP speed ${fmt(v, 1)} mm/s</td><td>${proc ? "process" : "air move"}</td>`;
+      }
+      readout.innerHTML = `<table><tr>${cells}${extra}</tr></table>`;
+      timeOut.textContent = traj ? `${fmt(state.t, 2)} s / ${fmt(duration, 2)} s`
+        : (scene.failure ? "plan failed: no motion to play" : "no trajectory");
+      needsRender = true;
+    }
+    function play() {
+      if (!traj) return;
+      if (state.t >= duration) seek(0);
+      state.playing = true; playBtn.textContent = "❚❚ Pause"; last = null;
+    }
+    function pause() { state.playing = false; playBtn.textContent = "▶ Play"; }
+    playBtn.addEventListener("click", () => (state.playing ? pause() : play()));
+    slider.addEventListener("input", () => { pause(); seek(duration * slider.value / 1000); });
+    speedSel.addEventListener("change", () => { state.speed = Number(speedSel.value); });
+    measSel.addEventListener("change", () => colourBy(measSel.value));
+
+    // --- render loop (renders only when something changed)
+    let last = null;
+    const tmp = new THREE.Vector3();
+    function resize() {
+      if (!renderer) return;
+      const w = stage.clientWidth || 640, h = stage.clientHeight || 420;
+      renderer.setSize(w, h, false);
+      camera.aspect = w / h; camera.updateProjectionMatrix(); needsRender = true;
+    }
+    function render() {
+      if (!renderer) return;
+      world.updateMatrixWorld(true);
+      renderer.render(world, camera);
+      const w = renderer.domElement.clientWidth, h = renderer.domElement.clientHeight;
+      for (const L of labels) {
+        tmp.setFromMatrixPosition(L.obj.matrixWorld).project(camera);
+        const vis = tmp.z < 1 && Math.abs(tmp.x) < 1.05 && Math.abs(tmp.y) < 1.05;
+        L.d.style.display = vis ? "" : "none";
+        L.d.style.transform = `translate(${(tmp.x + 1) / 2 * w}px, ${(1 - tmp.y) / 2 * h}px)`;
+      }
+    }
+    function frame(now) {
+      if (state.playing) {
+        if (last !== null) {
+          const t = state.t + (now - last) / 1000 * state.speed;
+          seek(t);
+          if (t >= duration) pause();
+        }
+        last = now;
+      }
+      if (needsRender) { needsRender = false; render(); }
+      requestAnimationFrame(frame);
+    }
+    if (typeof ResizeObserver !== "undefined") new ResizeObserver(resize).observe(stage);
+    resize();
+    colourBy("segment");
+    seek(0);
+    fitCamera();
+    render();
+    requestAnimationFrame(frame);
+
+    const api = {
+      ready: true,
+      webgl: !!renderer,
+      duration,
+      seek(t) { pause(); seek(t); render(); return api.state(); },
+      play, pause,
+      setSpeed(s) { state.speed = s; speedSel.value = String(s); },
+      colourBy(name) { colourBy(name); measSel.value = state.measure; render(); },
+      measures: () => Object.keys(measures),
+      state() {
+        return { t: state.t, duration, playing: state.playing, speed: state.speed,
+          measure: state.measure, q: state.q.slice(),
+          links: state.pose.links.map(rowMajor), flange: rowMajor(state.pose.flange),
+          tcp: rowMajor(scene.mounting === "flange"
+            ? state.pose.flange.clone().multiply(tcpM) : tcpM) };
+      },
+    };
+    return api;
+  }
+
+  window.cellsvcMountViewer = function (root, scene) {
+    const api = mount(root, scene);
+    window.cellsvcViewer = api;
+    return api;
+  };
+  // Auto-mount: <div data-cellsvc-viewer="ID-of-a-JSON-script-element">
+  function auto() {
+    document.querySelectorAll("[data-cellsvc-viewer]").forEach(root => {
+      const src = document.getElementById(root.getAttribute("data-cellsvc-viewer"));
+      if (src && !root.dataset.mounted) {
+        root.dataset.mounted = "1";
+        window.cellsvcMountViewer(root, JSON.parse(src.textContent));
+      }
+    });
+  }
+  if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", auto);
+  else auto();
+})();
