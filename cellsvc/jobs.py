@@ -209,7 +209,7 @@ class CommissionSpec(BaseModel):
     base_bounds: tuple[list[float], list[float]] | None = None
     base_variable: Literal["base_xy", "base_xyz_yaw", "base_w_in_b"] = "base_xy"
     budget: int = Field(default=40, ge=4, le=2000)
-    map_grid: tuple[int, int] | None = (7, 7)
+    map_grid: tuple[int, int] | None = (25, 25)
     q_min: list[float] | None = None
     q_max: list[float] | None = None
     distributed: bool = True  # evaluate candidates as child jobs on the queue
@@ -247,9 +247,10 @@ def commission_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
             evaluator=factory, map_grid=spec.map_grid, out_dir=tmp,
             q_min=spec.q_min, q_max=spec.q_max)
         artifacts = []
-        for png in sorted(Path(tmp).glob("*.png")):
-            sha = ctx.put_artifact(png.read_bytes(), name=png.name, content_type="image/png")
-            artifacts.append({"name": png.name, "sha256": sha, "content_type": "image/png"})
+        for f in sorted(Path(tmp).glob("*.png")) + sorted(Path(tmp).glob("*.html")):
+            ctype = "image/png" if f.suffix == ".png" else "text/html; charset=utf-8"
+            sha = ctx.put_artifact(f.read_bytes(), name=f.name, content_type=ctype)
+            artifacts.append({"name": f.name, "sha256": sha, "content_type": ctype})
     report = rep.to_dict()
     report.pop("images", None)
     data = json.dumps(report, default=str).encode()

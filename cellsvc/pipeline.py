@@ -399,7 +399,7 @@ def demo_commission_job() -> dict[str, Any]:
         "tcp_bounds": [TCP_BOUNDS_THESIS[0].tolist(), TCP_BOUNDS_THESIS[1].tolist()],
         "tcp_frame": H_E_6.tolist(),
         "base_bounds": [BASE_BOUNDS_THESIS[0].tolist(), BASE_BOUNDS_THESIS[1].tolist()],
-        "base_variable": "base_w_in_b", "budget": 30, "map_grid": [9, 7],
+        "base_variable": "base_w_in_b", "budget": 30, "map_grid": [25, 25],
         "q_min": q_min.tolist(), "q_max": q_max.tolist(), "distributed": True,
     }
     return {"payload": payload, "resources": resources}

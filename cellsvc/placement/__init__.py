@@ -217,6 +217,32 @@ class CommissioningReport:
     base_proposal: dict[str, Any] | None = None
     maps: dict[str, PlacementMap] = field(default_factory=dict)
     images: dict[str, str] = field(default_factory=dict)
+    base_variable: str = "base_xy"
+
+    def figures(self, cell: Cell) -> dict[str, bytes]:
+        """The maps as PNG bytes, named like the files: the current placement marked on
+        each, the base proposal on the map made with the current TCP."""
+        from cellsvc.reports.commission import FRAME_NAMES, MAP_TITLES
+
+        var = Variable(self.base_variable)  # type: ignore[arg-type]
+        cur = var.current(cell)
+        prop = (self.base_proposal or {}).get("x")
+        frame = {"base_w_in_b": "W in B"}.get(self.base_variable, "B in W")
+        out = {}
+        for name, m in self.maps.items():
+            out[name] = m.to_png(
+                title=f"{MAP_TITLES.get(name, name)}\nover the position of "
+                      f"{FRAME_NAMES.get(self.base_variable, self.base_variable)}",
+                mark=cur, frame=frame,
+                proposed=np.asarray(prop) if prop is not None and name == "base_before"
+                else None)
+        return out
+
+    def to_html(self, cell: Cell, figures: dict[str, bytes] | None = None) -> str:
+        from cellsvc.reports.commission import build_commission_report
+
+        return build_commission_report(self, cell, self.figures(cell) if figures is None
+                                       else figures, base_variable=self.base_variable)
 
     def to_dict(self) -> dict[str, Any]:
         return {"paths": self.paths, "all_executable": self.all_executable,
@@ -259,19 +285,29 @@ def commission(cell: Cell, paths: list[ManufacturingPath], process: Any = None, 
                tcp_bounds: Any = None, tcp_frame: np.ndarray | None = None,
                base_bounds: Any = None, base_variable: str = "base_xy", budget: int = 60,
                seed: int = 0, workers: int = 1, evaluator: Evaluator | None = None,
-               map_grid: tuple[int, int] | None = (9, 9), out_dir: str | None = None,
+               map_grid: tuple[int, int] | None = (25, 25), map_budget: int = 2500,
+               out_dir: str | None = None,
                q_dist: float = 0.5, q_min: Any = None, q_max: Any = None,
                weights: tuple[float, float, float, float] = THESIS_WEIGHTS,
                executable_bonus: float = 10.0) -> CommissioningReport:
     """Commission a product (paths) against a cell: executable as is? If not, propose a TCP
     change and a base change with which every path runs (checked by re-planning), with
-    before/after base maps (needs base_bounds)."""
+    before/after base maps (needs base_bounds; ``map_grid`` points each, at most
+    ``map_budget`` objective evaluations per map). ``out_dir``: write the maps (PNG) and
+    commissioning.html there."""
     cell, paths = _check(cell, paths)
+    if map_grid is not None:
+        if len(map_grid) != 2 or min(map_grid) < 2:
+            raise InvalidInput("map_grid must be two sizes >= 2", field="map_grid")
+        if map_grid[0] * map_grid[1] > map_budget:
+            raise InvalidInput(f"map_grid {map_grid[0]}x{map_grid[1]} exceeds the map budget of "
+                               f"{map_budget} evaluations", field="map_grid")
     popts = {"q_dist": q_dist, "q_min": q_min, "q_max": q_max}
     oopts = {"q_dist": q_dist, "q_min": q_min, "q_max": q_max, "weights": weights,
              "executable_bonus": executable_bonus}
     rows = _per_path(cell, paths, process, popts)
-    rep = CommissioningReport(rows, all(r["executable"] for r in rows))
+    rep = CommissioningReport(rows, all(r["executable"] for r in rows),
+                              base_variable=base_variable)
     if map_grid is not None and base_bounds is not None:
         rep.maps["base_before"] = placement_map(cell, paths, over="base", bounds=base_bounds,
                                                 grid=map_grid, workers=workers,
@@ -307,12 +343,20 @@ def commission(cell: Cell, paths: list[ManufacturingPath], process: Any = None, 
 
 def _images(rep: CommissioningReport, out_dir: str | None, cell: Cell, base_variable: str
             ) -> CommissioningReport:
+    """The shell's part: write the figures and the HTML report when asked to."""
     if out_dir is None:
         return rep
     import os
 
     os.makedirs(out_dir, exist_ok=True)
-    cur = Variable(base_variable).current(cell)  # type: ignore[arg-type]
-    for name, m in rep.maps.items():
-        rep.images[name] = m.save_png(os.path.join(out_dir, f"{name}.png"), mark=cur)
+    figs = rep.figures(cell)
+    for name, png in figs.items():
+        path = os.path.join(out_dir, f"{name}.png")
+        with open(path, "wb") as f:
+            f.write(png)
+        rep.images[name] = path
+    path = os.path.join(out_dir, "commissioning.html")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(rep.to_html(cell, figs))
+    rep.images["report"] = path
     return rep

@@ -69,40 +69,88 @@ class PlacementMap:
                 "n_paths": self.n_paths, "grid": self.grid, "fixed": self.fixed,
                 "plateaus": self.plateaus()}
 
-    def save_png(self, path: str, title: str | None = None,
-                 mark: np.ndarray | None = None) -> str:
+    def to_png(self, title: str | None = None, mark: np.ndarray | None = None,
+               proposed: np.ndarray | None = None, frame: str | None = None) -> bytes:
+        """The map as PNG bytes. 2D grids: f_p filled contours with the plateau boundaries
+        (where all / some paths become executable), ``mark`` = the current placement and
+        ``proposed`` = a proposal, in the named ``frame``; other maps: the samples where
+        every path runs, coloured by f_p."""
+        import io
+
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        from matplotlib.lines import Line2D
 
+        p = self.plateaus()
+        counts = (f"{p['all']} of {len(self.values)} samples run all {self.n_paths} paths, "
+                  f"{p['some']} some, {p['none']} none" if self.n_paths > 1 else
+                  f"the path runs at {p['all']} of {len(self.values)} samples")
+        label = "placement score f_p (4.4): higher is better"
         if self.grid is not None and len(self.grid) == 2:
-            fig, ax = plt.subplots(figsize=(6, 5), dpi=100)
+            fig, ax = plt.subplots(figsize=(7, 5.6), dpi=100)
             nx, ny = self.grid
-            P = self.points.reshape(nx, ny, 2)
+            P = self.points.reshape(nx, ny, 2) * 1e3  # mm: what a commissioning engineer reads
             V = self.values.reshape(nx, ny)
             Ne = self.n_executable.reshape(nx, ny)
-            cs = ax.contourf(P[..., 0], P[..., 1], V, levels=20, cmap="RdYlBu")
-            fig.colorbar(cs, ax=ax, label="f_p")
-            ax.contour(P[..., 0], P[..., 1], Ne, levels=[0.5, self.n_paths - 0.5],
-                       colors="k", linewidths=1.2)
+            if np.ptp(V) > 0:
+                cs = ax.contourf(P[..., 0], P[..., 1], V, levels=20, cmap="viridis")
+            else:  # a flat map has no contour levels: colour it uniformly
+                cs = ax.pcolormesh(P[..., 0], P[..., 1], V, cmap="viridis", shading="auto")
+            fig.colorbar(cs, ax=ax, label=label)
+            handles: list[Any] = []
+            # Plateau boundaries; with one path "some" and "all" coincide (a single level).
+            levels = sorted({0.5, self.n_paths - 0.5})
+            styles = {0.5: ("white", "--", "some path executable beyond"),
+                      self.n_paths - 0.5: ("black", "-", "every path executable inside")}
+            if np.ptp(Ne) > 0:
+                for lv in levels:
+                    if Ne.min() < lv < Ne.max():
+                        c, ls, txt = styles[lv]
+                        ax.contour(P[..., 0], P[..., 1], Ne, levels=[lv], colors=c,
+                                   linestyles=ls, linewidths=1.6)
+                        handles.append(Line2D([], [], color=c, ls=ls, lw=1.6,
+                                              label=txt if self.n_paths > 1
+                                              else "path executable inside"))
             if mark is not None:
-                ax.plot(mark[0], mark[1], "k*", ms=14)
-            ax.set_xlabel(f"{self.axes[0]} (m)")
-            ax.set_ylabel(f"{self.axes[1]} (m)")
+                m = np.asarray(mark, dtype=float)[:2] * 1e3
+                ax.plot(m[0], m[1], "o", ms=11, mfc="white", mec="black", mew=2)
+                handles.append(Line2D([], [], marker="o", ls="", ms=9, mfc="white",
+                                      mec="black", mew=2, label="current placement"))
+            if proposed is not None:
+                m = np.asarray(proposed, dtype=float)[:2] * 1e3
+                ax.plot(m[0], m[1], "*", ms=18, mfc="#ff3b30", mec="black", mew=1)
+                handles.append(Line2D([], [], marker="*", ls="", ms=13, mfc="#ff3b30",
+                                      mec="black", label="proposed placement"))
+            if handles:
+                # grey box: the white boundary line must show in the legend too
+                ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.12),
+                          ncol=2, fontsize=8, facecolor="#a8adb3", framealpha=1.0)
+            f = f" of {frame}" if frame else ""
+            ax.set_xlabel(f"{self.axes[0]}{f} (mm)")
+            ax.set_ylabel(f"{self.axes[1]}{f} (mm)")
             ax.set_aspect("equal")
         else:
-            fig = plt.figure(figsize=(6, 5), dpi=100)
+            fig = plt.figure(figsize=(6.5, 5.4), dpi=100)
             ax = fig.add_subplot(projection="3d")
             ok = self.n_executable == self.n_paths  # like Fig. 4.7/4.8: only all-executable
             P = self.points[ok][:, :3]
-            sc = ax.scatter(P[:, 0], P[:, 1], P[:, 2], c=self.values[ok], cmap="RdYlBu", s=12)
-            fig.colorbar(sc, ax=ax, label="f_p", shrink=0.7)
+            sc = ax.scatter(P[:, 0], P[:, 1], P[:, 2], c=self.values[ok], cmap="viridis", s=12)
+            fig.colorbar(sc, ax=ax, label=label, shrink=0.7)
             ax.set_xlabel(self.axes[0])
             ax.set_ylabel(self.axes[1])
             ax.set_zlabel(self.axes[2])
-        ax.set_title(title or f"f_p over {self.over} (plateaus {self.plateaus()})", fontsize=9)
+        ax.set_title((title + "\n" if title else "") + counts, fontsize=9)
         fig.tight_layout()
-        fig.savefig(path)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
         plt.close(fig)
+        return buf.getvalue()
+
+    def save_png(self, path: str, title: str | None = None,
+                 mark: np.ndarray | None = None, proposed: np.ndarray | None = None,
+                 frame: str | None = None) -> str:
+        with open(path, "wb") as f:
+            f.write(self.to_png(title, mark, proposed, frame))
         return path
