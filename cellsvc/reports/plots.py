@@ -135,6 +135,7 @@ def deviations_vs_tolerance(dev: np.ndarray, process: ProcessSpec,
     plt = _plt()
     use, _ = tolerance_use(dev, process, path)
     fig, axs = plt.subplots(2, 3, figsize=(9.5, 4.6), sharex=True)
+    fig.subplots_adjust(hspace=0.32, wspace=0.28)
     x = np.arange(len(dev))
     for c, (a, ax) in enumerate(zip(AXES, axs.ravel(), strict=True)):
         scale = 1e3 if c < 3 else 180 / np.pi
@@ -164,7 +165,6 @@ def deviations_vs_tolerance(dev: np.ndarray, process: ProcessSpec,
     fig.legend([Patch(color="#cfe8cf"), plt.Line2D([], [], color="#1a1a1a")],
                ["tolerance band", "deviation used"], loc="lower center", ncol=2, fontsize=8,
                bbox_to_anchor=(0.5, -0.04))
-    fig.tight_layout()
     return png(fig)
 
 
