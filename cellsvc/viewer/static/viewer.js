@@ -485,6 +485,7 @@
 
     const api = {
       ready: true,
+      readyMs: performance.now(),  // ms since navigation start: the open-time figure
       webgl: !!renderer,
       duration,
       seek(t) { pause(); seek(t); render(); return api.state(); },
