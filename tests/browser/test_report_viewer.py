@@ -4,6 +4,7 @@ FK of q(t) says."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -137,4 +138,11 @@ def test_path_coloured_by_each_measure(page: tuple[Any, Console], planned: Any) 
         pg.evaluate(f"window.cellsvcViewer.colourBy('{n}')")
         assert pg.evaluate("window.cellsvcViewer.state().measure") == n
         assert "good" in pg.inner_text(".cv-legend")
+    # hovering a path point names the pose and its measures
+    k = 20
+    xy = pg.evaluate(f"window.cellsvcViewer.poseOnPage({k})")
+    pg.mouse.move(xy["x"], xy["y"])
+    tip = pg.locator(".cv-tip")
+    tip.wait_for(state="visible", timeout=5000)
+    assert re.match(r"pose (19|20|21) ", tip.inner_text()) and "joint margin" in tip.inner_text()
     assert con.errors == []

@@ -207,7 +207,7 @@
       part.add(new THREE.Mesh(g, new THREE.MeshStandardMaterial({ color: 0xc9b99a,
         roughness: 0.9, side: THREE.DoubleSide })));
     }
-    let pathGeom = null, pathKinds = null;
+    let pathGeom = null, pathKinds = null, pathPoints = null;
     if (scene.path) {
       const P = scene.path.positions;
       pathGeom = new THREE.BufferGeometry();
@@ -218,8 +218,9 @@
       for (const s of scene.path.segments)
         for (let i = s.start; i < s.stop; i++) pathKinds[i] = s.kind;
       part.add(new THREE.Line(pathGeom, new THREE.LineBasicMaterial({ vertexColors: true })));
-      part.add(new THREE.Points(pathGeom, new THREE.PointsMaterial({ size: 5,
-        sizeAttenuation: false, vertexColors: true })));
+      pathPoints = new THREE.Points(pathGeom, new THREE.PointsMaterial({ size: 5,
+        sizeAttenuation: false, vertexColors: true }));
+      part.add(pathPoints);
       for (const f of scene.path.frames) {
         const a = axes(0.02); a.matrix.copy(m4(f.H)); part.add(a);
       }
@@ -308,7 +309,7 @@
       });
       c.addEventListener("pointerup", () => { drag = null; });
       c.addEventListener("pointermove", e => {
-        if (!drag) return;
+        if (!drag) { hover(e); return; }
         const dx = e.clientX - drag.x, dy = e.clientY - drag.y;
         drag.x = e.clientX; drag.y = e.clientY;
         if (drag.pan) {
@@ -328,6 +329,34 @@
         orbit.r = Math.min(20, Math.max(0.2, orbit.r * Math.exp(e.deltaY * 0.001)));
         placeCamera();
       }, { passive: false });
+    }
+
+    // --- hover a path point: its pose index, segment and every measure there
+    const tip = el("div", { class: "cv-tip" }, overlay);
+    tip.style.display = "none";
+    const ray = new THREE.Raycaster();
+    function hover(e) {
+      if (!pathPoints || !renderer) return;
+      const r = renderer.domElement.getBoundingClientRect();
+      const ndc = new THREE.Vector2((e.clientX - r.left) / r.width * 2 - 1,
+        -(e.clientY - r.top) / r.height * 2 + 1);
+      ray.params.Points.threshold = orbit.r * 0.006;
+      ray.setFromCamera(ndc, camera);
+      // nearest to the pointer, not nearest to the camera: path points are dense
+      const hit = ray.intersectObject(pathPoints).sort((a, b) => a.distanceToRay -
+        b.distanceToRay)[0];
+      if (!hit) { tip.style.display = "none"; return; }
+      const k = hit.index;
+      const seg = scene.path.segments.find(s => s.start <= k && k < s.stop) || {};
+      const rows = [`pose ${k} · ${seg.kind || ""}${seg.name ? " " + seg.name : ""}`];
+      for (const n in measures) {
+        const m = measures[n];
+        rows.push(`${m.label.split(" (")[0]}: ${fmt(m.values[k], 3)}${m.unit ? " " + m.unit : ""}`);
+      }
+      if (scene.failure && scene.failure.pose_index === k) rows.push(`✖ ${scene.failure.message}`);
+      tip.textContent = rows.join("\n");
+      tip.style.display = "";
+      tip.style.transform = `translate(${e.clientX - r.left + 12}px, ${e.clientY - r.top + 12}px)`;
     }
 
     // --- controls panel
@@ -493,6 +522,15 @@
       setSpeed(s) { state.speed = s; speedSel.value = String(s); },
       colourBy(name) { colourBy(name); measSel.value = state.measure; render(); },
       measures: () => Object.keys(measures),
+      // page coordinates of path pose k (for pointing at it, e.g. from a test)
+      poseOnPage(k) {
+        if (!renderer || !scene.path) return null;
+        world.updateMatrixWorld(true);
+        const p = new THREE.Vector3(...scene.path.positions[k]).applyMatrix4(part.matrixWorld)
+          .project(camera);
+        const r = renderer.domElement.getBoundingClientRect();
+        return { x: r.left + (p.x + 1) / 2 * r.width, y: r.top + (1 - p.y) / 2 * r.height };
+      },
       state() {
         return { t: state.t, duration, playing: state.playing, speed: state.speed,
           measure: state.measure, q: state.q.slice(),
