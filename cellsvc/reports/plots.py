@@ -153,7 +153,11 @@ def deviations_vs_tolerance(dev: np.ndarray, process: ProcessSpec,
         if modes == {"free"}:
             what = "free (redundant)"
         elif modes == {"exact"}:
-            what = "exact (held at 0)"
+            worst = float(np.max(np.abs(dev[:, c]))) * scale if len(dev) else 0.0
+            what = f"exact: max {worst:.2g} {'mm' if c < 3 else 'deg'}"
+            # numeric noise of an exact component must not look like a deviation
+            lim = max(0.1, 1.2 * worst)
+            ax.set_ylim(-lim, lim)
         else:
             what = f"max {use[:, c].max():.0%} of the band used"
         ax.set_title(f"{AXIS_LABELS[a]}: {what}", fontsize=8.5)

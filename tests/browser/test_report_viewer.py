@@ -146,3 +146,42 @@ def test_path_coloured_by_each_measure(page: tuple[Any, Console], planned: Any) 
     tip.wait_for(state="visible", timeout=5000)
     assert re.match(r"pose (19|20|21) ", tip.inner_text()) and "joint margin" in tip.inner_text()
     assert con.errors == []
+
+
+def test_stationary_tool_part_rides_on_the_flange(page: tuple[Any, Console],
+                                                  tmp_path: Path) -> None:
+    """Stationary tool (2.10): the workpiece and its path move with the flange."""
+    from cellsvc.kinematics import CellKinematics
+    from cellsvc.model import Cell, ManufacturingPath
+    from cellsvc.timing.trajectory import TimedSegment, TimedTrajectory
+    from cellsvc.transforms import rot_x
+    from cellsvc.viewer import viewer_html
+
+    cell = Cell.model_validate({
+        "robot": "kuka_kr8_r1620", "mounting": "stationary",
+        "tool": {"name": "spindle", "tcp": make_transform(rot_x(np.pi), [1.2, 0.3, 0.9])},
+        "workpiece_pose": make_transform(None, [0.0, 0.0, 0.1])})
+    ck = CellKinematics(cell)
+    q0 = np.radians([0.0, -90.0, 90.0, 0.0, 45.0, 0.0])
+    q = q0 + np.linspace(0, 1, 30)[:, None] * np.radians([40, 10, -20, 30, 20, 90])
+    t = np.linspace(0, 3.0, 30)
+    qd = np.gradient(q, t, axis=0)
+    traj = TimedTrajectory(t, q, qd, np.gradient(qd, t, axis=0),
+                           [TimedSegment("process", 0, 29)], "kuka_kr8_r1620")
+    path = ManufacturingPath.from_poses(np.stack([make_transform(None, [0.01 * i, 0, 0])
+                                                  for i in range(10)]))
+    from cellsvc.viewer import scene_data
+
+    p = tmp_path / "stationary.html"
+    p.write_text("<!doctype html><meta charset='utf-8'><body>"
+                 + viewer_html(scene_data(cell, path, None, traj)) + "</body>")
+    pg, con = page
+    _open(pg, p)
+    for tt in (0.0, 1.3, 3.0):
+        st = pg.evaluate(f"window.cellsvcViewer.seek({tt})")
+        qq = np.asarray(st["q"])
+        part = np.asarray(st["part"]).reshape(4, 4)
+        ref = ck.H_W_B @ ck.robot.fk(qq) @ cell.workpiece_pose
+        assert np.abs(part - ref).max() < 1e-6
+        assert np.abs(np.asarray(st["tcp"]).reshape(4, 4) - cell.tool.tcp).max() < 1e-9
+    assert con.errors == []

@@ -535,6 +535,7 @@
         return { t: state.t, duration, playing: state.playing, speed: state.speed,
           measure: state.measure, q: state.q.slice(),
           links: state.pose.links.map(rowMajor), flange: rowMajor(state.pose.flange),
+          part: rowMajor(part.matrix),
           tcp: rowMajor(scene.mounting === "flange"
             ? state.pose.flange.clone().multiply(tcpM) : tcpM) };
       },
