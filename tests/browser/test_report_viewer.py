@@ -72,6 +72,11 @@ def test_report_opens_offline_clean_with_a_drawn_cell(page: tuple[Any, Console],
     assert f"{plan['summary']['min_joint_margin']:.3f}" in text
     assert abs(plan["summary"]["min_joint_margin"]
                - min(plan["plan"]["report"]["joint_margin"])) < 1e-4
+    # the joint timeline seeks where it is clicked
+    box = pg.locator(".cv-timeline").bounding_box()
+    pg.mouse.click(box["x"] + 30 + 0.5 * (box["width"] - 36), box["y"] + box["height"] / 2)
+    st = pg.evaluate("window.cellsvcViewer.state()")
+    assert abs(st["t"] / st["duration"] - 0.5) < 0.01
     # playback: the clock moves
     pg.evaluate("window.cellsvcViewer.setSpeed(4); window.cellsvcViewer.play()")
     pg.wait_for_function("window.cellsvcViewer.state().t > 0.2", timeout=5000)

@@ -377,6 +377,54 @@
     for (const k in measures) el("option", { value: k }, measSel, measures[k].label);
     const legend = el("span", { class: "cv-legend" }, row2);
     const readout = el("div", { class: "cv-readout" }, panel);
+    // timeline: every joint normalised to its limits (3.66) over time, limits at +-1,
+    // process/air shaded, the current time as a cursor; click or drag to seek
+    const tl = traj ? el("canvas", { class: "cv-timeline", height: "110",
+      title: "joints normalised to their limits (±1 = limit); click to jump" }, panel) : null;
+    const JOINT_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
+      "#e377c2", "#7f7f7f", "#bcbd22"];
+    function drawTimeline() {
+      if (!tl) return;
+      const w = tl.clientWidth || 600, h = 110;
+      if (tl.width !== w) tl.width = w;
+      const g = tl.getContext("2d");
+      g.clearRect(0, 0, w, h);
+      const X = t => 30 + (w - 36) * t / Math.max(duration, 1e-9);
+      const Y = v => 8 + (h - 16) * (1 - (v + 1.1) / 2.2);
+      const T = traj.t;
+      for (let i = 0; i < T.length - 1; i++) {
+        g.fillStyle = traj.process[i] ? "#dbe8f8" : "#fbe7c8";
+        g.fillRect(X(T[i]), 0, Math.max(1, X(T[i + 1]) - X(T[i])), h);
+      }
+      g.strokeStyle = "#c00"; g.setLineDash([4, 3]); g.lineWidth = 1;
+      for (const v of [-1, 1]) { g.beginPath(); g.moveTo(30, Y(v)); g.lineTo(w - 6, Y(v)); g.stroke(); }
+      g.setLineDash([]);
+      g.fillStyle = "#555"; g.font = "10px sans-serif";
+      g.fillText("+1", 4, Y(1) + 3); g.fillText("−1", 4, Y(-1) + 3); g.fillText("0", 10, Y(0) + 3);
+      const step = Math.max(1, Math.floor(T.length / w));
+      for (let j = 0; j < dof; j++) {
+        const lo = scene.q_min[j], hi = scene.q_max[j];
+        g.strokeStyle = JOINT_COLOURS[j % JOINT_COLOURS.length]; g.lineWidth = 1.2;
+        g.beginPath();
+        for (let i = 0; i < T.length; i += step) {
+          const v = (2 * traj.q[i][j] - (hi + lo)) / (hi - lo);
+          if (i === 0) g.moveTo(X(T[i]), Y(v)); else g.lineTo(X(T[i]), Y(v));
+        }
+        g.stroke();
+      }
+      g.strokeStyle = "#111"; g.lineWidth = 1.5;
+      g.beginPath(); g.moveTo(X(state.t), 0); g.lineTo(X(state.t), h); g.stroke();
+    }
+    if (tl) {
+      let scrubbing = false;
+      const seekAt = e => {
+        const r = tl.getBoundingClientRect();
+        pause(); seek(duration * Math.min(1, Math.max(0, (e.clientX - r.left - 30) / (r.width - 36))));
+      };
+      tl.addEventListener("pointerdown", e => { scrubbing = true; tl.setPointerCapture(e.pointerId); seekAt(e); });
+      tl.addEventListener("pointermove", e => { if (scrubbing) seekAt(e); });
+      tl.addEventListener("pointerup", () => { scrubbing = false; });
+    }
     if (!traj) { playBtn.disabled = true; slider.disabled = true; speedSel.disabled = true; }
 
     function drawLegend() {
@@ -445,7 +493,9 @@
       const cells = state.q.map((q, j) => {
         const qbar = (2 * q - (qmax[j] + qmin[j])) / (qmax[j] - qmin[j]);
         const warn = Math.abs(qbar) > 0.9 ? " class='cv-warn'" : "";
-        return `<td${warn} title="normalised ${fmt(qbar, 2)} of ±1">${jointNames[j]} ` +
+        // the joint's colour in the timeline, as a swatch
+        const sw = `<span class="cv-sw" style="background:${JOINT_COLOURS[j % 9]}"></span> `;
+        return `<td${warn} title="normalised ${fmt(qbar, 2)} of ±1">${sw}${jointNames[j]} ` +
           `${controllerValue(q, j)}</td>`;
       }).join("");
       let extra = "";
@@ -456,6 +506,7 @@
         extra = `<td>TCP speed ${fmt(v, 1)} mm/s</td><td>${proc ? "process" : "air move"}</td>`;
       }
       readout.innerHTML = `<table><tr>${cells}${extra}</tr></table>`;
+      drawTimeline();
       timeOut.textContent = traj ? `${fmt(state.t, 2)} s / ${fmt(duration, 2)} s`
         : (scene.failure ? "plan failed: no motion to play" : "no trajectory");
       needsRender = true;
