@@ -117,6 +117,9 @@ def test_ui_submits_a_job_from_uploaded_files(page: tuple[Any, Console],
     assert j["payload"]["pattern"]["svg"].startswith("<svg")
     assert set(j["resources"]) == {"cell", "workpiece"}
     pg.locator(f"#jobs tr[data-id='{j['id']}']").wait_for()
+    # live: the row follows the worker's progress without a reload
+    wait_js(pg, f"(() => {{ const p = document.querySelector(\"#jobs tr[data-id='{j['id']}'] "
+                f"progress\"); return p && Number(p.value) > 0; }})()", timeout=60)
     assert "uploaded-cell" in pg.inner_text("#cells")
     # not needed further: cancel it so the worker is free
     httpx.post(f"{svc.url}/v1/jobs/{j['id']}/cancel", headers=svc.headers)

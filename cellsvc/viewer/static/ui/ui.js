@@ -58,11 +58,20 @@
   // ------------------------------------------------------------------ lists
   function fmtTime(t) { return t ? new Date(t * 1000).toLocaleString() : "–"; }
   async function refreshJobs() {
-    let page;
-    try { page = await getJSON("/v1/jobs?limit=50"); } catch (e) { $("#live").textContent = "offline"; return; }
+    // the 50 newest top-level jobs: child jobs (placement candidate evaluations, dozens per
+    // commissioning job) are skipped, paging on until enough (at most 5 pages) are found
+    const top = [];
+    try {
+      let cursor = null;
+      for (let i = 0; i < 5 && top.length < 50; i++) {
+        const page = await getJSON("/v1/jobs?limit=200" + (cursor ? "&cursor=" + encodeURIComponent(cursor) : ""));
+        top.push(...page.items.filter(j => !j.parent_id));
+        cursor = page.next_cursor;
+        if (!cursor) break;
+      }
+    } catch (e) { $("#live").textContent = "offline"; return; }
     $("#live").textContent = "live";
-    // child jobs (placement candidate evaluations) are shown in their parent's detail
-    state.jobs = page.items.filter(j => !j.parent_id);
+    state.jobs = top.slice(0, 50);
     const tb = $("#jobs tbody");
     tb.innerHTML = state.jobs.map(j => {
       const pct = Math.round((j.progress || 0) * 100);
