@@ -102,8 +102,9 @@ class PlacementMap:
             handles: list[Any] = []
             # Plateau boundaries; with one path "some" and "all" coincide (a single level).
             levels = sorted({0.5, self.n_paths - 0.5})
-            styles = {0.5: ("white", "--", "some path executable beyond"),
-                      self.n_paths - 0.5: ("black", "-", "every path executable inside")}
+            styles = {0.5: ("white", "--", "boundary: no path | some paths executable"),
+                      self.n_paths - 0.5: ("black", "-",
+                                           "boundary: some | every path executable")}
             if np.ptp(Ne) > 0:
                 for lv in levels:
                     if Ne.min() < lv < Ne.max():
@@ -112,7 +113,7 @@ class PlacementMap:
                                    linestyles=ls, linewidths=1.6)
                         handles.append(Line2D([], [], color=c, ls=ls, lw=1.6,
                                               label=txt if self.n_paths > 1
-                                              else "path executable inside"))
+                                              else "boundary: path executable or not"))
             if mark is not None:
                 m = np.asarray(mark, dtype=float)[:2] * 1e3
                 ax.plot(m[0], m[1], "o", ms=11, mfc="white", mec="black", mew=2)
