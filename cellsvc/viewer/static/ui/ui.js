@@ -56,6 +56,12 @@
   $("#logout").addEventListener("click", () => logout());
 
   // ------------------------------------------------------------------ lists
+  function jobName(j) {
+    if (j.payload && j.payload.name) return j.payload.name;
+    const n = Object.keys(j.resources || {}).filter(r => r.startsWith("paths.")).length
+      || ((j.payload && j.payload.paths) || []).length;
+    return n ? `${n} paths` : "";
+  }
   function fmtTime(t) { return t ? new Date(t * 1000).toLocaleString() : "–"; }
   async function refreshJobs() {
     // the 50 newest top-level jobs: child jobs (placement candidate evaluations, dozens per
@@ -77,7 +83,7 @@
       const pct = Math.round((j.progress || 0) * 100);
       return `<tr data-id="${esc(j.id)}" class="${j.id === state.selected ? "sel" : ""}">
         <td><code>${esc(j.id.slice(0, 8))}</code></td><td>${esc(j.type)}</td>
-        <td>${esc((j.payload && j.payload.name) || "")}</td>
+        <td>${esc(jobName(j))}</td>
         <td><span class="state s-${esc(j.state)}">${esc(j.state)}</span></td>
         <td><progress max="100" value="${pct}"></progress> ${pct}%
           <span class="muted">${esc(j.progress_message || "")}</span></td>
@@ -121,7 +127,7 @@
     state.selectedState = j.state;
     $("#job-card").hidden = false;
     $("#job-title").innerHTML = `<code>${esc(j.id)}</code> <span class="state s-${esc(j.state)}">${esc(j.state)}</span>`;
-    let info = `<p>${esc(j.type)} · ${esc((j.payload && j.payload.name) || "")} · attempts ${j.attempts}/${j.max_attempts}` +
+    let info = `<p>${esc(j.type)} · ${esc(jobName(j))} · attempts ${j.attempts}/${j.max_attempts}` +
       ` · ${esc(j.progress_message || "")}</p>`;
     if (j.error) info += `<div class="failure"><b>${esc(j.error.title || j.error.type || "error")}</b>: ${esc(j.error.detail || j.error.message || JSON.stringify(j.error))}</div>`;
     const s = j.result && j.result.summary;
@@ -131,6 +137,13 @@
       if (s.min_joint_margin !== undefined) bits.push(`joint margin ${Number(s.min_joint_margin).toFixed(3)}`);
       if (s.planner) bits.push(`planner ${esc(s.planner)}`);
       info += `<p class="muted">${bits.join(" · ")}</p>`;
+    }
+    const r = j.result;
+    if (r && Array.isArray(r.paths)) {  // a commissioning result
+      const ok = r.paths.filter(p => p.executable).length;
+      const prop = (x, what) => x ? `${what} ${x.found ? "found" : "not found"}` : "";
+      info += `<p class="muted">${ok} of ${r.paths.length} paths executable as is · ` +
+        `${[prop(r.tcp_proposal, "TCP change"), prop(r.base_proposal, "base change")].filter(Boolean).join(" · ")}</p>`;
     }
     $("#job-info").innerHTML = info;
     const arts = (await getJSON(`/v1/jobs/${encodeURIComponent(id)}/artifacts`)).items;
