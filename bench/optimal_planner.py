@@ -40,6 +40,7 @@ from cellsvc.model import ManufacturingPath
 from cellsvc.planning import plan
 from cellsvc.planning.optimal.planner import Context, _options
 from cellsvc.planning.optimal.solver import solve_sqp
+from cellsvc.planning.setup import PlanningSetup
 from cellsvc.scenarios.drawing import drawing_scenario
 from cellsvc.scenarios.spraying import spraying_scenario
 
@@ -92,7 +93,7 @@ def _slsqp_compare(scn: Any, Q: np.ndarray, n_probs: int, n_calib: int = 25
     ftol is the loosest of SLSQP_FTOLS that gives its own ftol=1e-12 answer (within 1e-8
     in cost on the first ``n_calib`` problems), so it is not slowed by needless precision."""
     o = _options({**scn.options, "collision": False})
-    ctx = Context(scn.cell, scn.path, scn.process, o)
+    ctx = Context(PlanningSetup.build(scn.cell, scn.path, scn.process), o)
     probs = []
     for k in range(1, min(n_probs + 1, len(Q))):
         xs = Q[k - 1] if k < 2 else (2 * Q[k - 1] - Q[k - 2] if k < 3

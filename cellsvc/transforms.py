@@ -49,6 +49,11 @@ def matrix_to_rpy(R: ArrayLike) -> FloatArray:
     return np.stack([phi_x, phi_y, phi_z], axis=-1)
 
 
+def skew(v: ArrayLike) -> FloatArray:
+    """S(v): the cross-product matrix, S(v) w = v x w."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
 def make_transform(R: ArrayLike | None = None, p: ArrayLike | None = None) -> FloatArray:
     H = np.eye(4)
     if R is not None:

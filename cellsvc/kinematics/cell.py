@@ -8,6 +8,12 @@ when H_P_T = H_P_M, so the flange target is
     flange:     H_B_E = inv(H_W_B) H_W_P H_P_M inv(H_E_T)
     stationary: H_B_E = inv(H_W_B) H_W_T inv(H_P_M) inv(H_E_P)
 (see :meth:`CellKinematics.flange_targets`).
+
+This is the one module that reads ``cell.mounting``: it resolves the mounting into constant
+frames -- ``H_E_carried`` (what the flange carries: the TCP H_E_T, or the workpiece H_E_P),
+``H_B_fixed`` (what stands in the robot base frame: the workpiece H_B_P, or the tool H_B_T)
+and ``tool_on_flange`` -- that collision, the optimisation planner, placement and the
+post-processors use instead of interpreting ``Tool.tcp`` themselves.
 """
 
 from __future__ import annotations
@@ -18,11 +24,7 @@ from numpy.typing import ArrayLike
 from cellsvc.kinematics.factory import robot_model
 from cellsvc.kinematics.robot import FloatArray, RobotModel
 from cellsvc.model.cell import Cell
-from cellsvc.transforms import check_transforms, inv
-
-
-def _skew(v: FloatArray) -> FloatArray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+from cellsvc.transforms import check_transforms, inv, skew
 
 
 class CellKinematics:
@@ -36,9 +38,10 @@ class CellKinematics:
             r = r.with_limits(v_max=lim.v_max, a_max=lim.a_max, j_max=lim.j_max)
         self.robot = r
         self.mounting = cell.mounting
+        self.tool_on_flange = cell.mounting == "flange"
         self.H_W_B = np.asarray(cell.base, dtype=float)
         self.H_B_W = inv(self.H_W_B)
-        if cell.mounting == "flange":
+        if self.tool_on_flange:
             self.H_E_T = np.asarray(cell.tool.tcp, dtype=float)
             self.H_W_P = np.asarray(cell.workpiece_pose, dtype=float)
             # H_B_E = [inv(H_W_B) H_W_P] H_P_M [inv(H_E_T)]
@@ -50,6 +53,10 @@ class CellKinematics:
             # H_P_T = H_P_E inv(H_B_E) H_B_T  =>  H_B_E = H_B_T inv(H_P_M) H_P_E
             self._left = self.H_B_W @ self.H_W_T
             self._right = inv(self.H_E_P)
+        # Mounting resolved: the frame on the flange (the controller's $TOOL) and the frame
+        # fixed in B (the controller's $BASE relative to the robot base).
+        self.H_E_carried = self.H_E_T if self.tool_on_flange else self.H_E_P
+        self.H_B_fixed = self._left
 
     # ------------------------------------------------------------------ targets
     def flange_targets(self, H_P_M: ArrayLike) -> FloatArray:
@@ -57,7 +64,7 @@ class CellKinematics:
         M = np.asarray(H_P_M, dtype=float)
         single = M.ndim == 2
         M = check_transforms(M[None] if single else M, field="H_P_M")
-        if self.mounting == "flange":
+        if self.tool_on_flange:
             out = self._left @ M @ self._right
         else:
             out = self._left @ inv(M) @ self._right
@@ -72,7 +79,7 @@ class CellKinematics:
         return self._tcp_from_flange(self.robot.fk_batch(Q))
 
     def _tcp_from_flange(self, H_B_E: FloatArray) -> FloatArray:
-        if self.mounting == "flange":
+        if self.tool_on_flange:
             return inv(self._left) @ H_B_E @ self.H_E_T
         return self._right @ inv(H_B_E) @ self._left
 
@@ -89,7 +96,7 @@ class CellKinematics:
         J = self.robot.jacobian(qq)
         H_B_E = self.robot.fk(qq)
         p_E = H_B_E[:3, 3]
-        if self.mounting == "flange":
+        if self.tool_on_flange:
             p_T = (H_B_E @ self.H_E_T)[:3, 3]
             R_B_P = self._left[:3, :3]
             sign = 1.0
@@ -97,7 +104,7 @@ class CellKinematics:
             p_T = self._left[:3, 3]
             R_B_P = (H_B_E @ self.H_E_P)[:3, :3]
             sign = -1.0
-        Jv = J[:3] - _skew(p_T - p_E) @ J[3:]
+        Jv = J[:3] - skew(p_T - p_E) @ J[3:]
         R = R_B_P.T
         return sign * np.vstack([R @ Jv, R @ J[3:]])
 

@@ -7,7 +7,8 @@ values A1..An (same signs, same zero), so ``to_controller`` is only a unit conve
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -72,10 +73,28 @@ class RobotModel:
             arr = np.array(getattr(self, name), dtype=float)
             arr.setflags(write=False)
             setattr(self, name, arr)
-        # pinocchio Data is a work buffer: one per RobotModel (not thread-safe; use
-        # ``with_limits()`` for an independent copy per thread).
-        self.data = self.model.createData()
+        # pinocchio's Model/Data split: the model is shared (built-ins through the factory's
+        # cache), the Data work buffer is per thread (see :attr:`data`).
+        self._tls = threading.local()
         self._link_joint_ids = list(range(1, self.model.njoints))
+
+    @property
+    def data(self) -> pin.Data:
+        """This thread's pinocchio work buffer for :attr:`model` (created on first use)."""
+        d = getattr(self._tls, "data", None)
+        if d is None:
+            d = self._tls.data = self.model.createData()
+        return d
+
+    def __getstate__(self) -> dict[str, Any]:
+        # Work buffers are per thread and per process: never pickled.
+        state = dict(self.__dict__)
+        state.pop("_tls", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._tls = threading.local()
 
     def __repr__(self) -> str:
         return (f"RobotModel(name={self.name!r}, dof={self.dof}, ik={self.ik_kind!r}, "
@@ -162,16 +181,18 @@ class RobotModel:
     def fk(self, q: ArrayLike) -> FloatArray:
         """H_B_E: controller flange frame in the robot base frame (m)."""
         qq = self._q(q)
-        pin.framesForwardKinematics(self.model, self.data, qq)
-        return self.data.oMf[self.flange_frame_id].homogeneous.copy()
+        data = self.data
+        pin.framesForwardKinematics(self.model, data, qq)
+        return data.oMf[self.flange_frame_id].homogeneous.copy()
 
     def fk_batch(self, Q: ArrayLike) -> FloatArray:
         Q = self._Q(Q)
         out = np.empty((len(Q), 4, 4))
         fid = self.flange_frame_id
+        model, data = self.model, self.data
         for i, q in enumerate(Q):
-            pin.framesForwardKinematics(self.model, self.data, q)
-            out[i] = self.data.oMf[fid].homogeneous
+            pin.framesForwardKinematics(model, data, q)
+            out[i] = data.oMf[fid].homogeneous
         return out
 
     def jacobian(self, q: ArrayLike) -> FloatArray:
@@ -185,25 +206,28 @@ class RobotModel:
         """Time derivative of :meth:`jacobian` along joint velocity ``qd``."""
         qq = self._q(q)
         vv = self._q(qd, "qd")
-        pin.computeJointJacobiansTimeVariation(self.model, self.data, qq, vv)
-        pin.updateFramePlacements(self.model, self.data)
+        data = self.data
+        pin.computeJointJacobiansTimeVariation(self.model, data, qq, vv)
+        pin.updateFramePlacements(self.model, data)
         return pin.getFrameJacobianTimeVariation(
-            self.model, self.data, self.flange_frame_id, pin.LOCAL_WORLD_ALIGNED
+            self.model, data, self.flange_frame_id, pin.LOCAL_WORLD_ALIGNED
         ).copy()
 
     def joint_frames(self, q: ArrayLike) -> FloatArray:
         """Pose in the base frame of every moving link's frame, (dof, 4, 4)."""
         qq = self._q(q)
-        pin.forwardKinematics(self.model, self.data, qq)
-        return np.stack([self.data.oMi[j].homogeneous for j in self._link_joint_ids])
+        data = self.data
+        pin.forwardKinematics(self.model, data, qq)
+        return np.stack([data.oMi[j].homogeneous for j in self._link_joint_ids])
 
     def joint_frames_batch(self, Q: ArrayLike) -> FloatArray:
         Q = self._Q(Q)
         out = np.empty((len(Q), len(self._link_joint_ids), 4, 4))
+        model, data = self.model, self.data
         for i, q in enumerate(Q):
-            pin.forwardKinematics(self.model, self.data, q)
+            pin.forwardKinematics(model, data, q)
             for k, j in enumerate(self._link_joint_ids):
-                out[i, k] = self.data.oMi[j].homogeneous
+                out[i, k] = data.oMi[j].homogeneous
         return out
 
     # ------------------------------------------------------------------ IK
@@ -339,6 +363,3 @@ def dedupe(Q: FloatArray, tol: float = 1e-7) -> FloatArray:
     """Drop solutions within ``tol`` (max norm) of an earlier one."""
     return min_distance_filter(Q, tol)
 
-
-def as_array_list(sols: Sequence[FloatArray], dof: int) -> list[FloatArray]:
-    return [np.asarray(s, dtype=float).reshape(-1, dof) for s in sols]

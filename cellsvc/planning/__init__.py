@@ -1,144 +1,176 @@
 """Planning: one entry point for every planner.
 
+``plan(setup, options)`` -- ``setup`` a :class:`~cellsvc.planning.setup.PlanningSetup`
+(the job's compiled inputs), ``options`` one of :class:`FastOptions`, :class:`GraphOptions`,
+:class:`OptimalOptions`, :class:`AutoOptions` (the type names the planner). The earlier form
 ``plan(cell, path, process=None, planner="fast" | "graph" | "optimal" | "auto", **options)``
+builds the setup and the options and calls the same code.
 
 - "fast": thesis Algorithm 1 plus the layered graph over all IK solutions (follows the poses
   exactly; only the robot's own redundancy, e.g. the iiwa arm angle, is sampled).
 - "graph": Descartes-style ladder graph over sampled process tolerances / redundant DoF.
 - "optimal": the Chapter 5 planner (``cellsvc.planning.optimal.plan_optimal``).
-- "auto": fast, then graph, then optimal, until one succeeds; ``report['auto']`` says which ran.
+- "auto": fast, then graph, then optimal, until one succeeds. A stage that hits its own
+  limits (the graph's ``max_samples`` / ``max_nodes_per_pose``, an optimal planner without a
+  process) hands on to the next instead of aborting the chain; when none plans, the result
+  is the stage whose failure is the most specific (a named cause with a value, e.g. "reach,
+  distance_from_base = 1.79 m", beats "no IK ... value None"). ``report['auto']`` lists every
+  stage's outcome, ``report['auto_failure_from']`` the stage whose failure is reported.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cellsvc.errors import CellsvcError, InvalidInput
-from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
+from cellsvc.planning.options import (
+    AutoOptions,
+    FastOptions,
+    GraphOptions,
+    OptimalOptions,
+    PlannerOptions,
+    parse_planner_options,
+)
 from cellsvc.planning.result import PlanFailure, PlanResult
+
+if TYPE_CHECKING:
+    from cellsvc.planning.setup import PlanningSetup
 
 PLANNERS = ("fast", "graph", "optimal", "auto")
 
-__all__ = ["PLANNERS", "PlanFailure", "PlanResult", "plan", "validate_inputs"]
+__all__ = ["PLANNERS", "AutoOptions", "FastOptions", "GraphOptions", "OptimalOptions",
+           "PlanFailure", "PlanResult", "build_setup", "plan", "validate_inputs"]
 
 
-def validate_inputs(cell: Any, path: Any, process: Any = None
-                    ) -> tuple[Cell, ManufacturingPath, ProcessSpec | None]:
+def validate_inputs(cell: Any, path: Any, process: Any = None) -> Any:
     """Check and normalise the planner inputs; raises InvalidInput naming the field."""
-    if isinstance(cell, dict):
-        try:
-            cell = Cell.model_validate(cell)
-        except Exception as exc:  # pydantic ValidationError -> our error type
-            raise InvalidInput(f"invalid cell: {exc}", field="cell") from None
-    if not isinstance(cell, Cell):
-        raise InvalidInput(f"cell must be a cellsvc.model.Cell, got {type(cell).__name__}",
-                           field="cell")
-    if not isinstance(path, ManufacturingPath):
-        if isinstance(path, dict):
-            try:
-                path = ManufacturingPath.model_validate(path)
-            except Exception as exc:
-                raise InvalidInput(f"invalid path: {exc}", field="path") from None
-        else:
-            try:
-                arr = np.asarray(path, dtype=float)
-            except (TypeError, ValueError):
-                raise InvalidInput("path must be a ManufacturingPath or (N, 4, 4) poses",
-                                   field="path") from None
-            if arr.ndim != 3 or arr.shape[1:] != (4, 4):
-                raise InvalidInput(f"path poses must have shape (N, 4, 4), got {arr.shape}",
-                                   field="path.poses")
-            try:
-                path = ManufacturingPath.from_poses(arr)
-            except Exception as exc:
-                raise InvalidInput(f"invalid path poses: {exc}", field="path.poses") from None
-    if isinstance(process, str):
-        process = ProcessSpec.preset(process)
-    elif isinstance(process, dict):
-        try:
-            process = ProcessSpec.model_validate(process)
-        except Exception as exc:
-            raise InvalidInput(f"invalid process: {exc}", field="process") from None
-    elif process is not None and not isinstance(process, ProcessSpec):
-        raise InvalidInput("process must be a ProcessSpec, a preset name or None",
-                           field="process")
-    return cell, path, process
+    from cellsvc.planning.setup import validate_inputs as _validate
+
+    return _validate(cell, path, process)
 
 
-def plan(cell: Any, path: Any, process: Any = None, planner: str = "fast",
+def build_setup(cell: Any, path: Any, process: Any = None, *, seed: int = 0) -> PlanningSetup:
+    """Compile a job's inputs once (:class:`~cellsvc.planning.setup.PlanningSetup`)."""
+    from cellsvc.planning.setup import PlanningSetup
+
+    return PlanningSetup.build(cell, path, process, seed=seed)
+
+
+def plan(cell: Any, path: Any = None, process: Any = None, planner: str | None = None,
          **options: Any) -> PlanResult:
-    """Plan a joint path for ``path`` in ``cell``; see the module docstring."""
+    """Plan a joint path; see the module docstring for both call forms."""
+    from cellsvc.planning.setup import PlanningSetup
+
+    if isinstance(cell, PlanningSetup):
+        opts = path if path is not None else parse_planner_options(
+            _planner_name(planner or "fast"), options)
+        if path is not None and (options or planner is not None):
+            raise InvalidInput("give options either as a model or as keywords",
+                               field="options")
+        return run_planner(cell, opts)
+    name = _planner_name(planner or "fast")
+    cell, path, process = validate_inputs(cell, path, process)
+    if name == "optimal" and process is None:
+        raise InvalidInput("the optimal planner needs a process (ProcessSpec or preset name)",
+                           field="process")
+    opts = parse_planner_options(name, options)
+    return run_planner(PlanningSetup.build(cell, path, process), opts)
+
+
+def _planner_name(planner: str) -> str:
     if planner not in PLANNERS:
         raise InvalidInput(f"unknown planner {planner!r}; choose from {PLANNERS}",
                            field="planner")
-    cell, path, process = validate_inputs(cell, path, process)
-    if planner == "fast":
-        from cellsvc.planning.fast import plan_fast
-
-        return plan_fast(cell, path, process, **options)
-    if planner == "graph":
-        from cellsvc.planning.graph import plan_graph
-
-        return plan_graph(cell, path, process, **options)
-    if planner == "optimal":
-        return _optimal(cell, path, process, **options)
-    return _auto(cell, path, process, **options)
+    return planner
 
 
-def _optimal(cell: Cell, path: ManufacturingPath, process: ProcessSpec | None,
-             **options: Any) -> PlanResult:
-    try:
-        from cellsvc.planning.optimal import plan_optimal
-    except ImportError as exc:
-        raise InvalidInput(f"the optimal planner is not available: {exc}",
-                           field="planner") from None
-    return plan_optimal(cell, path, process, **options)
+def run_planner(setup: PlanningSetup, options: PlannerOptions) -> PlanResult:
+    """Run the planner that ``options`` is for on ``setup``."""
+    if isinstance(options, FastOptions):
+        from cellsvc.planning.fast import plan_fast_setup
+
+        return plan_fast_setup(setup, options)
+    if isinstance(options, GraphOptions):
+        from cellsvc.planning.graph import plan_graph_setup
+
+        return plan_graph_setup(setup, options)
+    if isinstance(options, OptimalOptions):
+        from cellsvc.planning.optimal import plan_optimal_setup
+
+        return plan_optimal_setup(setup, options)
+    if isinstance(options, AutoOptions):
+        return _auto(setup, options)
+    raise InvalidInput(f"options must be a planner options model, got {type(options).__name__}",
+                       field="options")
 
 
-def _auto(cell: Cell, path: ManufacturingPath, process: ProcessSpec | None,
-          **options: Any) -> PlanResult:
-    """fast -> graph -> optimal. Options are routed by prefix ("fast_", "graph_",
-    "optimal_") or shared when unprefixed and known to the planner."""
-    from cellsvc.planning.fast import FAST_DEFAULTS, plan_fast
-    from cellsvc.planning.graph import GRAPH_DEFAULTS, plan_graph
+# --------------------------------------------------------------------------- auto
+def _stage_limit(stage: str, exc: CellsvcError) -> PlanFailure:
+    """A stage that could not run as configured (its own limit), as a failure."""
+    d = exc.to_dict() if hasattr(exc, "to_dict") else {}
+    return PlanFailure(None, "solver", f"{stage} planner stopped at its own limit: {exc}",
+                       constraint=d.get("field") or getattr(exc, "field", None), value=None,
+                       details={"stage": stage, "error": type(exc).__name__})
 
-    prefixes = ("fast_", "graph_", "optimal_")
-    shared = {k: v for k, v in options.items() if not k.startswith(prefixes)}
-    bad = set(shared) - set(FAST_DEFAULTS) - set(GRAPH_DEFAULTS)
-    if bad:
-        raise InvalidInput(f"unknown options {sorted(bad)} for planner 'auto' (prefix "
-                           "fast_/graph_/optimal_ to route one)", field=sorted(bad)[0])
 
-    def pick(prefix: str, known: dict[str, Any]) -> dict[str, Any]:
-        out = {k: v for k, v in shared.items() if k in known}
-        out.update({k[len(prefix):]: v for k, v in options.items() if k.startswith(prefix)})
-        return out
+def failure_specificity(f: PlanFailure | None) -> int:
+    """How precisely a failure names its cause: 3 a physical cause (reach, joint limit,
+    collision, singularity) with its value; 2 a cause with a value (continuity, tolerance,
+    ...); 1 a pose or a constraint without a value; 0 nothing but a message."""
+    if f is None:
+        return -1
+    has_value = f.value is not None and np.isfinite(f.value)
+    if has_value and f.reason in ("reach", "joint_limit", "collision", "singularity"):
+        return 3
+    if has_value:
+        return 2
+    if f.pose_index is not None or f.constraint is not None:
+        return 1
+    return 0
+
+
+def _auto(setup: PlanningSetup, options: AutoOptions) -> PlanResult:
+    """fast -> graph -> optimal until one plans; see the module docstring."""
+    from cellsvc.planning.graph import LadderLimit
 
     tried: list[dict[str, Any]] = []
-    res = plan_fast(cell, path, process, **pick("fast_", FAST_DEFAULTS))
-    tried.append({"planner": "fast", "ok": res.ok,
-                  "failure": None if res.failure is None else res.failure.to_dict()})
-    if not res.ok:
-        res = plan_graph(cell, path, process, **pick("graph_", GRAPH_DEFAULTS))
-        tried.append({"planner": "graph", "ok": res.ok,
-                      "failure": None if res.failure is None else res.failure.to_dict()})
-    if not res.ok:
+    results: list[tuple[str, PlanResult | None, PlanFailure]] = []
+    for stage, opts in (("fast", options.fast), ("graph", options.graph),
+                        ("optimal", options.optimal)):
+        t0 = time.perf_counter()
+        res: PlanResult | None = None
         try:
-            from cellsvc.planning.optimal import plan_optimal
-        except ImportError:
-            tried.append({"planner": "optimal", "ok": False, "failure": "not available"})
-        else:
-            opt = {k[len("optimal_"):]: v for k, v in options.items()
-                   if k.startswith("optimal_")}
-            try:
-                ores = plan_optimal(cell, path, process, **opt)
-            except CellsvcError as exc:  # e.g. the optimal planner needs a process spec
-                tried.append({"planner": "optimal", "ok": False, "failure": exc.to_dict()})
-            else:
-                res = ores
-                tried.append({"planner": "optimal", "ok": res.ok, "failure":
-                              None if res.failure is None else res.failure.to_dict()})
+            res = run_planner(setup, opts)
+        except LadderLimit as exc:  # the ladder is too large as configured: hand on
+            fail = _stage_limit(stage, exc)
+            tried.append({"planner": stage, "ok": False, "outcome": "limit",
+                          "failure": fail.to_dict(), "time_s": time.perf_counter() - t0})
+            results.append((stage, None, fail))
+            continue
+        except CellsvcError as exc:
+            if stage != "optimal":
+                raise  # bad input for this stage: not a planning outcome
+            # e.g. the optimal planner needs a process spec
+            tried.append({"planner": stage, "ok": False, "outcome": "error",
+                          "failure": exc.to_dict(), "time_s": time.perf_counter() - t0})
+            results.append((stage, None, _stage_limit(stage, exc)))
+            continue
+        tried.append({"planner": stage, "ok": res.ok, "outcome": "planned" if res.ok
+                      else "failed", "failure": None if res.failure is None
+                      else res.failure.to_dict(), "time_s": time.perf_counter() - t0})
+        if res.ok:
+            res.report["auto"] = tried
+            return res
+        results.append((stage, res, res.failure or PlanFailure(None, "solver", "no plan")))
+    # No stage planned: report the most specific failure (ties: the later stage, which
+    # explored more of the tolerances).
+    best = max(range(len(results)), key=lambda i: (failure_specificity(results[i][2]), i))
+    stage, res, fail = results[best]
+    if res is None:
+        res = PlanResult(False, stage, np.empty((0, setup.robot.dof)), failure=fail)
     res.report["auto"] = tried
+    res.report["auto_failure_from"] = stage
     return res

@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from cellsvc.errors import InvalidInput
 from cellsvc.model.cell import Box, Cell, CollisionObject, Cylinder, MeshShape, Sphere
-from cellsvc.transforms import inv
+from cellsvc.transforms import inv, skew
 
 if TYPE_CHECKING:
     from cellsvc.planning.optimal.kin import TcpKinematics
@@ -404,8 +404,7 @@ class CollisionChecker:
         v = p - self._oMi[link + 1].translation
         Jw = J[3:]
         # v_p = v_o + w x (p - o) = Jv - S(p - o) Jw
-        return J[:3] - np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]],
-                                 [-v[1], v[0], 0.0]]) @ Jw
+        return J[:3] - skew(v) @ Jw
 
     def _distance(self, i: int, j: int, poses: dict[int, FloatArray] | None = None
                   ) -> tuple[float, FloatArray, FloatArray, FloatArray]:

@@ -34,7 +34,13 @@ from typing import Any
 import numpy as np
 
 from cellsvc.errors import InvalidInput
+from cellsvc.kinematics.batch import fk_stack as _fk_stack
 from cellsvc.model.process import AXES, ProcessSpec
+from cellsvc.planning.diagnosis import classify_unreachable
+from cellsvc.planning.options import GraphOptions
+from cellsvc.planning.result import PlanFailure, PlanResult
+from cellsvc.planning.setup import Q_DIST, PlanningSetup
+from cellsvc.planning.solutions import joint_margin
 from cellsvc.transforms import rpy_to_matrix
 
 # Redundant robots only (robot.redundancy > 0), used where the option is None. The arm-angle
@@ -47,25 +53,13 @@ REDUNDANT_PSI_STEP = np.deg2rad(30.0)
 REDUNDANT_ROT_WINDOW_STEP = np.deg2rad(15.0)
 REDUNDANT_MAX_WINDOW_AXES = 2
 
-GRAPH_DEFAULTS: dict[str, Any] = {
-    "q_dist": 0.5,  # rad, max ||dq||_2 of an edge
-    "rot_step": np.deg2rad(10.0),  # sampling of free rotations (and windows, see below)
-    "rot_window_step": None,  # sampling of rotation windows (None: rot_step; redundant 15 deg)
-    "trans_samples": 5,  # samples of a translation window
-    "rot_window_samples": None,  # samples of a rotation window (None: from rot_window_step)
-    # Sample only the k lowest-weight window axes, hold the others at nominal (None: all for
-    # non-redundant robots, REDUNDANT_MAX_WINDOW_AXES for redundant ones; 6 = all always).
-    "max_window_axes": None,
-    "max_samples": 400,  # cap on samples per pose (product over axes)
-    "motion_weight": 1.0,
-    "tolerance_weight": 1.0,  # scales the AxisTolerance.weight penalties
-    "psi_step": None,  # arm-angle grid of redundant robots (None: REDUNDANT_PSI_STEP)
-    "filter_dist": None,  # (3.64) filter of each sample's IK set (rad, max norm; None/0: off)
-    "q_min": None,
-    "q_max": None,
-    "collision": None,
-    "max_nodes_per_pose": 4000,  # memory guard: nodes of one rung within the joint limits
-}
+# Defaults of GraphOptions with q_dist resolved (for callers of the dict helpers below).
+GRAPH_DEFAULTS: dict[str, Any] = {**GraphOptions().as_dict(), "q_dist": Q_DIST}
+
+class LadderLimit(InvalidInput):
+    """The ladder exceeds one of the graph planner's own limits (samples, nodes per pose):
+    the stage cannot run as configured (``auto`` hands on to the next stage)."""
+
 
 _TARGET_CHUNK = 16384  # IK targets per ik_batch call (bounds the transient solution lists)
 _LB_CHUNK = 8192  # nodes per vectorised collision lower-bound block
@@ -102,7 +96,7 @@ def sample_deviations(tols: dict[str, Any], opts: dict[str, Any]) -> tuple[np.nd
                     for a, v in zip(AXES, per_axis, strict=True)]
     S = int(np.prod([len(v) for v in per_axis]))
     if S > opts["max_samples"]:
-        raise InvalidInput(f"{S} deviation samples per pose exceed max_samples="
+        raise LadderLimit(f"{S} deviation samples per pose exceed max_samples="
                            f"{opts['max_samples']}; coarsen rot_step / rot_window_step / "
                            "trans_samples", field="max_samples")
     dev = np.array(list(itertools.product(*per_axis)), dtype=float).reshape(-1, 6)
@@ -121,30 +115,12 @@ def deviation_transforms(dev: np.ndarray) -> np.ndarray:
     return H
 
 
-def _options(options: dict[str, Any], redundant: bool) -> dict[str, Any]:
-    unknown = set(options) - set(GRAPH_DEFAULTS)
-    if unknown:
-        raise InvalidInput(f"unknown graph-planner options {sorted(unknown)}; known: "
-                           f"{sorted(GRAPH_DEFAULTS)}", field=sorted(unknown)[0])
-    opts = {**GRAPH_DEFAULTS, **options}
-    if not (isinstance(opts["q_dist"], (int, float)) and np.isfinite(opts["q_dist"])
-            and opts["q_dist"] > 0):
-        raise InvalidInput("q_dist must be a positive number (rad)", field="q_dist")
-    for name in ("rot_step", "rot_window_step", "psi_step"):
-        v = opts[name]
-        if v is not None and not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-            raise InvalidInput(f"{name} must be a positive angle (rad)", field=name)
-    fd = opts["filter_dist"]
-    if fd is not None and not (isinstance(fd, (int, float)) and np.isfinite(fd) and fd >= 0):
-        raise InvalidInput("filter_dist must be >= 0 (rad)", field="filter_dist")
-    kw = opts["max_window_axes"]
-    if kw is not None and not (isinstance(kw, (int, np.integer)) and kw >= 0):
-        raise InvalidInput("max_window_axes must be a non-negative integer or None",
-                           field="max_window_axes")
-    mn = opts["max_nodes_per_pose"]
-    if not (isinstance(mn, (int, np.integer)) and mn > 0):
-        raise InvalidInput("max_nodes_per_pose must be a positive integer",
-                           field="max_nodes_per_pose")
+def _options(options: dict[str, Any] | GraphOptions, redundant: bool,
+             q_dist: float = Q_DIST) -> dict[str, Any]:
+    """The graph options as a dict, with the defaults that depend on the robot resolved."""
+    opts = GraphOptions.parse(options).as_dict()
+    if opts["q_dist"] is None:
+        opts["q_dist"] = q_dist
     if redundant:
         if opts["psi_step"] is None:
             opts["psi_step"] = REDUNDANT_PSI_STEP
@@ -209,7 +185,7 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
             per_pose += cnt
             if per_pose.max() > mx:
                 k = int(per_pose.argmax())
-                raise InvalidInput(f"pose {k} has {int(per_pose[k])} ladder nodes within the "
+                raise LadderLimit(f"pose {k} has {int(per_pose[k])} ladder nodes within the "
                                    f"joint limits (> max_nodes_per_pose={mx}); coarsen "
                                    "rot_step / rot_window_step / trans_samples, psi_step or "
                                    "raise filter_dist", field="max_nodes_per_pose")
@@ -236,74 +212,6 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
 
 
 # --------------------------------------------------------------------------- collision
-def _axis_rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotations about the unit ``axis`` (Rodrigues), vectorised."""
-    a = axis / np.linalg.norm(axis)
-    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    s = np.sin(angles)[:, None, None]
-    c = np.cos(angles)[:, None, None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
-
-
-_REVOLUTE = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2,
-             "JointModelRevoluteUnaligned": -1}
-_PRISMATIC = {"JointModelPX": 0, "JointModelPY": 1, "JointModelPZ": 2,
-              "JointModelPrismaticUnaligned": -1}
-
-
-def _fk_stack(model: Any, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Joint-major oMi: rotations (njoints, n, 3, 3), translations (njoints, n, 3); the
-    constant placements are applied as one (3n x 3) GEMM each."""
-    n = len(Q)
-    nj = int(model.njoints)
-    R = np.empty((nj, n, 3, 3))
-    t = np.empty((nj, n, 3))
-    R[0] = np.eye(3)
-    t[0] = 0.0
-    for j in range(1, nj):
-        jm = model.joints[j]
-        name = jm.shortname()
-        qi = Q[:, int(jm.idx_q)]
-        pl = model.jointPlacements[j]
-        MR = np.asarray(pl.rotation)
-        Mt = np.asarray(pl.translation)
-        p = int(model.parents[j])
-        Rp2 = R[p].reshape(-1, 3)
-        t[j] = t[p] + (Rp2 @ Mt).reshape(n, 3)
-        RpM = (Rp2 @ MR).reshape(n, 3, 3)
-        if name in _REVOLUTE:
-            ax = _REVOLUTE[name]
-            if ax < 0:
-                R[j] = RpM @ _axis_rotations(np.asarray(jm.extract().axis, dtype=float), qi)
-                continue
-            # A rotation about a coordinate axis mixes two columns of RpM only.
-            c, s = np.cos(qi)[:, None], np.sin(qi)[:, None]
-            i1, i2 = [(1, 2), (2, 0), (0, 1)][ax]
-            Rj = R[j]
-            Rj[:, :, ax] = RpM[:, :, ax]
-            Rj[:, :, i1] = c * RpM[:, :, i1] + s * RpM[:, :, i2]
-            Rj[:, :, i2] = c * RpM[:, :, i2] - s * RpM[:, :, i1]
-        elif name in _PRISMATIC:
-            ax = _PRISMATIC[name]
-            axis = (np.asarray(jm.extract().axis, dtype=float) if ax < 0 else np.eye(3)[ax])
-            R[j] = RpM
-            t[j] += (RpM.reshape(-1, 3) @ axis).reshape(n, 3) * qi[:, None]
-        else:
-            return None
-    return R, t
-
-
-def joint_placements_batch(model: Any, Q: np.ndarray
-                           ) -> tuple[np.ndarray, np.ndarray] | None:
-    """oMi of a pinocchio model for every row of Q, vectorised over rows: rotations
-    (n, njoints, 3, 3) and translations (n, njoints, 3), index 0 = identity. None for joint
-    types other than revolute / prismatic (the caller falls back to the exact checker)."""
-    out = _fk_stack(model, np.asarray(Q, dtype=float))
-    if out is None:
-        return None
-    return out[0].swapaxes(0, 1), out[1].swapaxes(0, 1)
-
-
 def _segment_box_distance(P0: np.ndarray, P1: np.ndarray, R: np.ndarray, t: np.ndarray,
                           h: np.ndarray, iters: int = 28) -> tuple[np.ndarray, np.ndarray]:
     """Lower and upper bound of the distance of segments P0-P1 (n, 3) to one oriented box
@@ -438,42 +346,33 @@ class NodeCollisionFilter:
 
 
 # --------------------------------------------------------------------------- planner
-def plan_graph(cell: Any, path: Any, process: ProcessSpec | None = None, **options: Any) -> Any:
-    from cellsvc.planning.fast import cell_kinematics, joint_margin
-    from cellsvc.planning.feasibility import classify_unreachable, collision_checker
-    from cellsvc.planning.result import PlanFailure, PlanResult
+def plan_graph(cell: Any, path: Any, process: ProcessSpec | None = None,
+               **options: Any) -> PlanResult:
+    """Graph planner on a cell (builds the setup; see :func:`plan_graph_setup`)."""
+    opts = GraphOptions.parse(options)
+    return plan_graph_setup(PlanningSetup.build(cell, path, process), opts)
 
-    process = process or ProcessSpec()
+
+def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) -> PlanResult:
+    """Ladder graph over the sampled tolerances of every pose; see the module docstring."""
+    process = setup.process_or_default
     t0 = time.perf_counter()
-    unknown = set(options) - set(GRAPH_DEFAULTS)
-    if unknown:
-        raise InvalidInput(f"unknown graph-planner options {sorted(unknown)}; known: "
-                           f"{sorted(GRAPH_DEFAULTS)}", field=sorted(unknown)[0])
-    ck, lo, hi = cell_kinematics(cell, options.get("q_min"), options.get("q_max"))
-    robot = ck.robot
-    opts = _options(options, bool(getattr(robot, "redundancy", 0)))
-    poses = np.asarray(path.poses, dtype=float)
-    N = len(poses)
-    checker = collision_checker(cell, robot, process, opts["collision"])
+    o = options or GraphOptions()
+    st = setup.with_joint_limits(o.q_min, o.q_max)
+    ck, lo, hi, robot = st.kin, st.q_min, st.q_max, st.robot
+    opts = _options(o, bool(getattr(robot, "redundancy", 0)), setup.q_dist)
+    N = len(st.poses)
+    checker = st.collision_checker(opts["collision"])
 
-    nodes = _ladder_nodes(ck, path, process, opts, lo, hi)
+    nodes = _ladder_nodes(ck, st.path, process, opts, lo, hi)
     t_ik = time.perf_counter() - t0
-    Qn, pose_n = nodes["q"], nodes["pose"]
-    n_limits = len(Qn)
-    n_exact = 0
-    if checker is not None and len(Qn):
-        dm = process.collision.hard_min_distance
-        keep, n_exact = NodeCollisionFilter(checker, robot).free(Qn, dm)
-        Qn, pose_n = Qn[keep], pose_n[keep]
-        samp, pen = nodes["sample"][keep], nodes["pen"][keep]
-    else:
-        samp, pen = nodes["sample"], nodes["pen"]
+    Qn, pose_n, samp, pen, n_exact = _prune_colliding(nodes, checker, robot, process)
     t_nodes = time.perf_counter() - t0
     counts = np.bincount(pose_n, minlength=N)
     report: dict[str, Any] = {"q_dist": opts["q_dist"], "samples_per_segment": nodes["n_samples"],
                               "nodes_per_pose": counts.tolist(), "nodes_raw": nodes["n_raw"],
                               "nodes_pruned": nodes["n_raw"] - len(Qn),
-                              "nodes_pruned_collision": n_limits - len(Qn),
+                              "nodes_pruned_collision": len(nodes["q"]) - len(Qn),
                               "nodes_exact_collision_checks": n_exact,
                               "psi_step": opts["psi_step"], "filter_dist": opts["filter_dist"]}
     failure: PlanFailure | None = None
@@ -482,7 +381,7 @@ def plan_graph(cell: Any, path: Any, process: ProcessSpec | None = None, **optio
     t_dp = 0.0
     if len(empty):
         k = int(empty[0])
-        c = classify_unreachable(robot, ck.flange_targets(poses[k:k + 1])[0], lo, hi)
+        c = classify_unreachable(robot, st.flange_targets[k], lo, hi)
         report["no_node_poses"] = empty.tolist()
         failure = PlanFailure(k, c["reason"], f"{len(empty)} poses have no valid sample within "
                               f"the tolerances; first at pose {k} ({c['reason']})",
@@ -515,7 +414,7 @@ def plan_graph(cell: Any, path: Any, process: ProcessSpec | None = None, **optio
         report["timings"]["path_collision_s"] = time.perf_counter() - tc
         hit = rep.first_collision
         clearance = np.asarray(rep.clearance)
-        names = list(getattr(checker, "names", []) or [o.name for o in cell.obstacles])
+        names = list(getattr(checker, "names", []) or [ob.name for ob in st.cell.obstacles])
         if hit is not None:
             failure = PlanFailure(int(hit), "collision", f"interpolated motion collides near "
                                   f"pose {int(hit)} ({rep.pair})", constraint="min_distance",
@@ -528,6 +427,17 @@ def plan_graph(cell: Any, path: Any, process: ProcessSpec | None = None, **optio
     report["timings"]["total_s"] = time.perf_counter() - t0
     return PlanResult(ok=failure is None, planner="graph", q=q, deviations=dev,
                       clearance=clearance, obstacle_names=names, report=report, failure=failure)
+
+
+def _prune_colliding(nodes: dict[str, Any], checker: Any, robot: Any, process: ProcessSpec
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """Ladder nodes (q, pose, sample, penalty) without the colliding ones; exact checks."""
+    Qn, pose_n = nodes["q"], nodes["pose"]
+    if checker is None or not len(Qn):
+        return Qn, pose_n, nodes["sample"], nodes["pen"], 0
+    keep, n_exact = NodeCollisionFilter(checker, robot).free(
+        Qn, process.collision.hard_min_distance)
+    return Qn[keep], pose_n[keep], nodes["sample"][keep], nodes["pen"][keep], n_exact
 
 
 # --------------------------------------------------------------------------- dynamic programme

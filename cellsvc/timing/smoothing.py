@@ -287,8 +287,3 @@ def _pspline_within(u: np.ndarray, qu: np.ndarray, q_all: np.ndarray, rep: np.nd
                 return BSpline(t, c, _DEG), lam
             w[over] *= np.minimum(ratio[over] ** 2 * 4.0, 1e4)
     return None
-
-
-def _bty(j0: np.ndarray, vals: np.ndarray, wy: np.ndarray, nb: int) -> np.ndarray:
-    idx = j0[:, None] + np.arange(vals.shape[1])[None, :]
-    return np.bincount(idx.ravel(), (vals * wy[:, None]).ravel(), minlength=nb)

@@ -158,16 +158,16 @@ def test_layered_graph_is_optimal_and_dominates_algorithm1(seed: int, n_poses: i
 
 
 def test_chunked_streaming_gives_the_same_answers(monkeypatch: pytest.MonkeyPatch) -> None:
-    import cellsvc.planning.fast as fast
+    import cellsvc.planning.solutions as solutions
 
     sols = random_sets(7, 30, 5, 3)
     q_min, q_max = np.full(3, -5.0), np.full(3, 5.0)
     ref = solve_sets(sols, q_min, q_max, 0.6, objective="margin")
-    monkeypatch.setattr(fast, "_CHUNK_ELEMS", 30)  # ~1 transition per chunk
+    monkeypatch.setattr(solutions, "_CHUNK_ELEMS", 30)  # ~1 transition per chunk
     got = solve_sets(sols, q_min, q_max, 0.6, objective="margin")
     assert np.array_equal(ref.alg1.idx, got.alg1.idx)
     assert ref.graph.found == got.graph.found
     if ref.graph.found:
         assert np.array_equal(ref.graph.idx, got.graph.idx)
     Q, _ = pad_solutions(sols, 3)
-    assert np.allclose(fast.layer_distances(Q)[4], fast.transition_d2(Q, 4))
+    assert np.allclose(solutions.layer_distances(Q)[4], solutions.transition_d2(Q, 4))

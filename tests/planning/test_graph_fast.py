@@ -11,6 +11,7 @@ import pytest
 
 from cellsvc.errors import InvalidInput
 from cellsvc.kinematics import CellKinematics, robot_model
+from cellsvc.kinematics.batch import joint_placements_batch
 from cellsvc.model import ManufacturingPath
 from cellsvc.model.process import AXES
 from cellsvc.planning import plan
@@ -21,7 +22,6 @@ from cellsvc.planning.graph import (
     NodeCollisionFilter,
     _ladder_nodes,
     _options,
-    joint_placements_batch,
     ladder_dp,
     ladder_dp_dense,
     sample_deviations,

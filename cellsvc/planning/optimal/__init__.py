@@ -6,9 +6,15 @@ Modules: :mod:`.terms` (cost terms/constraints (5.12)-(5.36)), :mod:`.solver` (d
 :mod:`.placement` (base placement (5.39)), :mod:`.kin` (augmented kinematics).
 """
 
-from cellsvc.planning.optimal.planner import DEFAULTS, deviations, plan_optimal
+from cellsvc.planning.optimal.planner import (
+    DEFAULTS,
+    deviations,
+    plan_optimal,
+    plan_optimal_setup,
+)
 
-__all__ = ["DEFAULTS", "deviations", "optimize_base_optimal", "plan_optimal"]
+__all__ = ["DEFAULTS", "deviations", "optimize_base_optimal", "plan_optimal",
+           "plan_optimal_setup"]
 
 
 def __getattr__(name: str):  # lazy: placement pulls in more of the product

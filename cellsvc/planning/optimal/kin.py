@@ -18,23 +18,23 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from cellsvc.kinematics.cell import CellKinematics
 from cellsvc.model.cell import Cell
-from cellsvc.transforms import inv
+from cellsvc.transforms import inv, skew
 
 FloatArray = NDArray[np.float64]
-
-
-def skew(v: FloatArray) -> FloatArray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 class TcpKinematics:
     """H_P_T(q) and J_P_T(q) for one cell; also exposes joint placements/Jacobians."""
 
-    def __init__(self, robot: Any, cell: Cell) -> None:
+    def __init__(self, robot: Any, frames: CellKinematics | Cell) -> None:
+        """``frames``: the cell's frame chain (mounting resolved); a Cell is compiled here."""
+        if isinstance(frames, Cell):
+            frames = CellKinematics(frames, robot=robot)
         self.robot = robot
         self.fid = int(robot.flange_frame_id)
-        self.stationary = cell.mounting == "stationary"
+        self.stationary = not frames.tool_on_flange
         # A private copy of the model with the TCP as an extra frame (flange mounting): its
         # pose and Jacobian then come out of pinocchio directly, with no lever-arm algebra
         # in Python. Joints are unchanged, so Data of this model also serves joint queries
@@ -45,18 +45,16 @@ class TcpKinematics:
             fr = self.model.frames[self.fid]
             self.tcp_fid = int(self.model.addFrame(pin.Frame(
                 "cellsvc_tcp", fr.parentJoint, self.fid,
-                fr.placement * pin.SE3(np.asarray(cell.tool.tcp, dtype=float)),
-                pin.FrameType.OP_FRAME)))
+                fr.placement * pin.SE3(frames.H_E_T), pin.FrameType.OP_FRAME)))
         self.data = self.model.createData()
         self.n = int(robot.dof)
-        H_W_B = np.asarray(cell.base, dtype=float)
-        self.H_B_W = inv(H_W_B)
+        self.H_B_W = frames.H_B_W
         if self.stationary:
-            self.H_P_E = inv(np.asarray(cell.workpiece_pose, dtype=float))
-            self.H_B_T = self.H_B_W @ np.asarray(cell.tool.tcp, dtype=float)
+            self.H_P_E = inv(frames.H_E_P)
+            self.H_B_T = self.H_B_W @ frames.H_W_T
         else:
-            self.H_P_B = inv(np.asarray(cell.workpiece_pose, dtype=float)) @ H_W_B
-            self.H_E_T = np.asarray(cell.tool.tcp, dtype=float)
+            self.H_P_B = inv(frames.H_W_P) @ frames.H_W_B
+            self.H_E_T = frames.H_E_T
         self.q: FloatArray | None = None
         self._qb = b""
         self._tcp: tuple[FloatArray, FloatArray] | None = None

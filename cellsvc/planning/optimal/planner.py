@@ -33,43 +33,16 @@ from cellsvc.planning.optimal.kin import TcpKinematics
 from cellsvc.planning.optimal.problem import COST_GROUPS, PoseProblem, TermSet, build_terms
 from cellsvc.planning.optimal.solver import SQPOptions, solve_sqp
 from cellsvc.planning.optimal.terms import PoseTarget
+from cellsvc.planning.options import OptimalOptions
 from cellsvc.planning.result import PlanFailure, PlanResult
+from cellsvc.planning.setup import Q_DIST, PlanningSetup
 from cellsvc.transforms import make_transform, matrix_to_rpy, rpy_to_matrix
 
 FloatArray = NDArray[np.float64]
 
-DEFAULTS: dict[str, Any] = {
-    "workers": 1,
-    "seed": 0,                    # accepted for the common interface; the planner is
-                                  # deterministic and draws no random numbers
-    "max_starts": 6,
-    "starts": None,               # explicit start configurations (k, dof), skips (5.1)-(5.5)
-    "d_grid": 2,
-    "phi_grid": 2,
-    "free_grid": 4,               # samples of a free rotation axis over [-pi, pi)
-    "q_dist": 0.5,                # (3.64)
-    "psi_step": None,             # iiwa arm-angle grid for the starts (robot default)
-    "eta_weight": 0.0,            # a_o of (5.18)
-    "continuity_scale": None,     # per-joint factors of A_s (5.32)
-    "collision": None,            # None: process.collision.enabled
-    "collision_weights": None,    # {obstacle name: factor of A_v}
-    "workpiece_shapes": None,     # [CollisionObject] in P, checked against tool/obstacles
-    "self_collision": True,
-    "allowed_pairs": (),
-    "orientation_window": "rpy",  # or "quaternion" for (5.22) on eps
-    "max_joint_step": 0.5,        # rad, hard bound |q_k - q_{k-1}| per joint (q_dist)
-    "first_step": 1.0,            # rad, same bound for pose 0 relative to the start
-    "collision_margin": 0.06,     # m, pairs nearer than this enter (5.28)/(5.29)
-    "check_step": None,           # rad, default process.collision.interpolation_step
-    "chi": None,                  # cost groups of (5.37); default: every cost group
-    "max_iter": 40,
-    "constraint_tol": 5e-7,       # hard constraints hold to this (m, rad); spec: 1e-6
-    "extrapolate": True,          # start pose k's SQP at a linear/quadratic extrapolation of the
-                                  # last solutions (the problem,
-                                  # incl. q_{k,0} of (5.32), is unchanged)
-    "trust": 0.3,
-    "keep_paths": False,          # return the joint path of every start in report
-}
+# Defaults of OptimalOptions with q_dist / max_joint_step resolved (Q_DIST).
+DEFAULTS: dict[str, Any] = {**OptimalOptions().as_dict(), "q_dist": Q_DIST,
+                            "max_joint_step": Q_DIST}
 
 
 @dataclass
@@ -90,32 +63,28 @@ class StartResult:
 class Context:
     """Everything one process needs to solve series from starts (built once per worker)."""
 
-    def __init__(self, cell: Cell, path: ManufacturingPath, process: ProcessSpec,
-                 opts: dict[str, Any]) -> None:
-        from cellsvc.kinematics import CellKinematics
-
-        self.cell, self.path, self.process, self.opts = cell, path, process, opts
-        self.ck = CellKinematics(cell)
+    def __init__(self, setup: PlanningSetup, opts: dict[str, Any]) -> None:
+        process = setup.process
+        assert process is not None
+        self.setup = setup
+        self.cell, self.path, self.process, self.opts = setup.cell, setup.path, process, opts
+        self.ck = setup.kin
         self.robot = self.ck.robot
         self.n = self.robot.dof
-        self.kin = TcpKinematics(self.robot, cell)
-        self.q_min = np.asarray(self.robot.q_min, float)
-        self.q_max = np.asarray(self.robot.q_max, float)
+        self.kin = TcpKinematics(self.robot, self.ck)
+        self.q_min = setup.q_min
+        self.q_max = setup.q_max
         use_col = process.collision.enabled if opts["collision"] is None else bool(
             opts["collision"])
         self.checker = None
         if use_col:
-            from cellsvc.planning.collision import CollisionChecker
-
-            self.checker = CollisionChecker(
-                cell, self.robot, workpiece_shapes=opts["workpiece_shapes"] or (),
+            self.checker = setup.collision_world(
+                workpiece_shapes=opts["workpiece_shapes"] or (),
                 self_collision=opts["self_collision"], allowed_pairs=opts["allowed_pairs"])
             if not self.checker.pairs:
                 use_col = False
         self.use_col = use_col
-        self.segment = np.empty(len(path), dtype=int)
-        for i, s in enumerate(path.segments):
-            self.segment[s.start:s.stop] = i
+        self.segment = setup.segment_of
         self._terms: dict[int, TermSet] = {}
         self.sqp = SQPOptions(max_iter=opts["max_iter"], constraint_tol=opts["constraint_tol"],
                               trust=opts["trust"])
@@ -265,8 +234,10 @@ _WORKER_CTX: Context | None = None
 
 
 def _init_worker(payload: tuple[Any, ...]) -> None:
+    # The setup is compiled again in each worker process (IK closures do not pickle).
     global _WORKER_CTX
-    _WORKER_CTX = Context(*payload)
+    cell, path, process, opts = payload
+    _WORKER_CTX = Context(PlanningSetup.build(cell, path, process), opts)
 
 
 def _work(args: tuple[int, FloatArray]) -> StartResult:
@@ -274,31 +245,14 @@ def _work(args: tuple[int, FloatArray]) -> StartResult:
     return run_start(_WORKER_CTX, args[0], args[1])
 
 
-def _options(options: dict[str, Any]) -> dict[str, Any]:
-    unknown = set(options) - set(DEFAULTS)
-    if unknown:
-        raise InvalidInput(f"unknown optimal-planner options {sorted(unknown)}; known: "
-                           f"{sorted(DEFAULTS)}", field=sorted(unknown)[0])
-    o = {**DEFAULTS, **options}
-    if not isinstance(o["workers"], int) or o["workers"] < 1:
-        raise InvalidInput("workers must be an integer >= 1", field="workers")
-    if not isinstance(o["max_starts"], int) or o["max_starts"] < 1:
-        raise InvalidInput("max_starts must be an integer >= 1", field="max_starts")
-    for k in ("d_grid", "phi_grid", "free_grid"):
-        if not isinstance(o[k], int) or o[k] < 0:
-            raise InvalidInput(f"{k} must be an integer >= 0", field=k)
-    for k in ("q_dist", "max_joint_step", "first_step", "trust", "collision_margin"):
-        v = o[k]
-        if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
-            raise InvalidInput(f"{k} must be a positive number", field=k)
-    if o["orientation_window"] not in ("rpy", "quaternion"):
-        raise InvalidInput("orientation_window must be 'rpy' or 'quaternion'",
-                           field="orientation_window")
-    if o["chi"] is not None:
-        bad = set(o["chi"]) - set(COST_GROUPS)
-        if bad:
-            raise InvalidInput(f"chi: unknown cost groups {sorted(bad)}; use {COST_GROUPS}",
-                               field="chi")
+def _options(options: dict[str, Any] | OptimalOptions, q_dist: float = Q_DIST
+             ) -> dict[str, Any]:
+    """The options as a dict with q_dist / max_joint_step resolved and workpiece shapes
+    validated."""
+    o = OptimalOptions.parse(options).as_dict()
+    for k in ("q_dist", "max_joint_step"):
+        if o[k] is None:
+            o[k] = q_dist
     if o["workpiece_shapes"] is not None:
         o["workpiece_shapes"] = [s if isinstance(s, CollisionObject)
                                  else CollisionObject.model_validate(s)
@@ -317,8 +271,7 @@ def deviations(ck: Any, Q: FloatArray, H_P_M: FloatArray) -> FloatArray:
 
 def plan_optimal(cell: Cell, path: ManufacturingPath, process: ProcessSpec | None = None,
                  **options: Any) -> PlanResult:
-    """Chapter 5 planner; see the module docstring and ``DEFAULTS`` for the options."""
-    t_start = time.perf_counter()
+    """Chapter 5 planner on a cell (builds the setup; see :func:`plan_optimal_setup`)."""
     if process is None:
         raise InvalidInput("the optimal planner needs a process (ProcessSpec or preset name)",
                            field="process")
@@ -330,8 +283,20 @@ def plan_optimal(cell: Cell, path: ManufacturingPath, process: ProcessSpec | Non
         raise InvalidInput("path must be a ManufacturingPath", field="path")
     if not isinstance(process, ProcessSpec):
         raise InvalidInput("process must be a ProcessSpec or a preset name", field="process")
-    o = _options(options)
-    ctx = Context(cell, path, process, o)
+    opts = OptimalOptions.parse(options)
+    return plan_optimal_setup(PlanningSetup.build(cell, path, process), opts)
+
+
+def plan_optimal_setup(setup: PlanningSetup, options: OptimalOptions | None = None
+                       ) -> PlanResult:
+    """Chapter 5 planner; see the module docstring and :class:`OptimalOptions`."""
+    t_start = time.perf_counter()
+    if setup.process is None:
+        raise InvalidInput("the optimal planner needs a process (ProcessSpec or preset name)",
+                           field="process")
+    o = _options(options or OptimalOptions(), setup.q_dist)
+    ctx = Context(setup, o)
+    cell, path, process = setup.cell, setup.path, setup.process
     N, n = len(path), ctx.n
     report: dict[str, Any] = {"timings": {}}
     t0 = time.perf_counter()

@@ -45,11 +45,6 @@ def quat_from_matrix(R: FloatArray) -> tuple[float, FloatArray]:
 
 
 
-
-def _skew(v: FloatArray) -> FloatArray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 @dataclass
 class PoseTarget:
     """Per-pose constants: H_P_M, the initial guess q_{k,0} (5.7), the pose index."""
@@ -510,12 +505,3 @@ class JointCentering(Term):
     def linear_rows(self, n: int) -> list[LinearRows]:
         k = self._w.size
         return [LinearRows("q", list(range(k)), list(self._w), list(-self._w * self._mean))]
-
-
-@dataclass
-class JointBounds:
-    """(5.6b): q_min <= q <= q_max, given to the QP as simple bounds."""
-
-    q_min: FloatArray
-    q_max: FloatArray
-    name: str = "joint limits (5.6b)"

@@ -1,0 +1,274 @@
+"""`PlanningSetup`: a job's inputs compiled once into the value every core stage takes.
+
+    setup = build_setup(cell, path, process)           # or PlanningSetup.build(...)
+    res = plan(setup, FastOptions())                    # cellsvc.planning.plan
+    traj = time_parametrize(setup, res, TimingOptions(mode="process_speed"))
+    files = render("kuka_krl", traj, cell=cell, controller=setup.controller)
+
+What is compiled (and nowhere rebuilt downstream):
+- the resolved process (a preset name becomes its ProcessSpec here, once);
+- the robot model with its effective limits (``cell.limits`` applied; planner joint-limit
+  overrides give a derived setup, :meth:`PlanningSetup.with_joint_limits`);
+- the frame chain with the mounting resolved into constant transforms
+  (:class:`~cellsvc.kinematics.CellKinematics`: the only module that reads ``mounting``);
+- the flange targets of every path pose and the segment of every pose;
+- the collision world (built on first use, shared by the planners and the feasibility map);
+- ``q_dist``, the one continuity bound between consecutive waypoints (:data:`Q_DIST`);
+- the controller facts the post-processors need (:class:`ControllerFrames`);
+- the job's seed (for the stages that draw random numbers).
+
+The value is immutable (frozen); derived data is computed lazily and cached on it. It never
+imports the store, the API or the queue. pinocchio work buffers (``Data``) are per thread
+(:attr:`cellsvc.kinematics.RobotModel.data`), so one setup may be shared by threads.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any, Literal
+
+import numpy as np
+
+from cellsvc.errors import InvalidInput
+from cellsvc.kinematics.cell import CellKinematics
+from cellsvc.kinematics.factory import robot_model
+from cellsvc.kinematics.robot import RobotModel
+from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
+
+# rad: the largest joint-space step between consecutive waypoints that counts as one
+# continuous motion -- Algorithm 1's q_dist (2-norm), the graph's edge bound, the optimal
+# planner's (3.64) distance and per-joint step bound, and timing's ``max_joint_step``
+# (inf-norm) where a larger step becomes a free move. One number, so that what the planners
+# call continuous is what timing splines.
+Q_DIST = 0.5
+
+
+# --------------------------------------------------------------------------- inputs
+def resolve_process(process: Any) -> ProcessSpec | None:
+    """A ProcessSpec, a preset name, a dict or None -> ProcessSpec | None (InvalidInput)."""
+    if process is None or isinstance(process, ProcessSpec):
+        return process
+    if isinstance(process, str):
+        return ProcessSpec.preset(process)
+    if isinstance(process, dict):
+        try:
+            return ProcessSpec.model_validate(process)
+        except Exception as exc:  # pydantic ValidationError -> our error type
+            raise InvalidInput(f"invalid process: {exc}", field="process") from None
+    raise InvalidInput("process must be a ProcessSpec, a preset name or None", field="process")
+
+
+def validate_inputs(cell: Any, path: Any, process: Any = None
+                    ) -> tuple[Cell, ManufacturingPath, ProcessSpec | None]:
+    """Check and normalise the planner inputs; raises InvalidInput naming the field."""
+    if isinstance(cell, dict):
+        try:
+            cell = Cell.model_validate(cell)
+        except Exception as exc:  # pydantic ValidationError -> our error type
+            raise InvalidInput(f"invalid cell: {exc}", field="cell") from None
+    if not isinstance(cell, Cell):
+        raise InvalidInput(f"cell must be a cellsvc.model.Cell, got {type(cell).__name__}",
+                           field="cell")
+    if not isinstance(path, ManufacturingPath):
+        path = _coerce_path(path)
+    return cell, path, resolve_process(process)
+
+
+def _coerce_path(path: Any) -> ManufacturingPath:
+    if isinstance(path, dict):
+        try:
+            return ManufacturingPath.model_validate(path)
+        except Exception as exc:
+            raise InvalidInput(f"invalid path: {exc}", field="path") from None
+    try:
+        arr = np.asarray(path, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInput("path must be a ManufacturingPath or (N, 4, 4) poses",
+                           field="path") from None
+    if arr.ndim != 3 or arr.shape[1:] != (4, 4):
+        raise InvalidInput(f"path poses must have shape (N, 4, 4), got {arr.shape}",
+                           field="path.poses")
+    try:
+        return ManufacturingPath.from_poses(arr)
+    except Exception as exc:
+        raise InvalidInput(f"invalid path poses: {exc}", field="path.poses") from None
+
+
+def joint_limits(robot: Any, q_min: Any = None, q_max: Any = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Effective joint limits: the robot's, intersected with optional overrides."""
+    lo = np.asarray(robot.q_min, dtype=float).copy()
+    hi = np.asarray(robot.q_max, dtype=float).copy()
+    for name, v, arr, f in (("q_min", q_min, lo, np.maximum), ("q_max", q_max, hi, np.minimum)):
+        if v is None:
+            continue
+        a = np.asarray(v, dtype=float)
+        if a.shape != arr.shape or not np.all(np.isfinite(a)):
+            raise InvalidInput(f"{name} must be {arr.shape[0]} finite numbers", field=name)
+        arr[:] = f(arr, a)
+    if not np.all(lo < hi):
+        raise InvalidInput("q_min must be below q_max for every joint", field="q_min")
+    return lo, hi
+
+
+def cell_kinematics(cell: Cell, q_min: Any = None, q_max: Any = None,
+                    robot: RobotModel | None = None
+                    ) -> tuple[CellKinematics, np.ndarray, np.ndarray]:
+    """CellKinematics whose robot carries the effective joint limits (IK honours them)."""
+    ck = CellKinematics(cell, robot=robot)
+    lo, hi = joint_limits(ck.robot, q_min, q_max)
+    if q_min is not None or q_max is not None:
+        ck = CellKinematics(cell, robot=ck.robot.with_limits(q_min=lo, q_max=hi))
+    return ck, lo, hi
+
+
+# --------------------------------------------------------------------------- controller
+@dataclass(frozen=True, eq=False)
+class ControllerFrames:
+    """What a post-processor needs to know of the robot and the cell's frames.
+
+    robot: the machine's robot model (its own limits: machine data, not ``cell.limits``).
+    kin: the frame chain, for TCP poses in the workpiece frame (Cartesian targets).
+    tool_frame: $TOOL, the frame carried by the flange (H_E_T, or H_E_P for a stationary
+        tool). base_frame: $BASE relative to the robot base (H_B_P, or H_B_T).
+    ipo_mode: "#BASE" (tool on the flange) or "#TCP" (stationary tool, external TCP).
+    """
+
+    robot: RobotModel
+    kin: CellKinematics
+    tool_frame: np.ndarray
+    base_frame: np.ndarray
+    ipo_mode: Literal["#BASE", "#TCP"]
+    mounting: str
+
+
+# --------------------------------------------------------------------------- the setup
+@dataclass(frozen=True, eq=False)
+class PlanningSetup:
+    """The compiled inputs of one job; see the module docstring. Build with :meth:`build`."""
+
+    cell: Cell
+    path: ManufacturingPath
+    process: ProcessSpec | None
+    kin: CellKinematics
+    machine: RobotModel  # the robot as the factory builds it (no cell.limits)
+    q_dist: float = Q_DIST
+    seed: int = 0
+    limit_overrides: tuple[Any, Any] = (None, None)
+    _derived: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def build(cls, cell: Any, path: Any, process: Any = None, *, seed: int = 0,
+              robot: RobotModel | None = None) -> PlanningSetup:
+        """Validate and compile; ``robot`` replaces the factory's model of ``cell.robot``."""
+        cell, path, proc = validate_inputs(cell, path, process)
+        machine = robot if robot is not None else robot_model(cell.robot)
+        return cls(cell, path, proc, CellKinematics(cell, robot=machine), machine,
+                   seed=int(seed))
+
+    # ------------------------------------------------------------------ robot
+    @property
+    def robot(self) -> RobotModel:
+        """The robot with its effective limits (cell.limits, joint-limit overrides)."""
+        return self.kin.robot
+
+    @property
+    def q_min(self) -> np.ndarray:
+        return np.asarray(self.robot.q_min, dtype=float)
+
+    @property
+    def q_max(self) -> np.ndarray:
+        return np.asarray(self.robot.q_max, dtype=float)
+
+    def with_joint_limits(self, q_min: Any = None, q_max: Any = None) -> PlanningSetup:
+        """The setup whose robot (and IK) honours tighter joint limits; self if none."""
+        if q_min is None and q_max is None:
+            return self
+        lo, hi = joint_limits(self.robot, q_min, q_max)
+        key = ("limits", lo.tobytes(), hi.tobytes())
+        got = self._derived.get(key)
+        if got is None:
+            ck = CellKinematics(self.cell, robot=self.robot.with_limits(q_min=lo, q_max=hi))
+            got = PlanningSetup(self.cell, self.path, self.process, ck, self.machine,
+                                self.q_dist, self.seed, (q_min, q_max))
+            self._derived[key] = got
+        return got
+
+    def with_path(self, path: ManufacturingPath) -> PlanningSetup:
+        """The same cell, robot and process for another path (feasibility, placement)."""
+        return PlanningSetup(self.cell, path, self.process, self.kin, self.machine,
+                             self.q_dist, self.seed, self.limit_overrides)
+
+    # ------------------------------------------------------------------ path
+    @cached_property
+    def poses(self) -> np.ndarray:
+        """H_P_M of every path pose, (N, 4, 4)."""
+        return np.asarray(self.path.poses, dtype=float)
+
+    @cached_property
+    def flange_targets(self) -> np.ndarray:
+        """H_B_E of every path pose (the IK targets), (N, 4, 4)."""
+        return self.kin.flange_targets(self.poses)
+
+    @cached_property
+    def segment_of(self) -> np.ndarray:
+        """Path segment index of every pose, (N,)."""
+        seg = np.zeros(len(self.path), dtype=int)
+        for i, s in enumerate(self.path.segments):
+            seg[s.start:s.stop] = i
+        return seg
+
+    @property
+    def process_or_default(self) -> ProcessSpec:
+        """The process, or the default ProcessSpec (every axis exact) when none was given."""
+        return self.process if self.process is not None else _default_process()
+
+    # ------------------------------------------------------------------ collision
+    def collision_enabled(self, flag: bool | None = None) -> bool:
+        """flag None: on when the cell has obstacles and the process (if any) enables it."""
+        if flag is not None:
+            return bool(flag)
+        p = self.process
+        enabled = p is None or getattr(p, "collision", None) is None or p.collision.enabled
+        return bool(self.cell.obstacles) and enabled
+
+    def collision_checker(self, flag: bool | None = None) -> Any:
+        """The cell's collision world for this robot (None when off); built once."""
+        if not self.collision_enabled(flag):
+            return None
+        return self.collision_world()
+
+    def collision_world(self, *, workpiece_shapes: Any = (), self_collision: bool = True,
+                        allowed_pairs: Any = ()) -> Any:
+        """A :class:`~cellsvc.planning.collision.CollisionChecker`, cached per options."""
+        from cellsvc.planning.collision import CollisionChecker
+
+        ws = tuple(workpiece_shapes or ())
+        ap = tuple(tuple(p) for p in (allowed_pairs or ()))
+        key = ("collision", tuple(w.model_dump_json() for w in ws), bool(self_collision), ap)
+        got = self._derived.get(key)
+        if got is None:
+            got = CollisionChecker(self.cell, self.robot, workpiece_shapes=ws,
+                                   self_collision=self_collision, allowed_pairs=ap)
+            self._derived[key] = got
+        return got
+
+    # ------------------------------------------------------------------ controller
+    @cached_property
+    def controller(self) -> ControllerFrames:
+        k = self.kin
+        return ControllerFrames(
+            robot=self.machine, kin=k, tool_frame=np.asarray(k.H_E_carried),
+            base_frame=k.H_B_fixed, ipo_mode="#BASE" if k.tool_on_flange else "#TCP",
+            mounting=k.mounting)
+
+
+def _default_process() -> ProcessSpec:
+    return ProcessSpec()
+
+
+def build_setup(cell: Any, path: Any, process: Any = None, *, seed: int = 0,
+                robot: RobotModel | None = None) -> PlanningSetup:
+    """:meth:`PlanningSetup.build`."""
+    return PlanningSetup.build(cell, path, process, seed=seed, robot=robot)
