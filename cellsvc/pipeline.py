@@ -178,44 +178,32 @@ def run_pipeline(
     get_artifact: Callable[[str], bytes] | None = None,
     job_id: str | None = None,
 ) -> PipelineOutput:
-    from cellsvc.kinematics import CellKinematics
+    """project -> compile the setup once -> plan -> time -> post-process -> report."""
     from cellsvc.planning import plan
+    from cellsvc.planning.options import parse_planner_options
+    from cellsvc.planning.setup import PlanningSetup
     from cellsvc.reports import build_report
-    from cellsvc.timing import time_parametrize
+    from cellsvc.timing import TimingOptions, time_parametrize
 
     say = progress or (lambda f, m: None)
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     process = spec.process_spec()
     digest = plan_hash(spec)
+    options = parse_planner_options(spec.planner, spec.planner_options)
 
     # 1. path
     say(0.02, "preparing path")
-    if spec.path is not None:
-        path = spec.path
-    else:
-        from cellsvc.geometry import project
-
-        assert spec.workpiece is not None and spec.pattern is not None
-        mesh = _load_mesh(spec.workpiece, get_artifact)
-        pattern = _load_pattern(spec.pattern)
-        pr = spec.projection
-        kwargs: dict[str, Any] = dict(pr.options)
-        for k in ("anchor", "direction", "location", "resolution"):
-            if getattr(pr, k) is not None:
-                kwargs[k] = getattr(pr, k)
-        path = project(mesh, pattern, method=pr.method, rotation=pr.rotation, scale=pr.scale,
-                       **kwargs)
+    path = _path(spec, get_artifact)
     timings["path_s"] = time.perf_counter() - t0
 
-    # 2. plan
+    # 2. plan, on the setup every later stage takes too
     say(0.15, f"planning {len(path)} poses ({spec.planner})")
     t1 = time.perf_counter()
-    opts = dict(spec.planner_options)
-    res = plan(spec.cell, path, process, planner=spec.planner, **opts)
+    setup = PlanningSetup.build(spec.cell, path, process, seed=spec.seed)
+    res = plan(setup, options)
     timings["plan_s"] = time.perf_counter() - t1
-    ck = CellKinematics(spec.cell)
-    robot = ck.robot
+    robot = setup.robot
     summary: dict[str, Any] = {
         "program": spec.name,
         "robot": robot.name,
@@ -235,8 +223,7 @@ def run_pipeline(
         # 3. time
         say(0.6, "time parametrisation")
         t2 = time.perf_counter()
-        traj = time_parametrize(res, cell=spec.cell, path=path, process=process,
-                                mode=spec.timing.mode)
+        traj = time_parametrize(setup, res, TimingOptions(mode=spec.timing.mode))
         timings["timing_s"] = time.perf_counter() - t2
         summary["cycle_time_s"] = round(traj.duration, 3)
         for k in ("speed_not_held", "utilisation"):
@@ -245,33 +232,17 @@ def run_pipeline(
         # 4. post-process
         say(0.8, "post-processing " + ", ".join(spec.targets))
         t3 = time.perf_counter()
-        from postprocessors import render
-
-        for target in spec.targets:
-            out = render(target, traj, cell=spec.cell, name=spec.name,
-                         job_id=job_id or "", plan_hash=digest,
-                         **spec.target_options.get(target, {}))
-            for fname, text in out.items():
-                files[fname] = text.encode() if isinstance(text, str) else text
+        files.update(_render_all(spec, traj, setup, job_id or "", digest))
         timings["postprocess_s"] = time.perf_counter() - t3
     elif res.failure is not None:
         summary["failure"] = res.failure.to_dict()
-    if res.deviations is not None and np.size(res.deviations):
-        d = np.abs(np.asarray(res.deviations))
-        summary["max_position_deviation_mm"] = round(float(d[:, :3].max()) * 1e3, 4)
-        summary["max_orientation_deviation_deg"] = round(float(np.degrees(d[:, 3:].max())), 4)
-    if res.clearance is not None and np.size(res.clearance):
-        summary["min_clearance_mm"] = round(float(np.min(res.clearance)) * 1e3, 2)
-    if res.ok:
-        span = robot.q_max - robot.q_min
-        m = np.minimum(res.q - robot.q_min, robot.q_max - res.q) / span
-        summary["min_joint_margin"] = round(float(m.min()), 4)
+    summary.update(_plan_figures(res, robot))
     images: list[tuple[str, bytes]] = []
     if spec.feasibility_map:
         say(0.9, "feasibility map")
         t4 = time.perf_counter()
         images.append(("Feasibility map: pose x rotation about the tool axis",
-                       _feasibility_png(spec.cell, path, process, res)))
+                       _feasibility_png(setup, res)))
         timings["feasibility_map_s"] = time.perf_counter() - t4
     summary["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
     say(0.95, "report")
@@ -286,13 +257,62 @@ def run_pipeline(
                           path=path)
 
 
-def _feasibility_png(cell: Cell, path: ManufacturingPath, process: ProcessSpec,
-                     res: Any) -> bytes:
+def _path(spec: PipelineSpec, get_artifact: Callable[[str], bytes] | None
+          ) -> ManufacturingPath:
+    """The job's path: given, or projected from the workpiece and the pattern."""
+    if spec.path is not None:
+        return spec.path
+    from cellsvc.geometry import project
+
+    assert spec.workpiece is not None and spec.pattern is not None
+    mesh = _load_mesh(spec.workpiece, get_artifact)
+    pattern = _load_pattern(spec.pattern)
+    pr = spec.projection
+    kwargs: dict[str, Any] = dict(pr.options)
+    for k in ("anchor", "direction", "location", "resolution"):
+        if getattr(pr, k) is not None:
+            kwargs[k] = getattr(pr, k)
+    return project(mesh, pattern, method=pr.method, rotation=pr.rotation, scale=pr.scale,
+                   **kwargs)
+
+
+def _render_all(spec: PipelineSpec, traj: Any, setup: Any, job_id: str, digest: str
+                ) -> dict[str, bytes]:
+    """Every target's files; the post-processors get the setup's controller facts."""
+    from postprocessors import render
+
+    files: dict[str, bytes] = {}
+    for target in spec.targets:
+        out = render(target, traj, cell=spec.cell, name=spec.name, job_id=job_id,
+                     plan_hash=digest, controller=setup.controller,
+                     **spec.target_options.get(target, {}))
+        for fname, text in out.items():
+            files[fname] = text.encode() if isinstance(text, str) else text
+    return files
+
+
+def _plan_figures(res: Any, robot: Any) -> dict[str, Any]:
+    """Deviation, clearance and joint-margin figures of a plan for the summary."""
+    out: dict[str, Any] = {}
+    if res.deviations is not None and np.size(res.deviations):
+        d = np.abs(np.asarray(res.deviations))
+        out["max_position_deviation_mm"] = round(float(d[:, :3].max()) * 1e3, 4)
+        out["max_orientation_deviation_deg"] = round(float(np.degrees(d[:, 3:].max())), 4)
+    if res.clearance is not None and np.size(res.clearance):
+        out["min_clearance_mm"] = round(float(np.min(res.clearance)) * 1e3, 2)
+    if res.ok:
+        span = robot.q_max - robot.q_min
+        m = np.minimum(res.q - robot.q_min, robot.q_max - res.q) / span
+        out["min_joint_margin"] = round(float(m.min()), 4)
+    return out
+
+
+def _feasibility_png(setup: Any, res: Any) -> bytes:
     import tempfile
 
     from cellsvc.planning.feasibility import feasibility_map
 
-    fm = feasibility_map(cell, path, axis="rz", max_poses=60, plan=res, process=process)
+    fm = feasibility_map(setup, axis="rz", max_poses=60, plan=res)
     with tempfile.TemporaryDirectory() as tmp:
         out = fm.save_png(str(Path(tmp) / "map.png"))
         return Path(out).read_bytes()

@@ -69,41 +69,44 @@ class ControllerData:
     segments: list[TimedSegment]
     report: dict[str, Any]
     perm: NDArray[np.int64]  # controller axis k is model joint perm[k]
+    controller: Any = None  # cellsvc.planning.setup.ControllerFrames of the job, if given
 
     def convert(self, Q: FloatArray) -> FloatArray:
         """Model joint values (rad / m), (N, n) -> controller values in controller order."""
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
-        out = np.asarray(self.robot.to_controller(Q), dtype=float).reshape(Q.shape).copy()
-        lin = _prismatic_mask(self.robot)
-        if lin.any():
-            out[:, lin] = m_to_mm(Q[:, lin])
+        out = np.asarray(self.robot.to_controller(Q), dtype=float).reshape(Q.shape)
         return out[:, self.perm]
 
 
-def _robot_model(cell: Cell, options: dict[str, Any]) -> Any:
+def _controller(cell: Cell, options: dict[str, Any]) -> tuple[Any, Any]:
+    """(robot, ControllerFrames or None): the job's compiled controller facts when given
+    (``controller=setup.controller``), else the robot model of ``cell.robot``."""
+    ctl = options.pop("controller", None)
     rm = options.pop("robot_model", None)
+    if ctl is not None:
+        return (rm if rm is not None else ctl.robot), ctl
     if rm is not None:
-        return rm
+        return rm, None
     from cellsvc.kinematics import robot_model  # late: kinematics is a sibling package
 
-    return robot_model(cell.robot)
+    return robot_model(cell.robot), None
 
 
 def _prismatic_mask(robot: Any) -> NDArray[np.bool_]:
-    """Which model joints are prismatic (pinocchio joint short names end with P*)."""
+    """Which model joints are prismatic (the robot model knows: ``RobotModel.prismatic``)."""
     mask = np.zeros(int(robot.dof), dtype=bool)
-    model = getattr(robot, "model", None)
-    if model is None:
-        return mask
-    j = 0
-    for jm in list(model.joints)[1:]:
-        if jm.nq != 1:
-            continue
-        if j < len(mask):
-            name = jm.shortname()
-            mask[j] = "Prismatic" in name or re.search(r"JointModelP[XYZ]?$", name) is not None
-        j += 1
+    mask[list(getattr(robot, "prismatic", ()))] = True
     return mask
+
+
+def tcp_kinematics(data: ControllerData, cell: Cell) -> Any:
+    """The frame chain for TCP poses in the workpiece frame: the setup's when the job
+    passed its controller facts, else compiled here from the cell (callers without a setup)."""
+    if data.controller is not None:
+        return data.controller.kin
+    from cellsvc.planning.setup import cell_kinematics
+
+    return cell_kinematics(cell, robot=data.robot)[0]
 
 
 def controller_data(
@@ -120,7 +123,7 @@ def controller_data(
         raise InvalidInput("traj must be a TimedTrajectory", field="traj")
     if not isinstance(cell, Cell):
         raise InvalidInput("cell must be a cellsvc.model.Cell", field="cell")
-    robot = _robot_model(cell, options)
+    robot, ctl = _controller(cell, options)
     n = int(robot.dof)
     if traj.dof != n:
         raise InvalidInput(
@@ -162,10 +165,6 @@ def controller_data(
         raise InvalidInput("v_max_controller must be n positive values (SI)",
                            field="options.v_max_controller")
     v_max = np.where(linear_m, m_to_mm(v_model), rad_to_deg(v_model))
-    if linear_m.any():
-        qc[:, linear_m] = m_to_mm(q[:, linear_m])
-        qmin_c[linear_m] = m_to_mm(np.asarray(robot.q_min, float)[linear_m])
-        qmax_c[linear_m] = m_to_mm(np.asarray(robot.q_max, float)[linear_m])
     lo, hi = np.minimum(qmin_c, qmax_c), np.maximum(qmin_c, qmax_c)
 
     if check_limits:
@@ -189,7 +188,8 @@ def controller_data(
     m = len(traj.t)
     segs = _cover(list(traj.segments), m)
     return ControllerData(robot, names, robot_axes, linear_m[perm], traj.t - traj.t[0], q,
-                          qc[:, perm], v_max[perm], lo[perm], hi[perm], segs, report, perm)
+                          qc[:, perm], v_max[perm], lo[perm], hi[perm], segs, report, perm,
+                          ctl)
 
 
 def _cover(segs: list[TimedSegment], m: int) -> list[TimedSegment]:

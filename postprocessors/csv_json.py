@@ -20,7 +20,13 @@ from cellsvc.model.cell import Cell
 from cellsvc.timing.trajectory import TimedTrajectory
 from cellsvc.transforms import matrix_to_quat
 from cellsvc.units import matrix_to_kuka_frame
-from postprocessors._common import controller_data, fixed, provenance, sanitize_identifier
+from postprocessors._common import (
+    controller_data,
+    fixed,
+    provenance,
+    sanitize_identifier,
+    tcp_kinematics,
+)
 
 
 def _sampled(traj: TimedTrajectory, cell: Cell, name: str, options: dict[str, Any]
@@ -54,9 +60,7 @@ def _sampled(traj: TimedTrajectory, cell: Cell, name: str, options: dict[str, An
                 zip(data.axis_names, data.linear.tolist(), strict=True)]
     tcp = None
     if with_tcp:
-        from cellsvc.kinematics import CellKinematics
-
-        H = CellKinematics(cell, data.robot).tcp_in_workpiece_batch(data.q)
+        H = tcp_kinematics(data, cell).tcp_in_workpiece_batch(data.q)
         if units == "controller":
             tcp = np.array([matrix_to_kuka_frame(h) for h in H])
         else:

@@ -48,6 +48,7 @@ from postprocessors._common import (
     provenance,
     safe_comment,
     sanitize_identifier,
+    tcp_kinematics,
 )
 
 MAX_NAME = 24
@@ -227,9 +228,7 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
     # Cartesian targets: TCP in the workpiece frame + S/T of the planned solution
     poses: list[str] = []
     if cart:
-        from cellsvc.kinematics import CellKinematics
-
-        ck = CellKinematics(cell, data.robot)
+        ck = tcp_kinematics(data, cell)
         st = StatusTurn(data.robot)
         ext_names = names[data.robot_axes:]
         Hs = ck.tcp_in_workpiece_batch(data.q[prog.knots])
@@ -462,9 +461,7 @@ def _tcp_speed(cell: Cell, data: Any, k0: int, k1: int, t_plan: float) -> float:
     key = "_tcp_kin"
     ck = data.report.get(key)
     if ck is None:
-        from cellsvc.kinematics import CellKinematics
-
-        ck = CellKinematics(cell, data.robot)
+        ck = tcp_kinematics(data, cell)
         data.report[key] = ck
     p0 = ck.tcp_in_workpiece(data.q[k0])[:3, 3]
     p1 = ck.tcp_in_workpiece(data.q[k1])[:3, 3]

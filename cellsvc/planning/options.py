@@ -33,6 +33,13 @@ from cellsvc.errors import InvalidInput
 
 Num = StrictFloat | StrictInt
 
+# rad: the largest joint-space step between consecutive waypoints that counts as one
+# continuous motion -- Algorithm 1's q_dist (2-norm), the graph's edge bound, the optimal
+# planner's (3.64) distance and per-joint step bound, and timing's ``max_joint_step``
+# (inf-norm) where a larger step becomes a free move. One number, so that what the planners
+# call continuous is what timing splines. A setup carries it (``PlanningSetup.q_dist``).
+Q_DIST = 0.5
+
 
 class _Options(BaseModel):
     """Common behaviour: frozen, extra names refused, errors as InvalidInput."""

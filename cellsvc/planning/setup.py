@@ -35,13 +35,11 @@ from cellsvc.kinematics.cell import CellKinematics
 from cellsvc.kinematics.factory import robot_model
 from cellsvc.kinematics.robot import RobotModel
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
+from cellsvc.planning.options import Q_DIST
 
-# rad: the largest joint-space step between consecutive waypoints that counts as one
-# continuous motion -- Algorithm 1's q_dist (2-norm), the graph's edge bound, the optimal
-# planner's (3.64) distance and per-joint step bound, and timing's ``max_joint_step``
-# (inf-norm) where a larger step becomes a free move. One number, so that what the planners
-# call continuous is what timing splines.
-Q_DIST = 0.5
+__all__ = ["Q_DIST", "ControllerFrames", "PlanningSetup", "build_setup", "cell_kinematics",
+           "joint_limits", "resolve_process", "validate_inputs"]
+
 
 
 # --------------------------------------------------------------------------- inputs

@@ -13,9 +13,15 @@ Hermite extrema + sampled finite differences), ``parametrize`` (chain splitting,
 report).
 """
 
-from cellsvc.timing.parametrize import DEFAULT_TOLERANCE, time_parametrize
+from cellsvc.timing.parametrize import DEFAULT_TOLERANCE, TimingOptions, time_parametrize
 from cellsvc.timing.trajectory import TimedSegment, TimedTrajectory
 from cellsvc.timing.verify import verify_trajectory
 
-__all__ = ["DEFAULT_TOLERANCE", "TimedSegment", "TimedTrajectory", "time_parametrize",
-           "verify_trajectory"]
+__all__ = [
+           "DEFAULT_TOLERANCE",
+           "TimedSegment",
+           "TimedTrajectory",
+           "TimingOptions",
+           "time_parametrize",
+           "verify_trajectory",
+]

@@ -17,16 +17,18 @@ from __future__ import annotations
 
 import itertools
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, StrictFloat, StrictInt, ValidationError, model_validator
 
 from cellsvc.errors import Infeasible, InvalidInput
 from cellsvc.model.cell import Cell
 from cellsvc.model.path import ManufacturingPath
 from cellsvc.model.process import ProcessSpec
+from cellsvc.planning.options import Q_DIST
 from cellsvc.planning.result import PlanResult
 from cellsvc.timing.smoothing import FittedPath, auto_tolerance, fit_joint_path
 from cellsvc.timing.toppra_path import ChainTiming, SpeedRange, TcpSpeedFn, toppra_chain
@@ -35,6 +37,9 @@ from cellsvc.timing.transitions import ruckig_move
 from cellsvc.timing.verify import hermite_extrema, verify_trajectory
 
 Mode = Literal["time_optimal", "process_speed"]
+Num = StrictFloat | StrictInt
+# rad, inf-norm: a larger step between waypoints becomes a free move; the planners' q_dist.
+DEFAULT_MAX_JOINT_STEP = Q_DIST
 DEFAULT_TOLERANCE = 3e-4  # rad, max per-joint deviation of the fitted joint path
 DEFAULT_JERK_FACTOR = 10.0  # j_max = 10 a_max when no jerk limit is known
 SPEED_HELD_TOL = 0.01  # process speed counts as held within 1 %
@@ -90,29 +95,106 @@ def _vec(x: Any, dof: int, name: str, *, positive: bool = True) -> np.ndarray:
     return a
 
 
+class TimingOptions(BaseModel):
+    """Options of :func:`time_parametrize` (see its docstring for each one)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+    mode: Mode = "time_optimal"
+    v_max: Any = None
+    a_max: Any = None
+    j_max: Any = None
+    home: Any = None
+    limit_margin: Num = 0.97
+    gridpoints: Any = None
+    tolerance: Num | None = None
+    speed: Num | None = None
+    jacobian: Any = None  # Callable[[q], (3 or 6, dof)] replacing the cell's TCP Jacobian
+    max_joint_step: Num | None = None  # None: the setup's q_dist (Q_DIST)
+    corner_angle: Num = float(np.radians(30.0))
+    approach_speed: Num | None = None
+    free_transitions: bool = False
+    verify_tol: Num = 0.01
+
+    @classmethod
+    def parse(cls, options: Any = None) -> TimingOptions:
+        """From keyword options (InvalidInput naming the field)."""
+        if options is None:
+            return cls()
+        if isinstance(options, cls):
+            return options
+        try:
+            return cls.model_validate(dict(options))
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            name = str(err["loc"][0]) if err.get("loc") else "options"
+            if name == "mode":
+                raise _bad("mode", "must be 'time_optimal' or 'process_speed'") from None
+            raise _bad(name, str(err["msg"])) from None
+
+    @model_validator(mode="after")
+    def _check(self) -> TimingOptions:
+        if not 0 < self.limit_margin <= 1:
+            raise _bad("limit_margin", "must be in (0, 1]")
+        tol = self.tolerance
+        if tol is not None and not (np.isfinite(tol) and tol >= 0):
+            raise _bad("tolerance", "must be a finite number >= 0")
+        g = self.gridpoints
+        if g is not None and (not isinstance(g, int | np.integer) or g < 2):
+            raise _bad("gridpoints", "must be an integer >= 2")
+        m = self.max_joint_step
+        if m is not None and not (np.isfinite(m) and m > 0):
+            raise _bad("max_joint_step", "must be positive")
+        a = self.approach_speed
+        if a is not None and not (np.isfinite(a) and a > 0):
+            raise _bad("approach_speed", f"must be > 0, got {a}")
+        return self
+
+
+@dataclass
+class _Job:
+    """The resolved inputs of one time parametrisation."""
+
+    q: np.ndarray
+    qname: str
+    segs: list[tuple[int, int, str, str | None]]
+    v_lim: np.ndarray
+    a_lim: np.ndarray
+    j_lim: np.ndarray
+    q_lo: np.ndarray | None
+    q_hi: np.ndarray | None
+    q_home: np.ndarray | None
+    robot_name: str
+    v_proc: float | None
+    tcp_speed: TcpSpeedFn | None
+    tol: float
+    auto_tol: bool
+    max_joint_step: float
+    o: TimingOptions
+
+
+@dataclass
+class _Stats:
+    toppra_s: float = 0.0
+    fit_s: float = 0.0
+    ruckig_s: float = 0.0
+    n_moves: int = 0
+
+
 def time_parametrize(
-    plan_or_q: PlanResult | np.ndarray | Sequence[Sequence[float]],
-    cell: Cell | None = None,
-    path: ManufacturingPath | None = None,
+    plan_or_q: Any,
+    cell: Any = None,
+    path: Any = None,
     process: ProcessSpec | str | None = None,
-    *,
-    mode: Mode = "time_optimal",
-    v_max: Any = None,
-    a_max: Any = None,
-    j_max: Any = None,
-    home: Any = None,
-    limit_margin: float = 0.97,
-    gridpoints: int | None = None,
-    tolerance: float | None = None,
-    speed: float | None = None,
-    jacobian: Callable[[np.ndarray], np.ndarray] | None = None,
-    max_joint_step: float = 0.5,
-    corner_angle: float = np.radians(30.0),
-    approach_speed: float | None = None,
-    free_transitions: bool = False,
-    verify_tol: float = 0.01,
+    **options: Any,
 ) -> TimedTrajectory:
     """Time-parametrise a planned joint path (TOPPRA) with Ruckig free moves.
+
+    Two call forms:
+    - ``time_parametrize(setup, plan, TimingOptions(...))``: ``setup`` the job's
+      :class:`~cellsvc.planning.setup.PlanningSetup` (robot with its effective limits, frame
+      chain for the TCP speed, path segments, process, home, ``q_dist``);
+    - ``time_parametrize(plan_or_q, cell=None, path=None, process=None, **options)`` with the
+      options of :class:`TimingOptions` as keywords (the earlier form).
 
     plan_or_q: a ``PlanResult`` (its ``q``) or a joint path (N, dof), rad.
     cell: gives limits (robot v/a/j_max with ``cell.limits`` overrides), joint position
@@ -132,7 +214,8 @@ def time_parametrize(
         0 interpolates exactly. Default: 3e-4, raised per chain to 5x the estimated
         waypoint noise (at most 1e-3) -- reported as ``tolerance_rad`` per chain.
     max_joint_step: consecutive waypoints farther apart (inf-norm, rad) are joined by a free
-        Ruckig move instead of the spline.
+        Ruckig move instead of the spline; default the setup's ``q_dist`` (``Q_DIST``, the
+        planners' continuity bound).
     corner_angle: where the joint-space direction turns by more than this (rad) -- at a
         segment boundary or inside a segment -- the robot stops exactly at that waypoint.
     approach_speed: optional TCP speed bound (m/s) on approach, retract and planned
@@ -144,10 +227,15 @@ def time_parametrize(
     Raises InvalidInput (naming the field) for bad input, Infeasible if no trajectory within
     the limits can be produced.
     """
-    t_start = time.perf_counter()
-    warnings: list[str] = []
+    from cellsvc.planning.setup import PlanningSetup
 
-    # ------------------------------------------------------------------ inputs
+    if isinstance(plan_or_q, PlanningSetup):
+        opts = path if isinstance(path, TimingOptions) else TimingOptions.parse(options)
+        return _time(_job_from_setup(plan_or_q, cell, opts))
+    return _time(_job_from_arguments(plan_or_q, cell, path, process, options))
+
+
+def _joint_path(plan_or_q: Any) -> tuple[np.ndarray, str]:
     if isinstance(plan_or_q, PlanResult):
         if not plan_or_q.ok:
             reason = plan_or_q.failure.message if plan_or_q.failure else "plan not ok"
@@ -167,31 +255,41 @@ def time_parametrize(
         bad_row = int(np.nonzero(~np.all(np.isfinite(q), axis=1))[0][0])
         raise InvalidInput(f"{qname}: contains NaN or infinity (row {bad_row})", field=qname,
                            details={"pose_index": bad_row})
-    n, dof = q.shape
-    if mode not in ("time_optimal", "process_speed"):
-        raise _bad("mode", "must be 'time_optimal' or 'process_speed'")
-    if not (isinstance(limit_margin, int | float) and 0 < limit_margin <= 1):
-        raise _bad("limit_margin", "must be in (0, 1]")
-    tol = DEFAULT_TOLERANCE if tolerance is None else tolerance
-    auto_tol = tolerance is None
-    if not (isinstance(tol, int | float) and np.isfinite(tol) and tol >= 0):
-        raise _bad("tolerance", "must be a finite number >= 0")
-    if gridpoints is not None and (not isinstance(gridpoints, int | np.integer)
-                                   or gridpoints < 2):
-        raise _bad("gridpoints", "must be an integer >= 2")
-    if not (np.isfinite(max_joint_step) and max_joint_step > 0):
-        raise _bad("max_joint_step", "must be positive")
+    return q, qname
+
+
+def _job_from_setup(setup: Any, plan: Any, o: TimingOptions) -> _Job:
+    """Resolve the inputs from the job's setup (nothing is rebuilt or re-coerced)."""
+    q, qname = _joint_path(plan)
+    return _resolve(q, qname, setup.kin, setup.cell.home, setup.path, setup.process, o,
+                    setup.q_dist)
+
+
+def _job_from_arguments(plan_or_q: Any, cell: Cell | None, path: ManufacturingPath | None,
+                        process: Any, options: dict[str, Any]) -> _Job:
+    """The earlier call form: coerce the arguments, compile the cell's kinematics."""
+    q, qname = _joint_path(plan_or_q)
+    o = TimingOptions.parse(options)
     if isinstance(process, str):
         process = ProcessSpec.preset(process)
+    kin = None
+    if cell is not None:
+        from cellsvc.planning.setup import cell_kinematics  # heavy (pinocchio); with a cell
 
-    ck = None
+        kin = cell_kinematics(cell)[0]
+    return _resolve(q, qname, kin, None if cell is None else cell.home, path, process, o,
+                    DEFAULT_MAX_JOINT_STEP)
+
+
+def _resolve(q: np.ndarray, qname: str, kin: Any, cell_home: Any, path: Any, process: Any,
+             o: TimingOptions, q_dist: float) -> _Job:
+    """Limits, home, segments and the TCP speed of one job (InvalidInput naming the field)."""
+    n, dof = q.shape
+    v_max, a_max, j_max, home = o.v_max, o.a_max, o.j_max, o.home
     robot_name = ""
     q_lo = q_hi = None
-    if cell is not None:
-        from cellsvc.kinematics import CellKinematics  # heavy (pinocchio); only with a cell
-
-        ck = CellKinematics(cell)
-        r = ck.robot
+    if kin is not None:
+        r = kin.robot
         robot_name = r.name
         if r.dof != dof:
             raise _bad(qname, f"has {dof} joints, the cell's robot {r.name} has {r.dof}")
@@ -199,7 +297,7 @@ def time_parametrize(
         v_max = r.v_max if v_max is None else v_max
         a_max = r.a_max if a_max is None else a_max
         j_max = r.j_max if j_max is None else j_max
-        home = cell.home if home is None else home
+        home = cell_home if home is None else home
     if v_max is None:
         raise _bad("v_max", "joint velocity limits are required without a cell")
     if a_max is None:
@@ -219,77 +317,87 @@ def time_parametrize(
 
     v_proc: float | None = None
     tcp_speed: TcpSpeedFn | None = None
-    if mode == "process_speed":
-        v_proc = speed if speed is not None else (process.speed if process else None)
-        fname = "speed" if speed is not None else "process.speed"
+    if o.mode == "process_speed":
+        v_proc = o.speed if o.speed is not None else (process.speed if process else None)
+        fname = "speed" if o.speed is not None else "process.speed"
         if v_proc is None:
             raise _bad(fname, "a TCP speed is required for mode='process_speed'")
         if not (np.isfinite(v_proc) and v_proc > 0):
             raise _bad(fname, f"must be > 0, got {v_proc}")
-    if approach_speed is not None and not (np.isfinite(approach_speed) and approach_speed > 0):
-        raise _bad("approach_speed", f"must be > 0, got {approach_speed}")
-    if v_proc is not None or approach_speed is not None:
-        if jacobian is not None:
-            tcp_speed = _speed_from_jacobian(jacobian)
-        elif ck is not None:
-            tcp_speed = _speed_from_fk(ck.tcp_in_workpiece_batch)
+    if v_proc is not None or o.approach_speed is not None:
+        if o.jacobian is not None:
+            tcp_speed = _speed_from_jacobian(o.jacobian)
+        elif kin is not None:
+            tcp_speed = _speed_from_fk(kin.tcp_in_workpiece_batch)
         else:
             raise _bad("cell", "a TCP speed bound needs a cell (or jacobian=)")
+    tol = DEFAULT_TOLERANCE if o.tolerance is None else o.tolerance
+    step = q_dist if o.max_joint_step is None else o.max_joint_step
+    return _Job(q, qname, segs, v_lim, a_lim, j_lim, q_lo, q_hi, q_home, robot_name, v_proc,
+                tcp_speed, tol, o.tolerance is None, float(step), o)
 
-    v_plan, a_plan, j_plan = v_lim * limit_margin, a_lim * limit_margin, j_lim * limit_margin
 
-    # ------------------------------------------------------------------ chains
-    chains, breaks = _split_chains(q, segs, tol, max_joint_step, corner_angle, warnings,
-                                   free_transitions)
-
-    pieces: list[_Piece] = []
+def _time(job: _Job) -> TimedTrajectory:
+    """Chains timed by TOPPRA, free moves by Ruckig, assembled, verified, reported."""
+    t_start = time.perf_counter()
+    warnings: list[str] = []
+    o = job.o
+    chains, breaks = _split_chains(job.q, job.segs, job.tol, job.max_joint_step,
+                                   o.corner_angle, warnings, o.free_transitions)
+    stats = _Stats()
+    timed: list[_Piece] = []
     chain_reports: list[dict[str, Any]] = []
-    toppra_s = 0.0
-    fit_s = 0.0
-    ruckig_s = 0.0
-    n_moves = 0
+    for ci, ch in enumerate(chains):
+        piece, rep = _time_chain(job, ch)
+        stats.toppra_s += rep.get("toppra_s", 0.0)
+        stats.fit_s += rep.get("fit_s", 0.0)
+        rep["chain"] = ci
+        chain_reports.append(rep)
+        timed.append(piece)
+    pieces = _with_free_moves(job, timed, breaks, stats)
+    traj, waypoint_t = _assemble(pieces, len(job.q), job.qname, job.robot_name)
+    traj.report = _verify_and_report(job, traj, chain_reports, stats, waypoint_t, warnings)
+    traj.report["compute_s"] = time.perf_counter() - t_start
+    return traj
+
+
+def _with_free_moves(job: _Job, timed: list[_Piece],
+                     breaks: list[tuple[str, int | None] | None], stats: _Stats
+                     ) -> list[_Piece]:
+    """The timed chains in order, joined (and framed by home) with Ruckig moves between the
+    actual boundary states."""
+    m = job.o.limit_margin
+    v_plan, a_plan, j_plan = job.v_lim * m, job.a_lim * m, job.j_lim * m
+    pieces: list[_Piece] = []
 
     def add_move(q0: np.ndarray, q1: np.ndarray, kind: str, name: str | None,
                  path_segment: int | None = None) -> None:
-        nonlocal ruckig_s, n_moves
         if np.max(np.abs(q1 - q0)) <= 1e-12:
             return
         t0 = time.perf_counter()
         mv = ruckig_move(q0, q1, v_plan, a_plan, j_plan)
-        ruckig_s += time.perf_counter() - t0
-        n_moves += 1
+        stats.ruckig_s += time.perf_counter() - t0
+        stats.n_moves += 1
         seg = TimedSegment(kind=kind, start=0, stop=0, name=name,  # type: ignore[arg-type]
                            path_segment=path_segment, method="ruckig")
         pieces.append(_Piece(mv.t, mv.q, mv.qd, mv.qdd, [(seg, 0, len(mv.t) - 1)]))
 
-    def last_state() -> np.ndarray | None:
-        return pieces[-1].q[-1] if pieces else None
-
-    timed: list[_Piece] = []
-    for ci, ch in enumerate(chains):
-        piece, rep = _time_chain(q, ch, tol, auto_tol, v_lim, a_lim, v_plan, a_plan, gridpoints,
-                                 v_proc, approach_speed, tcp_speed, verify_tol,
-                                 limit_margin)
-        toppra_s += rep.get("toppra_s", 0.0)
-        fit_s += rep.get("fit_s", 0.0)
-        rep["chain"] = ci
-        chain_reports.append(rep)
-        timed.append(piece)
-    # free moves between the actual boundary states of the timed chains
-    if q_home is not None:
-        add_move(q_home, timed[0].q[0], "home", "home")
+    if job.q_home is not None:
+        add_move(job.q_home, timed[0].q[0], "home", "home")
     for ci, piece in enumerate(timed):
-        prev = last_state()
+        prev = pieces[-1].q[-1] if pieces else None
         if prev is not None and np.max(np.abs(piece.q[0] - prev)) > 1e-6:
             label = breaks[ci - 1] if ci > 0 else None
             add_move(prev, piece.q[0], "transition", *(label or (None, None)))
         pieces.append(piece)
-    if q_home is not None:
-        prev = last_state()
-        assert prev is not None
-        add_move(prev, q_home, "home", "home")
+    if job.q_home is not None:
+        add_move(pieces[-1].q[-1], job.q_home, "home", "home")
+    return pieces
 
-    # ------------------------------------------------------------------ assemble
+
+def _assemble(pieces: list[_Piece], n: int, qname: str, robot_name: str
+              ) -> tuple[TimedTrajectory, list[float | None]]:
+    """One trajectory from the pieces (shared boundary knots once); waypoint times."""
     ts_list: list[np.ndarray] = []
     q_list: list[np.ndarray] = []
     qd_list: list[np.ndarray] = []
@@ -315,18 +423,24 @@ def time_parametrize(
     if not ts_list:
         raise _bad(qname, "zero-length path: all waypoints coincide and there is no home move")
     T = np.concatenate(ts_list)
-    Q = np.concatenate(q_list)
-    QD = np.concatenate(qd_list)
-    QDD = np.concatenate(qdd_list)
     if T[-1] <= 0:
         raise _bad(qname, "zero-length path: all waypoints coincide")
-    traj = TimedTrajectory(T, Q, QD, QDD, _merge_segments(timed_segments), robot_name)
+    traj = TimedTrajectory(T, np.concatenate(q_list), np.concatenate(qd_list),
+                           np.concatenate(qdd_list), _merge_segments(timed_segments),
+                           robot_name)
+    return traj, waypoint_t
 
-    # ------------------------------------------------------------------ verify + report
+
+def _verify_and_report(job: _Job, traj: TimedTrajectory, chain_reports: list[dict[str, Any]],
+                       stats: _Stats, waypoint_t: list[float | None], warnings: list[str]
+                       ) -> dict[str, Any]:
+    """Verify the whole trajectory against the limits (raises) and build its report."""
+    o = job.o
+    q_lo, q_hi, Q = job.q_lo, job.q_hi, traj.q
     # joint limits: a fitted (smoothed) path may deviate from waypoints at a limit by up to
     # the fit tolerance; more than that is an error, any excess is a warning
     fit_tol = max([c.get("fit_max_deviation_rad", 0.0) for c in chain_reports] + [0.0])
-    ver = verify_trajectory(traj, v_lim, a_lim, verify_tol, q_min=q_lo, q_max=q_hi,
+    ver = verify_trajectory(traj, job.v_lim, job.a_lim, o.verify_tol, q_min=q_lo, q_max=q_hi,
                             q_tol=fit_tol + 1e-6)
     if q_lo is not None and q_hi is not None:
         over = np.maximum(np.max(q_lo - Q, axis=0), np.max(Q - q_hi, axis=0))
@@ -335,28 +449,26 @@ def time_parametrize(
                             "fit tolerance)")
     speed_report: list[dict[str, Any]] = []
     not_held: list[dict[str, Any]] = []
-    if v_proc is not None and tcp_speed is not None:
-        speed_report, not_held = _speed_analysis(traj, v_proc, tcp_speed, verify_tol)
-    traj.report = {
-        "mode": mode,
+    if job.v_proc is not None and job.tcp_speed is not None:
+        speed_report, not_held = _speed_analysis(traj, job.v_proc, job.tcp_speed, o.verify_tol)
+    return {
+        "mode": o.mode,
         "cycle_time_s": traj.duration,
         "utilisation": {"velocity": ver["velocity_ratio"],
                         "acceleration": ver["acceleration_ratio"]},
         "speed_not_held": not_held,
-        "process_speed": {"requested_m_s": v_proc, "approach_speed_m_s": approach_speed,
+        "process_speed": {"requested_m_s": job.v_proc, "approach_speed_m_s": o.approach_speed,
                           "segments": speed_report},
-        "toppra": {"time_s": toppra_s, "fit_s": fit_s, "chains": chain_reports},
-        "ruckig": {"time_s": ruckig_s, "moves": n_moves},
+        "toppra": {"time_s": stats.toppra_s, "fit_s": stats.fit_s, "chains": chain_reports},
+        "ruckig": {"time_s": stats.ruckig_s, "moves": stats.n_moves},
         "verify": {k: v for k, v in ver.items() if k != "violations"},
-        "limits": {"v_max": v_lim.tolist(), "a_max": a_lim.tolist(), "j_max": j_lim.tolist(),
-                   "margin": limit_margin},
-        "tolerance_rad": max([c.get("tolerance_rad", tol) for c in chain_reports] + [0.0]),
-        "tolerance_auto": auto_tol,
+        "limits": {"v_max": job.v_lim.tolist(), "a_max": job.a_lim.tolist(),
+                   "j_max": job.j_lim.tolist(), "margin": o.limit_margin},
+        "tolerance_rad": max([c.get("tolerance_rad", job.tol) for c in chain_reports] + [0.0]),
+        "tolerance_auto": job.auto_tol,
         "waypoint_t": waypoint_t,
         "warnings": warnings,
-        "compute_s": time.perf_counter() - t_start,
     }
-    return traj
 
 
 def _merge_segments(segs: list[TimedSegment]) -> list[TimedSegment]:
@@ -551,15 +663,14 @@ def _default_grid(fp: FittedPath) -> int:
     return int(np.clip(fp.n_unique // 2, 100, 2000))
 
 
-def _time_chain(q: np.ndarray, ch: _Chain, tol: float, auto_tol: bool, v_lim: np.ndarray,
-                a_lim: np.ndarray, v_plan: np.ndarray, a_plan: np.ndarray, gridpoints: int | None,
-                v_proc: float | None, v_free: float | None, tcp_speed: TcpSpeedFn | None,
-                verify_tol: float, margin: float) -> tuple[_Piece, dict[str, Any]]:
-    qc = q[ch.r0:ch.r1 + 1]
-    dof = q.shape[1]
+def _time_chain(job: _Job, ch: _Chain) -> tuple[_Piece, dict[str, Any]]:
+    """Fit the chain's waypoints and time the fit by TOPPRA rest to rest (verified)."""
+    qc = job.q[ch.r0:ch.r1 + 1]
+    dof = job.q.shape[1]
+    tol = job.tol
     t0 = time.perf_counter()
     sigma = None
-    if auto_tol:
+    if job.auto_tol:
         tol, sigma = auto_tolerance(qc, tol)
     try:
         fp = fit_joint_path(qc, tol)
@@ -574,14 +685,42 @@ def _time_chain(q: np.ndarray, ch: _Chain, tol: float, auto_tol: bool, v_lim: np
         return _Piece(np.zeros(1), qc[:1].copy(), z, z.copy(), segs, rows), {
             "rows": [ch.r0, ch.r1], "fit": "point", "fit_s": fit_s}
 
+    v_proc = job.v_proc
     s_row = fp.s_waypoints  # per row of qc
     bounds = [float(s_row[p.r_start - ch.r0]) for p in ch.parts] + [fp.path.length]
     ranges: list[SpeedRange] = []
     for p, s0, s1 in zip(ch.parts, bounds[:-1], bounds[1:], strict=True):
-        v_seg = v_proc if p.kind == "process" else v_free
+        v_seg = v_proc if p.kind == "process" else job.o.approach_speed
         if v_seg is not None and s1 > s0:
             ranges.append(SpeedRange(s0, s1, v_seg))
-    n_grid = gridpoints if gridpoints is not None else _default_grid(fp)
+    ct, attempts, tp_s, cur_margin = _toppra_verified(job, ch, fp, ranges, bounds)
+    # knot indices of the segment boundaries (they are grid points)
+    kidx = [int(np.argmin(np.abs(ct.s - b))) for b in bounds]
+    segs = []
+    for p, a, b in zip(ch.parts, kidx[:-1], kidx[1:], strict=True):
+        seg = TimedSegment(kind=p.kind, start=0, stop=0, name=p.name,  # type: ignore[arg-type]
+                           path_segment=p.index, method="toppra",
+                           process_speed=v_proc if (v_proc is not None and p.kind == "process")
+                           else None)
+        segs.append((seg, a, b))
+    t_rows = ct.time_at(s_row)
+    rows = {ch.r0 + i: float(tr) for i, tr in enumerate(t_rows)}
+    rep = {"rows": [ch.r0, ch.r1], **fp.report(), "tolerance_rad": tol,
+           "noise_estimate_rad": sigma, "fit_s": fit_s, "toppra_s": tp_s,
+           "gridpoints": ct.info["gridpoints"], "attempts": attempts,
+           "effective_margin": job.o.limit_margin * cur_margin, "duration_s": ct.duration}
+    return _Piece(ct.t, ct.q, ct.qd, ct.qdd, segs, rows), rep
+
+
+def _toppra_verified(job: _Job, ch: _Chain, fp: FittedPath, ranges: list[SpeedRange],
+                     bounds: list[float]) -> tuple[ChainTiming, int, float, float]:
+    """TOPPRA on the fit until the result holds the limits: each retry doubles the grid and
+    lowers the planning limits by the observed overshoot. Returns (timing, attempts, TOPPRA
+    time, the extra margin used); Infeasible after ``_MAX_ATTEMPTS``."""
+    o = job.o
+    v_lim, a_lim, verify_tol, tcp_speed = job.v_lim, job.a_lim, o.verify_tol, job.tcp_speed
+    v_plan, a_plan = v_lim * o.limit_margin, a_lim * o.limit_margin
+    n_grid = o.gridpoints if o.gridpoints is not None else _default_grid(fp)
     cur_margin = 1.0
     last_err = ""
     ct: ChainTiming | None = None
@@ -630,22 +769,7 @@ def _time_chain(q: np.ndarray, ch: _Chain, tol: float, auto_tol: bool, v_lim: np
             details={"pose_index": ch.r0, "constraint": "time_parametrization",
                      "value": last_err},
         )
-    # knot indices of the segment boundaries (they are grid points)
-    kidx = [int(np.argmin(np.abs(ct.s - b))) for b in bounds]
-    segs = []
-    for p, a, b in zip(ch.parts, kidx[:-1], kidx[1:], strict=True):
-        seg = TimedSegment(kind=p.kind, start=0, stop=0, name=p.name,  # type: ignore[arg-type]
-                           path_segment=p.index, method="toppra",
-                           process_speed=v_proc if (v_proc is not None and p.kind == "process")
-                           else None)
-        segs.append((seg, a, b))
-    t_rows = ct.time_at(s_row)
-    rows = {ch.r0 + i: float(tr) for i, tr in enumerate(t_rows)}
-    rep = {"rows": [ch.r0, ch.r1], **fp.report(), "tolerance_rad": tol,
-           "noise_estimate_rad": sigma, "fit_s": fit_s, "toppra_s": tp_s,
-           "gridpoints": ct.info["gridpoints"], "attempts": attempts,
-           "effective_margin": margin * cur_margin, "duration_s": ct.duration}
-    return _Piece(ct.t, ct.q, ct.qd, ct.qdd, segs, rows), rep
+    return ct, attempts, tp_s, cur_margin
 
 
 def _tcp_speed_ratio(ct: ChainTiming, ranges: list[SpeedRange], tcp_speed: TcpSpeedFn
