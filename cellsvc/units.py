@@ -2,7 +2,8 @@
 
 KUKA frames are X, Y, Z in millimetres and A, B, C in degrees, where
 R = Rz(A) Ry(B) Rx(C) (rotations about Z, then the new Y, then the new X).
-Everything inside cellsvc is metres and radians.
+Everything inside cellsvc is metres and radians. Also the table of length units accepted
+at the edges (:data:`LENGTH_UNITS`).
 """
 
 from __future__ import annotations
@@ -14,14 +15,13 @@ from cellsvc.transforms import make_transform, rot_x, rot_y, rot_z
 
 MM = 1e-3
 DEG = np.pi / 180.0
+# Metres per unit of a length given at the edge (mesh files, SVG/JSON patterns, pose files,
+# uploads): the one table of them.
+LENGTH_UNITS: dict[str, float] = {"m": 1.0, "mm": MM, "cm": 1e-2, "in": 0.0254}
 
 
 def m_to_mm(x: ArrayLike) -> NDArray[np.float64]:
     return np.asarray(x, dtype=float) / MM
-
-
-def mm_to_m(x: ArrayLike) -> NDArray[np.float64]:
-    return np.asarray(x, dtype=float) * MM
 
 
 def rad_to_deg(x: ArrayLike) -> NDArray[np.float64]:

@@ -69,7 +69,7 @@ class ControllerData:
     segments: list[TimedSegment]
     report: dict[str, Any]
     perm: NDArray[np.int64]  # controller axis k is model joint perm[k]
-    controller: Any = None  # cellsvc.planning.setup.ControllerFrames of the job, if given
+    controller: Any = None  # cellsvc.planning.setup.ControllerFrames (robot, frames, $TOOL..)
 
     def convert(self, Q: FloatArray) -> FloatArray:
         """Model joint values (rad / m), (N, n) -> controller values in controller order."""
@@ -79,17 +79,16 @@ class ControllerData:
 
 
 def _controller(cell: Cell, options: dict[str, Any]) -> tuple[Any, Any]:
-    """(robot, ControllerFrames or None): the job's compiled controller facts when given
-    (``controller=setup.controller``), else the robot model of ``cell.robot``."""
+    """(robot, ControllerFrames): the job's compiled controller facts when given
+    (``controller=setup.controller``), else compiled here from the cell (callers without a
+    setup); ``robot_model=`` replaces the robot."""
     ctl = options.pop("controller", None)
     rm = options.pop("robot_model", None)
-    if ctl is not None:
-        return (rm if rm is not None else ctl.robot), ctl
-    if rm is not None:
-        return rm, None
-    from cellsvc.kinematics import robot_model  # late: kinematics is a sibling package
+    if ctl is None:
+        from cellsvc.planning.setup import controller_frames  # late: pinocchio
 
-    return robot_model(cell.robot), None
+        ctl = controller_frames(cell, rm)
+    return (rm if rm is not None else ctl.robot), ctl
 
 
 def _prismatic_mask(robot: Any) -> NDArray[np.bool_]:
@@ -100,13 +99,8 @@ def _prismatic_mask(robot: Any) -> NDArray[np.bool_]:
 
 
 def tcp_kinematics(data: ControllerData, cell: Cell) -> Any:
-    """The frame chain for TCP poses in the workpiece frame: the setup's when the job
-    passed its controller facts, else compiled here from the cell (callers without a setup)."""
-    if data.controller is not None:
-        return data.controller.kin
-    from cellsvc.planning.setup import cell_kinematics
-
-    return cell_kinematics(cell, robot=data.robot)[0]
+    """The frame chain for TCP poses in the workpiece frame (the controller facts')."""
+    return data.controller.kin
 
 
 def controller_data(

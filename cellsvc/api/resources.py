@@ -16,13 +16,14 @@ from cellsvc.api.problems import validation_problem
 from cellsvc.errors import InvalidInput, NotFound
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec, RobotSpec, Tool
 from cellsvc.store import repo
+from cellsvc.units import LENGTH_UNITS
 
 router = APIRouter()
 
 MAX_MESH_FACES = 5_000_000
 MESH_TYPES = {"stl": "model/stl", "obj": "model/obj", "ply": "application/ply",
               "glb": "model/gltf-binary"}
-UNIT_SCALE = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "in": 0.0254}
+UNIT_SCALE = LENGTH_UNITS  # cellsvc.units
 
 _ROBOT = TypeAdapter(Annotated[RobotSpec, Field(discriminator="kind")])
 VALIDATORS: dict[str, Any] = {

@@ -24,11 +24,11 @@ import numpy as np
 import trimesh
 
 from cellsvc.errors import InvalidInput
-from cellsvc.units import MM
+from cellsvc.units import LENGTH_UNITS
 
 MAX_FACES = 2_000_000
 MAX_WINDING_FIX_FACES = 300_000  # trimesh.repair.fix_winding walks the faces in Python
-UNIT_SCALE = {"m": 1.0, "mm": MM, "cm": 10 * MM, "in": 25.4 * MM}
+UNIT_SCALE = LENGTH_UNITS  # metres per file unit (cellsvc.units)
 FILE_TYPES = ("stl", "obj", "ply", "glb", "gltf", "off")
 
 

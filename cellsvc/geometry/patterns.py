@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellsvc.errors import InvalidInput
+from cellsvc.units import LENGTH_UNITS
 
 FloatArray = NDArray[np.float64]
 
@@ -192,7 +193,7 @@ def polyline_length(points: FloatArray) -> float:
 
 DEFAULT_CHORD_TOL = 1e-4  # m: curves are sampled so no chord is farther than this from them
 SVG_UNIT = 1e-3  # m per SVG user unit (after width/height/viewBox: 1 user unit = 1 mm)
-_UNITS = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "in": 0.0254}
+_UNITS = LENGTH_UNITS  # metres per unit (cellsvc.units)
 
 
 def _sample_curve(point: Any, tol: float, max_n: int = 16384) -> FloatArray:

@@ -30,7 +30,7 @@ import numpy as np
 from cellsvc.errors import InvalidInput
 from cellsvc.model.path import MAX_PATH_POSES, ManufacturingPath, Segment
 from cellsvc.transforms import make_transform, quat_to_matrix
-from cellsvc.units import kuka_frame_to_matrix
+from cellsvc.units import LENGTH_UNITS, kuka_frame_to_matrix
 
 _COLS = {
     "quat": ("x", "y", "z", "qw", "qx", "qy", "qz"),
@@ -38,7 +38,7 @@ _COLS = {
 }
 _ALIASES = {"w": "qw", "q0": "qw", "q1": "qx", "q2": "qy", "q3": "qz", "segment_id": "segment"}
 _KINDS = ("process", "approach", "retract", "transition")
-_LEN = {"m": 1.0, "mm": 1e-3}
+_LEN = {u: LENGTH_UNITS[u] for u in ("m", "mm")}  # pose files: m or mm (cellsvc.units)
 
 
 def _read_text(source: Any) -> tuple[str, str | None]:

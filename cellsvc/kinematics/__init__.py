@@ -28,12 +28,14 @@ see :mod:`.spherical_ik`) get the complete vectorised analytic solver; the iiwa 
 (:mod:`.numeric_ik`), which is INCOMPLETE. At exact singularities (infinitely many
 solutions) one representative is returned.
 
-A ``RobotModel`` holds one pinocchio ``Data``: not thread-safe; ``r.with_limits()`` gives
-an independent copy. Built-ins are cached, their limit arrays are read-only.
+A ``RobotModel`` shares its pinocchio ``Model``; its ``data`` work buffer is per thread
+(pinocchio's Model/Data split), so one model may serve several threads. Built-ins are
+cached, their limit arrays are read-only.
 """
 
-from cellsvc.kinematics.cell import CellKinematics
+from cellsvc.kinematics.cell import CellKinematics, tool_on_flange
 from cellsvc.kinematics.factory import robot_model
 from cellsvc.kinematics.robot import Capsule, RobotModel, min_distance_filter
 
-__all__ = ["Capsule", "CellKinematics", "RobotModel", "min_distance_filter", "robot_model"]
+__all__ = ["Capsule", "CellKinematics", "RobotModel", "min_distance_filter", "robot_model",
+           "tool_on_flange"]

@@ -31,10 +31,11 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from cellsvc.kinematics.dh import DHChain
+from cellsvc.units import DEG as _DEG
 
 FloatArray = NDArray[np.float64]
 
-DEG = np.pi / 180.0
+DEG = _DEG  # rad per degree (cellsvc.units)
 ACC_FACTOR = 2.0  # a_max = ACC_FACTOR * v_max  [1/s]
 JERK_FACTOR = 10.0  # j_max = JERK_FACTOR * a_max [1/s]
 

@@ -27,6 +27,12 @@ from cellsvc.model.cell import Cell
 from cellsvc.transforms import check_transforms, inv, skew
 
 
+def tool_on_flange(cell: Cell) -> bool:
+    """True when the flange carries the tool (2.9), False when it carries the workpiece past
+    a stationary tool (2.10): the one reading of ``cell.mounting``."""
+    return cell.mounting == "flange"
+
+
 class CellKinematics:
     """Robot + cell frames: flange targets for path poses, H_P_T(q), its Jacobian, IK."""
 
@@ -38,7 +44,7 @@ class CellKinematics:
             r = r.with_limits(v_max=lim.v_max, a_max=lim.a_max, j_max=lim.j_max)
         self.robot = r
         self.mounting = cell.mounting
-        self.tool_on_flange = cell.mounting == "flange"
+        self.tool_on_flange = tool_on_flange(cell)
         self.H_W_B = np.asarray(cell.base, dtype=float)
         self.H_B_W = inv(self.H_W_B)
         if self.tool_on_flange:

@@ -12,11 +12,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import NDArray
 
-from cellsvc.kinematics.robot import FloatArray, dedupe
+from cellsvc.kinematics.filters import dedupe
 
 if TYPE_CHECKING:
     from cellsvc.kinematics.robot import RobotModel
+
+FloatArray = NDArray[np.float64]
 
 DEFAULT_SEEDS = 32
 MAX_ITER = 100

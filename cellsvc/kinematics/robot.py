@@ -17,7 +17,10 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from cellsvc.errors import InvalidInput
+from cellsvc.kinematics.filters import dedupe, min_distance_filter
 from cellsvc.transforms import check_transform, check_transforms
+
+__all__ = ["Capsule", "FloatArray", "RobotModel", "dedupe", "min_distance_filter"]
 
 FloatArray = NDArray[np.float64]
 
@@ -341,25 +344,3 @@ def _check_poses(H: ArrayLike, tol: float = 1e-6) -> FloatArray:
                 and np.isfinite(M[:, :3, 3]).all()):
             return M
     return check_transforms(M, field="H")
-
-
-def min_distance_filter(Q: ArrayLike, q_dist: float) -> FloatArray:
-    """(3.64): keep solutions pairwise more than ``q_dist`` apart in the max norm.
-
-    Greedy in the given order (deterministic): a solution is kept if it is farther than
-    q_dist from every solution kept before it.
-    """
-    Q = np.asarray(Q, dtype=float)
-    if len(Q) == 0:
-        return Q.reshape(0, Q.shape[-1] if Q.ndim == 2 else 0)
-    kept: list[int] = []
-    for i in range(len(Q)):
-        if not kept or np.min(np.max(np.abs(Q[kept] - Q[i]), axis=1)) > q_dist:
-            kept.append(i)
-    return Q[kept]
-
-
-def dedupe(Q: FloatArray, tol: float = 1e-7) -> FloatArray:
-    """Drop solutions within ``tol`` (max norm) of an earlier one."""
-    return min_distance_filter(Q, tol)
-

@@ -19,9 +19,10 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from cellsvc.errors import InvalidInput
+from cellsvc.units import DEG as _DEG
 
 AXES = ("x", "y", "z", "rx", "ry", "rz")
-DEG = math.pi / 180.0
+DEG = _DEG  # rad per degree (cellsvc.units)
 
 
 class AxisTolerance(BaseModel):

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from cellsvc.errors import InvalidInput
+from cellsvc.kinematics.cell import tool_on_flange
 from cellsvc.model import Cell, ManufacturingPath
 from cellsvc.placement.maps import PlacementMap, evaluate_points
 from cellsvc.placement.objective import (
@@ -36,6 +37,7 @@ from cellsvc.placement.surrogate import (
     make_evaluator,
     surrogate_optimize,
 )
+from cellsvc.planning.options import Q_DIST
 
 __all__ = [
     "THESIS_WEIGHTS",
@@ -175,7 +177,7 @@ def placement_map(cell: Cell, paths: list[ManufacturingPath], *, over: str = "ba
         axes = ["x", "y"] if var.dim == 2 else ["x", "y", "z", "yaw"]
         sub = list(range(var.dim))
     elif over in ("tcp_position", "tcp_orientation"):
-        var = Variable("tcp" if cell.mounting == "flange" else "mount", frame)
+        var = Variable("tcp" if tool_on_flange(cell) else "mount", frame)
         sub = [0, 1, 2] if over == "tcp_position" else [3, 4, 5]
         axes = ["x", "y", "z"] if over == "tcp_position" else ["rx", "ry", "rz"]
     else:
@@ -227,11 +229,14 @@ class CommissioningReport:
 
 def _per_path(cell: Cell, paths: list[ManufacturingPath], process: Any, opts: dict[str, Any]
               ) -> list[dict[str, Any]]:
-    from cellsvc.planning import plan
+    from cellsvc.planning import FastOptions, plan
+    from cellsvc.planning.setup import PlanningSetup
 
+    options = FastOptions.parse(opts)
+    setup = PlanningSetup.build(cell, paths[0], process)  # the cell compiled once
     out = []
     for i, p in enumerate(paths):
-        r = plan(cell, p, process, planner="fast", **opts)
+        r = plan(setup.with_path(p), options)
         a1 = r.report["algorithm1"]
         out.append({"path": i, "executable": bool(a1["n_continuous"] > 0),
                     "n_continuous": a1["n_continuous"], "graph_found": r.report["graph"]["found"],
@@ -260,7 +265,7 @@ def commission(cell: Cell, paths: list[ManufacturingPath], process: Any = None, 
                base_bounds: Any = None, base_variable: str = "base_xy", budget: int = 60,
                seed: int = 0, workers: int = 1, evaluator: Evaluator | None = None,
                map_grid: tuple[int, int] | None = (9, 9), out_dir: str | None = None,
-               q_dist: float = 0.5, q_min: Any = None, q_max: Any = None,
+               q_dist: float = Q_DIST, q_min: Any = None, q_max: Any = None,
                weights: tuple[float, float, float, float] = THESIS_WEIGHTS,
                executable_bonus: float = 10.0) -> CommissioningReport:
     """Commission a product (paths) against a cell: executable as is? If not, propose a TCP
@@ -280,7 +285,7 @@ def commission(cell: Cell, paths: list[ManufacturingPath], process: Any = None, 
     if rep.all_executable:
         return _images(rep, out_dir, cell, base_variable)
     common = {"budget": budget, "seed": seed, "workers": workers, "evaluator": evaluator}
-    if cell.mounting == "flange":
+    if tool_on_flange(cell):
         var = Variable("tcp", tcp_frame)
         res = optimize(cell, paths, var, bounds=tcp_bounds, **common, **oopts)
         obj = PlacementObjective(cell, paths, var, **oopts)

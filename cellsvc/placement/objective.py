@@ -22,8 +22,11 @@ from typing import Any, Literal
 import numpy as np
 
 from cellsvc.errors import InvalidInput
+from cellsvc.kinematics.cell import tool_on_flange
 from cellsvc.model import Cell, ManufacturingPath
-from cellsvc.planning.fast import joint_limits, normalized_joints, solve_sets
+from cellsvc.planning.options import Q_DIST
+from cellsvc.planning.setup import cell_kinematics, frame_chain
+from cellsvc.planning.solutions import normalized_joints, solve_sets
 from cellsvc.transforms import make_transform, matrix_to_rpy, rot_z, rpy_to_matrix
 
 VariableKind = Literal["tcp", "base_xy", "base_xyz_yaw", "base_w_in_b", "mount"]
@@ -54,13 +57,13 @@ class Variable:
             raise InvalidInput(f"{self.kind} needs {self.dim} finite values", field="x")
         F = np.eye(4) if self.frame is None else np.asarray(self.frame, dtype=float)
         if self.kind == "tcp":
-            if cell.mounting != "flange":
+            if not tool_on_flange(cell):
                 raise InvalidInput("variable 'tcp' needs a flange-mounted tool; use 'mount'",
                                    field="variable")
             H = F @ make_transform(rpy_to_matrix(x[3:]), x[:3])
             return cell.model_copy(update={"tool": cell.tool.model_copy(update={"tcp": H})})
         if self.kind == "mount":
-            if cell.mounting != "stationary":
+            if tool_on_flange(cell):
                 raise InvalidInput("variable 'mount' needs a stationary tool", field="variable")
             H = F @ make_transform(rpy_to_matrix(x[3:]), x[:3])
             return cell.model_copy(update={"workpiece_pose": H})
@@ -184,7 +187,7 @@ class PlacementObjective:
 
     def __init__(self, cell: Cell, paths: list[ManufacturingPath], variable: Variable, *,
                  weights: tuple[float, float, float, float] = THESIS_WEIGHTS,
-                 e_max: int | None = None, q_dist: float = 0.5, q_min: Any = None,
+                 e_max: int | None = None, q_dist: float = Q_DIST, q_min: Any = None,
                  q_max: Any = None, psi_step: float | None = None,
                  executable_bonus: float = 0.0, graph: bool = False) -> None:
         if not paths:
@@ -213,11 +216,9 @@ class PlacementObjective:
             else round(2 * np.pi / (psi_step or np.deg2rad(5.0))))
 
     def _setup(self) -> None:
-        from cellsvc.kinematics import CellKinematics
-
-        base = CellKinematics(self.cell).robot
-        self.q_min, self.q_max = joint_limits(base, *self._q_override)
-        self._robot = base.with_limits(q_min=self.q_min, q_max=self.q_max)
+        ck, self.q_min, self.q_max = cell_kinematics(self.cell, *self._q_override)
+        # Always a copy of its own (with_limits), like a fresh model per process.
+        self._robot = ck.robot.with_limits(q_min=self.q_min, q_max=self.q_max)
 
     def __getstate__(self) -> dict[str, Any]:
         d = dict(self.__dict__)
@@ -233,11 +234,10 @@ class PlacementObjective:
         return self.variable.dim
 
     def ik_sets(self, x: np.ndarray) -> list[list[np.ndarray]]:
-        from cellsvc.kinematics import CellKinematics
-
+        # The candidate cell's frame chain on the objective's robot (the robot is compiled
+        # once; only the frames change with x).
         cell = self.variable.apply(self.cell, x)
-        ck = CellKinematics(cell, robot=self._robot)
-        H = ck.flange_targets(self._poses)
+        H = frame_chain(cell, self._robot).flange_targets(self._poses)
         if self.psi_step is not None and getattr(self._robot, "redundancy", 0):
             sols = self._robot.ik_batch(H, psi_step=self.psi_step)
         else:

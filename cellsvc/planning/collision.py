@@ -43,6 +43,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from cellsvc.errors import InvalidInput
+from cellsvc.kinematics.cell import tool_on_flange
 from cellsvc.model.cell import Box, Cell, CollisionObject, Cylinder, MeshShape, Sphere
 from cellsvc.transforms import inv, skew
 
@@ -221,7 +222,7 @@ class CollisionChecker:
         self.flange_link = int(frame.parentJoint) - 1
         H_link_E = frame.placement.homogeneous
         H_B_W = inv(np.asarray(cell.base, float))
-        stationary = cell.mounting == "stationary"
+        stationary = not tool_on_flange(cell)
         bodies: list[Body] = []
 
         def add(name: str, group: str, owner: str, link: int, shape: Any, H: FloatArray,

@@ -52,23 +52,24 @@ def unconstrained_ik(robot: Any, H_B_E: np.ndarray, seed: np.ndarray, iters: int
     return q, bool(np.linalg.norm(e[:3]) < 1e-4 and np.linalg.norm(e[3:]) < 1e-3)
 
 
-def _seeds(robot: Any, q_min: np.ndarray, q_max: np.ndarray, extra: list[np.ndarray]
-           ) -> list[np.ndarray]:
+def _seeds(robot: Any, q_min: np.ndarray, q_max: np.ndarray, extra: list[np.ndarray],
+           seed: int = 0) -> list[np.ndarray]:
     mid = 0.5 * (q_min + q_max)
     out = [np.asarray(s, dtype=float) for s in extra]
     out.append(np.clip(np.zeros(robot.dof), q_min, q_max))
     out.append(mid)
-    rng = np.random.default_rng(0)  # fixed seed: deterministic diagnosis
+    rng = np.random.default_rng(seed)  # the job's seed: deterministic diagnosis
     for _ in range(2):
         out.append(rng.uniform(q_min, q_max))
     return out
 
 
 def classify_unreachable(robot: Any, H_B_E: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
-                         seeds: list[np.ndarray] | None = None) -> dict[str, Any]:
+                         seeds: list[np.ndarray] | None = None, seed: int = 0
+                         ) -> dict[str, Any]:
     """Why a pose has no IK solution within the limits: 'joint_limit' (which joint, value) or
     'reach'."""
-    for s in _seeds(robot, q_min, q_max, seeds or []):
+    for s in _seeds(robot, q_min, q_max, seeds or [], seed):
         q, ok = unconstrained_ik(robot, H_B_E, s)
         if ok:
             # Wrap revolute joints into range where a 2*pi turn helps, then find the worst joint.
@@ -98,8 +99,8 @@ def _wrap_into(q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray) -> np.ndarra
 
 # --------------------------------------------------------------------------- diagnosis
 def diagnose_failure(ck: Any, poses: np.ndarray, sol: Any, q_min: np.ndarray, q_max: np.ndarray,
-                     q_dist: float, max_items: int = 5, H_B_E: np.ndarray | None = None
-                     ) -> PlanFailure:
+                     q_dist: float, max_items: int = 5, H_B_E: np.ndarray | None = None,
+                     seed: int = 0) -> PlanFailure:
     """PlanFailure for a path without a continuous solution: the first pose without IK (and
     why), else the first transition that no continuous path crosses (and why)."""
     robot = ck.robot
@@ -122,7 +123,7 @@ def diagnose_failure(ck: Any, poses: np.ndarray, sol: Any, q_min: np.ndarray, q_
     runs = [int(k) for i, k in enumerate(no_ik) if i == 0 or no_ik[i - 1] != k - 1]
     for k in runs[:max_items]:
         seeds = [sol.Q[j, 0] for j in (k - 1, k + 1) if 0 <= j < N and counts[j]]
-        c = classify_unreachable(robot, H[k], q_min, q_max, seeds)
+        c = classify_unreachable(robot, H[k], q_min, q_max, seeds, seed)
         unreached.append({"pose": int(k), "reason": c["reason"], "constraint": c["constraint"],
                           "value": c["value"]})
     details["no_ik"] = unreached

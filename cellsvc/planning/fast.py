@@ -170,7 +170,7 @@ def plan_fast_setup(setup: PlanningSetup, options: FastOptions | None = None) ->
         report["collision_checked"] = True
     if q is None and failure is None and o.diagnose:
         failure = diagnose_failure(st.kin, st.poses, sol, q_min, q_max, q_dist,
-                                   H_B_E=st.flange_targets)
+                                   H_B_E=st.flange_targets, seed=st.seed)
     ok = q is not None and failure is None
     if q is not None:
         alternatives = [a for a in alternatives if not np.array_equal(a, q)]

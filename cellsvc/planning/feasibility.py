@@ -168,7 +168,7 @@ def feasibility_map(
                 if classify_limits:
                     seeds = [np.asarray(x).reshape(-1, robot.dof)[0] for x in sols
                              if np.size(x)][:1]
-                    c = classify_unreachable(robot, H_B_E[j], lo, hi, seeds)
+                    c = classify_unreachable(robot, H_B_E[j], lo, hi, seeds, setup.seed)
                     codes[i, j] = CODES[c["reason"]]
                 else:
                     codes[i, j] = CODES["reach"]

@@ -381,7 +381,7 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
     t_dp = 0.0
     if len(empty):
         k = int(empty[0])
-        c = classify_unreachable(robot, st.flange_targets[k], lo, hi)
+        c = classify_unreachable(robot, st.flange_targets[k], lo, hi, seed=st.seed)
         report["no_node_poses"] = empty.tolist()
         failure = PlanFailure(k, c["reason"], f"{len(empty)} poses have no valid sample within "
                               f"the tolerances; first at pose {k} ({c['reason']})",

@@ -38,7 +38,7 @@ from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.planning.options import Q_DIST
 
 __all__ = ["Q_DIST", "ControllerFrames", "PlanningSetup", "build_setup", "cell_kinematics",
-           "joint_limits", "resolve_process", "validate_inputs"]
+           "controller_frames", "frame_chain", "joint_limits", "resolve_process", "validate_inputs"]
 
 
 
@@ -121,6 +121,12 @@ def cell_kinematics(cell: Cell, q_min: Any = None, q_max: Any = None,
     return ck, lo, hi
 
 
+def frame_chain(cell: Cell, robot: RobotModel) -> CellKinematics:
+    """The frame chain of ``cell`` on an already compiled robot (e.g. a placement candidate:
+    the frames change, the robot does not)."""
+    return CellKinematics(cell, robot=robot)
+
+
 # --------------------------------------------------------------------------- controller
 @dataclass(frozen=True, eq=False)
 class ControllerFrames:
@@ -138,7 +144,19 @@ class ControllerFrames:
     tool_frame: np.ndarray
     base_frame: np.ndarray
     ipo_mode: Literal["#BASE", "#TCP"]
-    mounting: str
+
+
+def controller_frames(cell: Cell, robot: RobotModel | None = None) -> ControllerFrames:
+    """The controller facts of ``cell`` for callers without a setup (the post-processors'
+    earlier form); a setup gives the same as :attr:`PlanningSetup.controller`."""
+    machine = robot if robot is not None else robot_model(cell.robot)
+    return _controller_frames(machine, CellKinematics(cell, robot=machine))
+
+
+def _controller_frames(machine: RobotModel, k: CellKinematics) -> ControllerFrames:
+    return ControllerFrames(
+        robot=machine, kin=k, tool_frame=np.asarray(k.H_E_carried), base_frame=k.H_B_fixed,
+        ipo_mode="#BASE" if k.tool_on_flange else "#TCP")
 
 
 # --------------------------------------------------------------------------- the setup
@@ -154,7 +172,10 @@ class PlanningSetup:
     q_dist: float = Q_DIST
     seed: int = 0
     limit_overrides: tuple[Any, Any] = (None, None)
+    # Setups derived with tighter joint limits (per path); collision worlds (per robot, shared
+    # by the setups of other paths, :meth:`with_path`).
     _derived: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+    _worlds: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def build(cls, cell: Any, path: Any, process: Any = None, *, seed: int = 0,
@@ -196,7 +217,7 @@ class PlanningSetup:
     def with_path(self, path: ManufacturingPath) -> PlanningSetup:
         """The same cell, robot and process for another path (feasibility, placement)."""
         return PlanningSetup(self.cell, path, self.process, self.kin, self.machine,
-                             self.q_dist, self.seed, self.limit_overrides)
+                             self.q_dist, self.seed, self.limit_overrides, _worlds=self._worlds)
 
     # ------------------------------------------------------------------ path
     @cached_property
@@ -245,21 +266,18 @@ class PlanningSetup:
         ws = tuple(workpiece_shapes or ())
         ap = tuple(tuple(p) for p in (allowed_pairs or ()))
         key = ("collision", tuple(w.model_dump_json() for w in ws), bool(self_collision), ap)
-        got = self._derived.get(key)
+        got = self._worlds.get(key)
         if got is None:
             got = CollisionChecker(self.cell, self.robot, workpiece_shapes=ws,
                                    self_collision=self_collision, allowed_pairs=ap)
-            self._derived[key] = got
+            self._worlds[key] = got
         return got
 
     # ------------------------------------------------------------------ controller
     @cached_property
     def controller(self) -> ControllerFrames:
-        k = self.kin
-        return ControllerFrames(
-            robot=self.machine, kin=k, tool_frame=np.asarray(k.H_E_carried),
-            base_frame=k.H_B_fixed, ipo_mode="#BASE" if k.tool_on_flange else "#TCP",
-            mounting=k.mounting)
+        """What the post-processors need: the machine robot, the frame chain, $TOOL/$BASE."""
+        return _controller_frames(self.machine, self.kin)
 
 
 def _default_process() -> ProcessSpec:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cellsvc.errors import InvalidInput
-from cellsvc.planning.optimal import optimize_base_optimal
+from cellsvc.placement.optimal_base import optimize_base_optimal
 from cellsvc.scenarios.spraying import spraying_scenario
 
 

@@ -3,7 +3,8 @@
 
 Modules: :mod:`.terms` (cost terms/constraints (5.12)-(5.36)), :mod:`.solver` (dense SQP),
 :mod:`.problem` (ProcessSpec -> terms), :mod:`.planner` (starts, series, best path),
-:mod:`.placement` (base placement (5.39)), :mod:`.kin` (augmented kinematics).
+:mod:`.kin` (augmented kinematics). Base placement with this planner (5.39) is placement:
+:func:`cellsvc.placement.optimal_base.optimize_base_optimal`.
 """
 
 from cellsvc.planning.optimal.planner import (
@@ -13,13 +14,5 @@ from cellsvc.planning.optimal.planner import (
     plan_optimal_setup,
 )
 
-__all__ = ["DEFAULTS", "deviations", "optimize_base_optimal", "plan_optimal",
-           "plan_optimal_setup"]
+__all__ = ["DEFAULTS", "deviations", "plan_optimal", "plan_optimal_setup"]
 
-
-def __getattr__(name: str):  # lazy: placement pulls in more of the product
-    if name == "optimize_base_optimal":
-        from cellsvc.planning.optimal.placement import optimize_base_optimal
-
-        return optimize_base_optimal
-    raise AttributeError(name)

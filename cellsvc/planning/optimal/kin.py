@@ -31,7 +31,9 @@ class TcpKinematics:
     def __init__(self, robot: Any, frames: CellKinematics | Cell) -> None:
         """``frames``: the cell's frame chain (mounting resolved); a Cell is compiled here."""
         if isinstance(frames, Cell):
-            frames = CellKinematics(frames, robot=robot)
+            from cellsvc.planning.setup import frame_chain
+
+            frames = frame_chain(frames, robot)
         self.robot = robot
         self.fid = int(robot.flange_frame_id)
         self.stationary = not frames.tool_on_flange
