@@ -8,6 +8,7 @@ imports under ``if TYPE_CHECKING:`` do not (they never run).
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -52,6 +53,7 @@ def _runtime_imports(tree: ast.AST) -> list[ast.Import | ast.ImportFrom]:
     return out
 
 
+@functools.cache
 def import_graph() -> dict[str, set[str]]:
     """module -> cellsvc modules it imports (a from-import of a submodule names it)."""
     mods = _modules()

@@ -199,6 +199,51 @@ def _capsule_local(p0: FloatArray, p1: FloatArray) -> tuple[FloatArray, float]:
     return H, L
 
 
+def _bodies(cell: Cell, robot: Any, flange_link: int, H_link_E: FloatArray,
+            workpiece_shapes: Sequence[CollisionObject], piece_size: float,
+            thickness: float) -> list[Body]:
+    """Bodies of a cell in B: robot capsules, tool shapes (on the flange or fixed),
+    obstacles, optional workpiece pieces (fixed, or on the flange past a stationary tool)."""
+    H_B_W = inv(np.asarray(cell.base, float))
+    stationary = not tool_on_flange(cell)
+    bodies: list[Body] = []
+
+    def add(name: str, group: str, owner: str, link: int, shape: Any, H: FloatArray,
+            field_: str) -> None:
+        geoms = _shape_geoms(shape, piece_size, thickness, field_)
+        for i, (g, c, r) in enumerate(geoms):
+            nm = name if len(geoms) == 1 else f"{name}#{i}"
+            bodies.append(Body(nm, group, owner, link, g, H, c, r))
+
+    caps = robot.collision_capsules
+    for i, cap in enumerate(caps):
+        H, L = _capsule_local(cap.p0, cap.p1)
+        suffix = "" if i == 0 or caps[i - 1].link != cap.link else f".{i}"
+        bodies.append(Body(f"link{cap.link}{suffix}", "robot", "robot", int(cap.link),
+                           coal.Capsule(float(cap.radius), L), H, np.zeros(3),
+                           0.5 * L + float(cap.radius),
+                           (np.asarray(cap.p0, float), np.asarray(cap.p1, float),
+                            float(cap.radius))))
+    for j, s in enumerate(cell.tool.shapes):
+        if stationary:
+            add(f"tool:{s.name}", "tool", s.name, -1, s.shape, H_B_W @ s.pose,
+                f"tool.shapes[{j}]")
+        else:
+            add(f"tool:{s.name}", "tool", s.name, flange_link, s.shape, H_link_E @ s.pose,
+                f"tool.shapes[{j}]")
+    for j, o in enumerate(cell.obstacles):
+        add(o.name, "obstacle", o.name, -1, o.shape, H_B_W @ o.pose, f"obstacles[{j}]")
+    H_W_P = np.asarray(cell.workpiece_pose, float)
+    for j, w in enumerate(workpiece_shapes):
+        if stationary:
+            add(f"workpiece:{w.name}", "workpiece", "workpiece", flange_link, w.shape,
+                H_link_E @ H_W_P @ w.pose, f"workpiece_shapes[{j}]")
+        else:
+            add(f"workpiece:{w.name}", "workpiece", "workpiece", -1, w.shape,
+                H_B_W @ H_W_P @ w.pose, f"workpiece_shapes[{j}]")
+    return bodies
+
+
 class CollisionChecker:
     """Signed distances for a cell; one pinocchio Data per instance (do not share)."""
 
@@ -217,63 +262,45 @@ class CollisionChecker:
         self.model = robot.model
         self.data = self.model.createData()
         self.n = int(robot.dof)
-        fid = int(robot.flange_frame_id)
-        frame = self.model.frames[fid]
+        frame = self.model.frames[int(robot.flange_frame_id)]
         self.flange_link = int(frame.parentJoint) - 1
-        H_link_E = frame.placement.homogeneous
-        H_B_W = inv(np.asarray(cell.base, float))
-        stationary = not tool_on_flange(cell)
-        bodies: list[Body] = []
-
-        def add(name: str, group: str, owner: str, link: int, shape: Any, H: FloatArray,
-                field_: str) -> None:
-            geoms = _shape_geoms(shape, mesh_piece_size, mesh_thickness, field_)
-            for i, (g, c, r) in enumerate(geoms):
-                nm = name if len(geoms) == 1 else f"{name}#{i}"
-                bodies.append(Body(nm, group, owner, link, g, H, c, r))
-
-        for i, cap in enumerate(robot.collision_capsules):
-            H, L = _capsule_local(cap.p0, cap.p1)
-            bodies.append(Body(f"link{cap.link}" + ("" if i == 0 or robot.collision_capsules[
-                i - 1].link != cap.link else f".{i}"), "robot", "robot", int(cap.link),
-                coal.Capsule(float(cap.radius), L), H, np.zeros(3),
-                0.5 * L + float(cap.radius),
-                (np.asarray(cap.p0, float), np.asarray(cap.p1, float), float(cap.radius))))
-        for j, s in enumerate(cell.tool.shapes):
-            if stationary:
-                add(f"tool:{s.name}", "tool", s.name, -1, s.shape, H_B_W @ s.pose,
-                    f"tool.shapes[{j}]")
-            else:
-                add(f"tool:{s.name}", "tool", s.name, self.flange_link, s.shape,
-                    H_link_E @ s.pose, f"tool.shapes[{j}]")
-        for j, o in enumerate(cell.obstacles):
-            add(o.name, "obstacle", o.name, -1, o.shape, H_B_W @ o.pose, f"obstacles[{j}]")
-        H_W_P = np.asarray(cell.workpiece_pose, float)
-        for j, w in enumerate(workpiece_shapes):
-            if stationary:
-                add(f"workpiece:{w.name}", "workpiece", "workpiece", self.flange_link,
-                    w.shape, H_link_E @ H_W_P @ w.pose, f"workpiece_shapes[{j}]")
-            else:
-                add(f"workpiece:{w.name}", "workpiece", "workpiece", -1, w.shape,
-                    H_B_W @ H_W_P @ w.pose, f"workpiece_shapes[{j}]")
-        self.bodies = bodies
-
+        self.bodies = _bodies(cell, robot, self.flange_link, frame.placement.homogeneous,
+                              workpiece_shapes, mesh_piece_size, mesh_thickness)
         # Obstacle columns for clearance: every non-robot body that is fixed in B plus a
         # moving workpiece (its distance to the stationary tool is the spraying check).
         names: list[str] = []
-        for b in bodies:
-            if b.group == "robot":
-                continue
-            if b.group == "tool" and b.link >= 0:
+        for b in self.bodies:
+            if b.group == "robot" or (b.group == "tool" and b.link >= 0):
                 continue
             if b.owner not in names:
                 names.append(b.owner)
         self.obstacle_names = names
         self.names = names        # alias used by other planners
         self._col = {nm: i for i, nm in enumerate(names)}
-
-        allowed = {tuple(sorted(p)) for p in allowed_pairs}
         self.allowed: list[tuple[str, str, str]] = []
+        pairs = self._candidate_pairs(self_collision, allowed_pairs)
+        self._req = coal.DistanceRequest()
+        # GJK/EPA to 1e-9 m: the hard constraint (5.29) must hold to 1e-6 and the gradient
+        # (5.31) is only as good as the witness points.
+        self._req.gjk_tolerance = 1e-9
+        self._req.epa_tolerance = 1e-9
+        self._res = coal.DistanceResult()
+        bodies = self.bodies
+        self._blink = np.array([b.link for b in bodies], dtype=int)
+        self._bH = np.stack([b.H_local for b in bodies]) if bodies else np.zeros((0, 4, 4))
+        self._bc = np.array([b.center for b in bodies]).reshape(-1, 3)
+        self._bp0 = np.array([b.seg[0] if b.seg else np.zeros(3) for b in bodies]).reshape(-1, 3)
+        self._bp1 = np.array([b.seg[1] if b.seg else np.zeros(3) for b in bodies]).reshape(-1, 3)
+        self._crad = np.array([b.seg[2] if b.seg else 0.0 for b in bodies])
+        self._static_tf = {k: coal.Transform3s(b.H_local[:3, :3], b.H_local[:3, 3])
+                           for k, b in enumerate(bodies) if b.link < 0}
+        self._set_pairs(self._drop_structural(pairs, robot))
+
+    def _candidate_pairs(self, self_collision: bool, allowed_pairs: Iterable[tuple[str, str]]
+                         ) -> list[tuple[int, int]]:
+        """Every body pair not skipped by the rules (skips with a reason go to allowed)."""
+        bodies = self.bodies
+        allowed = {tuple(sorted(p)) for p in allowed_pairs}
         pairs: list[tuple[int, int]] = []
         fl = self.flange_link
         for i, a in enumerate(bodies):
@@ -289,21 +316,12 @@ class CollisionChecker:
                     pairs.append((i, j))
                 elif why not in ("static", "no-check"):
                     self.allowed.append((a.name, b.name, why))
-        self._req = coal.DistanceRequest()
-        # GJK/EPA to 1e-9 m: the hard constraint (5.29) must hold to 1e-6 and the gradient
-        # (5.31) is only as good as the witness points.
-        self._req.gjk_tolerance = 1e-9
-        self._req.epa_tolerance = 1e-9
-        self._res = coal.DistanceResult()
-        self._blink = np.array([b.link for b in bodies], dtype=int)
-        self._bH = np.stack([b.H_local for b in bodies]) if bodies else np.zeros((0, 4, 4))
-        self._bc = np.array([b.center for b in bodies]).reshape(-1, 3)
-        self._bp0 = np.array([b.seg[0] if b.seg else np.zeros(3) for b in bodies]).reshape(-1, 3)
-        self._bp1 = np.array([b.seg[1] if b.seg else np.zeros(3) for b in bodies]).reshape(-1, 3)
-        self._crad = np.array([b.seg[2] if b.seg else 0.0 for b in bodies])
-        self._static_tf = {k: coal.Transform3s(b.H_local[:3, :3], b.H_local[:3, 3])
-                           for k, b in enumerate(bodies) if b.link < 0}
-        # Structural overlaps at the reference configuration.
+        return pairs
+
+    def _drop_structural(self, pairs: list[tuple[int, int]], robot: Any
+                         ) -> list[tuple[int, int]]:
+        """Without the self/link-0 pairs overlapping at the reference configuration."""
+        bodies = self.bodies
         q_ref = np.clip(np.zeros(self.n), robot.q_min, robot.q_max)
         self._update(q_ref)
         keep = []
@@ -315,6 +333,12 @@ class CollisionChecker:
                 self.allowed.append((a.name, b.name, "overlap at reference configuration"))
             else:
                 keep.append((i, j))
+        return keep
+
+    def _set_pairs(self, keep: list[tuple[int, int]]) -> None:
+        """Index tables of the checked pairs: bodies, owners, clearance columns, the
+        capsule-capsule subset, and the (moving body, fixed box) lower-bound tables."""
+        bodies = self.bodies
         self.pairs = keep
         self._I = np.array([p[0] for p in keep], dtype=int)
         self._J = np.array([p[1] for p in keep], dtype=int)

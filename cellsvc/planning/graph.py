@@ -41,6 +41,7 @@ from cellsvc.planning.options import GraphOptions
 from cellsvc.planning.result import PlanFailure, PlanResult
 from cellsvc.planning.setup import Q_DIST, PlanningSetup
 from cellsvc.planning.solutions import joint_margin
+from cellsvc.planning.tolerances import axis_samples as tolerance_samples
 from cellsvc.transforms import rpy_to_matrix
 
 # Redundant robots only (robot.redundancy > 0), used where the option is None. The arm-angle
@@ -66,23 +67,24 @@ _LB_CHUNK = 8192  # nodes per vectorised collision lower-bound block
 
 
 def axis_samples(tol: Any, rot: bool, opts: dict[str, Any]) -> np.ndarray:
-    if tol.mode == "exact":
-        return np.zeros(1)
+    """The graph's grid of one axis (:func:`cellsvc.planning.tolerances.axis_samples`)."""
     if tol.mode == "free":
         if not rot:
             # A free translation has no natural range; sample +-10 mm.
-            return np.linspace(-0.01, 0.01, int(opts["trans_samples"]))
-        step = float(opts["rot_step"])
-        return np.arange(-np.pi, np.pi - 1e-9, step)
-    if rot:
-        wstep = float(opts.get("rot_window_step") or opts["rot_step"])
-        n = opts["rot_window_samples"] or max(2, int(np.ceil((tol.max - tol.min) / wstep
-                                                             - 1e-9)) + 1)
-    else:
-        n = int(opts["trans_samples"])
-    vals = np.linspace(tol.min, tol.max, int(n))
+            free = np.linspace(-0.01, 0.01, int(opts["trans_samples"]))
+        else:
+            free = np.arange(-np.pi, np.pi - 1e-9, float(opts["rot_step"]))
+        return tolerance_samples(tol, window_n=0, free=free)
+    n = 0
+    if tol.mode == "window":
+        if rot:
+            wstep = float(opts.get("rot_window_step") or opts["rot_step"])
+            n = opts["rot_window_samples"] or max(2, int(np.ceil((tol.max - tol.min) / wstep
+                                                                 - 1e-9)) + 1)
+        else:
+            n = int(opts["trans_samples"])
     # Always include the nominal pose so "graph" is never worse than following exactly.
-    return np.unique(np.concatenate([vals, [0.0]]))
+    return tolerance_samples(tol, window_n=int(n), nominal=True)
 
 
 def sample_deviations(tols: dict[str, Any], opts: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -97,8 +99,8 @@ def sample_deviations(tols: dict[str, Any], opts: dict[str, Any]) -> tuple[np.nd
     S = int(np.prod([len(v) for v in per_axis]))
     if S > opts["max_samples"]:
         raise LadderLimit(f"{S} deviation samples per pose exceed max_samples="
-                           f"{opts['max_samples']}; coarsen rot_step / rot_window_step / "
-                           "trans_samples", field="max_samples")
+                          f"{opts['max_samples']}; coarsen rot_step / rot_window_step / "
+                          "trans_samples", field="max_samples")
     dev = np.array(list(itertools.product(*per_axis)), dtype=float).reshape(-1, 6)
     w = np.array([tols[a].weight if tols[a].mode == "window" else 0.0 for a in AXES])
     pen = (dev**2 * w).sum(axis=1) * opts["tolerance_weight"]
@@ -186,9 +188,9 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
             if per_pose.max() > mx:
                 k = int(per_pose.argmax())
                 raise LadderLimit(f"pose {k} has {int(per_pose[k])} ladder nodes within the "
-                                   f"joint limits (> max_nodes_per_pose={mx}); coarsen "
-                                   "rot_step / rot_window_step / trans_samples, psi_step or "
-                                   "raise filter_dist", field="max_nodes_per_pose")
+                                  f"joint limits (> max_nodes_per_pose={mx}); coarsen "
+                                  "rot_step / rot_window_step / trans_samples, psi_step or "
+                                  "raise filter_dist", field="max_nodes_per_pose")
             qs.append(flat)
             pose_l.append(pk)
             samp_l.append(s_off + tid % S)

@@ -36,6 +36,7 @@ from cellsvc.planning.optimal.terms import PoseTarget
 from cellsvc.planning.options import OptimalOptions
 from cellsvc.planning.result import PlanFailure, PlanResult
 from cellsvc.planning.setup import Q_DIST, PlanningSetup
+from cellsvc.planning.tolerances import axis_samples as tolerance_samples
 from cellsvc.transforms import make_transform, matrix_to_rpy, rpy_to_matrix
 
 FloatArray = NDArray[np.float64]
@@ -176,11 +177,11 @@ def run_start(ctx: Context, index: int, q0: FloatArray) -> StartResult:
 
 # ----------------------------------------------------------------------------- starts
 def _axis_samples(tol: Any, grid: int, free_grid: int, rotational: bool) -> FloatArray:
-    if tol.mode == "window":
-        return np.linspace(tol.min, tol.max, grid + 1) if grid > 0 else np.zeros(1)
-    if tol.mode == "free" and rotational:
-        return np.linspace(-np.pi, np.pi, max(free_grid, 1), endpoint=False)
-    return np.zeros(1)
+    """The starts' grid of one axis: ``grid`` window intervals, free rotations on
+    ``free_grid`` turns, free translations at 0 (:mod:`cellsvc.planning.tolerances`)."""
+    free = np.linspace(-np.pi, np.pi, max(free_grid, 1), endpoint=False) if rotational \
+        else None
+    return tolerance_samples(tol, window_n=grid + 1 if grid > 0 else 0, free=free)
 
 
 def starting_configurations(ctx: Context) -> tuple[FloatArray, dict[str, Any]]:
@@ -296,20 +297,10 @@ def plan_optimal_setup(setup: PlanningSetup, options: OptimalOptions | None = No
                            field="process")
     o = _options(options or OptimalOptions(), setup.q_dist)
     ctx = Context(setup, o)
-    cell, path, process = setup.cell, setup.path, setup.process
-    N, n = len(path), ctx.n
+    n = ctx.n
     report: dict[str, Any] = {"timings": {}}
     t0 = time.perf_counter()
-    if o["starts"] is not None:
-        try:
-            starts = np.asarray(o["starts"], float).reshape(-1, n)
-        except (TypeError, ValueError):
-            raise InvalidInput(f"starts must be (k, {n}) joint values", field="starts") from None
-        if not np.all(np.isfinite(starts)):
-            raise InvalidInput("starts contain NaN or infinity", field="starts")
-        sinfo: dict[str, Any] = {"given": len(starts)}
-    else:
-        starts, sinfo = starting_configurations(ctx)
+    starts, sinfo = _starts(ctx, o)
     report["start_info"] = sinfo
     report["timings"]["starts_s"] = time.perf_counter() - t0
     if ctx.checker is not None:
@@ -323,84 +314,123 @@ def plan_optimal_setup(setup: PlanningSetup, options: OptimalOptions | None = No
                           failure=fail)
 
     t0 = time.perf_counter()
-    jobs = [(i, q) for i, q in enumerate(starts)]
-    if o["workers"] == 1 or len(jobs) == 1:
-        results = [run_start(ctx, i, q) for i, q in jobs]
-    else:
-        payload = (cell, path, process, o)
-        with ProcessPoolExecutor(max_workers=min(o["workers"], len(jobs)),
-                                 initializer=_init_worker, initargs=(payload,)) as ex:
-            results = list(ex.map(_work, jobs))
+    results = _run_series(ctx, starts, o)
     report["timings"]["series_s"] = time.perf_counter() - t0
-
     chi = tuple(o["chi"]) if o["chi"] is not None else COST_GROUPS
-    start_dicts = []
-    for r in results:
-        c = float(sum(v for g, v in r.costs.items() if g in chi))       # (5.37)
-        r.info["chi_cost"] = c
-        start_dicts.append({"index": r.index, "q0": r.q0, "reached": len(r.q), "ok": r.ok,
-                            "cost": c if r.ok else None, "costs": r.costs,
-                            "failure": r.failure,
-                            "median_solve_ms": float(np.median(r.times) * 1e3)
-                            if len(r.times) else None})
+    start_dicts = _start_reports(results, chi)
     all_times = np.concatenate([r.times for r in results])
     report["solve_ms_median"] = float(np.median(all_times) * 1e3) if all_times.size else None
     report["solves"] = int(all_times.size)
     if o["keep_paths"]:
         report["paths"] = [r.q for r in results]
-
-    # Candidates by (5.37), ties by start index; the winner must also pass the fine check.
-    ok = sorted((r for r in results if r.ok), key=lambda r: (r.info["chi_cost"], r.index))
-    check_step = o["check_step"] or process.collision.interpolation_step
-    chosen = None
-    rejected = []
-    for r in ok:
-        if ctx.checker is not None:
-            rep = ctx.checker.check_path(r.q, step=check_step,
-                                         min_distance=min(0.0, process.collision.
-                                                          hard_min_distance))
-            if not rep.ok:
-                rejected.append({"index": r.index, "first_collision": rep.first_collision,
-                                 "pair": rep.pair, "distance": rep.distance})
-                for s in start_dicts:
-                    if s["index"] == r.index:
-                        s["ok"] = False
-                        s["failure"] = {"pose_index": rep.first_collision,
-                                        "reason": "collision",
-                                        "constraint": f"collision {rep.pair} between poses",
-                                        "value": rep.distance}
-                continue
-            chosen = (r, rep)
-        else:
-            chosen = (r, None)
-        break
+    chosen, rejected = _choose(ctx, results, start_dicts)
     report["rejected_by_path_check"] = rejected
     if chosen is None:
         failed = sorted(results, key=lambda r: (-len(r.q), r.index))[0]
-        f = failed.failure
-        if f is None:   # complete, but the fine check between poses found a collision
-            rj = next(x for x in rejected if x["index"] == failed.index)
-            f = {"pose_index": rj["first_collision"], "reason": "collision",
-                 "constraint": f"collision {rj['pair']} between poses (path check)",
-                 "value": rj["distance"],
-                 "message": f"start {failed.index}: collision {rj['pair']} between poses "
-                            f"{rj['first_collision']} and {rj['first_collision'] + 1}"}
-        fail = PlanFailure(f.get("pose_index"), f.get("reason", "solver"),
-                           f.get("message", f"start {failed.index} failed: {f}"),
-                           constraint=f.get("constraint"), value=f.get("value"),
-                           details={"start": failed.index, "reached": len(failed.q)})
         report["timings"]["total_s"] = time.perf_counter() - t_start
         return PlanResult(False, "optimal", failed.q, starts=start_dicts, report=report,
-                          failure=fail)
+                          failure=_failure(failed, rejected))
     best, rep = chosen
-    Q = best.q
-    dev = deviations(ctx.ck, Q, path.poses)
-    clearance = rep.clearance if rep is not None else None
+    dev = deviations(ctx.ck, best.q, setup.path.poses)
+    report.update(_figures(ctx, best, chi, dev))
+    if rep is not None:
+        report["min_clearance"] = float(np.min(rep.min_distance))
+        report["path_check_samples"] = rep.samples
+    report["timings"]["total_s"] = time.perf_counter() - t_start
     names = list(ctx.checker.obstacle_names) if ctx.checker is not None else []
-    # Per-pose figures.
+    return PlanResult(True, "optimal", best.q, deviations=dev,
+                      clearance=rep.clearance if rep is not None else None,
+                      obstacle_names=names, starts=start_dicts, report=report)
+
+
+def _starts(ctx: Context, o: dict[str, Any]) -> tuple[FloatArray, dict[str, Any]]:
+    """The given start configurations (checked) or (5.1)-(5.5)."""
+    n = ctx.n
+    if o["starts"] is None:
+        return starting_configurations(ctx)
+    try:
+        starts = np.asarray(o["starts"], float).reshape(-1, n)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"starts must be (k, {n}) joint values", field="starts") from None
+    if not np.all(np.isfinite(starts)):
+        raise InvalidInput("starts contain NaN or infinity", field="starts")
+    return starts, {"given": len(starts)}
+
+
+def _run_series(ctx: Context, starts: FloatArray, o: dict[str, Any]) -> list[StartResult]:
+    """The series (5.6) from every start, in ``workers`` processes (same result)."""
+    jobs = [(i, q) for i, q in enumerate(starts)]
+    if o["workers"] == 1 or len(jobs) == 1:
+        return [run_start(ctx, i, q) for i, q in jobs]
+    payload = (ctx.cell, ctx.path, ctx.process, o)
+    with ProcessPoolExecutor(max_workers=min(o["workers"], len(jobs)),
+                             initializer=_init_worker, initargs=(payload,)) as ex:
+        return list(ex.map(_work, jobs))
+
+
+def _start_reports(results: list[StartResult], chi: tuple[str, ...]) -> list[dict[str, Any]]:
+    """One dict per start with its (5.37) cost over ``chi`` (also kept in ``r.info``)."""
+    out = []
+    for r in results:
+        c = float(sum(v for g, v in r.costs.items() if g in chi))       # (5.37)
+        r.info["chi_cost"] = c
+        out.append({"index": r.index, "q0": r.q0, "reached": len(r.q), "ok": r.ok,
+                    "cost": c if r.ok else None, "costs": r.costs, "failure": r.failure,
+                    "median_solve_ms": float(np.median(r.times) * 1e3)
+                    if len(r.times) else None})
+    return out
+
+
+def _choose(ctx: Context, results: list[StartResult], start_dicts: list[dict[str, Any]]
+            ) -> tuple[tuple[StartResult, Any] | None, list[dict[str, Any]]]:
+    """The best complete path by (5.37) (ties: start index) that passes the fine collision
+    check between poses; the rejected ones (their start dicts are marked failed)."""
+    process = ctx.process
+    ok = sorted((r for r in results if r.ok), key=lambda r: (r.info["chi_cost"], r.index))
+    check_step = ctx.opts["check_step"] or process.collision.interpolation_step
+    rejected: list[dict[str, Any]] = []
+    for r in ok:
+        if ctx.checker is None:
+            return (r, None), rejected
+        rep = ctx.checker.check_path(r.q, step=check_step,
+                                     min_distance=min(0.0, process.collision.
+                                                      hard_min_distance))
+        if rep.ok:
+            return (r, rep), rejected
+        rejected.append({"index": r.index, "first_collision": rep.first_collision,
+                         "pair": rep.pair, "distance": rep.distance})
+        for s in start_dicts:
+            if s["index"] == r.index:
+                s["ok"] = False
+                s["failure"] = {"pose_index": rep.first_collision, "reason": "collision",
+                                "constraint": f"collision {rep.pair} between poses",
+                                "value": rep.distance}
+    return None, rejected
+
+
+def _failure(failed: StartResult, rejected: list[dict[str, Any]]) -> PlanFailure:
+    """Why the start that got farthest failed (or its path check between poses)."""
+    f = failed.failure
+    if f is None:   # complete, but the fine check between poses found a collision
+        rj = next(x for x in rejected if x["index"] == failed.index)
+        f = {"pose_index": rj["first_collision"], "reason": "collision",
+             "constraint": f"collision {rj['pair']} between poses (path check)",
+             "value": rj["distance"],
+             "message": f"start {failed.index}: collision {rj['pair']} between poses "
+                        f"{rj['first_collision']} and {rj['first_collision'] + 1}"}
+    return PlanFailure(f.get("pose_index"), f.get("reason", "solver"),
+                       f.get("message", f"start {failed.index} failed: {f}"),
+                       constraint=f.get("constraint"), value=f.get("value"),
+                       details={"start": failed.index, "reached": len(failed.q)})
+
+
+def _figures(ctx: Context, best: StartResult, chi: tuple[str, ...], dev: FloatArray
+             ) -> dict[str, Any]:
+    """Per-pose figures of the chosen path for the report."""
+    Q = best.q
     margins = np.asarray(ctx.robot.joint_margin(Q), float)
     smin = np.array([np.linalg.svd(ctx.robot.jacobian(q), compute_uv=False)[-1] for q in Q])
-    report.update({
+    return {
         "best_start": best.index,
         "cost": best.info["chi_cost"],
         "chi": list(chi),
@@ -410,12 +440,6 @@ def plan_optimal_setup(setup: PlanningSetup, options: OptimalOptions | None = No
         "min_joint_margin": float(margins.min()),
         "sigma_min": smin.tolist(),
         "min_sigma_min": float(smin.min()),
-        "max_joint_step": float(np.max(np.abs(np.diff(Q, axis=0)))) if N > 1 else 0.0,
+        "max_joint_step": float(np.max(np.abs(np.diff(Q, axis=0)))) if len(Q) > 1 else 0.0,
         "max_abs_deviation": np.max(np.abs(dev), axis=0).tolist(),
-    })
-    if rep is not None:
-        report["min_clearance"] = float(np.min(rep.min_distance))
-        report["path_check_samples"] = rep.samples
-    report["timings"]["total_s"] = time.perf_counter() - t_start
-    return PlanResult(True, "optimal", Q, deviations=dev, clearance=clearance,
-                      obstacle_names=names, starts=start_dicts, report=report)
+    }
