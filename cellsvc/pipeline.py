@@ -105,7 +105,11 @@ class PipelineSpec(BaseModel):
         return self
 
     def process_spec(self) -> ProcessSpec:
-        return ProcessSpec.preset(self.process) if isinstance(self.process, str) else self.process
+        from cellsvc.planning.setup import resolve_process
+
+        proc = resolve_process(self.process)
+        assert proc is not None
+        return proc
 
 
 @dataclass
@@ -178,7 +182,6 @@ def run_pipeline(
     get_artifact: Callable[[str], bytes] | None = None,
     job_id: str | None = None,
 ) -> PipelineOutput:
-    """project -> compile the setup once -> plan -> time -> post-process -> report."""
     from cellsvc.planning import plan
     from cellsvc.planning.options import parse_planner_options
     from cellsvc.planning.setup import PlanningSetup
@@ -190,16 +193,30 @@ def run_pipeline(
     timings: dict[str, float] = {}
     process = spec.process_spec()
     digest = plan_hash(spec)
-    options = parse_planner_options(spec.planner, spec.planner_options)
 
     # 1. path
     say(0.02, "preparing path")
-    path = _path(spec, get_artifact)
+    if spec.path is not None:
+        path = spec.path
+    else:
+        from cellsvc.geometry import project
+
+        assert spec.workpiece is not None and spec.pattern is not None
+        mesh = _load_mesh(spec.workpiece, get_artifact)
+        pattern = _load_pattern(spec.pattern)
+        pr = spec.projection
+        kwargs: dict[str, Any] = dict(pr.options)
+        for k in ("anchor", "direction", "location", "resolution"):
+            if getattr(pr, k) is not None:
+                kwargs[k] = getattr(pr, k)
+        path = project(mesh, pattern, method=pr.method, rotation=pr.rotation, scale=pr.scale,
+                       **kwargs)
     timings["path_s"] = time.perf_counter() - t0
 
-    # 2. plan, on the setup every later stage takes too
+    # 2. plan, on the setup (compiled once) that every later stage takes too
     say(0.15, f"planning {len(path)} poses ({spec.planner})")
     t1 = time.perf_counter()
+    options = parse_planner_options(spec.planner, spec.planner_options)
     setup = PlanningSetup.build(spec.cell, path, process, seed=spec.seed)
     res = plan(setup, options)
     timings["plan_s"] = time.perf_counter() - t1
@@ -232,11 +249,27 @@ def run_pipeline(
         # 4. post-process
         say(0.8, "post-processing " + ", ".join(spec.targets))
         t3 = time.perf_counter()
-        files.update(_render_all(spec, traj, setup, job_id or "", digest))
+        from postprocessors import render
+
+        for target in spec.targets:
+            out = render(target, traj, cell=spec.cell, name=spec.name,
+                         job_id=job_id or "", plan_hash=digest, controller=setup.controller,
+                         **spec.target_options.get(target, {}))
+            for fname, text in out.items():
+                files[fname] = text.encode() if isinstance(text, str) else text
         timings["postprocess_s"] = time.perf_counter() - t3
     elif res.failure is not None:
         summary["failure"] = res.failure.to_dict()
-    summary.update(_plan_figures(res, robot))
+    if res.deviations is not None and np.size(res.deviations):
+        d = np.abs(np.asarray(res.deviations))
+        summary["max_position_deviation_mm"] = round(float(d[:, :3].max()) * 1e3, 4)
+        summary["max_orientation_deviation_deg"] = round(float(np.degrees(d[:, 3:].max())), 4)
+    if res.clearance is not None and np.size(res.clearance):
+        summary["min_clearance_mm"] = round(float(np.min(res.clearance)) * 1e3, 2)
+    if res.ok:
+        span = robot.q_max - robot.q_min
+        m = np.minimum(res.q - robot.q_min, robot.q_max - res.q) / span
+        summary["min_joint_margin"] = round(float(m.min()), 4)
     images: list[tuple[str, bytes]] = []
     if spec.feasibility_map:
         say(0.9, "feasibility map")
@@ -255,56 +288,6 @@ def run_pipeline(
         default=_json_default).encode()
     return PipelineOutput(ok=res.ok, files=files, summary=summary, plan=res, trajectory=traj,
                           path=path)
-
-
-def _path(spec: PipelineSpec, get_artifact: Callable[[str], bytes] | None
-          ) -> ManufacturingPath:
-    """The job's path: given, or projected from the workpiece and the pattern."""
-    if spec.path is not None:
-        return spec.path
-    from cellsvc.geometry import project
-
-    assert spec.workpiece is not None and spec.pattern is not None
-    mesh = _load_mesh(spec.workpiece, get_artifact)
-    pattern = _load_pattern(spec.pattern)
-    pr = spec.projection
-    kwargs: dict[str, Any] = dict(pr.options)
-    for k in ("anchor", "direction", "location", "resolution"):
-        if getattr(pr, k) is not None:
-            kwargs[k] = getattr(pr, k)
-    return project(mesh, pattern, method=pr.method, rotation=pr.rotation, scale=pr.scale,
-                   **kwargs)
-
-
-def _render_all(spec: PipelineSpec, traj: Any, setup: Any, job_id: str, digest: str
-                ) -> dict[str, bytes]:
-    """Every target's files; the post-processors get the setup's controller facts."""
-    from postprocessors import render
-
-    files: dict[str, bytes] = {}
-    for target in spec.targets:
-        out = render(target, traj, cell=spec.cell, name=spec.name, job_id=job_id,
-                     plan_hash=digest, controller=setup.controller,
-                     **spec.target_options.get(target, {}))
-        for fname, text in out.items():
-            files[fname] = text.encode() if isinstance(text, str) else text
-    return files
-
-
-def _plan_figures(res: Any, robot: Any) -> dict[str, Any]:
-    """Deviation, clearance and joint-margin figures of a plan for the summary."""
-    out: dict[str, Any] = {}
-    if res.deviations is not None and np.size(res.deviations):
-        d = np.abs(np.asarray(res.deviations))
-        out["max_position_deviation_mm"] = round(float(d[:, :3].max()) * 1e3, 4)
-        out["max_orientation_deviation_deg"] = round(float(np.degrees(d[:, 3:].max())), 4)
-    if res.clearance is not None and np.size(res.clearance):
-        out["min_clearance_mm"] = round(float(np.min(res.clearance)) * 1e3, 2)
-    if res.ok:
-        span = robot.q_max - robot.q_min
-        m = np.minimum(res.q - robot.q_min, robot.q_max - res.q) / span
-        out["min_joint_margin"] = round(float(m.min()), 4)
-    return out
 
 
 def _feasibility_png(setup: Any, res: Any) -> bytes:

@@ -270,13 +270,15 @@ def _job_from_arguments(plan_or_q: Any, cell: Cell | None, path: ManufacturingPa
     """The earlier call form: coerce the arguments, compile the cell's kinematics."""
     q, qname = _joint_path(plan_or_q)
     o = TimingOptions.parse(options)
-    if isinstance(process, str):
-        process = ProcessSpec.preset(process)
     kin = None
     if cell is not None:
         from cellsvc.planning.setup import cell_kinematics  # heavy (pinocchio); with a cell
 
         kin = cell_kinematics(cell)[0]
+    if isinstance(process, str):
+        from cellsvc.planning.setup import resolve_process
+
+        process = resolve_process(process)
     return _resolve(q, qname, kin, None if cell is None else cell.home, path, process, o,
                     DEFAULT_MAX_JOINT_STEP)
 

@@ -35,7 +35,7 @@ from cellsvc.planning.optimal.solver import SQPOptions, solve_sqp
 from cellsvc.planning.optimal.terms import PoseTarget
 from cellsvc.planning.options import OptimalOptions
 from cellsvc.planning.result import PlanFailure, PlanResult
-from cellsvc.planning.setup import Q_DIST, PlanningSetup
+from cellsvc.planning.setup import Q_DIST, PlanningSetup, resolve_process
 from cellsvc.planning.tolerances import axis_samples as tolerance_samples
 from cellsvc.transforms import make_transform, matrix_to_rpy, rpy_to_matrix
 
@@ -277,7 +277,7 @@ def plan_optimal(cell: Cell, path: ManufacturingPath, process: ProcessSpec | Non
         raise InvalidInput("the optimal planner needs a process (ProcessSpec or preset name)",
                            field="process")
     if isinstance(process, str):
-        process = ProcessSpec.preset(process)
+        process = resolve_process(process)
     if not isinstance(cell, Cell):
         raise InvalidInput("cell must be a cellsvc.model.Cell", field="cell")
     if not isinstance(path, ManufacturingPath):
