@@ -137,7 +137,7 @@ def _options(options: dict[str, Any] | GraphOptions, redundant: bool,
 
 # --------------------------------------------------------------------------- ladder nodes
 def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any],
-                  lo: np.ndarray, hi: np.ndarray) -> dict[str, Any]:
+                  lo: np.ndarray, hi: np.ndarray, samples: Any = None) -> dict[str, Any]:
     """Flat node arrays of all rungs, within the joint limits, sorted by pose.
 
     Returns q (M, dof), pose (M,), sample (M,) (global sample id), pen (M,), the global
@@ -163,7 +163,8 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
     mx = int(opts["max_nodes_per_pose"])
     for seg in range(len(path.segments)):
         ks = np.nonzero(seg_of == seg)[0]
-        dev, pen = sample_deviations(process.for_segment(seg), opts)
+        dev, pen = (samples(seg) if samples is not None
+                    else sample_deviations(process.for_segment(seg), opts))
         S = len(dev)
         n_samples[seg] = S
         Hd = deviation_transforms(dev)
@@ -366,7 +367,8 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
     N = len(st.poses)
     checker = st.collision_checker(opts["collision"])
 
-    nodes = _ladder_nodes(ck, st.path, process, opts, lo, hi)
+    nodes = _ladder_nodes(ck, st.path, process, opts, lo, hi,
+                          samples=lambda seg: st.deviation_samples(seg, opts, sample_deviations))
     t_ik = time.perf_counter() - t0
     Qn, pose_n, samp, pen, n_exact = _prune_colliding(nodes, checker, robot, process)
     t_nodes = time.perf_counter() - t0

@@ -238,6 +238,23 @@ class PlanningSetup:
             seg[s.start:s.stop] = i
         return seg
 
+    @cached_property
+    def segment_tolerances(self) -> list[dict[str, Any]]:
+        """The process tolerances of every path segment (per-segment overrides applied)."""
+        proc = self.process_or_default
+        return [proc.for_segment(i) for i in range(len(self.path.segments))]
+
+    def deviation_samples(self, seg: int, grid: dict[str, Any], sampler: Any
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """Sampled deviations (S, 6) and penalties (S,) of segment ``seg`` on a planner's
+        ``grid`` (its options), computed once per grid; ``sampler(tolerances, grid)``."""
+        key = ("samples", seg, repr(sorted(grid.items())))
+        got = self._derived.get(key)
+        if got is None:
+            got = sampler(self.segment_tolerances[seg], grid)
+            self._derived[key] = got
+        return got
+
     @property
     def process_or_default(self) -> ProcessSpec:
         """The process, or the default ProcessSpec (every axis exact) when none was given."""

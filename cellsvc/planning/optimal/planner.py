@@ -93,7 +93,7 @@ class Context:
     def terms(self, seg: int) -> TermSet:
         if seg not in self._terms:
             self._terms[seg] = build_terms(
-                self.process.for_segment(seg), self.process, self.q_min, self.q_max,
+                self.setup.segment_tolerances[seg], self.process, self.q_min, self.q_max,
                 eta_weight=self.opts["eta_weight"],
                 continuity_scale=self.opts["continuity_scale"], collision=self.use_col,
                 collision_weights=self.opts["collision_weights"],
@@ -187,7 +187,7 @@ def _axis_samples(tol: Any, grid: int, free_grid: int, rotational: bool) -> Floa
 def starting_configurations(ctx: Context) -> tuple[FloatArray, dict[str, Any]]:
     """(5.1)-(5.5) + (3.64): start configurations for the first pose, best first."""
     o = ctx.opts
-    tol = ctx.process.for_segment(int(ctx.segment[0]))
+    tol = ctx.setup.segment_tolerances[int(ctx.segment[0])]
     d_axes = [_axis_samples(tol[a], o["d_grid"], 1, False) for a in AXES[:3]]
     r_axes = [_axis_samples(tol[a], o["phi_grid"], o["free_grid"], True) for a in AXES[3:]]
     grid_d = np.stack(np.meshgrid(*d_axes, indexing="ij"), -1).reshape(-1, 3)
