@@ -105,7 +105,11 @@ class PipelineSpec(BaseModel):
         return self
 
     def process_spec(self) -> ProcessSpec:
-        return ProcessSpec.preset(self.process) if isinstance(self.process, str) else self.process
+        from cellsvc.planning.setup import resolve_process
+
+        proc = resolve_process(self.process)
+        assert proc is not None
+        return proc
 
 
 @dataclass
@@ -178,10 +182,11 @@ def run_pipeline(
     get_artifact: Callable[[str], bytes] | None = None,
     job_id: str | None = None,
 ) -> PipelineOutput:
-    from cellsvc.kinematics import CellKinematics
     from cellsvc.planning import plan
+    from cellsvc.planning.options import parse_planner_options
+    from cellsvc.planning.setup import PlanningSetup
     from cellsvc.reports import build_report
-    from cellsvc.timing import time_parametrize
+    from cellsvc.timing import TimingOptions, time_parametrize
 
     say = progress or (lambda f, m: None)
     t0 = time.perf_counter()
@@ -209,14 +214,14 @@ def run_pipeline(
                        **kwargs)
     timings["path_s"] = time.perf_counter() - t0
 
-    # 2. plan
+    # 2. plan, on the setup (compiled once) that every later stage takes too
     say(0.15, f"planning {len(path)} poses ({spec.planner})")
     t1 = time.perf_counter()
-    opts = dict(spec.planner_options)
-    res = plan(spec.cell, path, process, planner=spec.planner, **opts)
+    options = parse_planner_options(spec.planner, spec.planner_options)
+    setup = PlanningSetup.build(spec.cell, path, process, seed=spec.seed)
+    res = plan(setup, options)
     timings["plan_s"] = time.perf_counter() - t1
-    ck = CellKinematics(spec.cell)
-    robot = ck.robot
+    robot = setup.robot
     summary: dict[str, Any] = {
         "program": spec.name,
         "robot": robot.name,
@@ -236,8 +241,7 @@ def run_pipeline(
         # 3. time
         say(0.6, "time parametrisation")
         t2 = time.perf_counter()
-        traj = time_parametrize(res, cell=spec.cell, path=path, process=process,
-                                mode=spec.timing.mode)
+        traj = time_parametrize(setup, res, TimingOptions(mode=spec.timing.mode))
         timings["timing_s"] = time.perf_counter() - t2
         summary["cycle_time_s"] = round(traj.duration, 3)
         for k in ("speed_not_held", "utilisation"):
@@ -250,7 +254,7 @@ def run_pipeline(
 
         for target in spec.targets:
             out = render(target, traj, cell=spec.cell, name=spec.name,
-                         job_id=job_id or "", plan_hash=digest,
+                         job_id=job_id or "", plan_hash=digest, controller=setup.controller,
                          **spec.target_options.get(target, {}))
             for fname, text in out.items():
                 files[fname] = text.encode() if isinstance(text, str) else text
@@ -263,13 +267,15 @@ def run_pipeline(
         summary["max_orientation_deviation_deg"] = round(float(np.degrees(d[:, 3:].max())), 4)
     if res.clearance is not None and np.size(res.clearance):
         summary["min_clearance_mm"] = round(float(np.min(res.clearance)) * 1e3, 2)
+    # the limits the planner used: the setup's, tightened by the planner's q_min/q_max
+    limited = setup.with_joint_limits(getattr(options, "q_min", None),
+                                      getattr(options, "q_max", None))
     if res.ok:
-        # One definition everywhere (report, plan JSON, summary): 1 - max|q_bar| of (3.66)
-        # over the limits the planner used.
-        from cellsvc.planning.fast import cell_kinematics, joint_margin
+        # One definition everywhere (report, plan JSON, summary): 1 - max|q_bar| of (3.66).
+        from cellsvc.planning.solutions import joint_margin
 
-        _, q_lo, q_hi = cell_kinematics(spec.cell, opts.get("q_min"), opts.get("q_max"))
-        summary["min_joint_margin"] = round(float(joint_margin(res.q, q_lo, q_hi).min()), 4)
+        summary["min_joint_margin"] = round(float(joint_margin(res.q, limited.q_min,
+                                                               limited.q_max).min()), 4)
         if res.deviations is not None and np.size(res.deviations):
             from cellsvc.viewer import tolerance_use
 
@@ -286,20 +292,16 @@ def run_pipeline(
         say(0.9, "feasibility map")
         t4 = time.perf_counter()
         images.append(("Feasibility map: pose x rotation about the tool axis",
-                       _feasibility_png(spec.cell, path, process, res)))
+                       _feasibility_png(setup, res)))
         timings["feasibility_map_s"] = time.perf_counter() - t4
     summary["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
     say(0.95, "report")
-    from cellsvc.planning.fast import cell_kinematics
-
-    _, q_lo, q_hi = cell_kinematics(spec.cell, opts.get("q_min"), opts.get("q_max"))
     limits = (traj.report.get("limits") or {}) if traj is not None else {}
     report = build_report(title=f"cellsvc plan {spec.name}", summary=summary, plan=res,
-                          traj=traj, files=sorted(files), q_min=q_lo, q_max=q_hi,
+                          traj=traj, files=sorted(files), setup=limited,
                           v_max=np.asarray(limits.get("v_max", robot.v_max)),
                           a_max=np.asarray(limits.get("a_max", robot.a_max)),
-                          extra_images=images, cell=spec.cell, path=path, process=process,
-                          mesh=mesh)
+                          extra_images=images, process=process, mesh=mesh)
     files[f"{spec.name}_report.html"] = report.encode()
     files[f"{spec.name}_plan.json"] = json.dumps(
         {"summary": summary, "plan": res.to_dict(), "path_report": path.report},
@@ -308,11 +310,10 @@ def run_pipeline(
                           path=path)
 
 
-def _feasibility_png(cell: Cell, path: ManufacturingPath, process: ProcessSpec,
-                     res: Any) -> bytes:
+def _feasibility_png(setup: Any, res: Any) -> bytes:
     from cellsvc.planning.feasibility import feasibility_map
 
-    fm = feasibility_map(cell, path, axis="rz", max_poses=60, plan=res, process=process)
+    fm = feasibility_map(setup, axis="rz", max_poses=60, plan=res)
     return fm.to_png()
 
 

@@ -120,15 +120,25 @@ def build_report(
     process: ProcessSpec | None = None,
     mesh: Any = None,
     scene: dict[str, Any] | None = None,
+    setup: Any = None,
 ) -> str:
     """The report as one HTML document (viewer, plots and data inlined).
 
-    With ``cell`` (or a prepared ``scene``) the report embeds the 3D viewer."""
-    from cellsvc.viewer import scene_data, viewer_html
+    With the plan's ``setup`` (a PlanningSetup; or ``cell`` and ``path``, or a prepared
+    ``scene``) the report embeds the 3D viewer; the setup also supplies the path, process
+    and joint limits not given."""
+    from cellsvc.viewer import scene_data, scene_for, viewer_html
 
-    if scene is None and cell is not None:
-        scene = scene_data(cell, path, plan, traj, process, mesh, q_min=q_min, q_max=q_max,
-                           title=title)
+    if setup is not None:
+        path = path if path is not None else setup.path
+        process = process if process is not None else setup.process
+        q_min = q_min if q_min is not None else setup.q_min
+        q_max = q_max if q_max is not None else setup.q_max
+    if scene is None and setup is not None:
+        scene = scene_data(setup, plan, traj, mesh, title=title)
+    elif scene is None and cell is not None and path is not None:
+        scene = scene_for(cell, path, plan, traj, process, mesh, q_min=q_min, q_max=q_max,
+                          title=title)
     status = ("<span class='badge ok'>executable</span>" if plan.ok
               else "<span class='badge fail'>FAILED</span>")
     parts = [

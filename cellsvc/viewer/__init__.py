@@ -1,8 +1,9 @@
 """3D cell and motion viewer: scene data (Python) + a self-contained browser view (three.js,
 vendored under ``static/three`` with its MIT licence; nothing is loaded from a network).
 
-    from cellsvc.viewer import scene_data, viewer_html
-    html_snippet = viewer_html(scene_data(cell, path, plan, traj, process, mesh))
+    from cellsvc.viewer import scene_data, scene_for, viewer_html
+    html_snippet = viewer_html(scene_data(setup, plan, traj, mesh))       # the plan's setup
+    html_snippet = viewer_html(scene_for(cell, path, plan, traj, process))  # compiles one
 """
 
 from __future__ import annotations
@@ -15,10 +16,21 @@ from typing import Any
 
 from cellsvc.viewer.scene import pose_measures, scene_data, tolerance_use
 
-__all__ = ["asset", "pose_measures", "scene_data", "three_js", "tolerance_use",
+__all__ = ["asset", "pose_measures", "scene_data", "scene_for", "three_js", "tolerance_use",
            "viewer_assets", "viewer_html"]
 
 THREE_VERSION = "0.160.1"
+
+
+def scene_for(cell: Any, path: Any, plan: Any = None, traj: Any = None, process: Any = None,
+              mesh: Any = None, *, q_min: Any = None, q_max: Any = None,
+              **kw: Any) -> dict[str, Any]:
+    """:func:`scene_data` on a setup compiled from (cell, path, process), with optional
+    tighter joint limits (the planner's ``q_min``/``q_max``)."""
+    from cellsvc.planning.setup import PlanningSetup
+
+    setup = PlanningSetup.build(cell, path, process).with_joint_limits(q_min, q_max)
+    return scene_data(setup, plan, traj, mesh, **kw)
 
 
 def asset(name: str) -> bytes:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
+from cellsvc.model import ManufacturingPath, ProcessSpec
 
 MAX_SAMPLES = 2000  # trajectory samples shipped; the browser interpolates linearly between
 MAX_MESH_FACES = 60_000  # above this the workpiece is decimated (by face sampling)
@@ -117,12 +117,14 @@ def tolerance_use(dev: np.ndarray, process: ProcessSpec, path: ManufacturingPath
     return use, use.max(axis=1) if N else np.zeros(0)
 
 
-def pose_measures(cell: Cell, path: ManufacturingPath, plan: Any, process: ProcessSpec,
-                  robot: Any, q_min: np.ndarray, q_max: np.ndarray) -> dict[str, Any]:
+def pose_measures(setup: Any, plan: Any) -> dict[str, Any]:
     """Per-pose measures to colour the path by: name -> {values, label, unit, good}, where
-    ``good`` says which end of the scale is the safe one ("high"/"low")."""
-    from cellsvc.planning.fast import joint_margin
+    ``good`` says which end of the scale is the safe one ("high"/"low"). ``setup``: the
+    PlanningSetup the plan was made on (its path, process, robot and joint limits)."""
+    from cellsvc.planning.solutions import joint_margin
 
+    path, process, robot = setup.path, setup.process_or_default, setup.robot
+    q_min, q_max = setup.q_min, setup.q_max
     out: dict[str, Any] = {}
     q = np.asarray(plan.q, dtype=float) if plan is not None else np.zeros((0, 0))
     n = len(path)
@@ -155,28 +157,28 @@ def pose_measures(cell: Cell, path: ManufacturingPath, plan: Any, process: Proce
 def _tcp_world(ck: Any, Q: np.ndarray) -> np.ndarray:
     """World positions of the TCP along Q (N, 3) by pinocchio FK."""
     H = ck.robot.fk_batch(Q)
-    if ck.mounting == "flange":
+    if ck.tool_on_flange:
         return (ck.H_W_B @ H @ ck.H_E_T)[:, :3, 3]
     return np.repeat(ck.H_W_T[None, :3, 3], len(Q), axis=0)
 
 
-def scene_data(cell: Cell, path: ManufacturingPath | None, plan: Any = None,
-               traj: Any = None, process: ProcessSpec | None = None, mesh: Any = None,
-               *, q_min: Any = None, q_max: Any = None, max_samples: int = MAX_SAMPLES,
-               title: str = "") -> dict[str, Any]:
-    """Everything the viewer draws and plays, as a JSON-ready dict (SI units)."""
-    from cellsvc.kinematics import CellKinematics
-    from cellsvc.kinematics.robot import Capsule
-    from cellsvc.planning.fast import cell_kinematics
+def scene_data(setup: Any, plan: Any = None, traj: Any = None, mesh: Any = None, *,
+               max_samples: int = MAX_SAMPLES, title: str = "") -> dict[str, Any]:
+    """Everything the viewer draws and plays, as a JSON-ready dict (SI units).
 
-    process = process or ProcessSpec()
-    ck = CellKinematics(cell)
-    robot = ck.robot
-    _, lo, hi = cell_kinematics(cell, q_min, q_max)  # the limits the planner used
+    ``setup``: the PlanningSetup of the plan (cell, path, process, robot with the effective
+    limits, frame chain); ``plan``/``traj``: its PlanResult and TimedTrajectory, if any;
+    ``mesh``: the workpiece (trimesh) in the workpiece frame P."""
+    from cellsvc.kinematics.robot import Capsule
+
+    cell, path = setup.cell, setup.path
+    ck = setup.kin
+    robot = setup.robot
+    lo, hi = setup.q_min, setup.q_max
     caps: list[Capsule] = robot.collision_capsules
     scene: dict[str, Any] = {
         "version": 1, "title": title, "robot": robot.name, "dof": robot.dof,
-        "mounting": cell.mounting, "base": _r(cell.base, 7),
+        "mounting": "flange" if ck.tool_on_flange else "stationary", "base": _r(cell.base, 7),
         "chain": chain_data(robot),
         "capsules": [{"link": c.link, "p0": _r(c.p0), "p1": _r(c.p1), "radius": c.radius}
                      for c in caps],
@@ -200,7 +202,7 @@ def scene_data(cell: Cell, path: ManufacturingPath | None, plan: Any = None,
             "frame_every": k,
             "frames": [{"index": i, "H": _r(P[i], 5)} for i in range(0, len(P), k)],
         }
-        scene["measures"] = pose_measures(cell, path, plan, process, robot, lo, hi)
+        scene["measures"] = pose_measures(setup, plan)
     if plan is not None and plan.failure is not None:
         f = plan.failure
         scene["failure"] = {"pose_index": f.pose_index, "reason": f.reason,

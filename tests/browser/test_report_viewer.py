@@ -175,11 +175,11 @@ def test_stationary_tool_part_rides_on_the_flange(page: tuple[Any, Console],
                            [TimedSegment("process", 0, 29)], "kuka_kr8_r1620")
     path = ManufacturingPath.from_poses(np.stack([make_transform(None, [0.01 * i, 0, 0])
                                                   for i in range(10)]))
-    from cellsvc.viewer import scene_data
+    from cellsvc.viewer import scene_for
 
     p = tmp_path / "stationary.html"
     p.write_text("<!doctype html><meta charset='utf-8'><body>"
-                 + viewer_html(scene_data(cell, path, None, traj)) + "</body>")
+                 + viewer_html(scene_for(cell, path, None, traj)) + "</body>")
     pg, con = page
     _open(pg, p)
     for tt in (0.0, 1.3, 3.0):

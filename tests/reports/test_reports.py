@@ -24,7 +24,7 @@ from cellsvc.scenarios.trim import (
     trim_paths,
 )
 from cellsvc.units import kuka_frame_to_matrix
-from cellsvc.viewer import scene_data, three_js, viewer_html
+from cellsvc.viewer import scene_for, three_js, viewer_html
 
 LIMITS = trim_joint_limits(robot_model("kuka_kr8_r1620"))
 
@@ -87,7 +87,7 @@ def test_scene_chain_reproduces_pinocchio_fk() -> None:
 
     for cell in (trim_cell(), trim_cell().model_copy(update={"robot": "kuka_lbr_iiwa14_r820"})):
         path = ManufacturingPath.from_poses(np.stack([make_transform(None, [0, 0, 0])] * 3))
-        sc = scene_data(cell, path)
+        sc = scene_for(cell, path)
         ck = CellKinematics(cell)
         rng = np.random.default_rng(0)
         for _ in range(5):
