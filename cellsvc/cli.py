@@ -1,4 +1,5 @@
-"""``cellsvc`` command line: serve, worker, db upgrade|current, token create, demo.
+"""``cellsvc`` command line: serve, worker, db upgrade|current, token create|list|revoke,
+demo.
 
 Configuration comes from ``CELLSVC_*`` environment variables (cellsvc.settings); flags
 override them.
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import logging
 import os
 import sys
@@ -91,20 +93,47 @@ def cmd_db(args: argparse.Namespace) -> int:
 
 def cmd_token(args: argparse.Namespace) -> int:
     from cellsvc.queue.core import Queue
-    from cellsvc.store import repo
+    from cellsvc.store import repo, tokens
     from cellsvc.store.migrate import ensure_migrated
 
     s = _settings(args)
     q = Queue(s)
-    ensure_migrated(q.engine)
-    scopes = sorted({x.strip() for sc in args.scope for x in sc.split(",") if x.strip()})
-    with q.session() as ss:
-        t = repo.create_token(ss, args.workspace, scopes, args.name)
-    print(f"token id:   {t['id']}\nworkspace:  {t['workspace']}\nscopes:     "
-          f"{' '.join(t['scopes'])}\n", file=sys.stderr)
-    print(t["token"])  # stdout: just the secret, for scripts
-    q.engine.dispose()
-    return 0
+    try:
+        ensure_migrated(q.engine)
+        if args.token_cmd == "list":
+            with q.read_session() as ss:
+                rows = tokens.list_tokens(ss, args.workspace)
+            if args.json:
+                print(json.dumps(rows, indent=1))
+            else:
+                print(f"{'id':16}  {'workspace':16}  {'state':8}  {'scopes':18}  "
+                      f"{'expires (UTC)':19}  name")
+                for r in rows:
+                    exp = (time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(r["expires_at"]))
+                           if r["expires_at"] else "never")
+                    print(f"{r['id']:16}  {r['workspace'][:16]:16}  {r['state']:8}  "
+                          f"{' '.join(r['scopes']):18}  {exp:19}  {r['name'] or ''}")
+            return 0
+        if args.token_cmd == "revoke":
+            with q.session() as ss:
+                t = tokens.revoke_token(ss, args.token_id)
+                repo.audit(ss, t["workspace"], None, "token.revoke", t["id"])
+            # API processes cache token lookups for at most 1 s.
+            print(f"revoked token {t['id']} (workspace {t['workspace']}); API processes stop "
+                  "accepting it within 1 s")
+            return 0
+        scopes = sorted({x.strip() for sc in args.scope for x in sc.split(",") if x.strip()})
+        with q.session() as ss:
+            t = repo.create_token(ss, args.workspace, scopes, args.name,
+                                  expires_in_s=args.expires_in)
+        exp = (time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(t["expires_at"]))
+               if t["expires_at"] else "never")
+        print(f"token id:   {t['id']}\nworkspace:  {t['workspace']}\nscopes:     "
+              f"{' '.join(t['scopes'])}\nexpires:    {exp}\n", file=sys.stderr)
+        print(t["token"])  # stdout: just the secret, for scripts
+        return 0
+    finally:
+        q.engine.dispose()
 
 
 # ---------------------------------------------------------------- demo
@@ -148,8 +177,9 @@ class Demo:
             print(line, flush=True)
 
     def _resource(self, s: Any, role: str, spec: dict[str, Any]) -> dict[str, Any]:
-        from cellsvc.api.resources import MESH_TYPES, UNIT_SCALE, mesh_stats, validate_body
+        from cellsvc.api.resources import MESH_TYPES, validate_body
         from cellsvc.store import repo
+        from cellsvc.validation import check_mesh_upload
 
         kind = spec.get("kind")
         if "id" in spec:
@@ -159,7 +189,7 @@ class Demo:
             fn = spec.get("filename", "mesh.stl")
             ext = fn.rsplit(".", 1)[-1].lower()
             units = spec.get("units", "mm")
-            stats = mesh_stats(spec["data"], ext, UNIT_SCALE[units])
+            stats = check_mesh_upload(spec["data"], ext, units)
             sha = repo.put_artifact(s, "demo", spec["data"], name=fn, content_type=MESH_TYPES[ext])
             body = {"artifact": sha, "file_type": ext, "filename": fn, "units": units,
                     "bytes": len(spec["data"]), "stats": stats}
@@ -177,6 +207,7 @@ class Demo:
         return str(job["id"])
 
     def wait(self, job_id: str, timeout_s: float | None = None) -> dict[str, Any]:
+        from cellsvc.naming import safe_name
         from cellsvc.store import repo
 
         t0 = time.monotonic()
@@ -193,7 +224,8 @@ class Demo:
             if arts:
                 d.mkdir(parents=True, exist_ok=True)
             for a in arts:
-                (d / a["name"]).write_bytes(repo.get_artifact_bytes(s, a["sha256"]))
+                # safe_name again: names stored by older versions were not sanitised
+                (d / safe_name(a["name"])).write_bytes(repo.get_artifact_bytes(s, a["sha256"]))
         job["artifacts_dir"] = str(d) if arts else None
         err = job["error"] or {}
         print(f"job {job_id} {job['state']} in {time.monotonic() - t0:.1f} s"
@@ -280,6 +312,15 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--scope", action="append", required=True,
                     help="read, submit or admin (repeat or comma-separate)")
     tc.add_argument("--name")
+    tc.add_argument("--expires-in", type=float, metavar="SECONDS",
+                    help="lifetime in seconds (default: until revoked)")
+    tl = tsub.add_parser("list", help="list tokens (ids, scopes, state; never secrets)")
+    db_flag(tl)
+    tl.add_argument("--workspace", help="only this workspace")
+    tl.add_argument("--json", action="store_true", help="JSON instead of a table")
+    tr = tsub.add_parser("revoke", help="revoke a token by id (effective within 1 s)")
+    db_flag(tr)
+    tr.add_argument("token_id")
     sp.set_defaults(fn=cmd_token)
 
     sp = sub.add_parser("demo", help="run the main job end to end on embedded SQLite")

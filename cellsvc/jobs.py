@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 from cellsvc.errors import Infeasible, InvalidInput
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.model._types import Transform
+from cellsvc.naming import safe_name
 from cellsvc.pipeline import PipelineSpec
 from cellsvc.queue.registry import register
 
@@ -101,6 +102,8 @@ def pipeline_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
     for path_name, data in sorted(out.files.items()):
         # Artifacts are flat file names; a target's sub-folder (Sunrise's package dir)
         # is kept in "path" so a client can rebuild the project tree.
+        # User text (the pipeline's name) is in these: one sanitiser for every component.
+        path_name = "/".join(safe_name(part) for part in path_name.split("/") if part)
         name = path_name.rsplit("/", 1)[-1]
         sha = ctx.put_artifact(data, name=name, content_type=content_type(name))
         artifacts.append({"name": name, "path": path_name, "sha256": sha,

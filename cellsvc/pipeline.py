@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from cellsvc import __version__
 from cellsvc.errors import InvalidInput
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
+from cellsvc.validation import XmlText
 
 Progress = Callable[[float, str], None]
 
@@ -59,7 +60,7 @@ class PatternInput(BaseModel):
     """SVG text, polylines (metres), or a generated pattern (``cellsvc.geometry.generate``)."""
 
     model_config = ConfigDict(extra="forbid")
-    svg: str | None = None
+    svg: XmlText | None = None  # XXE/entity declarations refused at submission
     polylines: list[list[tuple[float, float]]] | None = None
     generate: str | None = None
     params: dict[str, Any] = Field(default_factory=dict)

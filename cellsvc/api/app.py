@@ -2,17 +2,55 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
 from sqlalchemy import Engine
 
 from cellsvc import __version__
 from cellsvc.api import jobs, ops, problems, resources
 from cellsvc.api.deps import TokenCache
+from cellsvc.api.edge import AuthGateMiddleware, EdgeMiddleware
 from cellsvc.api.limits import BodyLimitMiddleware
 from cellsvc.queue.core import Queue
 from cellsvc.queue.registry import load_handlers
 from cellsvc.settings import Settings, get_settings
 from cellsvc.store.migrate import ensure_migrated
+
+PUBLIC_PATHS = ("/healthz", "/metrics")
+
+
+def _openapi(app: FastAPI) -> dict[str, Any]:
+    """FastAPI's document, completed: the problem+json schema, every error status an
+    operation can answer documented with it (instead of FastAPI's JSON 422 model). HEAD is
+    answered wherever GET exists (EdgeMiddleware) and not listed separately."""
+    if app.openapi_schema:
+        return app.openapi_schema
+    doc = get_openapi(title=app.title, version=app.version, description=app.description,
+                      routes=app.routes)
+    comps = doc.setdefault("components", {}).setdefault("schemas", {})
+    comps["Problem"] = problems.Problem.model_json_schema()
+    for name in ("HTTPValidationError", "ValidationError"):
+        comps.pop(name, None)
+    for path, ops_ in doc.get("paths", {}).items():
+        for method, op in ops_.items():
+            resp = op.setdefault("responses", {})
+            statuses = dict(problems.COMMON_ERRORS)
+            if path in PUBLIC_PATHS:
+                statuses = {k: v for k, v in statuses.items() if k in (405, 422, 503)}
+            if method in ("post", "put", "delete"):
+                statuses.update(problems.EXTRA_ERRORS)
+            else:
+                statuses.pop(413, None)
+            for st, d in problems.error_responses(statuses).items():
+                cur = resp.get(str(st))
+                if cur is None or "HTTPValidationError" in str(cur):
+                    resp[str(st)] = d
+                elif "content" not in cur:  # documented in words only: add the problem body
+                    resp[str(st)] = {**d, "description": cur["description"]}
+    app.openapi_schema = doc
+    return doc
 
 
 def create_app(
@@ -42,6 +80,11 @@ def create_app(
     app.include_router(ops.router)
     app.include_router(resources.router)
     app.include_router(jobs.router)
+    # Outermost last: Edge (HEAD, bad characters, 500s that keep the connection) → auth
+    # gate (token checked before the body is read) → body limit (counted while streaming).
     app.add_middleware(BodyLimitMiddleware, max_body=settings.max_body_bytes,  # type: ignore[arg-type]
                        max_upload=settings.max_upload_bytes)
+    app.add_middleware(AuthGateMiddleware)  # type: ignore[arg-type]
+    app.add_middleware(EdgeMiddleware)  # type: ignore[arg-type]
+    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app

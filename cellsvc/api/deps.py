@@ -10,6 +10,7 @@ from typing import Any
 
 from fastapi import Depends, Request
 from fastapi.concurrency import run_in_threadpool
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 from starlette.exceptions import HTTPException
 
@@ -43,16 +44,19 @@ def get_session(request: Request) -> Iterator[Session]:
         yield s
 
 
-TOKEN_CACHE_S = 5.0  # a revoked token keeps working for at most this long
+# A revoked or expired token keeps working for at most this long in OTHER API processes
+# (the process that revokes clears its own cache at once). Bound stated in README.
+TOKEN_CACHE_S = 1.0
 
 
 class TokenCache:
     """sha256(token) → (expiry, Principal | None): saves a query and a thread hop per
     request. Bounded; entries expire after TOKEN_CACHE_S."""
 
-    def __init__(self, max_entries: int = 10_000) -> None:
+    def __init__(self, max_entries: int = 10_000, ttl_s: float = TOKEN_CACHE_S) -> None:
         self._d: dict[str, tuple[float, Principal | None]] = {}
         self._max = max_entries
+        self._ttl = ttl_s
 
     def get(self, key: str) -> tuple[bool, Principal | None]:
         hit = self._d.get(key)
@@ -63,7 +67,10 @@ class TokenCache:
     def put(self, key: str, p: Principal | None) -> None:
         if len(self._d) >= self._max:
             self._d.clear()
-        self._d[key] = (time.monotonic() + TOKEN_CACHE_S, p)
+        self._d[key] = (time.monotonic() + self._ttl, p)
+
+    def clear(self) -> None:
+        self._d.clear()
 
 
 def _lookup(q: Queue, token: str) -> Principal | None:
@@ -72,22 +79,45 @@ def _lookup(q: Queue, token: str) -> Principal | None:
     return None if t is None else Principal(t["id"], t["workspace"], tuple(t["scopes"]))
 
 
-async def _principal(request: Request) -> Principal:
-    auth = request.headers.get("authorization", "")
-    scheme, _, token = auth.partition(" ")
+UNAUTHORIZED = {"WWW-Authenticate": 'Bearer realm="cellsvc"'}
+INVALID_TOKEN = {"WWW-Authenticate": 'Bearer error="invalid_token"'}
+
+
+def bearer_token(authorization: str | None) -> str | None:
+    scheme, _, token = (authorization or "").partition(" ")
     token = token.strip()
-    if scheme.lower() != "bearer" or not token:
-        raise HTTPException(401, "missing bearer token",
-                            headers={"WWW-Authenticate": 'Bearer realm="cellsvc"'})
-    cache: TokenCache = request.app.state.token_cache
+    return token if scheme.lower() == "bearer" and token else None
+
+
+async def resolve_token(app_state: Any, token: str) -> Principal | None:
+    """The principal of a bearer token (cached ≤ TOKEN_CACHE_S), None if unknown, revoked or
+    expired. Database errors propagate (the caller answers 503)."""
+    cache: TokenCache = app_state.token_cache
     key = hashlib.sha256(token.encode()).hexdigest()
     found, p = cache.get(key)
     if not found:
-        p = await run_in_threadpool(_lookup, request.app.state.queue, token)
+        p = await run_in_threadpool(_lookup, app_state.queue, token)
         cache.put(key, p)
+    return p
+
+
+# Declares the bearer scheme in the OpenAPI document; auto_error=False: our own 401 problem.
+bearer_scheme = HTTPBearer(auto_error=False, description="API token: `Bearer csv_...`")
+
+
+async def _principal(request: Request,
+                     creds: HTTPAuthorizationCredentials | None = Depends(bearer_scheme)
+                     ) -> Principal:
+    # The auth gate (cellsvc.api.edge) already resolved it for requests with a body.
+    pre = request.scope.get("state", {}).get("principal")
+    if isinstance(pre, Principal):
+        return pre
+    token = bearer_token(request.headers.get("authorization"))
+    if token is None:
+        raise HTTPException(401, "missing bearer token", headers=UNAUTHORIZED)
+    p = await resolve_token(request.app.state, token)
     if p is None:
-        raise HTTPException(401, "invalid or revoked token",
-                            headers={"WWW-Authenticate": 'Bearer error="invalid_token"'})
+        raise HTTPException(401, "invalid, expired or revoked token", headers=INVALID_TOKEN)
     return p
 
 

@@ -6,13 +6,15 @@ from typing import Any
 from urllib.parse import quote
 
 from fastapi import APIRouter, Depends, Header, Query, Request, Response
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 from sqlalchemy.orm import Session
 
 from cellsvc.api.deps import SESSION, Principal, get_queue, require
 from cellsvc.errors import NotFound
+from cellsvc.naming import safe_name
 from cellsvc.queue.core import Queue
 from cellsvc.store import repo
+from cellsvc.validation import MAX_INT32, SafeText, check_json
 
 router = APIRouter(tags=["jobs"])
 
@@ -20,18 +22,38 @@ router = APIRouter(tags=["jobs"])
 class ResourceRef(BaseModel):
     model_config = ConfigDict(extra="forbid")
     kind: str = Field(pattern="^(" + "|".join(repo.RESOURCE_KINDS) + ")$")
-    id: str = Field(min_length=1, max_length=64)
-    version: int | None = Field(default=None, ge=1)
+    id: SafeText = Field(min_length=1, max_length=64)
+    version: int | None = Field(default=None, ge=1, le=MAX_INT32)
 
 
 class JobIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    type: str = Field(min_length=1, max_length=64)
-    payload: dict[str, Any] = Field(default_factory=dict)
+    type: SafeText = Field(min_length=1, max_length=64)
+    payload: dict[str, Any] = Field(default_factory=dict,
+                                    description="job-type specific input (see the job types)")
     resources: dict[str, ResourceRef] = Field(default_factory=dict, max_length=64,
                                               description="role -> resource reference")
     priority: int = Field(default=0, ge=-1000, le=1000)
     max_attempts: int | None = Field(default=None, ge=1, le=20)
+
+    @field_validator("payload")
+    @classmethod
+    def _payload(cls, v: dict[str, Any]) -> dict[str, Any]:
+        from cellsvc.errors import InvalidInput
+
+        try:
+            check_json(v, "payload")
+        except InvalidInput as exc:
+            raise ValueError(exc.message.removeprefix("payload")) from None
+        return v
+
+    @field_validator("resources")
+    @classmethod
+    def _roles(cls, v: dict[str, ResourceRef]) -> dict[str, ResourceRef]:
+        for k in v:
+            if not 0 < len(k) <= 64 or any(ord(c) < 32 or ord(c) == 127 for c in k):
+                raise ValueError(f"role names are 1..64 printable characters: {k!r}")
+        return v
 
 
 class JobOut(BaseModel):
@@ -60,6 +82,32 @@ class JobPage(BaseModel):
     next_cursor: str | None
 
 
+class ArtifactOut(BaseModel):
+    sha256: str
+    name: str
+    content_type: str
+    size: int
+    url: str
+
+
+class ArtifactList(BaseModel):
+    items: list[ArtifactOut]
+
+
+def redact(job: dict[str, Any], p: Principal) -> dict[str, Any]:
+    """Server tracebacks (file paths, code) are for operators: only admin tokens see them."""
+    err = job.get("error")
+    if p.has("admin") or not isinstance(err, dict):
+        return job
+    details = err.get("details")
+    if isinstance(details, dict) and "traceback" in details:
+        details = {k: v for k, v in details.items() if k != "traceback"} or None
+        err = {**err, "details": details}
+        if details is None:
+            err.pop("details")
+    return {**job, "error": err}
+
+
 @router.post("/v1/jobs", response_model=JobOut, status_code=201,
              responses={200: {"description": "replay of an earlier request with the same "
                                              "Idempotency-Key"},
@@ -78,24 +126,25 @@ def submit_job(data: JobIn, response: Response,
         repo.audit(s, p.workspace, p.token_id, "job.submit", job["id"])
     response.status_code = 201 if created else 200
     response.headers["Location"] = f"/v1/jobs/{job['id']}"
-    return job
+    return redact(job, p)
 
 
 @router.get("/v1/jobs", response_model=JobPage)
 def list_jobs(state: str | None = Query(None, pattern="^(" + "|".join(repo.JOB_STATES) + ")$"),
               type: str | None = Query(None, max_length=64),
               parent_id: str | None = Query(None, max_length=64),
-              limit: int = Query(50, ge=1, le=200), cursor: str | None = None,
+              limit: int = Query(50, ge=1, le=200),
+              cursor: str | None = Query(None, max_length=256),
               p: Principal = Depends(require("read")), s: Session = SESSION) -> Any:
     items, nxt = repo.list_jobs(s, p.workspace, state=state, job_type=type, parent_id=parent_id,
                                 limit=limit, cursor=cursor)
-    return {"items": items, "next_cursor": nxt}
+    return {"items": [redact(j, p) for j in items], "next_cursor": nxt}
 
 
 @router.get("/v1/jobs/{job_id}", response_model=JobOut)
 def get_job(job_id: str, p: Principal = Depends(require("read")),
             s: Session = SESSION) -> Any:
-    return repo.get_job(s, p.workspace, job_id)
+    return redact(repo.get_job(s, p.workspace, job_id), p)
 
 
 @router.post("/v1/jobs/{job_id}/cancel", response_model=JobOut, status_code=202)
@@ -103,7 +152,7 @@ def cancel_job(job_id: str, p: Principal = Depends(require("submit")),
                s: Session = SESSION) -> Any:
     j = repo.cancel_job(s, p.workspace, job_id)
     repo.audit(s, p.workspace, p.token_id, "job.cancel", job_id)
-    return j
+    return redact(j, p)
 
 
 @router.post("/v1/jobs/{job_id}/retry", response_model=JobOut, status_code=202)
@@ -111,10 +160,10 @@ def retry_job(job_id: str, p: Principal = Depends(require("submit")),
               s: Session = SESSION) -> Any:
     j = repo.retry_job(s, p.workspace, job_id)
     repo.audit(s, p.workspace, p.token_id, "job.retry", job_id)
-    return j
+    return redact(j, p)
 
 
-@router.get("/v1/jobs/{job_id}/artifacts")
+@router.get("/v1/jobs/{job_id}/artifacts", response_model=ArtifactList)
 def job_artifacts(job_id: str, p: Principal = Depends(require("read")),
                   s: Session = SESSION) -> Any:
     repo.get_job(s, p.workspace, job_id)
@@ -125,6 +174,7 @@ def job_artifacts(job_id: str, p: Principal = Depends(require("read")),
 
 
 def _download(data: bytes, content_type: str, name: str) -> Response:
+    name = safe_name(name)  # names stored before sanitising existed may hold CR/LF
     ascii_name = name.encode("ascii", "replace").decode().replace('"', "_")
     return Response(
         data, media_type=content_type,
@@ -134,7 +184,11 @@ def _download(data: bytes, content_type: str, name: str) -> Response:
     )
 
 
-@router.get("/v1/jobs/{job_id}/artifacts/{name}")
+DOWNLOAD = {200: {"description": "the artifact's bytes",
+                  "content": {"*/*": {"schema": {"type": "string", "format": "binary"}}}}}
+
+
+@router.get("/v1/jobs/{job_id}/artifacts/{name}", response_class=Response, responses=DOWNLOAD)
 def job_artifact_by_name(job_id: str, name: str, p: Principal = Depends(require("read")),
                          s: Session = SESSION) -> Response:
     repo.get_job(s, p.workspace, job_id)
@@ -144,7 +198,7 @@ def job_artifact_by_name(job_id: str, name: str, p: Principal = Depends(require(
     raise NotFound(f"job {job_id} has no artifact {name!r}", field="name")
 
 
-@router.get("/v1/artifacts/{sha256}")
+@router.get("/v1/artifacts/{sha256}", response_class=Response, responses=DOWNLOAD)
 def artifact(sha256: str, request: Request, p: Principal = Depends(require("read")),
              s: Session = SESSION) -> Response:
     data, ctype, name = repo.get_artifact_for_workspace(s, p.workspace, sha256.lower())

@@ -1,8 +1,11 @@
-"""Request body size limits as a pure ASGI middleware (before any parsing happens).
+"""Request body size limits as a pure ASGI middleware, enforced while the body streams.
 
-A declared Content-Length over the limit is refused at once; a chunked body is counted as
-it streams and refused as soon as it crosses the limit. Uploads (multipart mesh uploads)
-have their own, larger limit.
+A declared Content-Length over the limit is refused before any byte is read; a chunked (or
+lying) body is counted as it streams and refused as soon as it crosses the limit. Nothing
+is buffered here: JSON bodies are read by the app (bounded by the limit), multipart uploads
+are spooled to a temporary file by Starlette's parser as they arrive, so the API's memory
+does not grow with the upload size. Uploads (multipart mesh uploads) have their own, larger
+limit.
 """
 
 from __future__ import annotations
@@ -11,6 +14,8 @@ import json
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
+from fastapi import HTTPException
+
 Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
 Receive = Callable[[], Awaitable[Message]]
@@ -18,6 +23,24 @@ Send = Callable[[Message], Awaitable[None]]
 ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 MULTIPART_OVERHEAD = 64 * 1024
+
+
+class BodyTooLarge(HTTPException):
+    """Raised from ``receive`` when the streamed body crosses the limit. A FastAPI
+    HTTPException, so the body parsers re-raise it and it becomes a 413 problem."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__(413, f"request body over the limit of {limit} bytes",
+                         headers={"Connection": "close"})
+        self.limit_bytes = limit
+
+
+def too_large_body(limit: int) -> bytes:
+    return json.dumps({
+        "type": "urn:cellsvc:problem:content-too-large", "title": "Content Too Large",
+        "status": 413, "detail": f"request body over the limit of {limit} bytes",
+        "limit_bytes": limit,
+    }).encode()
 
 
 class BodyLimitMiddleware:
@@ -29,11 +52,7 @@ class BodyLimitMiddleware:
         self.upload_paths = upload_paths
 
     async def _too_large(self, send: Send, limit: int) -> None:
-        body = json.dumps({
-            "type": "urn:cellsvc:problem:content-too-large", "title": "Content Too Large",
-            "status": 413, "detail": f"request body over the limit of {limit} bytes",
-            "limit_bytes": limit,
-        }).encode()
+        body = too_large_body(limit)
         await send({"type": "http.response.start", "status": 413, "headers": [
             (b"content-type", b"application/problem+json"),
             (b"content-length", str(len(body)).encode()), (b"connection", b"close")]})
@@ -55,29 +74,27 @@ class BodyLimitMiddleware:
                         return
                 except ValueError:
                     pass
-        # Buffer the body (bounded by the limit) so that a mid-stream refusal is clean.
-        chunks: list[bytes] = []
         total = 0
-        while True:
+        started = False
+
+        async def counted() -> Message:
+            nonlocal total
             msg = await receive()
-            if msg["type"] == "http.disconnect":
-                return
-            chunk = msg.get("body", b"")
-            total += len(chunk)
-            if total > limit:
+            if msg["type"] == "http.request":
+                total += len(msg.get("body", b""))
+                if total > limit:
+                    raise BodyTooLarge(limit)
+            return msg
+
+        async def tracked_send(msg: Message) -> None:
+            nonlocal started
+            if msg["type"] == "http.response.start":
+                started = True
+            await send(msg)
+
+        try:
+            await self.app(scope, counted, tracked_send)
+        except BodyTooLarge:
+            # Raised where no handler turned it into a response (e.g. read in a middleware).
+            if not started:
                 await self._too_large(send, limit)
-                return
-            chunks.append(chunk)
-            if not msg.get("more_body", False):
-                break
-        body = b"".join(chunks)
-        sent = False
-
-        async def replay() -> Message:
-            nonlocal sent
-            if not sent:
-                sent = True
-                return {"type": "http.request", "body": body, "more_body": False}
-            return await receive()
-
-        await self.app(scope, replay, send)

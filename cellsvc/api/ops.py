@@ -2,24 +2,37 @@
 
 from __future__ import annotations
 
-from typing import Any
+import logging
+from typing import Any, Literal
 
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import JSONResponse, PlainTextResponse
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import case, func, select, text
 from sqlalchemy.orm import Session
+from starlette.exceptions import HTTPException
 
 from cellsvc.api.deps import SESSION, Principal, require
-from cellsvc.store import repo
+from cellsvc.store import repo, tokens
 from cellsvc.store.migrate import current_revision, head_revision
 from cellsvc.store.models import Job
+from cellsvc.validation import SafeText
 
+log = logging.getLogger("cellsvc.api")
 router = APIRouter()
 DURATION_BUCKETS = (0.01, 0.05, 0.1, 0.5, 1.0, 5.0, 10.0, 30.0, 60.0, 300.0, 1800.0)
 
 
-@router.get("/healthz", tags=["ops"])
+class Health(BaseModel):
+    status: str = Field(description="ok | not-migrated | error")
+    revision: str | None = None
+    head: str | None = None
+    detail: str | None = None
+
+
+@router.get("/healthz", tags=["ops"], response_model=Health,
+            responses={503: {"model": Health, "description": "database unavailable or not "
+                                                           "migrated"}})
 def healthz(request: Request) -> Any:
     q = request.app.state.queue
     try:
@@ -27,7 +40,11 @@ def healthz(request: Request) -> Any:
             c.execute(text("SELECT 1"))
         rev, head = current_revision(q.engine), head_revision()
     except Exception as exc:
-        return JSONResponse({"status": "error", "detail": str(exc)[:500]}, status_code=503)
+        # Anonymous endpoint: say what is wrong, not where the database is (the driver's
+        # message names host and port); the operator finds the detail in the log.
+        log.warning("healthz: database unavailable: %s", str(exc).strip().splitlines()[0][:300]
+                    if str(exc).strip() else type(exc).__name__)
+        return JSONResponse({"status": "error", "detail": "db unavailable"}, status_code=503)
     ok = rev == head
     return JSONResponse({"status": "ok" if ok else "not-migrated", "revision": rev,
                          "head": head}, status_code=200 if ok else 503)
@@ -65,19 +82,70 @@ def _esc(v: str) -> str:
 
 class TokenIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    scopes: list[str] = Field(min_length=1, max_length=3)
-    name: str | None = Field(default=None, max_length=128)
+    scopes: list[Literal["read", "submit", "admin"]] = Field(min_length=1, max_length=3)
+    name: SafeText | None = Field(default=None, max_length=128)
+    expires_in_s: float | None = Field(default=None, gt=0, le=10 * 365 * 86400,
+                                       description="lifetime in seconds; none: until revoked")
 
 
-@router.post("/v1/tokens", status_code=201, tags=["auth"])
+class TokenOut(BaseModel):
+    id: str
+    workspace: str
+    name: str | None
+    scopes: list[str]
+    created_at: float
+    expires_at: float | None
+    revoked_at: float | None
+    state: str = Field(description="active | expired | revoked")
+
+
+class TokenCreated(BaseModel):
+    id: str
+    token: str = Field(description="the secret; shown only in this response")
+    workspace: str
+    scopes: list[str]
+    expires_at: float | None
+
+
+class TokenList(BaseModel):
+    items: list[TokenOut]
+
+
+class WhoAmI(BaseModel):
+    workspace: str
+    token_id: str
+    scopes: list[str]
+
+
+@router.post("/v1/tokens", status_code=201, tags=["auth"], response_model=TokenCreated)
 def create_token(data: TokenIn, p: Principal = Depends(require("admin")),
                  s: Session = SESSION) -> Any:
     """A new token of the caller's workspace (the secret is shown only in this response)."""
-    t = repo.create_token(s, p.workspace, data.scopes, data.name)
+    t = repo.create_token(s, p.workspace, list(data.scopes), data.name,
+                          expires_in_s=data.expires_in_s)
     repo.audit(s, p.workspace, p.token_id, "token.create", t["id"])
     return t
 
 
-@router.get("/v1/whoami", tags=["auth"])
+@router.get("/v1/tokens", tags=["auth"], response_model=TokenList)
+def list_tokens(p: Principal = Depends(require("admin")), s: Session = SESSION) -> Any:
+    """The workspace's tokens (never their secrets), revoked and expired ones included."""
+    return {"items": tokens.list_tokens(s, p.workspace)}
+
+
+@router.delete("/v1/tokens/{token_id}", tags=["auth"], response_model=TokenOut)
+def revoke_token(token_id: str, request: Request, p: Principal = Depends(require("read")),
+                 s: Session = SESSION) -> Any:
+    """Revoke a token of the workspace (admin), or the caller's own token (any scope).
+    Effective at once in this process, within 1 s in other API processes."""
+    if token_id != p.token_id and not p.has("admin"):
+        raise HTTPException(403, "token lacks the 'admin' scope")
+    t = tokens.revoke_token(s, token_id, p.workspace)
+    repo.audit(s, p.workspace, p.token_id, "token.revoke", token_id)
+    request.app.state.token_cache.clear()
+    return t
+
+
+@router.get("/v1/whoami", tags=["auth"], response_model=WhoAmI)
 def whoami(p: Principal = Depends(require("read"))) -> Any:
     return {"workspace": p.workspace, "token_id": p.token_id, "scopes": list(p.scopes)}

@@ -4,25 +4,23 @@ stored normalised (``model_dump(mode="json")``)."""
 
 from __future__ import annotations
 
-import io
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, File, Form, Header, Query, Request, Response, UploadFile
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 from sqlalchemy.orm import Session
 
 from cellsvc.api.deps import SESSION, Principal, require
 from cellsvc.api.problems import validation_problem
-from cellsvc.errors import InvalidInput, NotFound
+from cellsvc.errors import Conflict, InvalidInput, NotFound
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec, RobotSpec, Tool
 from cellsvc.store import repo
+from cellsvc.validation import MAX_INT32, SafeText, check_json, check_mesh_upload, mesh_units
 
 router = APIRouter()
 
-MAX_MESH_FACES = 5_000_000
 MESH_TYPES = {"stl": "model/stl", "obj": "model/obj", "ply": "application/ply",
               "glb": "model/gltf-binary"}
-UNIT_SCALE = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "in": 0.0254}
 
 _ROBOT = TypeAdapter(Annotated[RobotSpec, Field(discriminator="kind")])
 VALIDATORS: dict[str, Any] = {
@@ -52,8 +50,18 @@ def _builtin(name: str) -> dict[str, Any]:
 
 class ResourceIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    name: str = Field(min_length=1, max_length=128)
-    body: dict[str, Any]
+    name: SafeText = Field(min_length=1, max_length=128)
+    body: dict[str, Any] = Field(description="the resource document (see the cellsvc.model "
+                                             "schema of the kind)")
+
+    @field_validator("body")
+    @classmethod
+    def _body(cls, v: dict[str, Any]) -> dict[str, Any]:
+        try:
+            check_json(v, "body")
+        except InvalidInput as exc:
+            raise ValueError(exc.message.removeprefix("body")) from None
+        return v
 
 
 class ResourceOut(BaseModel):
@@ -71,6 +79,17 @@ class ResourceOut(BaseModel):
 class Page(BaseModel):
     items: list[ResourceOut]
     next_cursor: str | None
+
+
+class VersionOut(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    version: int
+    name: str
+    created_at: float
+
+
+class VersionList(BaseModel):
+    items: list[VersionOut]
 
 
 def validate_body(kind: str, body: dict[str, Any]) -> dict[str, Any]:
@@ -115,7 +134,8 @@ def _add_routes(plural: str, kind: str) -> None:
                     name=f"create_{kind}")(create)
 
     @router.get(base, response_model=Page, tags=[plural], name=f"list_{kind}s")
-    def list_(limit: int = Query(50, ge=1, le=200), cursor: str | None = None,
+    def list_(limit: int = Query(50, ge=1, le=200),
+              cursor: str | None = Query(None, max_length=256),
               name: str | None = Query(None, max_length=128),
               p: Principal = Depends(require("read")), s: Session = SESSION
               ) -> Any:
@@ -127,7 +147,7 @@ def _add_routes(plural: str, kind: str) -> None:
         return {"items": out, "next_cursor": nxt}
 
     @router.get(base + "/{rid}", response_model=ResourceOut, tags=[plural], name=f"get_{kind}")
-    def get(rid: str, response: Response, version: int | None = Query(None, ge=1),
+    def get(rid: str, response: Response, version: int | None = Query(None, ge=1, le=MAX_INT32),
             p: Principal = Depends(require("read")), s: Session = SESSION) -> Any:
         if kind == "robot" and rid.startswith("builtin:"):
             if rid[8:] in builtin_robot_names() and version in (None, 1):
@@ -137,7 +157,8 @@ def _add_routes(plural: str, kind: str) -> None:
         response.headers["ETag"] = f'"{d["version"]}"'
         return _out(d)
 
-    @router.get(base + "/{rid}/versions", tags=[plural], name=f"versions_{kind}")
+    @router.get(base + "/{rid}/versions", response_model=VersionList, tags=[plural],
+                name=f"versions_{kind}")
     def versions(rid: str, p: Principal = Depends(require("read")),
                  s: Session = SESSION) -> Any:
         return {"items": repo.list_versions(s, p.workspace, kind, rid)}
@@ -194,46 +215,20 @@ _add_routes("workpieces", "workpiece")
 # ---------------------------------------------------------------- workpieces (mesh upload)
 
 
-def mesh_stats(data: bytes, file_type: str, scale: float) -> dict[str, Any]:
-    import numpy as np
-    import trimesh
-
-    try:
-        loaded = trimesh.load(io.BytesIO(data), file_type=file_type, force="mesh",
-                              process=True)
-    except Exception as exc:  # trimesh raises many types on garbage input
-        raise InvalidInput(f"could not read the {file_type.upper()} mesh: {exc}",
-                           field="file") from None
-    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise InvalidInput("the file holds no triangles", field="file")
-    if len(loaded.faces) > MAX_MESH_FACES:
-        raise InvalidInput(f"mesh has {len(loaded.faces)} faces; the limit is {MAX_MESH_FACES}",
-                           field="file")
-    v = np.asarray(loaded.vertices) * scale
-    if not np.all(np.isfinite(v)):
-        raise InvalidInput("mesh vertices contain NaN or infinity", field="file")
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    return {
-        "vertices": len(v), "faces": len(loaded.faces),
-        "bounds_m": [lo.tolist(), hi.tolist()], "extent_m": (hi - lo).tolist(),
-        "area_m2": float(loaded.area) * scale**2,
-        "watertight": bool(loaded.is_watertight),
-        "volume_m3": float(loaded.volume) * scale**3 if loaded.is_watertight else None,
-    }
-
-
 def _read_upload(file: UploadFile, units: str) -> tuple[bytes, str, dict[str, Any]]:
     name = file.filename or "mesh"
     ext = name.rsplit(".", 1)[-1].lower() if "." in name else ""
     if ext not in MESH_TYPES:
         raise InvalidInput(f"mesh file type must be one of {sorted(MESH_TYPES)} (by extension)",
                            field="file")
-    if units not in UNIT_SCALE:
-        raise InvalidInput(f"units must be one of {sorted(UNIT_SCALE)}", field="units")
+    if units not in mesh_units():
+        raise InvalidInput(f"units must be one of {list(mesh_units())}", field="units")
+    # Starlette spooled the upload to a temporary file while it streamed in; the bytes are
+    # read once here, for the checks and the database (artifacts live in the database).
     data = file.file.read()
     if not data:
         raise InvalidInput("empty file", field="file")
-    return data, ext, mesh_stats(data, ext, UNIT_SCALE[units])
+    return data, ext, check_mesh_upload(data, ext, units)
 
 
 def _store_mesh(s: Session, p: Principal, file: UploadFile, units: str) -> dict[str, Any]:
@@ -246,7 +241,7 @@ def _store_mesh(s: Session, p: Principal, file: UploadFile, units: str) -> dict[
 
 @router.post("/v1/workpieces", status_code=201, response_model=ResourceOut, tags=["workpieces"])
 def create_workpiece(response: Response, file: UploadFile = File(...),
-                     name: str = Form(..., min_length=1, max_length=128),
+                     name: SafeText = Form(..., min_length=1, max_length=128),
                      units: str = Form("mm"),
                      p: Principal = Depends(require("submit")),
                      s: Session = SESSION) -> Any:
@@ -258,17 +253,27 @@ def create_workpiece(response: Response, file: UploadFile = File(...),
 
 
 @router.put("/v1/workpieces/{rid}", response_model=ResourceOut, tags=["workpieces"])
-def update_workpiece(rid: str, file: UploadFile = File(...),
-                     name: str | None = Form(None, max_length=128), units: str = Form("mm"),
+def update_workpiece(rid: str, response: Response, file: UploadFile = File(...),
+                     name: SafeText | None = Form(None, max_length=128), units: str = Form("mm"),
+                     if_match: str | None = Header(None),
                      p: Principal = Depends(require("submit")),
                      s: Session = SESSION) -> Any:
-    repo.get_resource(s, p.workspace, "workpiece", rid)  # 404 before reading the upload
+    expected = _etag(if_match)
+    cur = repo.get_resource(s, p.workspace, "workpiece", rid)  # 404 before the upload is read
+    if expected is not None and expected != cur["latest_version"]:
+        raise Conflict(f"If-Match names version {expected}, the current version is "
+                       f"{cur['latest_version']}", field="If-Match")
     body = _store_mesh(s, p, file, units)
-    return _out(repo.update_resource(s, p.workspace, "workpiece", rid, name, body))
+    d = repo.update_resource(s, p.workspace, "workpiece", rid, name, body,
+                             expected_version=expected)
+    repo.audit(s, p.workspace, p.token_id, "workpiece.update", f"{rid}@{d['version']}")
+    response.headers["ETag"] = f'"{d["version"]}"'
+    return _out(d)
 
 
 @router.delete("/v1/workpieces/{rid}", status_code=204, tags=["workpieces"])
 def delete_workpiece(rid: str, p: Principal = Depends(require("submit")),
                      s: Session = SESSION) -> Response:
     repo.delete_resource(s, p.workspace, "workpiece", rid)
+    repo.audit(s, p.workspace, p.token_id, "workpiece.delete", rid)
     return Response(status_code=204)

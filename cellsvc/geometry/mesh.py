@@ -69,7 +69,12 @@ def _read(source: Any, file_type: str | None) -> trimesh.Trimesh:
     except InvalidInput:
         raise
     except Exception as exc:  # trimesh raises many types on corrupt files
-        raise InvalidInput(f"cannot read mesh: {type(exc).__name__}: {exc}",
+        if isinstance(exc, ImportError):
+            # trimesh imports optional decoders lazily on odd bytes; "No module named ..."
+            # says nothing about the file and leaks the server's set-up.
+            raise InvalidInput(f"cannot read mesh: not a valid {file_type or 'mesh'} file",
+                               field="mesh") from None
+        raise InvalidInput(f"cannot read mesh: {type(exc).__name__}: {str(exc)[:200]}",
                            field="mesh") from exc
     if isinstance(loaded, trimesh.Scene):  # force="mesh" normally concatenates
         geoms = [g for g in loaded.geometry.values() if isinstance(g, trimesh.Trimesh)]

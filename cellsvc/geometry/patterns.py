@@ -243,6 +243,9 @@ def parametric(f: Any, t_range: tuple[float, float] = (0.0, 1.0), tol: float = D
 def _svg_pattern(text: str, unit: float, tol: float) -> Pattern:
     import svgelements as se
 
+    from cellsvc.validation import check_xml
+
+    check_xml(text, "pattern")  # entity declarations refused before svgelements sees them
     try:
         doc = se.SVG.parse(io.StringIO(text), ppi=25.4)  # 1 in = 25.4 user units -> 1 mm
     except Exception as exc:

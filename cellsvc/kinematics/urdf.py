@@ -19,15 +19,13 @@ from cellsvc.kinematics.builtins import default_a_max, default_j_max
 from cellsvc.kinematics.capsules import chain_capsules
 from cellsvc.kinematics.robot import RobotModel
 from cellsvc.model.robot import URDFRobotSpec
+from cellsvc.validation import check_xml
 
 SUPPORTED = {"revolute", "prismatic", "fixed"}
 
 
 def _parse(text: str) -> ET.Element:
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        raise InvalidInput(f"URDF is not well-formed XML: {exc}", field="robot.urdf") from exc
+    root = check_xml(text, "robot.urdf")  # defusedxml: no entities, no external loads
     if root.tag != "robot":
         raise InvalidInput("URDF root element must be <robot>", field="robot.urdf")
     return root

@@ -18,8 +18,10 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from cellsvc.model._types import Transform, Vector
 from cellsvc.model.robot import RobotSpec
+from cellsvc.validation import MAX_JOINT_ACCEL, MAX_JOINT_JERK, MAX_JOINT_SPEED, check_bounded
 
 MAX_INLINE_MESH_VERTICES = 200_000
+LIMIT_BOUNDS = {"v_max": MAX_JOINT_SPEED, "a_max": MAX_JOINT_ACCEL, "j_max": MAX_JOINT_JERK}
 
 
 class Box(BaseModel):
@@ -118,6 +120,8 @@ class Limits(BaseModel):
             v = getattr(self, name)
             if v is not None and not np.all(v > 0):
                 raise ValueError(f"{name} must be positive")
+            if v is not None:  # finite is not enough: 1e308 overflows the first product
+                check_bounded(v, name, LIMIT_BOUNDS[name])
         return self
 
 

@@ -19,6 +19,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from cellsvc.errors import InvalidInput
+from cellsvc.validation import MAX_TCP_SPEED
 
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 DEG = math.pi / 180.0
@@ -72,7 +73,8 @@ class ProcessSpec(BaseModel):
     )
     # Optional nonlinear orientation window: angle between z_T and z_M <= tilt_cone (rad).
     tilt_cone: float | None = Field(default=None, gt=0, le=math.pi / 2)
-    speed: float | None = Field(default=None, gt=0, description="TCP speed on process, m/s")
+    speed: float | None = Field(default=None, gt=0, le=MAX_TCP_SPEED,
+                                description="TCP speed on process, m/s")
     approach_distance: float = Field(default=0.05, ge=0, description="m, along -z_M")
     collision: CollisionSpec = Field(default_factory=CollisionSpec)
     continuity_weight: float = Field(default=1.0, ge=0, description="(5.32)")

@@ -6,12 +6,20 @@ The kinematics package turns a :class:`RobotSpec` into a pinocchio model
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from cellsvc.errors import InvalidInput
 from cellsvc.model._types import Transform
+from cellsvc.validation import (
+    MAX_JOINT_ACCEL,
+    MAX_JOINT_JERK,
+    MAX_JOINT_SPEED,
+    check_bounded,
+    check_xml,
+)
 
 MAX_URDF_BYTES = 2_000_000
 
@@ -45,6 +53,7 @@ class DHJoint(BaseModel):
                 raise ValueError(f"{name} must be finite")
         if not self.q_min < self.q_max:
             raise ValueError(f"q_min ({self.q_min}) must be < q_max ({self.q_max})")
+        _check_dynamics(self.v_max, self.a_max, self.j_max)
         return self
 
 
@@ -82,7 +91,24 @@ class URDFRobotSpec(BaseModel):
     def _size(cls, v: str) -> str:
         if len(v.encode()) > MAX_URDF_BYTES:
             raise ValueError(f"URDF larger than {MAX_URDF_BYTES} bytes")
+        try:
+            check_xml(v, "urdf")  # XXE/entity bombs refused at creation, not in the job
+        except InvalidInput as exc:
+            raise ValueError(exc.message.removeprefix("urdf: ")) from None
         return v
+
+    @model_validator(mode="after")
+    def _bounds(self) -> URDFRobotSpec:
+        _check_dynamics(None, self.a_max, self.j_max)
+        return self
+
+
+def _check_dynamics(v_max: Any, a_max: Any, j_max: Any) -> None:
+    # Finite is not enough: 1e308 passes isfinite and overflows the first product.
+    for name, val, upper in (("v_max", v_max, MAX_JOINT_SPEED), ("a_max", a_max, MAX_JOINT_ACCEL),
+                             ("j_max", j_max, MAX_JOINT_JERK)):
+        if val is not None:
+            check_bounded(val, name, upper)
 
 
 class BuiltinRobotSpec(BaseModel):

@@ -161,8 +161,7 @@ class JobContext:
     def put_artifact(self, data: bytes, *, name: str, content_type: str) -> str:
         if not isinstance(data, bytes | bytearray | memoryview):
             raise InvalidInput("artifact data must be bytes", field="data")
-        if not name or "/" in name or "\\" in name or len(name) > 255:
-            raise InvalidInput("artifact name must be a plain file name", field="name")
+        # The name is made a safe single file name (cellsvc.naming) where it is stored.
         with self._queue.session() as s:
             return repo.put_artifact(
                 s, self.workspace, bytes(data), name=name, content_type=content_type,

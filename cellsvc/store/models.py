@@ -46,6 +46,9 @@ class ApiToken(Base):
     name: Mapped[str | None] = mapped_column(String(128))
     created_at: Mapped[float] = mapped_column(Float, nullable=False)
     revoked: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False)
+    revoked_at: Mapped[float | None] = mapped_column(Float)
+    # None: never expires. Checked on every lookup (the API caches lookups for <= 1 s).
+    expires_at: Mapped[float | None] = mapped_column(Float)
 
 
 class Resource(Base):

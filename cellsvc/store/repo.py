@@ -18,6 +18,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from cellsvc.errors import CellsvcError, Conflict, InvalidInput, NotFound
+from cellsvc.naming import safe_name
 from cellsvc.store.db import now
 from cellsvc.store.models import (
     ApiToken,
@@ -64,13 +65,18 @@ def ensure_workspace(s: Session, workspace_id: str) -> None:
 
 
 def create_token(
-    s: Session, workspace_id: str, scopes: list[str], name: str | None = None
+    s: Session, workspace_id: str, scopes: list[str], name: str | None = None,
+    expires_in_s: float | None = None,
 ) -> dict[str, Any]:
-    """Create a token; the secret is returned once, only its sha256 is stored."""
+    """Create a token; the secret is returned once, only its sha256 is stored.
+    ``expires_in_s``: lifetime in seconds (None: until revoked)."""
     bad = [x for x in scopes if x not in SCOPES]
     if bad or not scopes:
         raise InvalidInput(f"scopes must be a non-empty subset of {SCOPES}", field="scopes")
     ensure_workspace(s, workspace_id)
+    if expires_in_s is not None and not 0 < expires_in_s <= 10 * 365 * 86400:
+        raise InvalidInput("expires_in_s must be in (0, 10 years]", field="expires_in_s")
+    expires_at = None if expires_in_s is None else now() + expires_in_s
     tid = secrets.token_hex(8)
     secret = f"csv_{tid}_{secrets.token_urlsafe(32)}"
     s.add(
@@ -82,16 +88,18 @@ def create_token(
             name=name,
             created_at=now(),
             revoked=False,
+            expires_at=expires_at,
         )
     )
     s.flush()
-    return {"id": tid, "token": secret, "workspace": workspace_id, "scopes": sorted(set(scopes))}
+    return {"id": tid, "token": secret, "workspace": workspace_id, "scopes": sorted(set(scopes)),
+            "expires_at": expires_at}
 
 
 def lookup_token(s: Session, secret: str) -> dict[str, Any] | None:
     h = hashlib.sha256(secret.encode()).hexdigest()
     t = s.scalar(select(ApiToken).where(ApiToken.token_hash == h))
-    if t is None or t.revoked:
+    if t is None or t.revoked or (t.expires_at is not None and t.expires_at <= now()):
         return None
     return {"id": t.id, "workspace": t.workspace_id, "scopes": t.scopes.split()}
 
@@ -280,6 +288,7 @@ def put_artifact(
     s: Session, workspace_id: str, data: bytes, *, name: str, content_type: str,
     job_id: str | None = None,
 ) -> str:
+    name = safe_name(name)  # every artifact name, whoever writes it (cellsvc.naming)
     sha = hashlib.sha256(data).hexdigest()
     # Existence check by key only: do not load a possibly large blob.
     if s.scalar(select(Artifact.sha256).where(Artifact.sha256 == sha)) is None:

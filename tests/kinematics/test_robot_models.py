@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from cellsvc.errors import InvalidInput
 from cellsvc.kinematics import robot_model
@@ -285,7 +286,9 @@ def test_urdf_bad_inputs() -> None:
     with pytest.raises(InvalidInput) as e:
         _urdf_robot(_one_joint("revolute"), tip="nope")
     assert e.value.field == "robot.tip_link"
-    with pytest.raises(InvalidInput):
+    # Malformed XML is refused when the spec is built (cellsvc.validation.check_xml), so the
+    # API answers 422 at creation instead of a job failing later.
+    with pytest.raises(ValidationError, match="well-formed"):
         _urdf_robot("<robot><link name='a'>", tip="a")
     with pytest.raises(InvalidInput):
         _urdf_robot(_one_joint("revolute", limit=False), tip="b")
