@@ -21,7 +21,7 @@ import math
 import re
 from typing import Annotated, Any
 
-from pydantic import AfterValidator
+from pydantic import AfterValidator, StringConstraints
 
 from cellsvc.errors import InvalidInput
 
@@ -52,16 +52,11 @@ def check_text(value: str, field: str) -> str:
     return value
 
 
-def _no_control(v: str) -> str:
-    m = _CONTROL.search(v)
-    if m:
-        raise ValueError(f"contains a control character (0x{ord(m.group()):02x}) at position "
-                         f"{m.start()}")
-    return v
-
-
+# The same rule as a regular expression: in the OpenAPI document (clients and fuzzers see
+# it) and for path/query parameters.
+SAFE_TEXT_PATTERN = r"^[^\x00-\x1f\x7f]*$"
 # pydantic field type for names: the error names the field like any other validation error.
-SafeText = Annotated[str, AfterValidator(_no_control)]
+SafeText = Annotated[str, StringConstraints(pattern=SAFE_TEXT_PATTERN)]
 
 
 def check_json(obj: Any, field: str, _depth: int = 0) -> None:

@@ -33,6 +33,7 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
     comps["Problem"] = problems.Problem.model_json_schema()
     for name in ("HTTPValidationError", "ValidationError"):
         comps.pop(name, None)
+    _typed_resource_bodies(doc, comps)
     for path, ops_ in doc.get("paths", {}).items():
         for method, op in ops_.items():
             resp = op.setdefault("responses", {})
@@ -51,6 +52,29 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
                     resp[str(st)] = {**d, "description": cur["description"]}
     app.openapi_schema = doc
     return doc
+
+
+def _typed_resource_bodies(doc: dict[str, Any], comps: dict[str, Any]) -> None:
+    """The resource routes share one runtime body model (``ResourceIn``: a name and a
+    ``body`` dict checked by the kind's cellsvc.model schema, so errors keep their
+    ``body.<field>`` names). Document each kind's real schema instead of a plain object."""
+    ref = "#/components/schemas/{model}"
+    name_schema = resources.ResourceIn.model_json_schema()["properties"]["name"]
+    for plural, kind in [*resources.PLURAL.items()]:
+        sch = resources.VALIDATORS[kind].json_schema(ref_template=ref, mode="validation")
+        for k, v in sch.pop("$defs", {}).items():
+            comps.setdefault(k, v)
+        body_name, in_name = f"{kind.capitalize()}Body", f"{kind.capitalize()}In"
+        comps[body_name] = sch
+        comps[in_name] = {"type": "object", "additionalProperties": False,
+                          "required": ["name", "body"], "title": in_name,
+                          "properties": {"name": name_schema,
+                                         "body": {"$ref": ref.format(model=body_name)}}}
+        for path, method in ((f"/v1/{plural}", "post"), (f"/v1/{plural}/{{rid}}", "put")):
+            op = doc.get("paths", {}).get(path, {}).get(method)
+            if op and "requestBody" in op:
+                op["requestBody"]["content"]["application/json"]["schema"] = {
+                    "$ref": ref.format(model=in_name)}
 
 
 def create_app(

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 from urllib.parse import quote
 
-from fastapi import APIRouter, Depends, Header, Query, Request, Response
+from fastapi import APIRouter, Depends, Header, Path, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from sqlalchemy.orm import Session
 
@@ -14,9 +14,13 @@ from cellsvc.errors import NotFound
 from cellsvc.naming import safe_name
 from cellsvc.queue.core import Queue
 from cellsvc.store import repo
-from cellsvc.validation import MAX_INT32, SafeText, check_json
+from cellsvc.validation import MAX_INT32, SAFE_TEXT_PATTERN, SafeText, check_json
 
 router = APIRouter(tags=["jobs"])
+# Path parameters: printable text (ids are hex; anything else is simply not found).
+JobId = Annotated[str, Path(max_length=64, pattern=SAFE_TEXT_PATTERN)]
+ArtifactName = Annotated[str, Path(max_length=255, pattern=SAFE_TEXT_PATTERN)]
+Sha256 = Annotated[str, Path(pattern=r"^[0-9a-fA-F]{64}$")]
 
 
 class ResourceRef(BaseModel):
@@ -131,10 +135,10 @@ def submit_job(data: JobIn, response: Response,
 
 @router.get("/v1/jobs", response_model=JobPage)
 def list_jobs(state: str | None = Query(None, pattern="^(" + "|".join(repo.JOB_STATES) + ")$"),
-              type: str | None = Query(None, max_length=64),
-              parent_id: str | None = Query(None, max_length=64),
+              type: str | None = Query(None, max_length=64, pattern=SAFE_TEXT_PATTERN),
+              parent_id: str | None = Query(None, max_length=64, pattern=SAFE_TEXT_PATTERN),
               limit: int = Query(50, ge=1, le=200),
-              cursor: str | None = Query(None, max_length=256),
+              cursor: str | None = Query(None, max_length=256, pattern=SAFE_TEXT_PATTERN),
               p: Principal = Depends(require("read")), s: Session = SESSION) -> Any:
     items, nxt = repo.list_jobs(s, p.workspace, state=state, job_type=type, parent_id=parent_id,
                                 limit=limit, cursor=cursor)
@@ -142,13 +146,13 @@ def list_jobs(state: str | None = Query(None, pattern="^(" + "|".join(repo.JOB_S
 
 
 @router.get("/v1/jobs/{job_id}", response_model=JobOut)
-def get_job(job_id: str, p: Principal = Depends(require("read")),
+def get_job(job_id: JobId, p: Principal = Depends(require("read")),
             s: Session = SESSION) -> Any:
     return redact(repo.get_job(s, p.workspace, job_id), p)
 
 
 @router.post("/v1/jobs/{job_id}/cancel", response_model=JobOut, status_code=202)
-def cancel_job(job_id: str, p: Principal = Depends(require("submit")),
+def cancel_job(job_id: JobId, p: Principal = Depends(require("submit")),
                s: Session = SESSION) -> Any:
     j = repo.cancel_job(s, p.workspace, job_id)
     repo.audit(s, p.workspace, p.token_id, "job.cancel", job_id)
@@ -156,7 +160,7 @@ def cancel_job(job_id: str, p: Principal = Depends(require("submit")),
 
 
 @router.post("/v1/jobs/{job_id}/retry", response_model=JobOut, status_code=202)
-def retry_job(job_id: str, p: Principal = Depends(require("submit")),
+def retry_job(job_id: JobId, p: Principal = Depends(require("submit")),
               s: Session = SESSION) -> Any:
     j = repo.retry_job(s, p.workspace, job_id)
     repo.audit(s, p.workspace, p.token_id, "job.retry", job_id)
@@ -164,7 +168,7 @@ def retry_job(job_id: str, p: Principal = Depends(require("submit")),
 
 
 @router.get("/v1/jobs/{job_id}/artifacts", response_model=ArtifactList)
-def job_artifacts(job_id: str, p: Principal = Depends(require("read")),
+def job_artifacts(job_id: JobId, p: Principal = Depends(require("read")),
                   s: Session = SESSION) -> Any:
     repo.get_job(s, p.workspace, job_id)
     items = repo.list_job_artifacts(s, job_id)
@@ -189,7 +193,7 @@ DOWNLOAD = {200: {"description": "the artifact's bytes",
 
 
 @router.get("/v1/jobs/{job_id}/artifacts/{name}", response_class=Response, responses=DOWNLOAD)
-def job_artifact_by_name(job_id: str, name: str, p: Principal = Depends(require("read")),
+def job_artifact_by_name(job_id: JobId, name: ArtifactName, p: Principal = Depends(require("read")),
                          s: Session = SESSION) -> Response:
     repo.get_job(s, p.workspace, job_id)
     for a in repo.list_job_artifacts(s, job_id):
@@ -199,7 +203,7 @@ def job_artifact_by_name(job_id: str, name: str, p: Principal = Depends(require(
 
 
 @router.get("/v1/artifacts/{sha256}", response_class=Response, responses=DOWNLOAD)
-def artifact(sha256: str, request: Request, p: Principal = Depends(require("read")),
+def artifact(sha256: Sha256, request: Request, p: Principal = Depends(require("read")),
              s: Session = SESSION) -> Response:
     data, ctype, name = repo.get_artifact_for_workspace(s, p.workspace, sha256.lower())
     return _download(data, ctype, name)

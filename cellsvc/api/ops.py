@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import logging
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Depends, Path, Request
 from fastapi.responses import JSONResponse, PlainTextResponse
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import case, func, select, text
@@ -16,7 +16,7 @@ from cellsvc.api.deps import SESSION, Principal, require
 from cellsvc.store import repo, tokens
 from cellsvc.store.migrate import current_revision, head_revision
 from cellsvc.store.models import Job
-from cellsvc.validation import SafeText
+from cellsvc.validation import SAFE_TEXT_PATTERN, SafeText
 
 log = logging.getLogger("cellsvc.api")
 router = APIRouter()
@@ -134,7 +134,8 @@ def list_tokens(p: Principal = Depends(require("admin")), s: Session = SESSION) 
 
 
 @router.delete("/v1/tokens/{token_id}", tags=["auth"], response_model=TokenOut)
-def revoke_token(token_id: str, request: Request, p: Principal = Depends(require("read")),
+def revoke_token(token_id: Annotated[str, Path(max_length=32, pattern=SAFE_TEXT_PATTERN)],
+                 request: Request, p: Principal = Depends(require("read")),
                  s: Session = SESSION) -> Any:
     """Revoke a token of the workspace (admin), or the caller's own token (any scope).
     Effective at once in this process, within 1 s in other API processes."""

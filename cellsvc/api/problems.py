@@ -74,6 +74,19 @@ def _jsonable(v: Any) -> Any:
     return None if v is None else json.loads(json.dumps(v, default=str))
 
 
+def _allowed(request: Request) -> list[str]:
+    from starlette.routing import Match
+
+    methods: set[str] = set()
+    for route in request.app.routes:
+        match, _ = route.matches(request.scope)
+        if match != Match.NONE:
+            methods |= set(getattr(route, "methods", None) or ())
+    if "GET" in methods:
+        methods.add("HEAD")  # EdgeMiddleware answers HEAD wherever GET exists
+    return sorted(methods)
+
+
 def install(app: FastAPI) -> None:
     @app.exception_handler(CellsvcError)
     async def _cellsvc(request: Request, exc: CellsvcError) -> JSONResponse:
@@ -94,8 +107,13 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        headers = getattr(exc, "headers", None)
+        if exc.status_code == 405:
+            # Starlette lists the methods of the first route whose path matched; a path
+            # served by several routes (GET here, PUT there) needs all of them.
+            headers = {**(headers or {}), "Allow": ", ".join(_allowed(request))}
         return problem(exc.status_code, str(exc.detail), instance=request.url.path,
-                       headers=getattr(exc, "headers", None),
+                       headers=headers,
                        limit_bytes=getattr(exc, "limit_bytes", None))
 
     @app.exception_handler(sa_exc.SQLAlchemyError)
@@ -142,6 +160,7 @@ def _doc(desc: str) -> dict[str, Any]:
 # Error responses documented on every operation (by the openapi hook in app.py), so clients
 # and schemathesis know each status and its problem+json body.
 COMMON_ERRORS: dict[int, str] = {
+    400: "malformed request (e.g. a body that is not UTF-8 JSON or multipart)",
     401: "missing, invalid, expired or revoked bearer token",
     403: "the token lacks the scope this operation needs",
     404: "no such resource in the caller's workspace",

@@ -4,9 +4,21 @@ stored normalised (``model_dump(mode="json")``)."""
 
 from __future__ import annotations
 
+import json
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, File, Form, Header, Query, Request, Response, UploadFile
+from fastapi import (
+    APIRouter,
+    Depends,
+    File,
+    Form,
+    Header,
+    Path,
+    Query,
+    Request,
+    Response,
+    UploadFile,
+)
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 from sqlalchemy.orm import Session
 
@@ -15,9 +27,17 @@ from cellsvc.api.problems import validation_problem
 from cellsvc.errors import Conflict, InvalidInput, NotFound
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec, RobotSpec, Tool
 from cellsvc.store import repo
-from cellsvc.validation import MAX_INT32, SafeText, check_json, check_mesh_upload, mesh_units
+from cellsvc.validation import (
+    MAX_INT32,
+    SAFE_TEXT_PATTERN,
+    SafeText,
+    check_json,
+    check_mesh_upload,
+    mesh_units,
+)
 
 router = APIRouter()
+Rid = Annotated[str, Path(max_length=128, pattern=SAFE_TEXT_PATTERN)]
 
 MESH_TYPES = {"stl": "model/stl", "obj": "model/obj", "ply": "application/ply",
               "glb": "model/gltf-binary"}
@@ -92,14 +112,26 @@ class VersionList(BaseModel):
     items: list[VersionOut]
 
 
+def _json_default(o: Any) -> Any:
+    if hasattr(o, "tolist"):  # numpy arrays/scalars from in-process callers (the demo)
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
 def validate_body(kind: str, body: dict[str, Any]) -> dict[str, Any]:
+    """The body as the kind's model accepts it, normalised. Strict JSON validation: what
+    the OpenAPI document says is a number must be a number (not "1.5", not false)."""
     try:
-        model = VALIDATORS[kind].validate_python(body)
+        model = VALIDATORS[kind].validate_json(json.dumps(body, default=_json_default),
+                                               strict=True)
     except ValidationError:
         raise
     except InvalidInput as exc:  # validators that raise our own error
         raise InvalidInput(exc.message, field=f"body.{exc.field}" if exc.field else "body",
                            details=exc.details) from exc
+    except (TypeError, OverflowError) as exc:  # a model validator missed a type check
+        raise InvalidInput(f"body: {type(exc).__name__}: {str(exc)[:200]}",
+                           field="body") from None
     return TypeAdapter(type(model)).dump_python(model, mode="json")  # type: ignore[no-any-return]
 
 
@@ -135,8 +167,8 @@ def _add_routes(plural: str, kind: str) -> None:
 
     @router.get(base, response_model=Page, tags=[plural], name=f"list_{kind}s")
     def list_(limit: int = Query(50, ge=1, le=200),
-              cursor: str | None = Query(None, max_length=256),
-              name: str | None = Query(None, max_length=128),
+              cursor: str | None = Query(None, max_length=256, pattern=SAFE_TEXT_PATTERN),
+              name: str | None = Query(None, max_length=128, pattern=SAFE_TEXT_PATTERN),
               p: Principal = Depends(require("read")), s: Session = SESSION
               ) -> Any:
         items, nxt = repo.list_resources(s, p.workspace, kind, limit=limit, cursor=cursor,
@@ -147,7 +179,7 @@ def _add_routes(plural: str, kind: str) -> None:
         return {"items": out, "next_cursor": nxt}
 
     @router.get(base + "/{rid}", response_model=ResourceOut, tags=[plural], name=f"get_{kind}")
-    def get(rid: str, response: Response, version: int | None = Query(None, ge=1, le=MAX_INT32),
+    def get(rid: Rid, response: Response, version: int | None = Query(None, ge=1, le=MAX_INT32),
             p: Principal = Depends(require("read")), s: Session = SESSION) -> Any:
         if kind == "robot" and rid.startswith("builtin:"):
             if rid[8:] in builtin_robot_names() and version in (None, 1):
@@ -159,7 +191,7 @@ def _add_routes(plural: str, kind: str) -> None:
 
     @router.get(base + "/{rid}/versions", response_model=VersionList, tags=[plural],
                 name=f"versions_{kind}")
-    def versions(rid: str, p: Principal = Depends(require("read")),
+    def versions(rid: Rid, p: Principal = Depends(require("read")),
                  s: Session = SESSION) -> Any:
         return {"items": repo.list_versions(s, p.workspace, kind, rid)}
 
@@ -168,7 +200,7 @@ def _add_routes(plural: str, kind: str) -> None:
 
     @router.put(base + "/{rid}", response_model=ResourceOut, tags=[plural],
                 name=f"update_{kind}")
-    def put(rid: str, request: Request, response: Response, data: ResourceIn,
+    def put(rid: Rid, request: Request, response: Response, data: ResourceIn,
             if_match: str | None = Header(None),
             p: Principal = Depends(require("submit")), s: Session = SESSION) -> Any:
         _readonly(kind, rid)
@@ -182,7 +214,7 @@ def _add_routes(plural: str, kind: str) -> None:
         return _out(d)
 
     @router.delete(base + "/{rid}", status_code=204, tags=[plural], name=f"delete_{kind}")
-    def delete(rid: str, p: Principal = Depends(require("submit")),
+    def delete(rid: Rid, p: Principal = Depends(require("submit")),
                s: Session = SESSION) -> Response:
         _readonly(kind, rid)
         repo.delete_resource(s, p.workspace, kind, rid)
@@ -253,7 +285,7 @@ def create_workpiece(response: Response, file: UploadFile = File(...),
 
 
 @router.put("/v1/workpieces/{rid}", response_model=ResourceOut, tags=["workpieces"])
-def update_workpiece(rid: str, response: Response, file: UploadFile = File(...),
+def update_workpiece(rid: Rid, response: Response, file: UploadFile = File(...),
                      name: SafeText | None = Form(None, max_length=128), units: str = Form("mm"),
                      if_match: str | None = Header(None),
                      p: Principal = Depends(require("submit")),
@@ -272,7 +304,7 @@ def update_workpiece(rid: str, response: Response, file: UploadFile = File(...),
 
 
 @router.delete("/v1/workpieces/{rid}", status_code=204, tags=["workpieces"])
-def delete_workpiece(rid: str, p: Principal = Depends(require("submit")),
+def delete_workpiece(rid: Rid, p: Principal = Depends(require("submit")),
                      s: Session = SESSION) -> Response:
     repo.delete_resource(s, p.workspace, "workpiece", rid)
     repo.audit(s, p.workspace, p.token_id, "workpiece.delete", rid)

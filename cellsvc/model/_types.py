@@ -15,9 +15,26 @@ from cellsvc.errors import InvalidInput
 from cellsvc.transforms import check_transform, check_transforms
 
 
+def _numbers(v: Any, depth: int) -> Any:
+    """``v`` as nested lists of real numbers, exactly as the JSON schema says: numpy would
+    also take "1.5", True or a dict (TypeError: a 500 instead of a 422)."""
+    if depth == 0:
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ValueError(f"expected a number, got {type(v).__name__}")
+        return v
+    if isinstance(v, np.ndarray):
+        if v.ndim != depth or not np.issubdtype(v.dtype, np.number):
+            raise ValueError(f"expected a {depth}-D array of numbers")
+        return v
+    if not isinstance(v, (list, tuple)):
+        raise ValueError(f"expected a list (nesting depth {depth}), got {type(v).__name__}")
+    return [_numbers(x, depth - 1) for x in v]
+
+
 def _to_transform(v: Any) -> np.ndarray:
     if v is None:
         return np.eye(4)
+    v = _numbers(v, 2)
     try:
         return check_transform(v, field="transform")
     except InvalidInput as exc:
@@ -26,6 +43,7 @@ def _to_transform(v: Any) -> np.ndarray:
 
 
 def _to_transforms(v: Any) -> np.ndarray:
+    v = _numbers(v, 3)
     try:
         return check_transforms(v, field="poses")
     except InvalidInput as exc:
@@ -33,7 +51,7 @@ def _to_transforms(v: Any) -> np.ndarray:
 
 
 def _to_vector(v: Any) -> np.ndarray:
-    a = np.asarray(v, dtype=float)
+    a = np.asarray(_numbers(v, 1), dtype=float)
     if a.ndim != 1:
         raise ValueError(f"expected a 1-D list of numbers, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
