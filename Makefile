@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(STAMP)
 
-.PHONY: install demo test lint bench
+.PHONY: install demo test lint bench fuzz wheel-smoke
 install: $(STAMP)
 
 demo: $(STAMP)
@@ -30,3 +30,12 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	bench/run
+
+# schemathesis, every operation, --checks all, bounded examples (README "API fuzzing").
+FUZZ_EXAMPLES ?= 50
+fuzz: $(STAMP)
+	$(BIN)/python tests/service/fuzz_api.py --max-examples $(FUZZ_EXAMPLES) $(FUZZ_ARGS)
+
+# The wheel in a fresh venv: cellsvc db upgrade && cellsvc demo (deploy/wheel-smoke.sh).
+wheel-smoke: $(STAMP)
+	DEV_VENV=$(CURDIR)/$(VENV) deploy/wheel-smoke.sh

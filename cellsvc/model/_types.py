@@ -69,11 +69,18 @@ Transform = Annotated[
     PlainSerializer(_ser, return_type=list),
     WithJsonSchema(
         {
-            "type": "array",
-            "description": "4x4 homogeneous transform, metres; rotation orthonormal",
-            "items": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
-            "minItems": 4,
-            "maxItems": 4,
+            "anyOf": [
+                {
+                    "type": "array",
+                    "items": {"type": "array", "items": {"type": "number"}, "minItems": 4,
+                              "maxItems": 4},
+                    "minItems": 4,
+                    "maxItems": 4,
+                },
+                {"type": "null"},  # accepted by _to_transform: the identity
+            ],
+            "description": "4x4 homogeneous transform, metres; rotation orthonormal; null "
+                           "is the identity",
         }
     ),
 ]

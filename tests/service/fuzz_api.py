@@ -79,7 +79,7 @@ def serve(url: str, migrate: bool = True) -> Iterator[tuple[str, str]]:
 
 
 def run(max_examples: int, seed: int, pg: str | None, workers: int = 1,
-        max_time: float | None = None) -> dict[str, object]:
+        max_time: float | None = None, phases: str | None = None) -> dict[str, object]:
     with tempfile.TemporaryDirectory() as tmp:
         if pg:
             sys.path.insert(0, str(ROOT / "bench"))
@@ -102,6 +102,8 @@ def run(max_examples: int, seed: int, pg: str | None, workers: int = 1,
                        "--report", "junit", "--report-junit-path", f"{tmp}/junit.xml"]
                 if max_time:
                     cmd += ["--max-time", str(max_time)]
+                if phases:
+                    cmd += ["--phases", phases]
                 t0 = time.monotonic()
                 # Run 1: everything but token revocation (the stateful phase would follow
                 # whoami's token_id and revoke the fuzzer's own token, after which every
@@ -117,6 +119,7 @@ def run(max_examples: int, seed: int, pg: str | None, workers: int = 1,
     rc = p.returncode or p2.returncode
     print(out[-12000:])
     figures: dict[str, object] = {"backend": "postgresql" if pg else "sqlite",
+                                  "phases": phases or "all",
                                   "max_examples_per_operation": max_examples, "seed": seed,
                                   "wall_s": round(wall, 1), "exit_code": rc}
     figures["test_cases"] = sum(int(x) for x in re.findall(r"(\d+) generated", out))
@@ -133,10 +136,11 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--max-time", type=float)
+    ap.add_argument("--phases", help="e.g. fuzzing,stateful (default: all)")
     ap.add_argument("--pg", help="PostgreSQL server URL (a scratch database is made there)")
     a = ap.parse_args()
     sys.path.insert(0, str(ROOT))
-    fig = run(a.max_examples, a.seed, a.pg, a.workers, a.max_time)
+    fig = run(a.max_examples, a.seed, a.pg, a.workers, a.max_time, a.phases)
     print(json.dumps(fig))
     return 0 if fig["exit_code"] == 0 else 1
 
