@@ -47,13 +47,31 @@ def _die(msg: str, code: int = 2) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from cellsvc.api.app import create_app
-
-    s = _settings(args, host=args.host, port=args.port)
+    s = _settings(args, host=args.host, port=args.port, api_workers=args.workers)
     logging.basicConfig(level=s.log_level, format="%(asctime)s %(levelname)s %(message)s")
-    app = create_app(s)  # refuses an un-migrated database before binding the port
-    uvicorn.run(app, host=s.host, port=s.port, log_level=s.log_level.lower(),
-                workers=1, access_log=args.access_log)
+    workers = s.api_workers
+    if workers == 1:
+        from cellsvc.api.app import create_app
+
+        app = create_app(s)  # refuses an un-migrated database before binding the port
+        uvicorn.run(app, host=s.host, port=s.port, log_level=s.log_level.lower(),
+                    workers=1, access_log=args.access_log)
+        return 0
+    # N processes (uvicorn's supervisor, one shared socket): each child builds its own app
+    # from the environment, so the flags travel as CELLSVC_* variables. The API is
+    # stateless; token revocation reaches every process within the 1 s cache bound.
+    from cellsvc.store.db import make_engine
+    from cellsvc.store.migrate import ensure_migrated
+
+    eng = make_engine(s.database_url)
+    try:
+        ensure_migrated(eng)  # refuse before binding, as with one process
+    finally:
+        eng.dispose()
+    os.environ["CELLSVC_DATABASE_URL"] = s.database_url
+    os.environ["CELLSVC_HOST"], os.environ["CELLSVC_PORT"] = s.host, str(s.port)
+    uvicorn.run("cellsvc.api.app:create_app", factory=True, host=s.host, port=s.port,
+                log_level=s.log_level.lower(), workers=workers, access_log=args.access_log)
     return 0
 
 
@@ -73,17 +91,25 @@ def cmd_worker(args: argparse.Namespace) -> int:
 
 
 def cmd_db(args: argparse.Namespace) -> int:
+    from sqlalchemy.exc import OperationalError
+
     from cellsvc.store import migrate
     from cellsvc.store.db import make_engine
 
     s = _settings(args)
-    if args.db_cmd == "upgrade":
-        migrate.upgrade(s.database_url, args.revision)
-    eng = make_engine(s.database_url)
+    # Exit codes (the systemd units rely on them): 0 at head, 1 not migrated, 2 the
+    # database cannot be reached (or another error).
     try:
-        cur, head = migrate.current_revision(eng), migrate.head_revision()
-    finally:
-        eng.dispose()
+        if args.db_cmd == "upgrade":
+            migrate.upgrade(s.database_url, args.revision)
+        eng = make_engine(s.database_url)
+        try:
+            cur, head = migrate.current_revision(eng), migrate.head_revision()
+        finally:
+            eng.dispose()
+    except OperationalError as exc:
+        msg = str(exc.orig if exc.orig is not None else exc).strip().splitlines()
+        return _die(f"cannot reach the database: {msg[0] if msg else type(exc).__name__}")
     print(f"database revision: {cur or '(empty)'} (code head: {head})")
     if cur != head:
         print("not migrated: run `cellsvc db upgrade`", file=sys.stderr)
@@ -287,6 +313,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--host")
     sp.add_argument("--port", type=int)
     sp.add_argument("--access-log", action="store_true")
+    sp.add_argument("--workers", type=int, default=None,
+                    help="API processes (uvicorn workers; default CELLSVC_API_WORKERS or 1)")
     sp.set_defaults(fn=cmd_serve)
 
     sp = sub.add_parser("worker", help="run N worker processes")

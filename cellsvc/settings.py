@@ -20,6 +20,7 @@ class Settings(BaseSettings):
     )
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=1, le=65535)
+    api_workers: int = Field(default=1, ge=1, le=64, description="API processes (serve)")
     max_body_bytes: int = Field(default=10_000_000, gt=0, description="JSON request bodies")
     max_upload_bytes: int = Field(default=100_000_000, gt=0, description="mesh uploads")
     lease_seconds: float = Field(default=30.0, gt=0, description="job lease; renewed by heartbeat")
