@@ -27,7 +27,7 @@ class ResourceRef(BaseModel):
     model_config = ConfigDict(extra="forbid")
     kind: str = Field(pattern="^(" + "|".join(repo.RESOURCE_KINDS) + ")$")
     id: SafeText = Field(min_length=1, max_length=64)
-    version: int | None = Field(default=None, ge=1, le=MAX_INT32)
+    version: int | None = Field(default=None, ge=1, le=MAX_INT32, strict=True)
 
 
 class JobIn(BaseModel):
@@ -37,8 +37,9 @@ class JobIn(BaseModel):
                                     description="job-type specific input (see the job types)")
     resources: dict[str, ResourceRef] = Field(default_factory=dict, max_length=64,
                                               description="role -> resource reference")
-    priority: int = Field(default=0, ge=-1000, le=1000)
-    max_attempts: int | None = Field(default=None, ge=1, le=20)
+    # strict: a number is a number (not true, not "5"), as the OpenAPI document says
+    priority: int = Field(default=0, ge=-1000, le=1000, strict=True)
+    max_attempts: int | None = Field(default=None, ge=1, le=20, strict=True)
 
     @field_validator("payload")
     @classmethod

@@ -84,7 +84,7 @@ class TokenIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
     scopes: list[Literal["read", "submit", "admin"]] = Field(min_length=1, max_length=3)
     name: SafeText | None = Field(default=None, max_length=128)
-    expires_in_s: float | None = Field(default=None, gt=0, le=10 * 365 * 86400,
+    expires_in_s: float | None = Field(default=None, gt=0, le=10 * 365 * 86400, strict=True,
                                        description="lifetime in seconds; none: until revoked")
 
 
