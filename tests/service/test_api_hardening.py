@@ -32,7 +32,7 @@ from cellsvc.queue.registry import register
 from cellsvc.store import repo
 from cellsvc.store.models import ApiToken, Artifact, AuditEvent, Resource
 from cellsvc.validation import check_xml
-from tests.service.helpers import settings
+from tests.service.helpers import make_queue, settings
 from tests.service.test_api import PROBLEM, Api, _cell, _make, _problem, _stl
 
 
@@ -530,3 +530,53 @@ def test_openapi_declares_security_typed_bodies_and_errors(api: Api) -> None:
                     if ctype == "application/json":
                         sch = media.get("schema", {})
                         assert sch.get("$ref") or sch.get("properties"), (where, s, sch)
+
+
+# ---------------------------------------------------------------- N API processes
+
+
+def test_serve_workers_n_and_revocation_bound_across_processes(sqlite_url: str) -> None:
+    """`cellsvc serve --workers 2` (two uvicorn processes on one socket): both serve, and a
+    token revoked in the database (by the CLI: no API process clears a cache) is refused by
+    every process within the stated 1 s bound."""
+    import subprocess
+
+    import httpx
+
+    q = make_queue(sqlite_url)
+    with q.session() as s:
+        tok = repo.create_token(s, "w", ["read"])
+    q.engine.dispose()
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    env = {**os.environ, "CELLSVC_LOAD_APP_HANDLERS": "false", "CELLSVC_LOG_LEVEL": "WARNING"}
+    bindir = os.path.dirname(sys.executable)
+    proc = subprocess.Popen([os.path.join(bindir, "cellsvc"), "serve", "--db", sqlite_url,
+                             "--port", str(port), "--workers", "2"], env=env,
+                            start_new_session=True)
+    base, hdr = f"http://127.0.0.1:{port}", {"Authorization": f"Bearer {tok['token']}"}
+    try:
+        t0 = time.monotonic()
+        while True:
+            try:
+                if httpx.get(base + "/healthz", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            assert proc.poll() is None and time.monotonic() - t0 < 90, "serve did not start"
+            time.sleep(0.2)
+        # fresh connections: the kernel spreads them over both processes
+        assert all(httpx.get(base + "/v1/whoami", headers=hdr).status_code == 200
+                   for _ in range(10))
+        assert cli_main(["token", "revoke", "--db", sqlite_url, tok["id"]]) == 0
+        t_rev = time.monotonic()
+        time.sleep(1.1)
+        codes = [httpx.get(base + "/v1/whoami", headers=hdr).status_code for _ in range(20)]
+        assert set(codes) == {401}, (codes, time.monotonic() - t_rev)
+    finally:
+        import signal
+
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
