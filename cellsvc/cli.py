@@ -203,9 +203,8 @@ class Demo:
             print(line, flush=True)
 
     def _resource(self, s: Any, role: str, spec: dict[str, Any]) -> dict[str, Any]:
-        from cellsvc.api.resources import MESH_TYPES, validate_body
+        from cellsvc.api.resources import MESH_TYPES, check_mesh_upload, validate_body
         from cellsvc.store import repo
-        from cellsvc.validation import check_mesh_upload
 
         kind = spec.get("kind")
         if "id" in spec:

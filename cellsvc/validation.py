@@ -11,8 +11,11 @@ API accepts exactly what a worker can run: one function per hostile-input class.
 - XML (URDF, SVG): no entity declarations and no DOCTYPE internal subset (the XXE and
   billion-laughs vectors; a plain ``<!DOCTYPE svg PUBLIC ...>`` as editors write it is
   fine), then parsed by defusedxml with entity resolution and external loads off;
-- meshes: :func:`cellsvc.geometry.mesh.load_mesh` itself (face cap, NaN vertices, index
-  range, units), called by the API at upload with the same limits as the worker.
+- meshes: :func:`cellsvc.geometry.mesh.check_upload` runs the worker's own loader
+  (``load_mesh``: face cap, NaN vertices, index range) at upload, with the same limits.
+
+This module imports nothing of cellsvc but ``errors``: models, geometry, kinematics and the
+API all use it (no import cycle).
 """
 
 from __future__ import annotations
@@ -130,40 +133,3 @@ def _xml_ok(v: str) -> str:
 # pydantic field type for XML text (URDF, SVG).
 XmlText = Annotated[str, AfterValidator(_xml_ok)]
 
-
-def mesh_units() -> tuple[str, ...]:
-    """Units a workpiece upload may state: exactly those the pipeline's mesh input takes."""
-    from typing import get_args
-
-    from cellsvc.pipeline import MeshInput
-
-    return tuple(get_args(MeshInput.model_fields["units"].annotation))
-
-
-def check_mesh_upload(data: bytes, file_type: str, units: str) -> dict[str, Any]:
-    """Validate an uploaded mesh with the worker's own loader and limits
-    (:func:`cellsvc.geometry.mesh.load_mesh`: face cap, NaN/inf vertices, face indices);
-    returns summary stats in metres. Errors name ``file`` or ``units``."""
-    import numpy as np
-
-    from cellsvc.geometry import mesh as gmesh
-
-    allowed = mesh_units()
-    if units not in allowed:
-        raise InvalidInput(f"units must be one of {list(allowed)}, got {units!r}", field="units")
-    try:
-        # max_faces read here, not bound at import: the worker's limit, whatever it is now
-        m = gmesh.load_mesh(data, units=units, file_type=file_type, repair=False,
-                            max_faces=gmesh.MAX_FACES)
-    except InvalidInput as exc:
-        raise InvalidInput(exc.message, field="file", details=exc.details) from None
-    m.merge_vertices()  # STL stores three vertices per face: merge for the topology stats
-    v = np.asarray(m.vertices)
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    watertight = bool(m.is_watertight)
-    return {
-        "vertices": len(v), "faces": len(m.faces),
-        "bounds_m": [lo.tolist(), hi.tolist()], "extent_m": (hi - lo).tolist(),
-        "area_m2": float(m.area), "watertight": watertight,
-        "volume_m3": float(m.volume) if watertight else None,
-    }

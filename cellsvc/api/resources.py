@@ -27,14 +27,7 @@ from cellsvc.api.problems import validation_problem
 from cellsvc.errors import Conflict, InvalidInput, NotFound
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec, RobotSpec, Tool
 from cellsvc.store import repo
-from cellsvc.validation import (
-    MAX_INT32,
-    SAFE_TEXT_PATTERN,
-    SafeText,
-    check_json,
-    check_mesh_upload,
-    mesh_units,
-)
+from cellsvc.validation import MAX_INT32, SAFE_TEXT_PATTERN, SafeText, check_json
 
 router = APIRouter()
 Rid = Annotated[str, Path(max_length=128, pattern=SAFE_TEXT_PATTERN)]
@@ -245,6 +238,25 @@ _add_routes("workpieces", "workpiece")
 
 
 # ---------------------------------------------------------------- workpieces (mesh upload)
+
+
+def mesh_units() -> tuple[str, ...]:
+    """Units a workpiece upload may state: exactly those the pipeline's mesh input takes
+    (the mesh loader knows more, e.g. cm and in, but a job could not use them)."""
+    from typing import get_args
+
+    from cellsvc.pipeline import MeshInput
+
+    return tuple(get_args(MeshInput.model_fields["units"].annotation))
+
+
+def check_mesh_upload(data: bytes, file_type: str, units: str) -> dict[str, Any]:
+    from cellsvc.geometry.mesh import check_upload
+
+    allowed = mesh_units()
+    if units not in allowed:
+        raise InvalidInput(f"units must be one of {list(allowed)}, got {units!r}", field="units")
+    return check_upload(data, file_type, units)
 
 
 def _read_upload(file: UploadFile, units: str) -> tuple[bytes, str, dict[str, Any]]:

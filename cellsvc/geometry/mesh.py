@@ -24,11 +24,11 @@ import numpy as np
 import trimesh
 
 from cellsvc.errors import InvalidInput
-from cellsvc.units import MM
+from cellsvc.units import LENGTH_UNITS
 
 MAX_FACES = 2_000_000
 MAX_WINDING_FIX_FACES = 300_000  # trimesh.repair.fix_winding walks the faces in Python
-UNIT_SCALE = {"m": 1.0, "mm": MM, "cm": 10 * MM, "in": 25.4 * MM}
+UNIT_SCALE = LENGTH_UNITS  # metres per file unit (cellsvc.units)
 FILE_TYPES = ("stl", "obj", "ply", "glb", "gltf", "off")
 
 
@@ -236,4 +236,27 @@ def mesh_report(m: trimesh.Trimesh) -> dict[str, Any]:
         "extents_m": [float(x) for x in m.extents],
         "area_m2": float(m.area),
         "volume_m3": float(m.volume) if m.is_watertight else None,
+    }
+
+
+def check_upload(data: bytes, file_type: str, units: str) -> dict[str, Any]:
+    """An uploaded mesh checked by the worker's own loader and limits (:func:`load_mesh`:
+    face cap, NaN/inf vertices, face indices, units), so the API accepts exactly what a job
+    can load; returns summary stats in metres. Errors name ``file`` or ``units``."""
+    try:
+        # max_faces read here, not bound at import: the worker's limit, whatever it is now
+        m = load_mesh(data, units=units, file_type=file_type, repair=False,
+                      max_faces=MAX_FACES)
+    except InvalidInput as exc:
+        raise InvalidInput(exc.message, field="units" if exc.field == "units" else "file",
+                           details=exc.details) from None
+    m.merge_vertices()  # STL stores three vertices per face: merge for the topology stats
+    v = np.asarray(m.vertices)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    watertight = bool(m.is_watertight)
+    return {
+        "vertices": len(v), "faces": len(m.faces),
+        "bounds_m": [lo.tolist(), hi.tolist()], "extent_m": (hi - lo).tolist(),
+        "area_m2": float(m.area), "watertight": watertight,
+        "volume_m3": float(m.volume) if watertight else None,
     }
