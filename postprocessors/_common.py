@@ -47,6 +47,8 @@ VECTOR_SPAN = 12
 # The timing fit may put a knot up to its tolerance (<= 1e-3 rad) past a limit where the
 # planner put the waypoint exactly on it; such knots are clipped (and reported), more is an error.
 LIMIT_TOL = 1e-3
+# How much faster than planned a move outside process segments may run (speed grid).
+NON_PROCESS_FASTER = 0.10
 
 
 # --------------------------------------------------------------------------- robot + units
@@ -337,6 +339,52 @@ def thin(
     return np.asarray(keep, dtype=np.int64)
 
 
+GRID_WINDOW = 2.0
+
+
+def rethin_for_speed_grid(qc: FloatArray, t: FloatArray, v_max: FloatArray, a: int, b: int,
+                          *, min_dt: float, step: float, tol: float,
+                          grid: float = 1.0) -> list[int]:
+    """Knots a..b (a mandatory interval) re-chosen so that the moves lose little to the
+    controller's whole-percent speed grid.
+
+    A move's exact speed ``p = 100 * max_i |dq_i| / v_max_i / dt`` is written rounded down
+    (never faster than planned), so it runs ``(p - floor(p)) / p`` slower than planned. Where
+    the planned joint speeds vary along the path, the end knot of each move is chosen among
+    those that keep it at least ``min_dt`` long and within the step/tolerance (or the
+    shortest that is ``min_dt`` long) as the one with the smallest loss."""
+    out = [a]
+    guess = 2
+    cur = a
+    while cur < b:
+        if t[b] - t[cur] < 2 * min_dt:
+            out.append(b)
+            break
+        room = b - cur
+        far = cur + _next_scalar(qc, t, cur, room, guess, 1, step, tol)
+        guess = max(far - cur, 1)
+        lo = int(np.searchsorted(t, t[cur] + min_dt - 1e-12))
+        lo = min(max(lo, cur + 1), b)
+        # where the tolerance binds before min_dt (min_dt wins), look up to twice min_dt
+        hi = max(far, lo) if far >= lo else int(np.searchsorted(t, t[cur] + GRID_WINDOW * min_dt))
+        hi = min(hi, b)
+        # leave at least min_dt for the rest of the interval (or take all of it)
+        last_ok = int(np.searchsorted(t, t[b] - min_dt + 1e-12, side="right")) - 1
+        cand = np.arange(lo, min(hi, last_ok) + 1)
+        if len(cand) == 0:
+            out.append(b)
+            break
+        dt = t[cand] - t[cur]
+        pstar = 100.0 * (np.abs(qc[cand] - qc[cur]) / v_max).max(axis=1) / dt / grid
+        loss = np.where(pstar >= 1.0, (pstar - np.floor(pstar + 1e-9)) / pstar, 1.0)
+        # smallest loss; among nearly equal ones the longest move (fewer points)
+        best = loss.min()
+        nxt = int(cand[np.flatnonzero(loss <= best + 2e-3)[-1]])
+        out.append(nxt)
+        cur = nxt
+    return out
+
+
 # --------------------------------------------------------------------------- program model
 
 
@@ -377,30 +425,92 @@ class Program:
 
 
 def quantise_speeds(
-    t_min: FloatArray, t_plan: FloatArray, *, decimals: int, lo: float, hi: float = 100.0
+    t_min: FloatArray, t_plan: FloatArray, *, decimals: int, lo: float, hi: float = 100.0,
+    faster: float | FloatArray = 0.0,
 ) -> FloatArray:
-    """Speed percentages per interval, rounded to ``decimals``, clamped to [lo, hi].
+    """Speed percentages per interval, on the controller's grid (``decimals``), in [lo, hi].
 
-    Error diffusion: each interval's percentage is chosen so that the cumulative replayed time
-    tracks the cumulative planned time, so the total duration survives the controller's coarse
-    (integer %) speed resolution. Intervals without motion get ``hi`` (they take no time).
+    A move never runs faster than planned by more than ``faster`` (a fraction, default 0):
+    each move gets the grid value just below its exact percentage ``100 * t_min / t_plan``,
+    or the one just above when that stays within ``(1 + faster)`` and the program is behind
+    the plan so far (error diffusion only inside the band); ``faster`` may be one value per
+    move (process moves strict, others looser). Moves that need less than ``lo``
+    get ``lo`` (faster than planned: the caller pads them with a wait or reports them).
+    Intervals without motion get ``hi`` (they take no time).
     """
     pct = np.empty(len(t_min))
     scale = 10.0 ** decimals
-    target = 0.0
-    replay = 0.0
+    lag = 0.0  # replayed minus planned time so far
+    fl = np.broadcast_to(np.asarray(faster, float), np.shape(t_min)).tolist()
     for k, (tm, tp) in enumerate(zip(t_min.tolist(), t_plan.tolist(), strict=True)):
-        target += tp
         if tm <= DWELL_MOTION_S:  # a dwell: the program waits instead (or it is negligible)
             pct[k] = hi
-            replay += tp
             continue
-        want = target - replay
-        p = hi if want <= 0 else 100.0 * tm / want
-        p = min(hi, max(lo, math.floor(p * scale + 0.5) / scale))
+        exact = 100.0 * tm / tp if tp > 0 else hi
+        p = math.floor(exact * scale + 1e-9) / scale
+        up = math.ceil(exact * scale - 1e-9) / scale
+        if lag > 0 and up <= exact * (1.0 + fl[k]) + 1e-12:
+            p = up
+        p = min(hi, max(lo, p))
         pct[k] = p
-        replay += 100.0 * tm / p
+        lag += 100.0 * tm / p - tp
     return pct
+
+
+def enforce_min_duration(keep: NDArray[np.int64], t: FloatArray, stops: list[int],
+                         min_dt: float) -> NDArray[np.int64]:
+    """Drop or move kept knots so that no move is shorter than ``min_dt`` (s).
+
+    From each kept knot the next one is the thinned choice if it is far enough in time, else
+    the first knot at least ``min_dt`` later; a short last move before a mandatory knot
+    (segment boundary) is merged into the move before it. Only an interval between two
+    mandatory knots that is itself shorter than ``min_dt`` stays shorter."""
+    if min_dt <= 0 or len(keep) < 2:
+        return keep
+    stop_set = set(int(v) for v in stops)
+    stop_arr = np.asarray(sorted(stop_set | {int(keep[-1])}), dtype=np.int64)
+    kl = keep.tolist()
+    out = [kl[0]]
+    i = 1
+    while i < len(kl):
+        a, b = out[-1], kl[i]
+        if b in stop_set or t[b] - t[a] >= min_dt:
+            out.append(b)
+            i += 1
+            continue
+        # too short: the first knot min_dt later, but not past the next mandatory knot
+        nxt_stop = int(stop_arr[np.searchsorted(stop_arr, b)])
+        c = int(np.searchsorted(t, t[a] + min_dt - 1e-12))
+        c = min(max(c, b), nxt_stop)
+        out.append(c)
+        while i < len(kl) and kl[i] <= c:
+            i += 1
+    # a short move into a mandatory knot is merged into the move before it
+    res = [out[0]]
+    for b in out[1:]:
+        if (b in stop_set and t[b] - t[res[-1]] < min_dt and len(res) > 1
+                and res[-1] not in stop_set):
+            res.pop()
+        res.append(b)
+    return np.asarray(res, dtype=np.int64)
+
+
+def _regrid(keep: NDArray[np.int64], qc: FloatArray, t: FloatArray, data: ControllerData,
+            min_move: float, step: float, tol: float) -> NDArray[np.int64]:
+    """Re-choose the kept knots inside process segments (see rethin_for_speed_grid)."""
+    out: list[int] = [int(keep[0])]
+    kl = keep.tolist()
+    pos = {k: i for i, k in enumerate(kl)}
+    for s in data.segments:
+        a, b = s.start, s.stop
+        ia, ib = pos[a], pos[b]
+        if s.kind == "process" and b > a:
+            seg = rethin_for_speed_grid(qc, t, data.v_max, a, b, min_dt=min_move, step=step,
+                                        tol=tol)
+        else:
+            seg = kl[ia:ib + 1]
+        out.extend(seg[1:])
+    return np.asarray(out, dtype=np.int64)
 
 
 def build_program(
@@ -430,12 +540,29 @@ def build_program(
     tol = float(options.pop("tolerance", tolerance_default))
     max_points = options.pop("max_points", max_points_default)
     dwell_min = float(options.pop("dwell_min", 0.012))
+    ipo = float(options.pop("ipo_s", 0.012))
+    min_move = float(options.pop("min_move_s", 3 * ipo))
+    faster = float(options.pop("speed_tolerance", 0.0))
+    # KRL writes whole percent: choose the process points to lose little to that grid
+    speed_grid = bool(options.pop("_speed_grid", False)) and bool(
+        options.pop("grid_aware_thinning", True))
+    if not 0.001 <= ipo <= 0.1:
+        raise InvalidInput("ipo_s (interpolation cycle) must be in 1..100 ms",
+                           field="options.ipo_s")
+    if not 0 <= min_move <= 1.0:
+        raise InvalidInput("min_move_s must be in 0..1 s", field="options.min_move_s")
+    if not 0 <= faster <= 0.02:
+        raise InvalidInput("speed_tolerance (how much faster than planned a move may run) "
+                           "must be in 0..0.02", field="options.speed_tolerance")
     if not (step > 0 and tol > 0):
         raise InvalidInput("max_joint_step and tolerance must be > 0",
                            field="options.max_joint_step")
     if do_thin:
         for _ in range(30):
             keep = thin(qc, t, mandatory, max_step=step, tolerance=tol)
+            keep = enforce_min_duration(keep, t, mandatory, min_move)
+            if speed_grid and len(keep) < 20_000:
+                keep = _regrid(keep, qc, t, data, min_move, step, tol)
             if max_points is None or len(keep) <= int(max_points) or len(keep) <= len(
                     mandatory) + 2:
                 break
@@ -446,7 +573,8 @@ def build_program(
     else:
         keep = np.arange(m, dtype=np.int64)
     data.report["thinning"] = {"knots": m, "points": len(keep), "max_joint_step": step,
-                               "tolerance": tol, "enabled": do_thin}
+                               "tolerance": tol, "enabled": do_thin,
+                               "min_move_s": min_move if do_thin else 0.0}
 
     points = np.round(qc[keep], 4)
     dq = np.abs(np.diff(points, axis=0))
@@ -459,12 +587,28 @@ def build_program(
         data.report["warnings"].append(
             f"{int(over.sum())} intervals need more than 100 % axis speed (first: knot "
             f"{int(keep[k])}); the controller will run them slower than planned")
-    pct = quantise_speeds(t_min, t_plan, decimals=speed_decimals, lo=speed_min, hi=pct_hi)
+    in_process = np.zeros(len(t_plan), dtype=bool)
+    pos0 = {int(kn): i for i, kn in enumerate(keep.tolist())}
+    for sg in data.segments:
+        if sg.kind == "process":
+            in_process[pos0[sg.start]:pos0[sg.stop]] = True
+    # process moves never (or at most ``faster``) faster than planned; approach, retract and
+    # transition moves may run up to NON_PROCESS_FASTER faster (rounding to the grid)
+    pct = quantise_speeds(t_min, t_plan, decimals=speed_decimals, lo=speed_min, hi=pct_hi,
+                          faster=np.where(in_process, faster, NON_PROCESS_FASTER))
     slow = (t_min > DWELL_MOTION_S) & (100.0 * t_min / np.maximum(t_plan, 1e-12) < speed_min)
+    # Process moves slower than the minimum speed: run at the minimum and wait for the rest
+    # of the planned time (where the rest is at least dwell_min), so they never get ahead of
+    # the plan. Other moves (reorientations at a corner, approach) just run at the minimum:
+    # a wait would stop the robot where the plan does not.
+    pad = np.where(slow & in_process, t_plan - np.maximum(100.0 * t_min / speed_min, ipo),
+                   0.0)
+    pad = np.where(pad >= dwell_min, np.round(pad, 3), 0.0)
     if slow.any():
         data.report["warnings"].append(
             f"{int(slow.sum())} intervals are slower than the minimum speed {speed_min} %; "
-            "they will run faster than planned")
+            f"{int((pad > 0).sum())} of them (in process segments) run at {speed_min} % "
+            "followed by a wait, the others run faster than planned")
 
     # knot -> interval index (interval k ends at kept point k+1)
     pos = {int(kn): i for i, kn in enumerate(keep.tolist())}
@@ -479,8 +623,11 @@ def build_program(
                     blk.items.append(Wait(round(float(t_plan[k]), 3)))
                     replay += round(float(t_plan[k]), 3)
                 continue
-            blk.items.append(Move(k + 1, float(pct[k]), float(t_plan[k])))
+            blk.items.append(Move(k + 1, float(pct[k]), float(t_plan[k]) - float(pad[k])))
             replay += 100.0 * float(t_min[k]) / float(pct[k])
+            if pad[k] > 0:
+                blk.items.append(Wait(float(pad[k])))
+                replay += float(pad[k])
         blocks.append(blk)
 
     home_q = options.pop("home", None)
@@ -533,6 +680,34 @@ JAVA_RESERVED = {
     "throw", "throws", "transient", "try", "void", "volatile", "while", "true", "false",
     "null", "var", "record", "yield", "sealed", "permits",
 }
+
+
+# KUKA system modules and names a program must not take (a program named like them shadows or
+# breaks the controller's own: the submit interpreter SPS, the cell program CELL, the stop
+# routine IR_STOPM, the technology package P00, $CONFIG.DAT, the motion basics BAS).
+KUKA_SYSTEM_NAMES = {"SPS", "CELL", "IR_STOPM", "P00", "CONFIG", "BAS"}
+
+
+def check_program_name(name: str, field: str = "name") -> str:
+    """Refuse a program name the controller reserves (KRL keywords, KUKA system modules,
+    ``$`` system names); returns the name."""
+    s = str(name).strip()
+    up = s.upper()
+    if not s:
+        raise InvalidInput("program name must not be empty", field=field)
+    if up.startswith("$"):
+        raise InvalidInput(f"program name {name!r}: names starting with $ are KUKA system "
+                           "variables", field=field)
+    bare = re.sub(r"[^A-Z0-9_]", "_", up).strip("_")
+    if up in KUKA_SYSTEM_NAMES or bare in KUKA_SYSTEM_NAMES or up in KRL_RESERVED:
+        raise InvalidInput(f"program name {name!r} is reserved by the KUKA controller",
+                           field=field)
+    return s
+
+
+def short_hash(s: str, n: int = 4) -> str:
+    """``n`` upper-case hex digits of a hash of ``s`` (stable across runs)."""
+    return hashlib.sha256(str(s).encode()).hexdigest()[:n].upper()
 
 
 def sanitize_identifier(name: str, *, max_len: int, reserved: set[str], upper_reserved: bool,

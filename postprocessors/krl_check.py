@@ -48,6 +48,13 @@ _assign_re = re.compile(
     r"|^\$BWDSTART\s*=\s*(TRUE|FALSE)\s*$"
     r"|^\$IPO_MODE\s*=\s*#(BASE|TCP)\s*$"
     r"|^\$(TOOL|BASE)\s*=\s*(?:(TOOL_DATA|BASE_DATA)\[(\d+)\]|(\{.*\}))\s*$", re.I)
+# LOAD aggregate: mass kg, centre of mass frame (mm, deg), principal inertia kg m^2
+_LOAD = (rf"\{{M ({NUM}),CM \{{X {NUM},Y {NUM},Z {NUM},A {NUM},B {NUM},C {NUM}\}},"
+         rf"J \{{X ({NUM}),Y ({NUM}),Z ({NUM})\}}\}}")
+_load_re = re.compile(rf"^(?:\$LOAD|LOAD_DATA\[(\d+)\])\s*=\s*{_LOAD}\s*$", re.I)
+_interrupt_re = re.compile(
+    r"^GLOBAL INTERRUPT DECL 3 WHEN \$STOPMESS==TRUE DO IR_STOPM \( \)$|^INTERRUPT ON 3$")
+_bas_tool_re = re.compile(r"^BAS\s*\(\s*#(TOOL|BASE)\s*,\s*(\d+)\s*\)\s*$", re.I)
 
 AGG_KEYS = {
     "E6AXIS": {f"A{i}" for i in range(1, 7)} | {f"E{i}" for i in range(1, 7)},
@@ -261,6 +268,7 @@ def _check_src(fn: str, text: str, stem: str, points: dict[str, str], modules: s
     if body[-1][1].upper() != "END":
         errs.append(f"{fn}: last statement must be END")
     seen_statement = False
+    loads_written: set[int] = set()
     for i, code in body[1:-1]:
         up = code.upper()
         if up.startswith("DECL "):
@@ -275,8 +283,9 @@ def _check_src(fn: str, text: str, stem: str, points: dict[str, str], modules: s
                 errs.append(f"{fn}:{i}: point {mm.group(2)} is not declared in the .dat")
             elif points[pt] not in MOTION_TYPES[kw]:
                 errs.append(f"{fn}:{i}: {kw} to a {points[pt]}")
-            if mm.group(3) is not None and not 0 < float(mm.group(3)) <= 100:
-                errs.append(f"{fn}:{i}: SVEL_JOINT outside (0, 100] %")
+            if mm.group(3) is not None and not (1 <= float(mm.group(3)) <= 100
+                                                and float(mm.group(3)).is_integer()):
+                errs.append(f"{fn}:{i}: SVEL_JOINT is a whole percentage 1..100 on KSS 8")
             ap = (mm.group(4) or "").upper()
             if ap and {"SPTP": "C_SPL", "SLIN": "C_SPL", "PTP": "C_PTP", "LIN": "C_DIS"}[kw] \
                     != ap:
@@ -288,14 +297,37 @@ def _check_src(fn: str, text: str, stem: str, points: dict[str, str], modules: s
             if g[0] is not None:
                 if not 1 <= int(g[1]) <= 6:
                     errs.append(f"{fn}:{i}: axis index {g[1]} out of range")
-                if not 0 < float(g[2]) <= 100:
-                    errs.append(f"{fn}:{i}: ${g[0]} outside (0, 100] %")
+                if not (1 <= float(g[2]) <= 100 and float(g[2]).is_integer()):
+                    errs.append(f"{fn}:{i}: ${g[0]} is a whole percentage 1..100")
             if g[3] is not None and g[3].upper() == "APO.CPTP" and not 0 <= float(g[4]) <= 100:
                 errs.append(f"{fn}:{i}: $APO.CPTP is a percentage (0..100)")
             if g[3] is not None and g[3].upper() == "VEL.CP" and not 0 < float(g[4]) <= 3.0:
                 errs.append(f"{fn}:{i}: $VEL.CP is in m/s (0..3)")
+            if g[3] is not None and g[3].upper().startswith("VEL.ORI") and not \
+                    0 < float(g[4]) <= 1000.0:
+                errs.append(f"{fn}:{i}: ${g[3]} is in deg/s (0..1000)")
+            if g[3] is not None and g[3].upper() == "ADVANCE" and not (
+                    float(g[4]).is_integer() and 0 <= float(g[4]) <= 5):
+                errs.append(f"{fn}:{i}: $ADVANCE is an integer 0..5")
             if g[10] is not None:
                 errs.extend(_agg_errors(f"{fn}:{i}", "FRAME", g[10]))
+            continue
+        ld = _load_re.match(code)
+        if ld:
+            idx, mass, jx, jy, jz = ld.groups()
+            if idx is not None and not 1 <= int(idx) <= 32:
+                errs.append(f"{fn}:{i}: LOAD_DATA index {idx} out of 1..32")
+            if not float(mass) > 0 or min(float(jx), float(jy), float(jz)) < 0:
+                errs.append(f"{fn}:{i}: load mass must be > 0 kg, inertia >= 0")
+            if idx is not None:
+                loads_written.add(int(idx))
+            continue
+        bt = _bas_tool_re.match(code)
+        if bt:
+            if not 1 <= int(bt.group(2)) <= 32:
+                errs.append(f"{fn}:{i}: {bt.group(1)} index {bt.group(2)} out of 1..32")
+            continue
+        if _interrupt_re.match(code):
             continue
         if _bas_re.match(code) or _wait_re.match(code):
             continue

@@ -98,7 +98,7 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
         raise InvalidInput(f"cannot tell the main module among {sorted(srcs)}", field="files")
     main = mains[0]
 
-    state: dict[str, Any] = {"vel_axis": None, "vel_cp": None}
+    state: dict[str, Any] = {"vel_axis": None, "vel_cp": None, "advance": 3, "acc": 100.0}
     moves: list[dict[str, Any]] = []
     segments: list[dict[str, Any]] = []
     lines_per_module: dict[str, int] = {}
@@ -134,6 +134,20 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
             m = re.match(r"^WAIT\s+SEC\s+(" + _num + r")$", ln, re.I)
             if m:
                 waits[0] += float(m.group(1))
+                if moves:
+                    moves[-1]["wait_after"] += float(m.group(1))
+                continue
+            m = re.match(r"^\$ADVANCE\s*=\s*(\d+)$", ln, re.I)
+            if m:
+                state["advance"] = int(m.group(1))
+                continue
+            m = re.match(rf"^BAS\s*\(\s*#ACC_PTP\s*,\s*({_num})\s*\)$", ln, re.I)
+            if m:
+                state["acc"] = float(m.group(1))
+                continue
+            m = re.match(rf"^\$ACC_AXIS\[1\]\s*=\s*({_num})$", ln, re.I)
+            if m:
+                state["acc"] = float(m.group(1))
                 continue
             m = re.match(rf"^(SPTP|PTP|SLIN|LIN)\s+(\w+)(?:\s+WITH\s+\$VEL_AXIS\[1\]\s*=\s*"
                          rf"SVEL_JOINT\(({_num})\))?(?:\s+(C_\w+))?$", ln, re.I)
@@ -148,9 +162,11 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
                 if fold == "HOME":
                     home.append(vals)
                     continue
+                seg_fold = next((f for f in reversed(folds) if f.startswith("SEG ")), "")
                 moves.append({"kw": kw, "point": pt, "type": typ, "values": vals,
                               "speed": sp, "approx": m.group(4), "fold": fold,
-                              "module": mod})
+                              "module": mod, "wait_after": 0.0,
+                              "kind": seg_fold.split(" ")[2].lower() if seg_fold else fold})
                 lines_per_module[mod] += 1
                 if fold.startswith("SEG ") and segments:
                     segments[-1]["moves"] += 1
@@ -191,7 +207,10 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
                  "motion_lines": lines_per_module, "files": sorted(files),
                  "approximated": sum(1 for mv in moves if mv["approx"]),
                  "motion": moves[-1]["kw"].lower() if len(moves) > 1 else None,
-                 "start": start}
+                 "start": start, "advance": state["advance"], "acc_pct": state["acc"],
+                 # per timed move: approximated?, WAIT SEC after it, segment kind
+                 "timeline": [{"approx": bool(mv["approx"]), "wait_after": mv["wait_after"],
+                               "kind": mv["kind"]} for mv in moves[1:]]}
     return ParsedProgram("kuka_krl", "deg" if joint else "mm_deg", axes, pts, speeds,
                          home_arr, waits[0], segments, structure, st)
 

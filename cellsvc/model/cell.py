@@ -92,6 +92,26 @@ class CollisionObject(BaseModel):
     pose: Transform = Field(default_factory=lambda: np.eye(4))
 
 
+class ToolLoad(BaseModel):
+    """Payload of the tool for the controller's dynamic model (KRL LOAD_DATA[n], Sunrise
+    LoadData): mass, centre of mass in the flange frame, principal moments of inertia about
+    the centre of mass (axes parallel to the flange frame)."""
+
+    model_config = ConfigDict(extra="forbid")
+    mass: float = Field(gt=0, le=2000, description="kg")
+    com: tuple[float, float, float] = Field(default=(0.0, 0.0, 0.0),
+                                            description="centre of mass in the flange frame, m")
+    inertia: tuple[float, float, float] = Field(
+        default=(0.0, 0.0, 0.0), description="principal moments about the centre of mass, kg m^2")
+
+    @model_validator(mode="after")
+    def _finite(self) -> ToolLoad:
+        vals = [*self.com, *self.inertia]
+        if not all(np.isfinite(vals)) or min(self.inertia) < 0:
+            raise ValueError("com must be finite and inertia finite and >= 0")
+        return self
+
+
 class Tool(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
     name: str = "tool"
@@ -102,6 +122,9 @@ class Tool(BaseModel):
     shapes: list[CollisionObject] = Field(default_factory=list)
     # Controller tool-data slot for KRL ($TOOL = TOOL_DATA[n]); None writes the frame.
     controller_index: int | None = Field(default=None, ge=1, le=32)
+    # Payload for the controller's dynamic model (KRL LOAD_DATA[controller_index]); None
+    # leaves the controller's own load data in use (reported).
+    load: ToolLoad | None = None
 
 
 class Limits(BaseModel):

@@ -15,9 +15,12 @@ from cellsvc.transforms import make_transform, rot_z
 from cellsvc.units import kuka_frame_to_matrix, rad_to_deg
 from postprocessors import krl_check, parse, render, targets
 from postprocessors.krl_check import KrlCheckError
+from postprocessors.kuka_krl import sub_module_names
 from tests.postprocessors.helpers import IIWA, KR8, cell_for, synthetic
 
 SNAP = pathlib.Path(__file__).parent / "snapshots"
+# sub-module names carry a hash of the program name (unique per program)
+S1, S2 = sub_module_names("PART_1", "PART_1", 3)[:2]
 
 
 @cache
@@ -28,7 +31,7 @@ def kr8():
 @cache
 def good_program() -> dict[str, str]:
     return render("kuka_krl", synthetic(n=30), cell=cell_for(), robot_model=kr8(),
-                  thin=False, lines_per_file=10)
+                  thin=False, lines_per_file=14, controller_check="warn")
 
 
 def _tamper(fn: str, old: str, new: str, count: int = 1) -> dict[str, str]:
@@ -43,23 +46,23 @@ def test_good_program_passes():
 
 
 @pytest.mark.parametrize("fn,old,new,why", [
-    ("PART_1_001.dat", "DECL E6AXIS XP3=", "DECL E6AXIS YP3=", "not declared"),
-    ("PART_1_001.src", ";ENDFOLD\nEND", "END", "unclosed ;FOLD"),
-    ("PART_1_001.src", ";FOLD SEG 0", ";ENDFOLD\n;ENDFOLD\n;FOLD SEG 0", "without ;FOLD"),
-    ("PART_1_001.src", "DEF PART_1_001( )", "DEF PART_1_01( )", "differs from the file name"),
-    ("PART_1_001.dat", "DEFDAT PART_1_001", "DEFDAT OTHER", "differs from the file name"),
-    ("PART_1_001.src", "\nEND\n", "\n", "last statement must be END"),
-    ("PART_1_001.dat", "\nENDDAT\n", "\n", "last statement must be ENDDAT"),
-    ("PART_1_001.src", "SPTP XP2 ", "DECL INT I=1\nSPTP XP2 ", "declaration after"),
-    ("PART_1_001.dat", "A2 ", "A2 1e-5,A3 ", "not an aggregate"),
-    ("PART_1_001.dat", "A1 ", "A7 ", "not an aggregate"),
+    (f"{S1}.dat", "DECL E6AXIS XP3=", "DECL E6AXIS YP3=", "not declared"),
+    (f"{S1}.src", ";ENDFOLD\nEND", "END", "unclosed ;FOLD"),
+    (f"{S1}.src", ";FOLD SEG 0", ";ENDFOLD\n;ENDFOLD\n;FOLD SEG 0", "without ;FOLD"),
+    (f"{S1}.src", f"DEF {S1}( )", "DEF PART_1_01( )", "differs from the file name"),
+    (f"{S1}.dat", f"DEFDAT {S1}", "DEFDAT OTHER", "differs from the file name"),
+    (f"{S1}.src", "\nEND\n", "\n", "last statement must be END"),
+    (f"{S1}.dat", "\nENDDAT\n", "\n", "last statement must be ENDDAT"),
+    (f"{S1}.src", "SPTP XP2 ", "DECL INT I=1\nSPTP XP2 ", "declaration after"),
+    (f"{S1}.dat", "A2 ", "A2 1e-5,A3 ", "not an aggregate"),
+    (f"{S1}.dat", "A1 ", "A7 ", "not an aggregate"),
     ("PART_1.src", "$APO.CPTP=20", "$APO.CPTP=250", "percentage"),
     ("PART_1.src", "$VEL.CP=0.2", "$VEL.CP=200.0", "m/s"),
-    ("PART_1.src", "PART_1_002( )", "PART_1_099( )", "not in this program"),
-    ("PART_1_001.src", "SPTP XP2 ", "GOTO LABEL1\nSPTP XP2 ", "outside the checked subset"),
-    ("PART_1_001.src", "SVEL_JOINT(", "SVEL_JOINT(1", "outside (0, 100]"),
-    ("PART_1_001.src", " C_SPL", " C_PTP", "C_PTP with SPTP"),
-    ("PART_1_001.dat", "DECL E6AXIS XP2=", "DECL E6AXIS XP1=", "declared twice"),
+    ("PART_1.src", f"{S2}( )", "PART_1_099( )", "not in this program"),
+    (f"{S1}.src", "SPTP XP2 ", "GOTO LABEL1\nSPTP XP2 ", "outside the checked subset"),
+    (f"{S1}.src", "SVEL_JOINT(", "SVEL_JOINT(1", "whole percentage"),
+    (f"{S1}.src", " C_SPL", " C_PTP", "C_PTP with SPTP"),
+    (f"{S1}.dat", "DECL E6AXIS XP2=", "DECL E6AXIS XP1=", "declared twice"),
 ])
 def test_checker_rejects(fn, old, new, why):
     errs = krl_check.check(_tamper(fn, old, new))

@@ -19,13 +19,16 @@ def test_timed_plan_roundtrip(robot, target):
     q0 = (r.q_min + r.q_max) / 2
     q = q0 + 0.4 * s
     tr = time_parametrize(q, cell=cell, home=q0 - 0.2)
-    files, _rep = render_with_report(target, tr, cell=cell, robot_model=r, job_id="it-1")
+    files, rep = render_with_report(target, tr, cell=cell, robot_model=r, job_id="it-1")
+    p = parse(target, files)
     if target == "kuka_krl":
         assert krl_check.check(files) == []
-    p = parse(target, files)
-    v = np.degrees(r.v_max) if target == "kuka_krl" else r.v_max
-    # (KRL: the few intervals slower than 1 % next to standstill are clamped to 1 %)
-    assert p.replay_duration(v) == pytest.approx(tr.duration, rel=0.02)
+        # judged by the controller model: the written program takes the planned time
+        c = rep["controller"]
+        assert c["duration_ratio"] == pytest.approx(1.0, abs=0.03)
+        assert c["process_speed_ratio_max"] <= 1.02 and c["process_stops"] == 0
+    else:
+        assert p.replay_duration(r.v_max) == pytest.approx(tr.duration, rel=0.02)
     assert [sg["kind"] for sg in p.segments] == [sg.kind for sg in tr.segments]
     assert np.allclose(p.points_deg[0], np.degrees(tr.q[0]), atol=1e-4)
     assert np.allclose(p.points_deg[-1], np.degrees(tr.q[-1]), atol=1e-4)

@@ -1,0 +1,354 @@
+"""A model of what the controller does with a generated program (not of what we meant).
+
+:func:`simulate` reads a program back with :mod:`postprocessors.parsers` and replays it the
+way a KRC4 (KSS 8 spline planner) or a Sunrise controller would, as far as public facts let
+us model it:
+
+- **Commanded speed.** A move into point k runs with all axes synchronised to the leading
+  axis at ``pct`` percent of the machine axis speeds: commanded duration
+  ``T_k = max_i |dq_i| / (pct/100 * v_max_i)``, never less than one interpolation (IPO) cycle
+  (12 ms on a KRC4; the controller cannot complete a motion block in less).
+- **Path parameter.** Along each move the axes move on the chord (the spline through the
+  points is close to it); ``s`` is the chord length in axis-time units
+  ``L_k = || dq / v_max ||``, so the commanded path speed is ``L_k / T_k`` and the
+  acceleration limit along the chord is ``min_i a_max_i * acc_pct / 100 * L_k / |dq_i|``
+  (the cell's axis accelerations, scaled by the program's ``$ACC_AXIS`` /
+  ``BAS(#ACC_PTP, x)``).
+- **Look-ahead.** Approximated moves (``C_SPL``/``C_PTP``) are blended without a stop, but the
+  controller only knows ``$ADVANCE`` motion statements beyond the current one: at every
+  point the speed must allow braking to zero by the end of the known motion
+  (``v^2 <= 2 a * distance known ahead``). A move without approximation, a ``WAIT SEC`` and
+  the end of the program are exact stops. Sunrise: a ``SplineJP`` is planned as a whole (the
+  whole spline is known); splines sent with ``moveAsync`` blend into the next one, ``move``
+  waits for the end (a stop).
+- **Velocity profile.** Forward (acceleration) and backward (braking) passes over the
+  junction speeds, then per move a trapezoid (accelerate, cruise at the commanded speed,
+  decelerate) gives the simulated duration.
+
+What it cannot know: the controller-internal look-ahead details (how much of the advance run
+the path planner really uses, jerk limits and the spline's own time scaling near dense
+points, gear-torque/dynamic-model limits, the override ``$OV_PRO``); it is a conservative
+kinematic model, stated in the README. The figures go into every render's report
+(``report["controller"]``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from postprocessors.parsers import ParsedProgram
+
+FloatArray = NDArray[np.float64]
+
+KRC4_IPO_S = 0.012
+# A junction where the simulated speed falls below this fraction of the commanded speed is
+# a stop (the robot practically stands); below SLOW_FRACTION it is a slow-down.
+STOP_FRACTION = 0.1
+SLOW_FRACTION = 0.98
+# A process move may run at most this much faster than planned (simulated / planned speed).
+MAX_SPEED_RATIO = 1.02
+MAX_ADVANCE = 5  # $ADVANCE range 0..5 on KSS 8
+
+
+@dataclass
+class SimResult:
+    """Per move (into points[1:]) commanded and simulated figures; totals."""
+
+    t_cmd: FloatArray  # commanded duration (leading axis at the written speed), s
+    t_sim: FloatArray  # simulated duration (acceleration + look-ahead), s
+    v_entry: FloatArray  # simulated path speed at the start of each move / commanded speed
+    v_exit: FloatArray  # ... at its end / commanded speed
+    exact_stop: NDArray[np.bool_]  # the program stops at the end of this move
+    waits_after: FloatArray  # s of WAIT SEC after the move
+    kinds: list[str]
+    advance: int
+    ipo_s: float
+    duration_s: float  # whole program from the start point to the last point, s
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def stops(self, kind: str | None = "process") -> NDArray[np.int64]:
+        """Moves (0-based, into points[k+1]) at whose end the robot stops although the
+        program continues in the same segment kind: unplanned stops."""
+        n = len(self.t_sim)
+        if n < 2:
+            return np.zeros(0, dtype=np.int64)
+        same = np.array([self.kinds[k] == self.kinds[k + 1] for k in range(n - 1)] + [False])
+        wanted = np.array([kind is None or kd == kind for kd in self.kinds])
+        low = self.v_exit < STOP_FRACTION
+        return np.flatnonzero(low & same & wanted & ~self.exact_stop)
+
+    def slowdowns(self, kind: str | None = "process") -> NDArray[np.int64]:
+        wanted = np.array([kind is None or kd == kind for kd in self.kinds], dtype=bool)
+        slow = self.t_sim > self.t_cmd / SLOW_FRACTION
+        return np.flatnonzero(slow & wanted)
+
+
+def _trapezoid_time(L: FloatArray, v0: FloatArray, v1: FloatArray, c: FloatArray,
+                    a: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Time to travel L from speed v0 to v1, cruising at most at c, accelerating at a;
+    returns (time, peak speed). v0, v1 <= c and reachable (the passes guarantee it)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vp = np.minimum(c, np.sqrt(np.maximum((2 * a * L + v0 ** 2 + v1 ** 2) / 2, 0.0)))
+        vp = np.maximum(vp, np.maximum(v0, v1))
+        d_acc = (vp ** 2 - v0 ** 2) / (2 * a)
+        d_dec = (vp ** 2 - v1 ** 2) / (2 * a)
+        cruise = np.maximum(L - d_acc - d_dec, 0.0)
+        t = (vp - v0) / a + (vp - v1) / a + np.where(vp > 0, cruise / vp, 0.0)
+    t = np.where(L > 0, t, 0.0)
+    return t, vp
+
+
+def profile(L: FloatArray, cap: FloatArray, acc: FloatArray, stop_after: NDArray[np.bool_],
+            horizon: NDArray[np.int64]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Junction speeds and move times of a 1-D motion along consecutive moves.
+
+    ``L`` path length per move, ``cap`` commanded path speed, ``acc`` path acceleration,
+    ``stop_after`` exact stop at the end of a move, ``horizon[k]``: index of the last move the
+    controller knows while it is in move k (the program is known up to its end). Returns
+    (speed at the start of each move, at its end, duration of each move)."""
+    n = len(L)
+    vj = np.minimum(cap, np.append(cap[1:], 0.0))  # junction k = end of move k
+    vj[stop_after] = 0.0
+    vj[-1] = 0.0
+    # look-ahead: from the end of move k the controller can brake only over moves k+1..h
+    S = np.concatenate([[0.0], np.cumsum(L)])
+    h = np.minimum(horizon, n - 1)
+    known = S[h + 1] - S[np.arange(n) + 1]
+    a_win = acc.copy()
+    for off in range(1, int(np.max(h - np.arange(n), initial=0)) + 1):
+        idx = np.minimum(np.arange(n) + off, n - 1)
+        a_win = np.where(np.arange(n) + off <= h, np.minimum(a_win, acc[idx]), a_win)
+    ends_known = h >= n - 1
+    vj = np.where(ends_known, vj, np.minimum(vj, np.sqrt(2 * a_win * known)))
+    # backward (braking) and forward (acceleration) passes
+    vl = vj.tolist()
+    Ll, al = L.tolist(), acc.tolist()
+    for k in range(n - 2, -1, -1):
+        lim = (vl[k + 1] ** 2 + 2 * al[k + 1] * Ll[k + 1]) ** 0.5
+        if vl[k] > lim:
+            vl[k] = lim
+    prev = 0.0
+    for k in range(n):
+        lim = (prev ** 2 + 2 * al[k] * Ll[k]) ** 0.5
+        if vl[k] > lim:
+            vl[k] = lim
+        prev = vl[k]
+    v_exit = np.asarray(vl)
+    v_entry = np.concatenate([[0.0], v_exit[:-1]])
+    t, _ = _trapezoid_time(L, v_entry, v_exit, cap, acc)
+    return v_entry, v_exit, t
+
+
+def _moves(P: FloatArray, pct: FloatArray, v_max: FloatArray, a_max: FloatArray,
+           ipo_s: float, acc_pct: float) -> tuple[FloatArray, FloatArray, FloatArray,
+                                                   FloatArray]:
+    """Per move: path length, commanded duration, commanded path speed, path acceleration."""
+    dq = np.abs(np.diff(P, axis=0))
+    v = np.asarray(v_max, float)
+    a = np.asarray(a_max, float) * acc_pct / 100.0
+    x = dq / v
+    L = np.sqrt((x ** 2).sum(axis=1))
+    t_min = x.max(axis=1)
+    p = np.clip(np.asarray(pct, float), 1e-9, 100.0) / 100.0
+    t_cmd = np.where(L > 0, np.maximum(t_min / p, ipo_s), 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cap = np.where(t_cmd > 0, L / t_cmd, 0.0)
+        # axis i moves dq_i / L per unit of s: its acceleration limit bounds s''
+        ratio = np.where(dq > 0, a * L[:, None] / dq, np.inf)
+    acc = ratio.min(axis=1)
+    acc = np.where(np.isfinite(acc) & (acc > 0), acc, 1e9)
+    return L, t_cmd, cap, acc
+
+
+def required_advance(points: FloatArray, pct: FloatArray, v_max: FloatArray,
+                     a_max: FloatArray, *, exact_stop: NDArray[np.bool_],
+                     ipo_s: float = KRC4_IPO_S, acc_pct: float = 100.0, floor: int = 3
+                     ) -> int:
+    """The smallest ``$ADVANCE`` (at least ``floor``, the template's 3; at most 5) whose
+    look-ahead covers the braking distance at the commanded speed at every approximated
+    point: ``sum of the next A move lengths >= v^2 / (2 a)``."""
+    P = np.asarray(points, float)
+    n = len(P) - 1
+    if n <= 1:
+        return floor
+    L, _, cap, acc = _moves(P, pct, v_max, a_max, ipo_s, acc_pct)
+    vj = np.minimum(cap, np.append(cap[1:], 0.0))
+    need = vj ** 2 / (2 * np.minimum(acc, np.append(acc[1:], acc[-1])))
+    S = np.concatenate([[0.0], np.cumsum(L)])
+    stops = np.flatnonzero(np.asarray(exact_stop, bool))
+    idx = np.arange(n)
+    nxt = stops[np.minimum(np.searchsorted(stops, idx + 1), len(stops) - 1)] if len(
+        stops) else np.full(n, n - 1)
+    nxt = np.where(nxt > idx, nxt, n - 1)
+    relevant = ~np.asarray(exact_stop, bool)
+    for A in range(floor, MAX_ADVANCE + 1):
+        h = idx + A
+        covered = (h >= nxt) | (S[np.minimum(h, n - 1) + 1] - S[idx + 1] >= need)
+        if np.all(covered | ~relevant):
+            return A
+    return MAX_ADVANCE
+
+
+def simulate_moves(points: FloatArray, pct: FloatArray, v_max: FloatArray,
+                   a_max: FloatArray, *, exact_stop: NDArray[np.bool_],
+                   waits_after: FloatArray, kinds: list[str], advance: int | None,
+                   groups: NDArray[np.int64] | None = None, ipo_s: float = KRC4_IPO_S,
+                   acc_pct: float = 100.0) -> SimResult:
+    """Replay moves into points[1:] at ``pct`` percent (0..100] of ``v_max``.
+
+    ``advance``: motion statements known beyond the current one (KRL ``$ADVANCE``); ``None``
+    with ``groups`` (one id per move, Sunrise splines): the whole group is known."""
+    P = np.asarray(points, float)
+    n = len(P) - 1
+    if n <= 0:
+        z = np.zeros(0)
+        return SimResult(z, z, z, z, np.zeros(0, bool), z, [], advance or 0, ipo_s,
+                         float(np.sum(waits_after)))
+    L, t_cmd, cap, acc = _moves(P, pct, v_max, a_max, ipo_s, acc_pct)
+    stop = np.asarray(exact_stop, bool).copy() | (np.asarray(waits_after) > 0)
+    idx = np.arange(n)
+    if groups is not None:
+        g = np.asarray(groups)
+        last_of = np.zeros(n, dtype=np.int64)
+        ends = np.flatnonzero(np.append(g[1:] != g[:-1], True))
+        start = 0
+        for e in ends:
+            last_of[start:e + 1] = e
+            start = e + 1
+        horizon = last_of if advance is None else np.minimum(last_of, idx + advance)
+    else:
+        horizon = idx + int(advance or 0)
+    # moves without motion (none are written, but be safe) take no time
+    moving = L > 0
+    v_in, v_out, t = profile(np.where(moving, L, 0.0), np.where(moving, cap, 1.0), acc, stop,
+                             horizon.astype(np.int64))
+    t = np.maximum(t, np.where(moving, ipo_s, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel_in = np.where(cap > 0, v_in / cap, 1.0)
+        rel_out = np.where(cap > 0, v_out / np.minimum(cap, np.append(cap[1:], cap[-1])), 1.0)
+    return SimResult(t_cmd, t, rel_in, np.minimum(rel_out, 1.0), stop, np.asarray(
+        waits_after, float), kinds, int(advance if advance is not None else -1), ipo_s,
+        float(t.sum() + np.sum(waits_after)), {"cap": cap, "v_in": v_in, "v_out": v_out})
+
+
+def fit_speeds(points: FloatArray, pct: FloatArray, t_plan: FloatArray, v_max: FloatArray,
+               a_max: FloatArray, *, exact_stop: NDArray[np.bool_], advance: int,
+               faster: float | FloatArray = 0.0, ipo_s: float = KRC4_IPO_S, acc_pct: float = 100.0,
+               lo: float = 1.0, hi: float = 100.0, iterations: int = 10) -> FloatArray:
+    """Whole-percent speeds such that the controller model takes each move's planned time.
+
+    A move's speed is a limit inside it: where the plan accelerates, the controller reaches
+    the next move's speed only after the point, so a move written at its mean planned speed
+    takes longer than planned. Iterate: simulate, raise the percentage of moves that are
+    slower than planned by their time ratio (rounded down), lower moves that got more than
+    ``faster`` ahead of the plan. Never leaves a move more than ``faster`` faster than
+    planned (checked by the final simulation)."""
+    P = np.asarray(points, float)
+    p = np.asarray(pct, float).copy()
+    t_plan = np.asarray(t_plan, float)
+    if len(p) == 0:
+        return p
+    n = len(p)
+    z = np.zeros(n)
+    kinds = [""] * n
+    limit = 1.0 / (1.0 + np.broadcast_to(np.asarray(faster, float), (n,)))
+    for it in range(iterations):
+        sim = simulate_moves(P, p, v_max, a_max, exact_stop=exact_stop, waits_after=z,
+                             kinds=kinds, advance=advance, ipo_s=ipo_s, acc_pct=acc_pct)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(t_plan > 0, sim.t_sim / t_plan, 1.0)  # > 1: slower than planned
+        new = p.copy()
+        fast = r < limit - 1e-9
+        new[fast] = np.maximum(lo, np.floor(p[fast] * r[fast] / limit[fast]))
+        if it < iterations - 2:  # the last rounds only repair moves that got ahead
+            # raise by the time ratio; at low percentages at least one step when the ratio
+            # asks for half a step or more (the repair rounds undo an overshoot)
+            slow = (r > 1.0 + 1e-3) & ~fast
+            want = p * r
+            step_up = np.where(want >= p + 0.5, np.maximum(p + 1, np.floor(want + 1e-9)),
+                               np.floor(want + 1e-9))
+            new[slow] = np.minimum(hi, np.maximum(p[slow], step_up[slow]))
+        if np.array_equal(new, p):
+            if it >= iterations - 2 or not fast.any():
+                break
+        p = new
+    return p
+
+
+def simulate(target: str, program: ParsedProgram, *, v_max: FloatArray, a_max: FloatArray,
+             ipo_s: float = KRC4_IPO_S, advance: int | None = None) -> SimResult:
+    """Replay a parsed program (KRL joint modes, Sunrise). ``v_max``/``a_max`` in the
+    program's axis units (KRL deg or mm, Sunrise rad) per s / s^2."""
+    st = program.structure
+    moves = st.get("timeline") or []
+    n = len(program.points) - 1
+    if len(moves) != n:
+        raise ValueError("program has no move timeline (not a joint-space program?)")
+    exact = np.array([not mv["approx"] for mv in moves], dtype=bool)
+    waits = np.array([mv["wait_after"] for mv in moves], dtype=float)
+    kinds = [mv["kind"] for mv in moves]
+    if target == "kuka_krl":
+        pct = np.asarray(program.speeds[1:], float)
+        adv = int(st.get("advance", 3)) if advance is None else int(advance)
+        return simulate_moves(program.points, pct, v_max, a_max, exact_stop=exact,
+                              waits_after=waits, kinds=kinds, advance=adv, ipo_s=ipo_s,
+                              acc_pct=float(st.get("acc_pct", 100.0)))
+    if target == "kuka_sunrise":
+        pct = 100.0 * np.asarray(program.speeds[1:], float)
+        groups = np.array([mv["group"] for mv in moves], dtype=np.int64)
+        return simulate_moves(program.points, pct, v_max, a_max, exact_stop=exact,
+                              waits_after=waits, kinds=kinds, advance=advance,
+                              groups=groups, ipo_s=ipo_s)
+    raise ValueError(f"no controller model for {target}")
+
+
+def figures(sim: SimResult, t_plan: FloatArray, chord_mm: FloatArray | None = None
+            ) -> dict[str, Any]:
+    """The report figures: simulated vs planned duration and TCP speed (process moves and
+    the whole program), stops and slow-downs."""
+    t_plan = np.asarray(t_plan, float)
+    kinds = np.array(sim.kinds, dtype=object)
+    proc = kinds == "process"
+    moving = sim.t_sim > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        speed_ratio = np.where(moving, t_plan / sim.t_sim, 1.0)  # simulated / planned speed
+    stops = sim.stops("process")
+    slow = sim.slowdowns("process")
+    planned_total = float(t_plan.sum() + sim.waits_after.sum())
+    out: dict[str, Any] = {
+        "model": "krc4-spline-lookahead" if sim.advance >= 0 else "sunrise-splinejp",
+        "ipo_s": sim.ipo_s,
+        "advance": sim.advance if sim.advance >= 0 else None,
+        "moves": len(sim.t_sim),
+        "process_moves": int(proc.sum()),
+        "planned_duration_s": round(planned_total, 4),
+        "simulated_duration_s": round(sim.duration_s, 4),
+        "duration_ratio": round(sim.duration_s / planned_total, 4) if planned_total else 1.0,
+        "process_speed_ratio_max": round(float(speed_ratio[proc].max()), 4) if proc.any()
+        else None,
+        "process_speed_ratio_min": round(float(speed_ratio[proc].min()), 4) if proc.any()
+        else None,
+        "process_duration_ratio": round(float(sim.t_sim[proc].sum() / t_plan[proc].sum()), 4)
+        if proc.any() and t_plan[proc].sum() > 0 else None,
+        "min_process_move_s": round(float(t_plan[proc].min()), 4) if proc.any() else None,
+        "min_move_s": round(float(t_plan.min()), 4) if len(t_plan) else None,
+        "process_stops": len(stops),
+        "process_slowdowns": len(slow),
+        "first_stops": [int(k) + 1 for k in stops[:5].tolist()],
+        "first_slowdowns": [int(k) + 1 for k in slow[:5].tolist()],
+    }
+    if chord_mm is not None:
+        c = np.asarray(chord_mm, float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vp = np.where(t_plan > 0, c / t_plan, 0.0)
+            vs = np.where(sim.t_sim > 0, c / sim.t_sim, 0.0)
+        if proc.any():
+            out["process_tcp_speed_planned_mm_s_median"] = round(float(np.median(vp[proc])), 3)
+            out["process_tcp_speed_simulated_mm_s_median"] = round(float(np.median(vs[proc])),
+                                                                   3)
+            out["process_tcp_speed_simulated_mm_s_max"] = round(float(vs[proc].max()), 3)
+    return out
