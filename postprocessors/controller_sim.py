@@ -213,13 +213,16 @@ def simulate_moves(points: FloatArray, pct: FloatArray, v_max: FloatArray,
     idx = np.arange(n)
     if groups is not None:
         g = np.asarray(groups)
-        last_of = np.zeros(n, dtype=np.int64)
         ends = np.flatnonzero(np.append(g[1:] != g[:-1], True))
-        start = 0
-        for e in ends:
-            last_of[start:e + 1] = e
-            start = e + 1
-        horizon = last_of if advance is None else np.minimum(last_of, idx + advance)
+        # a group sent asynchronously (blended into the next) lets the controller see the
+        # next group as well (the application queues it at once)
+        blended = ~stop[ends]
+        nxt_last = np.append(ends[1:], ends[-1])
+        end_known = np.where(blended, nxt_last, ends)
+        gi = np.searchsorted(ends, idx)
+        horizon = end_known[gi]
+        if advance is not None:
+            horizon = np.minimum(horizon, idx + advance)
     else:
         horizon = idx + int(advance or 0)
     # moves without motion (none are written, but be safe) take no time
@@ -302,7 +305,7 @@ def simulate(target: str, program: ParsedProgram, *, v_max: FloatArray, a_max: F
         groups = np.array([mv["group"] for mv in moves], dtype=np.int64)
         return simulate_moves(program.points, pct, v_max, a_max, exact_stop=exact,
                               waits_after=waits, kinds=kinds, advance=advance,
-                              groups=groups, ipo_s=ipo_s)
+                              groups=groups, ipo_s=ipo_s)  # ipo_s: 0 = no minimum
     raise ValueError(f"no controller model for {target}")
 
 

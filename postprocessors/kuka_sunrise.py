@@ -25,7 +25,7 @@ import numpy as np
 from cellsvc.errors import InvalidInput
 from cellsvc.model.cell import Cell
 from cellsvc.timing.trajectory import TimedTrajectory
-from cellsvc.units import deg_to_rad
+from cellsvc.units import deg_to_rad, matrix_to_kuka_frame
 from postprocessors._common import (
     JAVA_RESERVED,
     Move,
@@ -39,6 +39,9 @@ from postprocessors._common import (
 )
 
 INLINE_MAX_ROWS = 1000
+# One class's constant pool (65,535 entries) holds roughly 3,000 rows of 9 distinct doubles
+# (each double takes two entries); above that javac fails with "too many constants".
+INLINE_HARD_MAX_ROWS = 3000
 
 
 def java_identifier(name: str, max_len: int = 64) -> str:
@@ -88,6 +91,13 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
     package = java_package(opts.pop("package", "application"))
     tool_name = str(opts.pop("tool_name", cell.tool.name))
     attach_tool = bool(opts.pop("attach_tool", True))
+    # How the application gets the robot and the tool: "lookup" (portable, default: the
+    # robot from getContext().getDeviceFromType(LBR.class), the tool built from the cell's
+    # TCP) or "inject" (@Inject fields; the tool from a Sunrise template named tool_name).
+    access = str(opts.pop("robot_access", "lookup")).lower()
+    if access not in ("lookup", "inject"):
+        raise InvalidInput("robot_access must be 'lookup' or 'inject'",
+                           field="options.robot_access")
     prov = provenance(traj, cell, opts)
 
     data = controller_data(traj, cell, opts, max_robot_axes=7, max_external_axes=0)
@@ -119,6 +129,12 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
                 rows.append(_row(1, it.seconds, None))
     if storage == "auto":
         storage = "inline" if len(rows) <= INLINE_MAX_ROWS else "resource"
+    if storage == "inline" and len(rows) > INLINE_HARD_MAX_ROWS:
+        raise InvalidInput(
+            f'points="inline" with {len(rows)} rows: a Java class holds about '
+            f'{INLINE_HARD_MAX_ROWS} rows of doubles before javac fails with "too many '
+            'constants"; use points="resource" (or "auto"), or thin more',
+            field="options.points")
     home = deg_to_rad(prog.home)
 
     pkg_path = package.replace(".", "/")
@@ -134,14 +150,15 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
         "import java.util.ArrayList;",
         "import java.util.List;",
         "",
-        "import javax.inject.Inject;",
-        "import javax.inject.Named;",
-        "",
+        *(["import javax.inject.Inject;", "import javax.inject.Named;", ""]
+          if access == "inject" else []),
         "import com.kuka.common.ThreadUtil;",
         "import com.kuka.roboticsAPI.applicationModel.RoboticsAPIApplication;",
         "import com.kuka.roboticsAPI.deviceModel.JointPosition;",
         "import com.kuka.roboticsAPI.deviceModel.LBR;",
         "import com.kuka.roboticsAPI.geometricModel.Tool;",
+        *(["import com.kuka.roboticsAPI.geometricModel.math.Transformation;"]
+          if access == "lookup" and attach_tool else []),
         "import com.kuka.roboticsAPI.motionModel.MotionBatch;",
         "import com.kuka.roboticsAPI.motionModel.PTP;",
         "import com.kuka.roboticsAPI.motionModel.SplineJP;",
@@ -166,20 +183,40 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
     ]
     if storage == "resource":
         j.append(f"    private static final String RESOURCE = {_java_string(resource)};")
-    j += [
-        "",
-        "    @Inject",
-        "    private LBR robot;",
-    ]
-    if attach_tool:
-        j += ["", "    @Inject", f"    @Named({_java_string(tool_name)})", "    private Tool tool;"]
+    if access == "inject":
+        j += ["", "    @Inject", "    private LBR robot;"]
+        if attach_tool:
+            j += ["", "    @Inject", f"    @Named({_java_string(tool_name)})",
+                  "    private Tool tool;"]
+    else:
+        j += ["", "    private LBR robot;"]
+        if attach_tool:
+            j += ["", "    private Tool tool;"]
+    init = ["        robot = getContext().getDeviceFromType(LBR.class);"] if \
+        access == "lookup" else []
+    if attach_tool and access == "lookup":
+        x, y, z, a, b, c = matrix_to_kuka_frame(np.asarray(cell.tool.tcp, float))
+        init += [f"        tool = new Tool({_java_string(tool_name)});",
+                 "        // TCP of the cell's tool on the flange: mm, deg (A about Z, B about Y,"
+                 " C about X)",
+                 f"        tool.attachTo(robot.getFlange(), Transformation.ofDeg({fixed(x, 4)}, "
+                 f"{fixed(y, 4)}, {fixed(z, 4)}, {fixed(a, 5)}, {fixed(b, 5)}, {fixed(c, 5)}));"]
+        if cell.tool.load is not None:
+            ld = cell.tool.load
+            init.append(f"        // payload (set it in the tool data / template): mass "
+                        f"{ld.mass:g} kg, centre of mass {tuple(round(v, 5) for v in ld.com)} m")
+            data.report["warnings"].append(
+                "Sunrise: the tool load is not written into the application (set it in the "
+                "tool's data on the controller)")
+    elif attach_tool:
+        init.append("        tool.attachTo(robot.getFlange());")
     j += [
         "",
         "    private double[][] rows;",
         "",
         "    @Override",
         "    public void initialize() {",
-        *(["        tool.attachTo(robot.getFlange());"] if attach_tool else []),
+        *init,
         "        rows = loadRows();",
         "    }",
         "",
@@ -200,7 +237,9 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
         "                }",
         "                pending.add(m);",
         "                if (pending.size() >= SPLINE_POINTS) {",
-        "                    flush(pending, true);",
+        "                    // asynchronous only while more motion follows: before a wait",
+        "                    // or the end the robot must have arrived",
+        "                    flush(pending, moreMotion(i));",
         "                }",
         "            } else if (kind == 1) {",
         "                flush(pending, false);",
@@ -227,8 +266,28 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
         "                robot.move(spline);",
         "            }",
         "        } else {",
-        "            robot.move(new MotionBatch(moves));",
+        "            MotionBatch batch = new MotionBatch(moves);",
+        "            if (more && BLENDING_REL > 0.0) {",
+        "                batch.setBlendingRel(BLENDING_REL);",
+        "                robot.moveAsync(batch);",
+        "            } else {",
+        "                robot.move(batch);",
+        "            }",
         "        }",
+        "    }",
+        "",
+        "    /** True if a move follows row i before the next wait (segment markers skipped). */",
+        "    private boolean moreMotion(int i) {",
+        "        for (int j = i + 1; j < rows.length; j++) {",
+        "            int kind = (int) rows[j][0];",
+        "            if (kind == 0) {",
+        "                return true;",
+        "            }",
+        "            if (kind == 1) {",
+        "                return false;",
+        "            }",
+        "        }",
+        "        return false;",
         "    }",
         "",
         "    private static JointPosition joints(double[] r) {",
@@ -304,8 +363,24 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
         files[f"{pkg_path}/{resource}"] = "\n".join(head + rows) + "\n"
     j.append("}")
     files[f"{pkg_path}/{cls}.java"] = "\n".join(j) + "\n"
+    # the (simpler) Sunrise controller model: splines planned whole, blended only when sent
+    # with moveAsync, a stop where move() waits; no cycle-time minimum per move
+    from postprocessors.controller_sim import figures, simulate
+    from postprocessors.parsers import parse_sunrise
+
+    moves = [it for b in prog.blocks for it in b.items if isinstance(it, Move)]
+    ctrl: dict[str, Any] = {}
+    if moves:
+        a_model = np.asarray(cell.limits.a_max if cell.limits.a_max is not None
+                             else data.robot.a_max, dtype=float)[data.perm]
+        v_model = deg_to_rad(data.v_max)
+        sim = simulate("kuka_sunrise", parse_sunrise(files), v_max=v_model, a_max=a_model,
+                       ipo_s=0.0)
+        ctrl = figures(sim, np.array([m.t_plan for m in moves]))
+        ctrl["model"] = "sunrise-splinejp"
     report = {"target": "kuka_sunrise", "class": f"{package}.{cls}", "storage": storage,
               "rows": len(rows), "points": len(prog.points), "moves": prog.n_moves,
               "planned_duration_s": prog.planned_duration,
-              "replay_duration_s": prog.replay_duration, **data.report}
+              "replay_duration_s": prog.replay_duration, "controller": ctrl,
+              "robot_access": access, **data.report}
     return files, report

@@ -252,37 +252,66 @@ def parse_sunrise(files: dict[str, str]) -> ParsedProgram:
     segments: list[dict[str, Any]] = []
     seg_names = re.findall(r"// segment (\d+): (\w+)(?: (.*))?", src)
     spline_points = int(re.search(r"SPLINE_POINTS = (\d+);", src).group(1))
+    bm = re.search(r"BLENDING_REL = (-?[\d.]+);", src)
+    blending = float(bm.group(1)) if bm else 0.0
+    use_spline = "USE_SPLINE = true" in src
     splines: list[int] = []  # moves per SplineJP/MotionBatch, as run() groups them
+    timeline: list[dict[str, Any]] = []  # per move: group, approx, wait_after, kind
+    kind_now = "process"
     pending = 0
-    for r in rows:
+    group = 0
+    kinds_rows = [int(r[0]) for r in rows]
+
+    def more_motion(i: int) -> bool:  # as moreMotion() in the generated class
+        for k in kinds_rows[i + 1:]:
+            if k == 0:
+                return True
+            if k == 1:
+                return False
+        return False
+
+    def flush(more: bool) -> None:
+        nonlocal pending, group
+        if not pending:
+            return
+        splines.append(pending)
+        # the group's last move blends into the next group only when sent asynchronously
+        timeline[-1]["approx"] = bool(more and blending > 0.0)
+        pending = 0
+        group += 1
+
+    for i, r in enumerate(rows):
         kind = int(r[0])
         if kind == 0:  # move
             pts.append(r[2:])
             sp.append(r[1])
             if segments:
                 segments[-1]["moves"] += 1
+            # inside a spline every point is passed through; in a batch only with blending
+            timeline.append({"group": group, "approx": use_spline or blending > 0.0,
+                             "wait_after": 0.0, "kind": kind_now})
             pending += 1
             if pending >= spline_points:
-                splines.append(pending)
-                pending = 0
+                flush(more_motion(i))
         elif kind == 1:  # wait
             waits += r[1]
-            if pending:
-                splines.append(pending)
-                pending = 0
+            flush(False)
+            if timeline:
+                timeline[-1]["wait_after"] += r[1]
         elif kind == 2:  # segment start
             idx = int(r[1])
-            label = next((f"{k} {i}" for i, k, _ in seg_names if int(i) == idx), str(idx))
-            segments.append({"kind": label.split(" ")[0], "label": label, "moves": 0})
+            label = next((f"{k} {i2}" for i2, k, _ in seg_names if int(i2) == idx), str(idx))
+            kind_now = label.split(" ")[0]
+            segments.append({"kind": kind_now, "label": label, "moves": 0})
         elif kind == 3:  # start point
             pts.insert(0, r[2:])
             sp.insert(0, np.nan)
-    if pending:
-        splines.append(pending)
+    flush(False)
     n = len(pts[0]) if pts else 0
     structure = {"class": java[0], "package": (re.search(r"^package ([\w.]+);", src, re.M)
                                                 or [None, None])[1],
-                 "resource": bool(m), "spline_points": spline_points, "splines": splines}
+                 "resource": bool(m), "spline_points": spline_points, "splines": splines,
+                 "timeline": timeline, "blending_rel": blending}
     return ParsedProgram("kuka_sunrise", "rad", [f"A{i + 1}" for i in range(n)],
                          np.array(pts), np.array(sp), home, waits, segments, structure)
 

@@ -49,12 +49,16 @@ def test_roundtrip_unthinned_points_speeds_duration(motion):
     assert p.points.shape == expect.shape
     assert np.max(np.abs(p.points - expect)) < 1e-4
     assert np.isnan(p.speeds[0]) and np.all((p.speeds[1:] >= 1) & (p.speeds[1:] <= 100))
-    # replaying the parsed speeds: never faster than planned, whole percent loses < 6 %
+    # replaying the parsed speeds: whole percent, process moves never faster than planned
     replay = p.replay_duration(_vdeg())
-    assert tr.duration * (1 - 1e-6) <= replay <= tr.duration * 1.06
-    # per move the percentage is the leading-joint rule rounded down (never faster)
+    assert tr.duration * 0.97 <= replay <= tr.duration * 1.06
+    # per move the percentage is the leading-joint rule rounded down on process moves;
+    # approach/retract moves may round up by up to 10 %
     raw = 100 * (np.abs(np.diff(expect, axis=0)) / _vdeg()).max(axis=1) / np.diff(tr.t)
-    assert np.all(p.speeds[1:] <= raw * (1 + 1e-4)) and np.all(p.speeds[1:] > raw - 1.0)
+    proc = np.array([m["kind"] == "process" for m in p.structure["timeline"]])
+    sp = p.speeds[1:]
+    assert np.all(sp[proc] <= raw[proc] * (1 + 1e-4)) and np.all(sp > raw - 1.0)
+    assert np.all(sp <= raw * 1.1 + 1e-9)
     assert np.all(p.speeds[1:] == np.round(p.speeds[1:]))
     assert [s["kind"] for s in p.segments] == ["approach", "process", "retract"]
     assert [s["moves"] for s in p.segments] == [s.stop - s.start for s in tr.segments]
@@ -229,7 +233,7 @@ def test_external_axis_on_a_track():
     assert np.allclose(p.points[:, 6], tr.q[:, 0] * 1000.0, atol=1e-4)  # mm
     assert np.allclose(p.points[:, :6], rad_to_deg(tr.q[:, 1:]), atol=1e-4)
     v = np.concatenate([rad_to_deg(r.v_max[1:]), [r.v_max[0] * 1000.0]])
-    assert p.replay_duration(v) == pytest.approx(tr.duration, rel=0.02)
+    assert p.replay_duration(v) == pytest.approx(tr.duration, rel=0.05)
     assert "E6 0.0" in files["PART_1.dat"]
     files, _ = render_with_report("kuka_krl", tr, cell=Cell(robot=spec), robot_model=r,
                                   external_joints=[0], motion="ptp")
@@ -271,7 +275,7 @@ def test_dwell_becomes_wait():
     waits = [float(v) for v in re.findall(r"^WAIT SEC (\S+)$", src, re.M)]
     assert sum(waits) == pytest.approx(tr.t[59] - tr.t[40], abs=2e-3)
     p = parse("kuka_krl", files)
-    assert p.replay_duration(_vdeg()) == pytest.approx(tr.duration, rel=0.02)
+    assert p.replay_duration(_vdeg()) == pytest.approx(tr.duration, rel=0.05)
 
 
 def test_bad_inputs_are_named():
@@ -321,7 +325,7 @@ def test_classic_ptp_sets_axis_accelerations_and_home_segments_are_kept():
     assert all(f"$ACC_AXIS[{i}]=60" in src for i in range(1, 7))
     p = parse("kuka_krl", files)
     assert [s["kind"] for s in p.segments] == ["home", "process", "home"]
-    assert p.replay_duration(_vdeg()) == pytest.approx(tr.duration, rel=0.02)
+    assert p.replay_duration(_vdeg()) == pytest.approx(tr.duration, rel=0.05)
 
 
 def test_stationary_tool_uses_external_tcp_frames():

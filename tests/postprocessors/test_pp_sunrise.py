@@ -13,6 +13,7 @@ import pytest
 
 from cellsvc.errors import InvalidInput
 from cellsvc.kinematics import robot_model
+from cellsvc.timing.trajectory import TimedSegment, TimedTrajectory
 from cellsvc.units import rad_to_deg
 from postprocessors import parse, render_with_report
 from tests.postprocessors.helpers import IIWA, KR8, cell_for, synthetic
@@ -133,6 +134,8 @@ VARIANTS = {
                    name="Part 1"),
     "resource": dict(points="resource", package="application.res", name="Part 1"),
     "batch": dict(points="inline", motion="batch", package="application.bat", name="P2"),
+    "injected": dict(points="resource", robot_access="inject", package="application.inj",
+                     name="P3"),
     "sanitised": dict(name="class", package="My-Pkg.2nd.int", tool_name='gri"pper'),
     "big": dict(),  # 100,000 knots, auto storage
 }
@@ -159,14 +162,21 @@ def compiled(tmp_path_factory):
     return out, classes
 
 
-@pytest.mark.parametrize("key", ["inline", "resource", "batch"])
+@pytest.mark.parametrize("key", ["inline", "resource", "batch", "injected"])
 def test_generated_java_compiles_java6_clean_and_small_methods(compiled, key):
     out, classes = compiled
     files, rep, _ = out[key]
     java = next(v for k, v in files.items() if k.endswith(".java"))
     assert _java6_violations(java) == []
     assert re.search(r"public void run\(\) \{", java)  # run() without throws
-    assert "@Inject" in java and "tool.attachTo(robot.getFlange());" in java
+    if key == "injected":  # needs a Sunrise with dependency injection, a tool template
+        assert "@Inject" in java and "tool.attachTo(robot.getFlange());" in java
+    else:  # portable: robot looked up, tool built from the cell's TCP
+        assert "@Inject" not in java and "import javax.inject" not in java
+        assert "robot = getContext().getDeviceFromType(LBR.class);" in java
+        assert re.search(r"tool\.attachTo\(robot\.getFlange\(\), Transformation\.ofDeg\(", java)
+    # more motion follows: asynchronous, blended; before a wait or the end: synchronous
+    assert "flush(pending, moreMotion(i));" in java and "robot.moveAsync(" in java
     assert "extends RoboticsAPIApplication" in java
     cls = rep["class"]
     assert (classes / (cls.replace(".", "/") + ".class")).exists()
@@ -190,6 +200,32 @@ def test_100k_points_resource_compiles(compiled):
     p = parse("kuka_sunrise", files)
     assert p.replay_duration(iiwa().v_max) == pytest.approx(tr.duration, rel=0.02)
     assert (classes / (rep["class"].replace(".", "/") + ".class")).exists()
+
+
+def test_inline_above_the_constant_pool_is_refused():
+    tr = synthetic(IIWA, n=3200, duration=60.0)
+    with pytest.raises(InvalidInput) as e:
+        _render(tr, thin=False, points="inline", min_move_s=0.0)
+    assert e.value.field == "options.points" and "too many constants" in str(e.value)
+
+
+def test_wait_at_a_spline_boundary_is_not_asynchronous():
+    """A wait right after a full spline: the spline before it is sent with move(), so the
+    sleep starts when the robot has arrived (the parsed timeline and the controller model
+    show an exact stop there)."""
+    tr = synthetic(IIWA, n=60, duration=6.0)
+    # standstill from knot 51 on (after exactly 50 moves of the first spline)
+    q = np.concatenate([tr.q[:51], np.repeat(tr.q[50:51], 9, 0)])
+    qd = np.concatenate([tr.qd[:51], np.zeros((9, 7))])
+    tr2 = TimedTrajectory(tr.t, q, qd, np.zeros_like(q), [TimedSegment("process", 0, 59)],
+                          IIWA)
+    files, rep = _render(tr2, thin=False, min_move_s=0.0)
+    p = parse("kuka_sunrise", files)
+    assert p.waits_s > 0.3 and p.structure["splines"][0] == 50
+    tl = p.structure["timeline"]
+    assert tl[49]["approx"] is False and tl[49]["wait_after"] > 0.3
+    assert rep["controller"]["process_stops"] == 0
+    assert rep["controller"]["duration_ratio"] == pytest.approx(1.0, abs=0.1)
 
 
 def test_one_point():

@@ -9,4 +9,8 @@ public abstract class RoboticsAPIApplication {
     public ITaskLogger getLogger() {
         return null;
     }
+
+    public IApplicationContext getContext() {
+        return new IApplicationContext();
+    }
 }

@@ -1,7 +1,15 @@
 package com.kuka.roboticsAPI.geometricModel;
 
+import com.kuka.roboticsAPI.geometricModel.math.ITransformation;
+
 public class Tool {
+    public Tool(String name) {
+    }
+
     public void attachTo(ObjectFrame parent) {
+    }
+
+    public void attachTo(ObjectFrame parent, ITransformation transformation) {
     }
 
     public ObjectFrame getDefaultMotionFrame() {

@@ -1,0 +1,4 @@
+package com.kuka.roboticsAPI.geometricModel.math;
+
+public interface ITransformation {
+}
