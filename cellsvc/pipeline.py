@@ -77,10 +77,36 @@ class TimingInput(BaseModel):
     cycle: float = Field(default=0.012, gt=0, le=1.0)
 
 
+def _check_program_name(v: str) -> str:
+    from pydantic_core import PydanticCustomError
+
+    from postprocessors import check_program_name
+
+    try:
+        return check_program_name(v)
+    except InvalidInput as e:
+        # a custom error carries no exception object (the problem details stay JSON)
+        raise PydanticCustomError("program_name", str(e).replace("{", "(").replace("}", ")")
+                                  ) from None
+
+
+class ProgramName(str):
+    """A program name: 1..64 characters, not a name the KUKA controller reserves. A type (not
+    a field validator) so that the job's submission check, which validates field by field
+    against the annotations, refuses it with a 422 naming ``payload.name``."""
+
+    @classmethod
+    def __get_pydantic_core_schema__(cls, source: Any, handler: Any) -> Any:
+        from pydantic_core import core_schema
+
+        return core_schema.no_info_after_validator_function(
+            _check_program_name, core_schema.str_schema(min_length=1, max_length=64))
+
+
 class PipelineSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
 
-    name: str = Field(default="PART_1", min_length=1, max_length=64)
+    name: ProgramName = Field(default="PART_1")
     cell: Cell
     path: ManufacturingPath | None = None
     workpiece: MeshInput | None = None
@@ -245,14 +271,17 @@ def run_pipeline(
         # 4. post-process
         say(0.8, "post-processing " + ", ".join(spec.targets))
         t3 = time.perf_counter()
-        from postprocessors import render
+        from postprocessors import render_with_report
 
         for target in spec.targets:
-            out = render(target, traj, cell=spec.cell, name=spec.name,
-                         job_id=job_id or "", plan_hash=digest,
-                         **spec.target_options.get(target, {}))
+            out, rep = render_with_report(target, traj, cell=spec.cell, name=spec.name,
+                                          job_id=job_id or "", plan_hash=digest,
+                                          **spec.target_options.get(target, {}))
             for fname, text in out.items():
                 files[fname] = text.encode() if isinstance(text, str) else text
+            # what the controller model says the cabinet does with the program
+            if rep.get("controller"):
+                summary.setdefault("controller", {})[target] = rep["controller"]
         timings["postprocess_s"] = time.perf_counter() - t3
     elif res.failure is not None:
         summary["failure"] = res.failure.to_dict()

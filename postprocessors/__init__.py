@@ -18,6 +18,7 @@ from typing import Any
 from cellsvc.errors import InvalidInput
 from cellsvc.model.cell import Cell
 from cellsvc.timing.trajectory import TimedTrajectory
+from postprocessors._common import check_program_name
 from postprocessors.parsers import ParsedProgram
 
 Renderer = Callable[..., tuple[dict[str, str], dict[str, Any]]]
@@ -96,4 +97,4 @@ register("kuka_sunrise", _sunrise, _p("parse_sunrise"))
 register("csv", _csv, _p("parse_csv"))
 register("json", _json, _p("parse_json"))
 
-__all__ = ["ParsedProgram", "parse", "register", "render", "render_with_report", "targets"]
+__all__ = ["ParsedProgram", "check_program_name", "parse", "register", "render", "render_with_report", "targets"]
