@@ -340,6 +340,7 @@ def thin(
 
 
 GRID_WINDOW = 2.0
+GRID_PICK = -1
 
 
 def rethin_for_speed_grid(qc: FloatArray, t: FloatArray, v_max: FloatArray, a: int, b: int,
@@ -379,7 +380,7 @@ def rethin_for_speed_grid(qc: FloatArray, t: FloatArray, v_max: FloatArray, a: i
         loss = np.where(pstar >= 1.0, (pstar - np.floor(pstar + 1e-9)) / pstar, 1.0)
         # smallest loss; among nearly equal ones the longest move (fewer points)
         best = loss.min()
-        nxt = int(cand[np.flatnonzero(loss <= best + 2e-3)[-1]])
+        nxt = int(cand[np.flatnonzero(loss <= best + 2e-3)[GRID_PICK]])
         out.append(nxt)
         cur = nxt
     return out

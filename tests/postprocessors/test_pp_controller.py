@@ -1,0 +1,239 @@
+"""Programs judged by the controller model (issue 11): the demo KR8 star and a dense spraying
+path at 1 m/s, the look-ahead/IPO model itself, names, tool load, KRL details."""
+
+from __future__ import annotations
+
+import re
+from functools import cache
+
+import numpy as np
+import pytest
+
+from cellsvc.errors import InvalidInput
+from cellsvc.kinematics import robot_model
+from cellsvc.model.cell import Tool, ToolLoad
+from cellsvc.units import rad_to_deg
+from postprocessors import krl_check, parse, render_with_report
+from postprocessors.controller_sim import required_advance, simulate_moves
+from tests.postprocessors.helpers import KR8, cell_for, synthetic
+
+MIN_MOVE = 0.036  # 3 IPO cycles of 12 ms
+
+
+@cache
+def kr8():
+    return robot_model(KR8)
+
+
+@cache
+def demo_star():
+    """The demo KR8 star exactly as the demo job plans it (generated blob instead of the
+    uploaded STL of the same mesh)."""
+    from cellsvc.geometry import project
+    from cellsvc.pipeline import PipelineSpec, _load_mesh, _load_pattern, demo_jobs
+    from cellsvc.planning import plan
+    from cellsvc.timing import time_parametrize
+
+    job = demo_jobs()[0]
+    payload = {**job["payload"], "cell": job["resources"]["cell"]["body"],
+               "workpiece": {"generate": "blob"}}
+    spec = PipelineSpec.model_validate(payload)
+    path = project(_load_mesh(spec.workpiece, None), _load_pattern(spec.pattern),
+                   method="lscm")
+    proc = spec.process_spec()
+    res = plan(spec.cell, path, proc, planner="auto")
+    assert res.ok
+    return spec.cell, time_parametrize(res, cell=spec.cell, path=path, process=proc,
+                                       mode="process_speed")
+
+
+@cache
+def spraying_1ms(n: int = 200):
+    """The first poses of the 1,024-pose spraying path (same density), 1 m/s requested.
+    (The whole path is in bench/postprocess.py: planning it takes ~30 s.)"""
+    from cellsvc.model import ManufacturingPath
+    from cellsvc.planning import plan
+    from cellsvc.scenarios.spraying import spraying_scenario
+    from cellsvc.timing import time_parametrize
+
+    sc = spraying_scenario(n_poses=1024)
+    path = ManufacturingPath.from_poses(sc.path.poses[:n])
+    proc = sc.process.model_copy(update={"speed": 1.0})
+    res = plan(sc.cell, path, proc, planner="graph")
+    assert res.ok
+    return sc.cell, time_parametrize(res, cell=sc.cell, path=path, process=proc,
+                                     mode="process_speed")
+
+
+def _done_when(rep, *, cycle_tol: float) -> None:
+    c = rep["controller"]
+    assert c["min_process_move_s"] >= MIN_MOVE - 1e-9
+    assert c["process_speed_ratio_max"] <= 1.02
+    assert c["process_stops"] == 0
+    assert abs(c["duration_ratio"] - 1.0) <= cycle_tol, c
+
+
+def test_demo_star_runs_as_planned_on_the_controller_model():
+    cell, traj = demo_star()
+    files, rep = render_with_report("kuka_krl", traj, cell=cell, name="DEMO_KR8_STAR")
+    _done_when(rep, cycle_tol=0.03)
+    src = files["DEMO_KR8_STAR.src"]
+    p = parse("kuka_krl", files)
+    assert np.all(p.speeds[1:] == np.round(p.speeds[1:])) and np.all(p.speeds[1:] >= 1)
+    assert 3 <= p.structure["advance"] <= 5 and f"$ADVANCE={rep['advance']}" in src
+    assert "BAS(#TOOL,1)" in src and "BAS(#BASE,1)" in src and "$TOOL=TOOL_DATA" not in src
+    assert "GLOBAL INTERRUPT DECL 3 WHEN $STOPMESS==TRUE DO IR_STOPM ( )" in src
+    assert src.index("INTERRUPT ON 3") < src.index("BAS(#INITMOV,0)")
+    # the findings, reproduced on the same plan without the fixes: moves shorter than an IPO
+    # cycle, and (speeds not fitted, the template's $ADVANCE=3) slower than planned
+    _, old = render_with_report("kuka_krl", traj, cell=cell, name="OLD", min_move_s=0.0,
+                                fit_speeds=False, grid_aware_thinning=False, advance=3,
+                                controller_check="warn")
+    assert old["controller"]["min_process_move_s"] < 0.012
+    assert old["controller"]["duration_ratio"] > rep["controller"]["duration_ratio"]
+
+
+def test_dense_spraying_path_at_1_m_s():
+    cell, traj = spraying_1ms()
+    files, rep = render_with_report("kuka_krl", traj, cell=cell, name="SPRAY_1MS")
+    # no short process move, never faster than planned, no stop; the cycle time is NOT
+    # within 3 % here (about +6 %: the plan runs at the axis acceleration limits between
+    # near-stops, which moves of >= 36 ms with a speed limit each cannot follow)
+    _done_when(rep, cycle_tol=0.08)
+    assert krl_check.check(files) == []
+
+
+def test_model_single_move_and_acceleration():
+    v = np.array([100.0, 100.0])
+    a = np.array([200.0, 200.0])
+    pts = np.array([[0.0, 0.0], [50.0, 10.0]])  # A1 leads: 0.5 s at 100 %
+    sim = simulate_moves(pts, np.array([50.0]), v, a, exact_stop=np.array([True]),
+                         waits_after=np.zeros(1), kinds=["process"], advance=3)
+    assert sim.t_cmd[0] == pytest.approx(1.0)
+    # trapezoid: accelerate to 50 deg/s at 200 deg/s^2 (0.25 s) and brake: +0.25 s
+    assert sim.t_sim[0] == pytest.approx(1.25, rel=1e-6)
+    # one IPO cycle at least
+    sim = simulate_moves(np.array([[0.0, 0.0], [0.01, 0.0]]), np.array([100.0]), v, a,
+                         exact_stop=np.array([True]), waits_after=np.zeros(1),
+                         kinds=["process"], advance=3)
+    assert sim.t_cmd[0] == pytest.approx(0.012)
+
+
+def test_model_look_ahead_cannot_brake_from_dense_fast_moves():
+    v = np.full(6, 200.0)
+    a = np.full(6, 400.0)
+    n = 60
+    pts = np.zeros((n + 1, 6))
+    pts[:, 0] = np.arange(n + 1) * 1.0  # 1 deg moves at 80 % = 6 ms each (-> 12 ms IPO)
+    pct = np.full(n, 80.0)
+    exact = np.zeros(n, dtype=bool)
+    exact[-1] = True
+    kinds = ["process"] * n
+    short = simulate_moves(pts, pct, v, a, exact_stop=exact, waits_after=np.zeros(n),
+                           kinds=kinds, advance=1)
+    # with one move known ahead the robot cannot reach the commanded speed at all
+    assert len(short.slowdowns()) > n // 2
+    assert short.duration_s > 1.5 * short.t_cmd.sum()
+    assert required_advance(pts, pct, v, a, exact_stop=exact) == 5
+    slow = np.full(n, 5.0)
+    assert required_advance(pts, slow, v, a, exact_stop=exact) == 3
+    ok = simulate_moves(pts, slow, v, a, exact_stop=exact, waits_after=np.zeros(n),
+                        kinds=kinds, advance=3)
+    assert ok.stops().size == 0 and ok.duration_s == pytest.approx(ok.t_cmd.sum(), rel=0.05)
+
+
+def test_refused_when_the_controller_would_stop_mid_process():
+    tr = synthetic(n=400, duration=4.0, speed=0.9, seed=2)
+    with pytest.raises(Exception) as e:
+        render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(), thin=False,
+                           advance=0, fit_speeds=False)
+    assert "controller model" in str(e.value) and "XP" in str(e.value)
+    _, rep = render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(),
+                                thin=False, advance=0, fit_speeds=False,
+                                controller_check="warn")
+    assert any("controller model" in w for w in rep["warnings"])
+
+
+def test_names_unique_reserved_refused_truncation_warned():
+    tr = synthetic(n=200, duration=8.0)
+    kw = dict(cell=cell_for(), robot_model=kr8(), thin=False, lines_per_file=60,
+              controller_check="warn")
+    fa, ra = render_with_report("kuka_krl", tr, name="PART_LEFT_SIDE_VARIANT_A_LONG", **kw)
+    fb, rb = render_with_report("kuka_krl", tr, name="PART_LEFT_SIDE_VARIANT_B_LONG", **kw)
+    assert len(ra["modules"]) > 2
+    assert not set(fa) & set(fb) and not set(ra["modules"]) & set(rb["modules"])
+    assert all(len(m) <= 24 for m in ra["modules"] + rb["modules"])
+    assert any("longer than 24" in w for w in ra["warnings"])
+    assert krl_check.check(fa) == [] and krl_check.check(fb) == []
+    for bad in ("SPS", "cell", "IR_STOPM", "P00", "$CONFIG", "END", "bas"):
+        with pytest.raises(InvalidInput) as e:
+            render_with_report("kuka_krl", synthetic(n=10), cell=cell_for(),
+                               robot_model=kr8(), name=bad)
+        assert e.value.field == "name"
+
+
+def test_tool_load_written_with_bas_and_checked():
+    load = ToolLoad(mass=2.5, com=(0.01, 0.0, 0.08), inertia=(0.002, 0.003, 0.001))
+    cell = cell_for().model_copy(update={"tool": Tool(name="spindle", controller_index=2,
+                                                      load=load)})
+    files, rep = render_with_report("kuka_krl", synthetic(n=30), cell=cell,
+                                    robot_model=kr8())
+    src = files["PART_1.src"]
+    m = re.search(r"^LOAD_DATA\[2\]=\{M 2\.5000,CM \{X 10\.000,Y 0\.000,Z 80\.000,"
+                  r"A 0\.0,B 0\.0,C 0\.0\},J \{X 0\.002000,Y 0\.003000,Z 0\.001000\}\}$", src, re.M)
+    assert m and src.index("LOAD_DATA[2]=") < src.index("BAS(#TOOL,2)")
+    assert not any("no load data" in w for w in rep["warnings"])
+    bad = dict(files)
+    bad["PART_1.src"] = src.replace("{M 2.5000,", "{M 0.0000,")
+    assert any("mass" in e for e in krl_check.check(bad))
+    # no controller index: the frame and the load are assigned directly
+    cell2 = cell.model_copy(update={"tool": Tool(name="spindle", load=load)})
+    files, _ = render_with_report("kuka_krl", synthetic(n=30), cell=cell2, robot_model=kr8())
+    assert re.search(r"^\$TOOL=\{X ", files["PART_1.src"], re.M)
+    assert re.search(r"^\$LOAD=\{M 2\.5000,", files["PART_1.src"], re.M)
+    with pytest.raises(ValueError):
+        ToolLoad(mass=0.0)
+
+
+def test_classic_ptp_lines_per_file_counts_physical_lines():
+    tr = synthetic(n=600, duration=30.0, speed=0.2, seed=4)
+    files, _ = render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(),
+                                  thin=False, motion="ptp", lines_per_file=200,
+                                    controller_check="warn")
+    srcs = {fn: v for fn, v in files.items() if fn.endswith(".src")}
+    assert len(srcs) > 3
+    assert all(v.count("\n") <= 200 for v in srcs.values())
+    assert sum(v.count("\n$VEL_AXIS[1]=") for v in srcs.values()) > 50  # speeds cost lines
+    assert krl_check.check(files) == []
+
+
+def test_slin_sets_orientation_speed():
+    tr = synthetic(n=40, speed=0.2, seed=7)
+    files, _ = render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(),
+                                  motion="slin", thin=False, controller_check="warn")
+    src = files["PART_1.src"]
+    ori = [float(v) for v in re.findall(r"^\$VEL\.ORI1=(\S+)$", src, re.M)]
+    assert len(ori) > 5 and src.count("$VEL.ORI2=") == len(ori)
+    assert all(0 < v <= 1000 for v in ori)
+    assert krl_check.check(files) == []
+
+
+def test_sub_percent_process_moves_wait_instead_of_running_ahead():
+    tr = synthetic(n=80, duration=40.0, speed=0.004, seed=1)
+    files, rep = render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(),
+                                    controller_check="warn")
+    p = parse("kuka_krl", files)
+    proc = [m for m in p.structure["timeline"] if m["kind"] == "process"]
+    assert sum(m["wait_after"] for m in proc) > 1.0
+    assert rep["controller"]["process_speed_ratio_max"] <= 1.02
+    assert np.all(p.speeds[1:] >= 1)
+
+
+def test_advance_and_min_move_options_are_validated():
+    tr = synthetic(n=30)
+    for k, v in (("advance", 7), ("min_move_s", -1.0), ("speed_tolerance", 0.5),
+                 ("ipo_s", 0.0)):
+        with pytest.raises(InvalidInput) as e:
+            render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(), **{k: v})
+        assert e.value.field == f"options.{k}"
+    assert rad_to_deg(1.0) > 57
