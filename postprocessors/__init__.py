@@ -97,4 +97,5 @@ register("kuka_sunrise", _sunrise, _p("parse_sunrise"))
 register("csv", _csv, _p("parse_csv"))
 register("json", _json, _p("parse_json"))
 
-__all__ = ["ParsedProgram", "check_program_name", "parse", "register", "render", "render_with_report", "targets"]
+__all__ = ["ParsedProgram", "check_program_name", "parse", "register", "render",
+           "render_with_report", "targets"]
