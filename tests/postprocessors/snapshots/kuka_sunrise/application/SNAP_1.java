@@ -7,14 +7,12 @@ import java.io.InputStreamReader;
 import java.util.ArrayList;
 import java.util.List;
 
-import javax.inject.Inject;
-import javax.inject.Named;
-
 import com.kuka.common.ThreadUtil;
 import com.kuka.roboticsAPI.applicationModel.RoboticsAPIApplication;
 import com.kuka.roboticsAPI.deviceModel.JointPosition;
 import com.kuka.roboticsAPI.deviceModel.LBR;
 import com.kuka.roboticsAPI.geometricModel.Tool;
+import com.kuka.roboticsAPI.geometricModel.math.Transformation;
 import com.kuka.roboticsAPI.motionModel.MotionBatch;
 import com.kuka.roboticsAPI.motionModel.PTP;
 import com.kuka.roboticsAPI.motionModel.SplineJP;
@@ -41,18 +39,18 @@ public class SNAP_1 extends RoboticsAPIApplication {
     private static final boolean USE_SPLINE = true;
     private static final double[] HOME = {-0.50000018, -0.31666730, -0.13333268, 0.05000019, 0.23333307, 0.41666594, 0.60000056};
 
-    @Inject
     private LBR robot;
 
-    @Inject
-    @Named("pen")
     private Tool tool;
 
     private double[][] rows;
 
     @Override
     public void initialize() {
-        tool.attachTo(robot.getFlange());
+        robot = getContext().getDeviceFromType(LBR.class);
+        tool = new Tool("pen");
+        // TCP of the cell's tool on the flange: mm, deg (A about Z, B about Y, C about X)
+        tool.attachTo(robot.getFlange(), Transformation.ofDeg(0.0000, 0.0000, 120.0000, 14.32394, 0.00000, 0.00000));
         rows = loadRows();
     }
 
@@ -73,7 +71,9 @@ public class SNAP_1 extends RoboticsAPIApplication {
                 }
                 pending.add(m);
                 if (pending.size() >= SPLINE_POINTS) {
-                    flush(pending, true);
+                    // asynchronous only while more motion follows: before a wait
+                    // or the end the robot must have arrived
+                    flush(pending, moreMotion(i));
                 }
             } else if (kind == 1) {
                 flush(pending, false);
@@ -100,8 +100,28 @@ public class SNAP_1 extends RoboticsAPIApplication {
                 robot.move(spline);
             }
         } else {
-            robot.move(new MotionBatch(moves));
+            MotionBatch batch = new MotionBatch(moves);
+            if (more && BLENDING_REL > 0.0) {
+                batch.setBlendingRel(BLENDING_REL);
+                robot.moveAsync(batch);
+            } else {
+                robot.move(batch);
+            }
         }
+    }
+
+    /** True if a move follows row i before the next wait (segment markers skipped). */
+    private boolean moreMotion(int i) {
+        for (int j = i + 1; j < rows.length; j++) {
+            int kind = (int) rows[j][0];
+            if (kind == 0) {
+                return true;
+            }
+            if (kind == 1) {
+                return false;
+            }
+        }
+        return false;
     }
 
     private static JointPosition joints(double[] r) {
@@ -125,14 +145,14 @@ public class SNAP_1 extends RoboticsAPIApplication {
             {3, 0.000000, -0.50000018, -0.31666730, -0.13333268, 0.05000019, 0.23333307, 0.41666594, 0.60000056},
             {2, 0.000000},
             {0, 0.056700, -0.48514568, -0.30181281, -0.11847819, 0.06485469, 0.24818756, 0.43152219, 0.61485506},
-            {0, 0.159100, -0.44352307, -0.26019019, -0.07685732, 0.10647730, 0.28981018, 0.47314305, 0.65647593},
+            {0, 0.159000, -0.44352307, -0.26019019, -0.07685732, 0.10647730, 0.28981018, 0.47314305, 0.65647593},
             {2, 1.000000},
             {0, 0.229700, -0.38337728, -0.20004440, -0.01671153, 0.16662135, 0.34995597, 0.53328884, 0.71662172},
-            {0, 0.255000, -0.31662192, -0.13328905, 0.05004557, 0.23337845, 0.41671132, 0.60004420, 0.78337882},
-            {0, 0.229800, -0.25647613, -0.07314326, 0.11018962, 0.29352424, 0.47685711, 0.66018999, 0.84352286},
+            {0, 0.254900, -0.31662192, -0.13328905, 0.05004557, 0.23337845, 0.41671132, 0.60004420, 0.78337882},
+            {0, 0.229700, -0.25647613, -0.07314326, 0.11018962, 0.29352424, 0.47685711, 0.66018999, 0.84352286},
             {2, 2.000000},
             {0, 0.159000, -0.21485527, -0.03152065, 0.15181223, 0.33514510, 0.51847798, 0.70181260, 0.88514548},
-            {0, 0.056700, -0.20000077, -0.01666615, 0.16666673, 0.34999960, 0.53333248, 0.71666710, 0.89999997},
+            {0, 0.056800, -0.20000077, -0.01666615, 0.16666673, 0.34999960, 0.53333248, 0.71666710, 0.89999997},
         };
     }
 }
