@@ -1,11 +1,14 @@
-"""Post-processor bench: a 10,000-knot trajectory to KRL and to Sunrise (target <= 0.3 s each).
+"""Post-processor bench: a 10,000-knot trajectory to KRL and to Sunrise (target <= 0.3 s each),
+and the controller model's verdict on two real plans (issue 11): the demo KR8 star and the
+1,024-pose spraying path at 1 m/s (simulated / planned cycle time, process speed ratio, the
+shortest process move, stops mid-process).
 
 Two settings per target: ``all points`` (thinning off: every one of the 10,000 knots becomes a
 controller point, the worst case) and ``thinned`` (default thinning: 5 deg max step, 0.01 deg
 chord tolerance). The KRL figures include the built-in program check (krl_check), which render
 always runs. Robot models are built once outside the timed region (as a worker would cache them).
 
-    .venv/bin/python bench/postprocess.py [--repeat 7] [--points 10000]
+    .venv/bin/python bench/postprocess.py [--repeat 7] [--points 10000] [--no-scenarios]
 
 The last line of output is one JSON object with the medians.
 """
@@ -63,10 +66,59 @@ def timed(fn, repeat: int, cpu: list[float] | None = None) -> tuple[float, objec
     return statistics.median(times), out
 
 
+def scenarios() -> list[tuple[str, Cell, TimedTrajectory]]:
+    """The demo star (as the demo job plans it) and the spraying path at 1 m/s."""
+    from cellsvc.geometry import project
+    from cellsvc.pipeline import PipelineSpec, _load_mesh, _load_pattern, demo_jobs
+    from cellsvc.planning import plan
+    from cellsvc.scenarios.spraying import spraying_scenario
+    from cellsvc.timing import time_parametrize
+
+    job = demo_jobs()[0]
+    spec = PipelineSpec.model_validate({**job["payload"],
+                                        "cell": job["resources"]["cell"]["body"],
+                                        "workpiece": {"generate": "blob"}})
+    path = project(_load_mesh(spec.workpiece, None), _load_pattern(spec.pattern),
+                   method="lscm")
+    proc = spec.process_spec()
+    res = plan(spec.cell, path, proc, planner="auto")
+    star = time_parametrize(res, cell=spec.cell, path=path, process=proc,
+                            mode="process_speed")
+    sc = spraying_scenario(n_poses=1024)
+    sproc = sc.process.model_copy(update={"speed": 1.0})
+    sres = plan(sc.cell, sc.path, sproc, planner="graph")
+    spray = time_parametrize(sres, cell=sc.cell, path=sc.path, process=sproc,
+                             mode="process_speed")
+    return [("star", spec.cell, star), ("spray", sc.cell, spray)]
+
+
+def controller_figures(res: dict[str, float], repeat: int) -> None:
+    print("controller model (KRC4, IPO 12 ms, min move 36 ms):")
+    print(f"{'program':8s} {'moves':>6s} {'sim/plan time':>13s} {'proc time':>9s} "
+          f"{'max speed':>9s} {'min move s':>10s} {'stops':>5s} {'render s':>8s}")
+    for tag, cell, tr in scenarios():
+        r = robot_model(cell.robot)
+        med, (_files, rep) = timed(lambda cell=cell, tr=tr, r=r: render_with_report(
+            "kuka_krl", tr, cell=cell, robot_model=r, controller_check="warn"), repeat)
+        c = rep["controller"]
+        res[f"{tag}_sim_over_planned_duration"] = c["duration_ratio"]
+        res[f"{tag}_sim_over_planned_process_duration"] = c["process_duration_ratio"]
+        res[f"{tag}_process_speed_ratio_max"] = c["process_speed_ratio_max"]
+        res[f"{tag}_min_process_move_s"] = c["min_process_move_s"]
+        res[f"{tag}_process_stops"] = c["process_stops"]
+        res[f"{tag}_planned_duration_s"] = c["planned_duration_s"]
+        res[f"{tag}_render_s_median"] = round(med, 4)
+        print(f"{tag:8s} {c['moves']:6d} {c['duration_ratio']:13.4f} "
+              f"{c['process_duration_ratio']:9.4f} {c['process_speed_ratio_max']:9.4f} "
+              f"{c['min_process_move_s']:10.4f} {c['process_stops']:5d} {med:8.3f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--points", type=int, default=10_000)
+    ap.add_argument("--no-scenarios", action="store_true",
+                    help="skip the controller-model figures (planning them takes ~30 s)")
     args = ap.parse_args()
     n = args.points
     res: dict[str, float] = {}
@@ -108,6 +160,8 @@ def main() -> None:
         print(f"{t:14s} {lab:11s} {pts:7d} {nf:5d} {size:9d} {med:9.4f} {c:7.4f} {err:12.3f}")
     print(f"KRL check alone (all points): {res['krl_all_check_s_median']:.4f} s, "
           f"parse: {res['krl_all_parse_s_median']:.4f} s; target <= 0.3 s per render")
+    if not args.no_scenarios:
+        controller_figures(res, min(args.repeat, 3))
     res["cpu_count"] = os.cpu_count() or 0
     res["load_avg_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(res))
