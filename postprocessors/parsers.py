@@ -27,6 +27,16 @@ from cellsvc.errors import InvalidInput
 from cellsvc.units import rad_to_deg
 
 _num = r"-?\d+(?:\.\d+)?"
+_MOTION = re.compile(rf"^(SPTP|PTP|SLIN|LIN)\s+(\w+)(?:\s+WITH\s+\$VEL_AXIS\[1\]\s*=\s*"
+                     rf"SVEL_JOINT\(({_num})\))?(?:\s+(C_\w+))?$", re.I)
+_VEL_AXIS = re.compile(rf"^\$VEL_AXIS\[1\]\s*=\s*({_num})$", re.I)
+_VEL_CP = re.compile(rf"^\$VEL\.CP\s*=\s*({_num})$", re.I)
+_WAIT = re.compile(r"^WAIT\s+SEC\s+(" + _num + r")$", re.I)
+_ADVANCE = re.compile(r"^\$ADVANCE\s*=\s*(\d+)$", re.I)
+_ACC_BAS = re.compile(rf"^BAS\s*\(\s*#ACC_PTP\s*,\s*({_num})\s*\)$", re.I)
+_ACC_AXIS = re.compile(rf"^\$ACC_AXIS\[1\]\s*=\s*({_num})$", re.I)
+_CALL = re.compile(r"^(\w+)\s*\(\s*\)$")
+_DECL = re.compile(r"^DECL\s+(\w+)\s+(\w+)\s*=\s*(\{.*\})\s*$", re.I)
 
 
 @dataclass
@@ -83,7 +93,7 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
     for mod, text in dats.items():
         d: dict[str, tuple[str, dict[str, float]]] = {}
         for ln in _krl_lines(text):
-            m = re.match(r"^DECL\s+(\w+)\s+(\w+)\s*=\s*(\{.*\})\s*$", ln, re.I)
+            m = _DECL.match(ln)
             if m:
                 d[m.group(2).upper()] = (m.group(1).upper(), _agg(m.group(3)))
         decls[mod] = d
@@ -123,34 +133,25 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
                 continue
             if not ln or ln.startswith(";") or ln.startswith("&"):
                 continue
-            m = re.match(rf"^\$VEL_AXIS\[1\]\s*=\s*({_num})$", ln, re.I)
-            if m:
-                state["vel_axis"] = float(m.group(1))
+            m = _MOTION.match(ln) if up[:1] in ("S", "P", "L") else None
+            if m is None:
+                for pat, key in ((_VEL_AXIS, "vel_axis"), (_VEL_CP, "vel_cp"),
+                                 (_ACC_BAS, "acc"), (_ACC_AXIS, "acc")):
+                    mm = pat.match(ln)
+                    if mm:
+                        state[key] = float(mm.group(1))
+                        break
+                else:
+                    mm = _WAIT.match(ln)
+                    if mm:
+                        waits[0] += float(mm.group(1))
+                        if moves:
+                            moves[-1]["wait_after"] += float(mm.group(1))
+                    elif (mm := _ADVANCE.match(ln)):
+                        state["advance"] = int(mm.group(1))
+                    elif (mm := _CALL.match(ln)) and mm.group(1).upper() in srcs:
+                        run(mm.group(1).upper())
                 continue
-            m = re.match(rf"^\$VEL\.CP\s*=\s*({_num})$", ln, re.I)
-            if m:
-                state["vel_cp"] = float(m.group(1))
-                continue
-            m = re.match(r"^WAIT\s+SEC\s+(" + _num + r")$", ln, re.I)
-            if m:
-                waits[0] += float(m.group(1))
-                if moves:
-                    moves[-1]["wait_after"] += float(m.group(1))
-                continue
-            m = re.match(r"^\$ADVANCE\s*=\s*(\d+)$", ln, re.I)
-            if m:
-                state["advance"] = int(m.group(1))
-                continue
-            m = re.match(rf"^BAS\s*\(\s*#ACC_PTP\s*,\s*({_num})\s*\)$", ln, re.I)
-            if m:
-                state["acc"] = float(m.group(1))
-                continue
-            m = re.match(rf"^\$ACC_AXIS\[1\]\s*=\s*({_num})$", ln, re.I)
-            if m:
-                state["acc"] = float(m.group(1))
-                continue
-            m = re.match(rf"^(SPTP|PTP|SLIN|LIN)\s+(\w+)(?:\s+WITH\s+\$VEL_AXIS\[1\]\s*=\s*"
-                         rf"SVEL_JOINT\(({_num})\))?(?:\s+(C_\w+))?$", ln, re.I)
             if m:
                 kw, pt = m.group(1).upper(), m.group(2).upper()
                 typ, vals = decls[mod][pt]
@@ -171,9 +172,6 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
                 if fold.startswith("SEG ") and segments:
                     segments[-1]["moves"] += 1
                 continue
-            m = re.match(r"^(\w+)\s*\(\s*\)$", ln)
-            if m and m.group(1).upper() in srcs:
-                run(m.group(1).upper())
 
     run(main)
     if not moves or moves[0]["fold"] != "START":
