@@ -52,6 +52,7 @@ SLOW_FRACTION = 0.98
 # A process move may run at most this much faster than planned (simulated / planned speed).
 MAX_SPEED_RATIO = 1.02
 MAX_ADVANCE = 5  # $ADVANCE range 0..5 on KSS 8
+STEP_UP_MIN = 0.5  # raise a slow move by one step when it asks for half a step
 
 
 @dataclass
@@ -272,7 +273,7 @@ def fit_speeds(points: FloatArray, pct: FloatArray, t_plan: FloatArray, v_max: F
             # asks for half a step or more (the repair rounds undo an overshoot)
             slow = (r > 1.0 + 1e-3) & ~fast
             want = p * r
-            step_up = np.where(want >= p + 0.5, np.maximum(p + 1, np.floor(want + 1e-9)),
+            step_up = np.where(want >= p + STEP_UP_MIN, np.maximum(p + 1, np.floor(want + 1e-9)),
                                np.floor(want + 1e-9))
             new[slow] = np.minimum(hi, np.maximum(p[slow], step_up[slow]))
         if np.array_equal(new, p):

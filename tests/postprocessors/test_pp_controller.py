@@ -93,6 +93,23 @@ def test_demo_star_runs_as_planned_on_the_controller_model():
     assert old["controller"]["duration_ratio"] > rep["controller"]["duration_ratio"]
 
 
+def test_pipeline_summary_carries_the_controller_figures():
+    from cellsvc.pipeline import PipelineSpec, demo_jobs, run_pipeline
+
+    job = demo_jobs()[0]
+    spec = PipelineSpec.model_validate({
+        **job["payload"], "cell": job["resources"]["cell"]["body"],
+        "workpiece": {"generate": "blob"}, "pattern": {"generate": "circle",
+                                                       "params": {"radius": 0.02}},
+        "feasibility_map": False, "targets": ["kuka_krl"]})
+    out = run_pipeline(spec)
+    c = out.summary["controller"]["kuka_krl"]
+    assert c["model"] == "krc4-spline-lookahead" and c["process_stops"] == 0
+    # (a 50 mm/s circle needs 5..15 % axis speed: whole percent, rounded down, costs ~5 % of
+    # the process time; the star above stays within 3 % overall)
+    assert 0.97 <= c["duration_ratio"] <= 1.06 and c["process_speed_ratio_max"] <= 1.02
+
+
 def test_dense_spraying_path_at_1_m_s():
     cell, traj = spraying_1ms()
     files, rep = render_with_report("kuka_krl", traj, cell=cell, name="SPRAY_1MS")
