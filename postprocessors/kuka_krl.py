@@ -1,13 +1,14 @@
 """KUKA KRL (KRC4, KSS 8.x): a ``.src`` + ``.dat`` pair per module.
 
-Program layout (main module ``NAME``; sub-modules ``NAME_001``... when the motion lines exceed
-``lines_per_file``)::
+Program layout (main module ``NAME``; sub-modules ``NAME_<hash>_001``... when the program
+exceeds ``lines_per_file`` physical lines)::
 
     &ACCESS RVP / &REL 1
     DEF NAME( )
       ;FOLD PROVENANCE   generator, job id, plan hash, robot, tool/base frames, thinning
-      ;FOLD INI          BAS(#INITMOV,0), $BWDSTART=FALSE, default speeds/accelerations, $APO
-      ;FOLD TOOL_BASE    $TOOL/$BASE from TOOL_DATA[n]/BASE_DATA[n] or explicit frames
+      ;FOLD INI          INTERRUPT 3 (IR_STOPM), BAS(#INITMOV,0), $BWDSTART=FALSE, default
+                         speeds/accelerations, $ADVANCE (from the braking distance), $APO
+      ;FOLD TOOL_BASE    LOAD_DATA[n] + BAS(#TOOL,n) / BAS(#BASE,n), or explicit frames + $LOAD
       SPTP XPHOME        exact stop, home speed
       SPTP XPSTART       first knot of the trajectory, exact stop, home speed
       ;FOLD SEG i KIND   one fold per trajectory segment: approach, process..., retract
@@ -20,9 +21,9 @@ Motion modes (option ``motion``): ``"sptp"`` (default, KSS 8 spline PTP, E6AXIS 
 speed per move ``WITH $VEL_AXIS[1] = SVEL_JOINT(pct)``); ``"ptp"`` (classic PTP ... C_PTP with
 ``$VEL_AXIS[i]``/``$VEL_EXTAX[i]`` assignments for older KSS); ``"slin"`` / ``"lin"`` (Cartesian
 E6POS of the TCP in the workpiece frame with the S/T bits of the planned joint solution,
-``$VEL.CP`` in m/s). Joint-speed percentages are integers by default (``speed_decimals=0``:
-KSS shows and stores them as whole percent); :func:`postprocessors._common.quantise_speeds`
-diffuses the rounding error so the total time still matches the plan.
+``$VEL.CP`` in m/s, ``$VEL.ORI1/2`` in deg/s). Joint-speed percentages are whole percent
+(``$VEL_AXIS`` is an INT on KSS 8), rounded down on process moves and then fitted against the
+controller model (:mod:`postprocessors.controller_sim`), which also judges the result.
 """
 
 from __future__ import annotations
@@ -254,20 +255,19 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
         robot_model_opt = robot_model(cell.robot)
     last: tuple[dict[str, str], dict[str, Any]] | None = None
     problems: list[str] = []
+    notes: list[str] = []
     for attempt in range(5):
         files, report, problems = _render_once(
             traj, cell, name, {**opts, "min_move_s": min_move, "robot_model": robot_model_opt})
         last = (files, report)
-        thin_on = report["thinning"]["enabled"]
-        if not problems or not thin_on:
+        if not problems or not report["thinning"]["enabled"] or attempt == 4:
             break
-        report["warnings"].append(f"controller model: {problems[0]}; re-thinned with a "
-                                  f"minimum move duration of {1.5 * min_move:.3f} s")
+        notes.append(f"controller model: {problems[0]}; re-thinned with a minimum move "
+                     f"duration of {1.5 * min_move:.3f} s")
         min_move *= 1.5
-        if attempt == 4:
-            break
     assert last is not None
     files, report = last
+    report["warnings"].extend(notes)
     if problems:
         msg = "controller model: " + "; ".join(problems[:3])
         if check_mode == "refuse":
