@@ -615,6 +615,8 @@ def _render_once(traj: TimedTrajectory, cell: Cell, name: str, opts: dict[str, A
             "t_sim_s": sim.t_sim.round(5).tolist(),
             "tcp_mm_s_planned": np.where(t_plan > 0, chord / np.maximum(t_plan, 1e-12), 0.0)
             .round(3).tolist(),
+            "tcp_mm_s_commanded": np.where(sim.t_cmd > 0, chord / np.maximum(sim.t_cmd, 1e-12),
+                                           0.0).round(3).tolist(),
             "tcp_mm_s_simulated": np.where(sim.t_sim > 0, chord / np.maximum(sim.t_sim, 1e-12),
                                            0.0).round(3).tolist()}
         problems = controller_problems(sim, t_plan, [f"XP{m.point}" for m in moves],
