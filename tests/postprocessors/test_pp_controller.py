@@ -9,10 +9,9 @@ from functools import cache
 import numpy as np
 import pytest
 
-from cellsvc.errors import InvalidInput
+from cellsvc.errors import Infeasible, InvalidInput
 from cellsvc.kinematics import robot_model
 from cellsvc.model.cell import Tool, ToolLoad
-from cellsvc.units import rad_to_deg
 from postprocessors import krl_check, parse, render_with_report
 from postprocessors.controller_sim import required_advance, simulate_moves
 from tests.postprocessors.helpers import KR8, cell_for, synthetic
@@ -161,10 +160,11 @@ def test_model_look_ahead_cannot_brake_from_dense_fast_moves():
 
 def test_refused_when_the_controller_would_stop_mid_process():
     tr = synthetic(n=400, duration=4.0, speed=0.9, seed=2)
-    with pytest.raises(Exception) as e:
+    with pytest.raises(Infeasible) as e:
         render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(), thin=False,
                            advance=0, fit_speeds=False)
     assert "controller model" in str(e.value) and "XP" in str(e.value)
+    assert e.value.details["constraint"] == "controller"
     _, rep = render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(),
                                 thin=False, advance=0, fit_speeds=False,
                                 controller_check="warn")
@@ -253,4 +253,3 @@ def test_advance_and_min_move_options_are_validated():
         with pytest.raises(InvalidInput) as e:
             render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(), **{k: v})
         assert e.value.field == f"options.{k}"
-    assert rad_to_deg(1.0) > 57
