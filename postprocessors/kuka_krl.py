@@ -52,6 +52,7 @@ from postprocessors._common import (
     safe_comment,
     sanitize_identifier,
     short_hash,
+    tcp_kinematics,
 )
 from postprocessors.controller_sim import (
     KRC4_IPO_S,
@@ -248,17 +249,17 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
                            field="options.controller_check")
     ipo = float(opts.get("ipo_s", KRC4_IPO_S))
     min_move = float(opts.pop("min_move_s", 3 * ipo))
-    robot_model_opt = opts.pop("robot_model", None)
-    if robot_model_opt is None:
-        from cellsvc.kinematics import robot_model  # built once for all attempts
+    if opts.get("controller") is None:
+        # the controller facts once for all attempts (callers without a setup)
+        from cellsvc.planning.setup import controller_frames
 
-        robot_model_opt = robot_model(cell.robot)
+        opts["controller"] = controller_frames(cell, opts.pop("robot_model", None))
     last: tuple[dict[str, str], dict[str, Any]] | None = None
     problems: list[str] = []
     notes: list[str] = []
     for attempt in range(5):
         files, report, problems = _render_once(
-            traj, cell, name, {**opts, "min_move_s": min_move, "robot_model": robot_model_opt})
+            traj, cell, name, {**opts, "min_move_s": min_move})
         last = (files, report)
         if not problems or not report["thinning"]["enabled"] or attempt == 4:
             break
@@ -337,10 +338,7 @@ def _render_once(traj: TimedTrajectory, cell: Cell, name: str, opts: dict[str, A
     cart = motion in ("slin", "lin")
     ext_pad = data.robot_axes < len(data.axis_names)
     names = data.axis_names
-    from cellsvc.kinematics import CellKinematics
-
-    ck = CellKinematics(cell, data.robot)
-    Hs = ck.tcp_in_workpiece_batch(data.q[prog.knots])
+    Hs = tcp_kinematics(data, cell).tcp_in_workpiece_batch(data.q[prog.knots])
 
     # Cartesian targets: TCP in the workpiece frame + S/T of the planned solution
     poses: list[str] = []
