@@ -10,6 +10,8 @@ import threading
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cellsvc.errors import InvalidInput
 from cellsvc.kinematics import robot_model
@@ -180,3 +182,36 @@ def test_setup_is_a_planning_setup_in_every_stage() -> None:
     a = time_parametrize(setup, res, TimingOptions())
     b = time_parametrize(res, cell=setup.cell, path=setup.path, process=setup.process)
     assert np.array_equal(a.t, b.t) and np.array_equal(a.q, b.q)
+
+
+# ------------------------------------------------------------------------------- frames
+_ang = st.floats(-3.0, 3.0, allow_nan=False)
+_len = st.floats(-0.5, 0.5, allow_nan=False)
+_frame = st.tuples(_ang, _ang, _ang, _len, _len, _len)
+
+
+def _H(f: tuple[float, ...]) -> np.ndarray:
+    from cellsvc.transforms import rpy_to_matrix
+
+    return make_transform(rpy_to_matrix(f[:3]), f[3:])
+
+
+@settings(max_examples=30, deadline=None)
+@given(tcp=_frame, wp=_frame, base=_frame, stationary=st.booleans(),
+       q=st.lists(st.floats(-1.5, 1.5, allow_nan=False), min_size=6, max_size=6))
+def test_resolved_frames_reproduce_the_augmented_kinematics(
+        tcp: tuple[float, ...], wp: tuple[float, ...], base: tuple[float, ...],
+        stationary: bool, q: list[float]) -> None:
+    # H_P_T(q) from the mounting-free constants equals (2.9) / (2.10); the flange target
+    # of that pose gives back the flange pose.
+    cell = Cell(robot=KR8, tool={"tcp": _H(tcp)}, workpiece_pose=_H(wp), base=_H(base),
+                mounting="stationary" if stationary else "flange")
+    k = build_setup(cell, kr8_path(2)).kin
+    H_B_E = k.robot.fk(np.asarray(q))
+    if k.tool_on_flange:
+        expect = np.linalg.inv(k.H_B_fixed) @ H_B_E @ k.H_E_carried
+    else:
+        expect = np.linalg.inv(k.H_E_carried) @ np.linalg.inv(H_B_E) @ k.H_B_fixed
+    got = k.tcp_in_workpiece(np.asarray(q))
+    assert np.allclose(got, expect, atol=1e-9)
+    assert np.allclose(k.flange_targets(got), H_B_E, atol=1e-9)
