@@ -175,31 +175,8 @@ def surrogate_optimize(
         best = Fa[best_i]
         s_fit = _fit(Ua, Fa)
         k = min(batch_size, budget - len(U))
-        # Candidates: perturb the best point (each coordinate with prob p), and uniform ones.
-        p = min(1.0, 20.0 / d)
-        n_loc = n_cand // 2
-        mask = rng.random((n_loc, d)) < p
-        mask[np.arange(n_loc), rng.integers(0, d, n_loc)] = True
-        local = Ua[best_i] + mask * rng.normal(0.0, sigma, (n_loc, d))
-        local = np.abs(local)
-        local = np.where(local > 1, 2 - local, local).clip(0, 1)  # reflect into the box
-        cand = np.vstack([local, rng.random((n_cand - n_loc, d))])
-        s = s_fit(cand)
-        chosen: list[np.ndarray] = []
-        pts = Ua
-        for _ in range(k):
-            dist = np.min(np.linalg.norm(cand[:, None, :] - pts[None], axis=2), axis=1)
-            w = weights[wi % len(weights)]
-            wi += 1
-            vs = (s - s.min()) / (np.ptp(s) or 1.0)
-            vd = (dist.max() - dist) / (np.ptp(dist) or 1.0)
-            merit = w * vs + (1 - w) * vd
-            merit[dist < 1e-9] = np.inf
-            j = int(np.argmin(merit))
-            if not np.isfinite(merit[j]):
-                break
-            chosen.append(cand[j].copy())
-            pts = np.vstack([pts, cand[j]])
+        cand = _candidates(rng, Ua[best_i], sigma, n_cand)
+        chosen, wi = _select(cand, s_fit(cand), Ua, k, weights, wi)
         if not chosen:
             chosen = [rng.random(d)]
         if run(chosen):
@@ -225,6 +202,42 @@ def surrogate_optimize(
                           evals_to_best=best_i + 1, X=np.array([to_x(u) for u in U]), y=y,
                           history_best=run_best, stopped=stopped,
                           info={"seed": seed, "batch_size": batch_size, "n_init": n0})
+
+
+def _candidates(rng: np.random.Generator, best: np.ndarray, sigma: float, n_cand: int
+                ) -> np.ndarray:
+    """Candidates in the unit box: the best point perturbed (each coordinate with
+    probability p, at least one, reflected into the box), and as many uniform ones."""
+    d = len(best)
+    p = min(1.0, 20.0 / d)
+    n_loc = n_cand // 2
+    mask = rng.random((n_loc, d)) < p
+    mask[np.arange(n_loc), rng.integers(0, d, n_loc)] = True
+    local = best + mask * rng.normal(0.0, sigma, (n_loc, d))
+    local = np.abs(local)
+    local = np.where(local > 1, 2 - local, local).clip(0, 1)  # reflect into the box
+    return np.vstack([local, rng.random((n_cand - n_loc, d))])
+
+
+def _select(cand: np.ndarray, s: np.ndarray, pts: np.ndarray, k: int,
+            weights: tuple[float, ...], wi: int) -> tuple[list[np.ndarray], int]:
+    """Up to k candidates by the merit w * surrogate + (1 - w) * (closeness to the known
+    points), cycling the weights; returns them and the next weight index."""
+    chosen: list[np.ndarray] = []
+    for _ in range(k):
+        dist = np.min(np.linalg.norm(cand[:, None, :] - pts[None], axis=2), axis=1)
+        w = weights[wi % len(weights)]
+        wi += 1
+        vs = (s - s.min()) / (np.ptp(s) or 1.0)
+        vd = (dist.max() - dist) / (np.ptp(dist) or 1.0)
+        merit = w * vs + (1 - w) * vd
+        merit[dist < 1e-9] = np.inf
+        j = int(np.argmin(merit))
+        if not np.isfinite(merit[j]):
+            break
+        chosen.append(cand[j].copy())
+        pts = np.vstack([pts, cand[j]])
+    return chosen, wi
 
 
 def _fit(U: np.ndarray, F: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
