@@ -10,9 +10,10 @@ The per-pose classification and the failure diagnosis live in
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, ValidationError
 
 from cellsvc.errors import InvalidInput
 from cellsvc.planning.diagnosis import (
@@ -22,8 +23,8 @@ from cellsvc.planning.diagnosis import (
 )
 from cellsvc.transforms import rot_x, rot_y, rot_z
 
-__all__ = ["CODES", "LABELS", "FeasibilityMap", "classify_unreachable", "collision_checker",
-           "diagnose_failure", "feasibility_map", "unconstrained_ik"]
+__all__ = ["CODES", "LABELS", "FeasibilityMap", "MapOptions", "classify_unreachable",
+           "collision_checker", "diagnose_failure", "feasibility_map", "unconstrained_ik"]
 
 CODES = {"reachable": 0, "singularity": 1, "joint_limit": 2, "reach": 3, "collision": 4}
 LABELS = {v: k for k, v in CODES.items()}
@@ -110,36 +111,50 @@ def _axis_delta(axis: str, v: float) -> np.ndarray:
     return D
 
 
-def feasibility_map(
-    cell: Any,
-    path: Any = None,
-    *,
-    axis: str = "rz",
-    values: np.ndarray | None = None,
-    step: float = np.deg2rad(10.0),
-    max_poses: int = 120,
-    plan: Any = None,
-    q_min: Any = None,
-    q_max: Any = None,
-    sing_tol: float = 1e-3,
-    classify_limits: bool = True,
-    collision: bool | None = None,
-    process: Any = None,
-) -> FeasibilityMap:
-    """Feasibility map of ``path``: every (sampled) pose x every sampled value of ``axis``.
+class MapOptions(BaseModel):
+    """What a feasibility map samples: ``axis`` (x, y, z, rx, ry, rz of T in M); ``values``
+    (default for rotations: every ``step`` over [-pi, pi); translations need values, m); at
+    most ``max_poses`` pose columns; tighter joint limits ``q_min``/``q_max``; ``sing_tol``
+    (sigma_min below it: singular); ``classify_limits`` (tell joint limit from reach);
+    ``collision`` (None: on when the cell has obstacles and the process enables it)."""
 
-    values default: rotation axes every ``step`` over [-pi, pi); translation axes need values.
-    plan: a PlanResult whose deviations are drawn as the chosen solution.
+    model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+    axis: Literal["x", "y", "z", "rx", "ry", "rz"] = "rz"
+    values: Any = None
+    step: float = float(np.deg2rad(10.0))
+    max_poses: int = 120
+    q_min: Any = None
+    q_max: Any = None
+    sing_tol: float = 1e-3
+    classify_limits: bool = True
+    collision: bool | None = None
+
+
+def feasibility_map(cell: Any, path: Any = None, *, plan: Any = None, process: Any = None,
+                    options: MapOptions | None = None, **kw: Any) -> FeasibilityMap:
+    """Feasibility map of ``path``: every (sampled) pose x every sampled value of an axis.
+
     ``cell`` may be the job's PlanningSetup (then ``path`` and ``process`` default to its own).
+    plan: a PlanResult whose deviations are drawn as the chosen solution. ``options`` (a
+    :class:`MapOptions`) or its fields as keywords.
     """
     from cellsvc.planning.setup import PlanningSetup
 
-    if axis not in _AXIS_INDEX:
-        raise InvalidInput(f"axis must be one of {sorted(_AXIS_INDEX)}", field="axis")
+    if options is None:
+        if kw.get("axis", "rz") not in _AXIS_INDEX:
+            raise InvalidInput(f"axis must be one of {sorted(_AXIS_INDEX)}", field="axis")
+        try:
+            options = MapOptions(**kw)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            name = str(err["loc"][0]) if err.get("loc") else "options"
+            raise InvalidInput(f"{name}: {err['msg']}", field=name) from None
+    o = options
+    values = o.values
     if values is None:
-        if _AXIS_INDEX[axis] < 3:
+        if _AXIS_INDEX[o.axis] < 3:
             raise InvalidInput("translation axes need explicit values (m)", field="values")
-        values = np.arange(-np.pi, np.pi - 1e-9, step)
+        values = np.arange(-np.pi, np.pi - 1e-9, o.step)
     values = np.asarray(values, dtype=float)
     if isinstance(cell, PlanningSetup):
         setup = cell if path is None else cell.with_path(path)
@@ -147,53 +162,50 @@ def feasibility_map(
             setup = PlanningSetup.build(setup.cell, setup.path, process, robot=setup.machine)
     else:
         setup = PlanningSetup.build(cell, path, process)
-    setup = setup.with_joint_limits(q_min, q_max)
-    ck, lo, hi = setup.kin, setup.q_min, setup.q_max
-    robot = ck.robot
+    setup = setup.with_joint_limits(o.q_min, o.q_max)
     poses = setup.poses
     N = len(poses)
-    cols = np.unique(np.linspace(0, N - 1, min(N, max_poses)).round().astype(int))
-    checker = setup.collision_checker(collision)
+    cols = np.unique(np.linspace(0, N - 1, min(N, o.max_poses)).round().astype(int))
+    checker = setup.collision_checker(o.collision)
     codes = np.zeros((len(values), len(cols)), dtype=np.int8)
     nsol = np.zeros((len(values), len(cols)), dtype=np.int16)
     for i, v in enumerate(values):
-        Hs = poses[cols] @ _axis_delta(axis, v)
-        H_B_E = ck.flange_targets(Hs)
-        sols = robot.ik_batch(H_B_E)
+        H_B_E = setup.kin.flange_targets(poses[cols] @ _axis_delta(o.axis, v))
+        sols = setup.robot.ik_batch(H_B_E)
         for j, s in enumerate(sols):
-            s = np.asarray(s, dtype=float).reshape(-1, robot.dof)
-            s = s[np.all((s >= lo - 1e-9) & (s <= hi + 1e-9), axis=1)] if len(s) else s
-            nsol[i, j] = len(s)
-            if len(s) == 0:
-                if classify_limits:
-                    seeds = [np.asarray(x).reshape(-1, robot.dof)[0] for x in sols
-                             if np.size(x)][:1]
-                    c = classify_unreachable(robot, H_B_E[j], lo, hi, seeds, setup.seed)
-                    codes[i, j] = CODES[c["reason"]]
-                else:
-                    codes[i, j] = CODES["reach"]
-                continue
-            if len(s) > 16:
-                # A redundant robot has hundreds of solutions per cell (psi grid x
-                # branches), mostly near-duplicates: one per 0.5 rad joint-space cell
-                # (vectorised; the greedy (3.64) filter costs more than the checks).
-                _, first = np.unique(np.floor(s / 0.5).astype(np.int64), axis=0,
-                                     return_index=True)
-                s = s[np.sort(first)]
-            # A cell is reachable if ANY solution is collision-free and regular: stop at
-            # the first one (checking every solution made iiwa maps take minutes).
-            code, any_free = None, False
-            for q in s:
-                if checker is not None and np.min(checker.min_distances(q)) <= 0.0:
-                    continue
-                any_free = True
-                if robot.singularity(q)["sigma_min"] >= sing_tol:
-                    code = CODES["reachable"]
-                    break
-            if code is None:
-                code = CODES["singularity"] if any_free else CODES["collision"]
-            codes[i, j] = code
+            codes[i, j], nsol[i, j] = _code(setup, checker, H_B_E[j], s, sols, o)
     chosen = None
     if plan is not None and getattr(plan, "deviations", None) is not None and len(plan.q):
-        chosen = np.asarray(plan.deviations)[cols, _AXIS_INDEX[axis]]
-    return FeasibilityMap(axis, values, cols, codes, nsol, chosen)
+        chosen = np.asarray(plan.deviations)[cols, _AXIS_INDEX[o.axis]]
+    return FeasibilityMap(o.axis, values, cols, codes, nsol, chosen)
+
+
+def _code(setup: Any, checker: Any, H_B_E: np.ndarray, s: Any, sols: list[Any],
+          o: MapOptions) -> tuple[int, int]:
+    """(CODES value, solutions within the limits) of one map cell."""
+    robot, lo, hi = setup.robot, setup.q_min, setup.q_max
+    s = np.asarray(s, dtype=float).reshape(-1, robot.dof)
+    s = s[np.all((s >= lo - 1e-9) & (s <= hi + 1e-9), axis=1)] if len(s) else s
+    n = len(s)
+    if n == 0:
+        if not o.classify_limits:
+            return CODES["reach"], 0
+        seeds = [np.asarray(x).reshape(-1, robot.dof)[0] for x in sols if np.size(x)][:1]
+        c = classify_unreachable(robot, H_B_E, lo, hi, seeds, setup.seed)
+        return CODES[c["reason"]], 0
+    if n > 16:
+        # A redundant robot has hundreds of solutions per cell (psi grid x
+        # branches), mostly near-duplicates: one per 0.5 rad joint-space cell
+        # (vectorised; the greedy (3.64) filter costs more than the checks).
+        _, first = np.unique(np.floor(s / 0.5).astype(np.int64), axis=0, return_index=True)
+        s = s[np.sort(first)]
+    # A cell is reachable if ANY solution is collision-free and regular: stop at
+    # the first one (checking every solution made iiwa maps take minutes).
+    any_free = False
+    for q in s:
+        if checker is not None and np.min(checker.min_distances(q)) <= 0.0:
+            continue
+        any_free = True
+        if robot.singularity(q)["sigma_min"] >= o.sing_tol:
+            return CODES["reachable"], n
+    return (CODES["singularity"] if any_free else CODES["collision"]), n
