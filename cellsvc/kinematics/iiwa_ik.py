@@ -62,6 +62,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cellsvc.errors import InvalidInput
+from cellsvc.kinematics.filters import min_distance_indices
 from cellsvc.transforms import check_transform, check_transforms
 
 FloatArray = NDArray[np.float64]
@@ -435,37 +436,6 @@ def _ik_chunk(Hs: FloatArray, psi: FloatArray, d_bs: float, d_se: float, d_ew: f
 
 def min_distance_filter(solutions: ArrayLike, q_ref: ArrayLike | None = None,
                         q_dist: float = 0.5) -> NDArray[np.intp]:
-    """Minimum-distance filter (3.64): indices of a subset whose pairwise max-norm distances
-    all exceed ``q_dist``.
-
-    Greedy and deterministic: candidates are visited in order of increasing max-norm distance
-    to ``q_ref`` (ties and ``q_ref=None``: the given order); a candidate is kept if it is
-    farther than ``q_dist`` from every solution kept so far. Returns the kept row indices
-    in visiting order (use them to index q, psi and branch alike).
-    """
-    Q = np.asarray(solutions, dtype=float)
-    if Q.ndim != 2:
-        raise InvalidInput(f"solutions: expected shape (k, n), got {Q.shape}",
-                           field="solutions")
-    if not np.all(np.isfinite(Q)):
-        raise InvalidInput("solutions: contains NaN or infinity", field="solutions")
-    if not (np.isfinite(q_dist) and q_dist >= 0):
-        raise InvalidInput(f"q_dist must be finite and >= 0, got {q_dist!r}", field="q_dist")
-    k = Q.shape[0]
-    if k == 0:
-        return np.zeros(0, dtype=np.intp)
-    if q_ref is None:
-        order = np.arange(k)
-    else:
-        r = np.asarray(q_ref, dtype=float)
-        if r.shape != (Q.shape[1],) or not np.all(np.isfinite(r)):
-            raise InvalidInput(f"q_ref: expected {Q.shape[1]} finite values", field="q_ref")
-        order = np.argsort(np.max(np.abs(Q - r), axis=1), kind="stable")
-    alive = np.ones(k, dtype=bool)
-    kept: list[int] = []
-    for i in order:
-        if not alive[i]:
-            continue
-        kept.append(int(i))
-        alive &= np.max(np.abs(Q - Q[i]), axis=1) > q_dist
-    return np.asarray(kept, dtype=np.intp)
+    """Minimum-distance filter (3.64) as row indices (use them to index q, psi and branch
+    alike): :func:`cellsvc.kinematics.filters.min_distance_indices`."""
+    return min_distance_indices(solutions, q_dist, q_ref)
