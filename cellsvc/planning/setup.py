@@ -18,12 +18,14 @@ What is compiled (and nowhere rebuilt downstream):
 - the job's seed (for the stages that draw random numbers).
 
 The value is immutable (frozen); derived data is computed lazily and cached on it. It never
-imports the store, the API or the queue. pinocchio work buffers (``Data``) are per thread
-(:attr:`cellsvc.kinematics.RobotModel.data`), so one setup may be shared by threads.
+imports the store, the API or the queue. Work buffers are per thread: pinocchio ``Data`` of
+the robot (:attr:`cellsvc.kinematics.RobotModel.data`) and the collision world (one checker
+per thread), so one setup may be shared by threads.
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any, Literal
@@ -277,12 +279,15 @@ class PlanningSetup:
 
     def collision_world(self, *, workpiece_shapes: Any = (), self_collision: bool = True,
                         allowed_pairs: Any = ()) -> Any:
-        """A :class:`~cellsvc.planning.collision.CollisionChecker`, cached per options."""
+        """A :class:`~cellsvc.planning.collision.CollisionChecker`, cached per options and
+        per thread."""
         from cellsvc.planning.collision import CollisionChecker
 
         ws = tuple(workpiece_shapes or ())
         ap = tuple(tuple(p) for p in (allowed_pairs or ()))
-        key = ("collision", tuple(w.model_dump_json() for w in ws), bool(self_collision), ap)
+        # One checker per thread: it holds its own pinocchio Data and coal buffers.
+        key = ("collision", threading.get_ident(), tuple(w.model_dump_json() for w in ws),
+               bool(self_collision), ap)
         got = self._worlds.get(key)
         if got is None:
             got = CollisionChecker(self.cell, self.robot, workpiece_shapes=ws,

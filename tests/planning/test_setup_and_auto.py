@@ -99,6 +99,22 @@ def test_pinocchio_data_is_per_thread() -> None:
         assert all(np.array_equal(h, expected[i]) for h in got[i])
 
 
+def test_collision_world_built_once_per_thread() -> None:
+    box = {"name": "box", "shape": {"type": "box", "size": [0.2, 0.2, 0.2]},
+           "pose": make_transform(None, [1.2, 0.0, 0.1])}
+    setup = build_setup(Cell(robot=KR8, obstacles=[box]), kr8_path(), "drawing")
+    a = setup.collision_checker()
+    assert a is setup.collision_checker() and a.names == ["box"]
+    assert setup.with_path(kr8_path(5)).collision_checker() is a  # same cell and robot
+    other: list[object] = []
+    t = threading.Thread(target=lambda: other.append(setup.collision_checker()))
+    t.start()
+    t.join()
+    assert other[0] is not a  # its own pinocchio Data and coal buffers
+    q = np.deg2rad([10, -80, 95, 30, 20, 40])
+    assert np.allclose(other[0].min_distances(q), a.min_distances(q))  # type: ignore[attr-defined]
+
+
 # ------------------------------------------------------------------------------- options
 def test_typed_options_name_the_field() -> None:
     with pytest.raises(InvalidInput) as e:
