@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 import trimesh
+from pydantic import BaseModel, ConfigDict, StrictFloat, StrictInt, ValidationError
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from cellsvc.errors import Infeasible, InvalidInput
@@ -428,31 +429,35 @@ def _lscm_project(mesh: trimesh.Trimesh, pat: Pattern, anchor: FloatArray, f0: i
 # ----------------------------------------------------------------------------- API
 
 
-def project(
-    mesh: trimesh.Trimesh,
-    pattern: Pattern | Sequence[Any] | np.ndarray,
-    method: str = "lscm",
-    anchor: Sequence[float] | None = None,
-    direction: Sequence[float] | None = None,
-    location: Sequence[float] | None = None,
-    rotation: float = 0.0,
-    scale: float = 1.0,
-    plane_normal: Sequence[float] | None = None,
-    resolution: float | None = DEFAULT_RESOLUTION,
-    approach_distance: float | None = None,
-    reference_x: XRef | None = None,
-    *,
-    up: Sequence[float] = (0.0, 0.0, 1.0),
-    max_incidence: float = np.radians(75.0),
-    normals: str = "surface",
-    segmentation: Segmentation | None = None,
-    sharpness_threshold: float = np.radians(30.0),
-    solver: str = "igl",
-    lead_in_out: bool = False,
-) -> ManufacturingPath:
+class ProjectionOptions(BaseModel):
+    """The options of :func:`project` (see its docstring), validated once."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+    method: str = "lscm"
+    anchor: Any = None  # 3D point (m); default: the mesh's top centre
+    direction: Any = None  # pattern x on the surface
+    location: Any = None  # pattern offset (m) before placing it
+    rotation: float = 0.0
+    scale: float = 1.0
+    plane_normal: Any = None  # parallel projection: the plane's normal
+    resolution: StrictFloat | StrictInt | None = DEFAULT_RESOLUTION
+    approach_distance: float | None = None
+    reference_x: Any = None  # XRef: "auto" | "horizontal" | "tangent" | 3-vector
+    up: Any = (0.0, 0.0, 1.0)
+    max_incidence: float = float(np.radians(75.0))
+    normals: str = "surface"
+    segmentation: Any = None  # a Segmentation to reuse
+    sharpness_threshold: float = float(np.radians(30.0))
+    solver: str = "igl"
+    lead_in_out: bool = False
+
+
+def project(mesh: trimesh.Trimesh, pattern: Pattern | Sequence[Any] | np.ndarray,
+            options: ProjectionOptions | None = None, **kw: Any) -> ManufacturingPath:
     """Project ``pattern`` onto ``mesh``; see the module docstring for the method.
 
-    Units are metres/radians. ``resolution`` is the spacing of the samples on the surface
+    ``options`` (:class:`ProjectionOptions`) or its fields as keywords. Units are
+    metres/radians. ``resolution`` is the spacing of the samples on the surface
     (None: the pattern's own points, mapped as they are). ``approach_distance`` (default
     0.05 m) is the retract/approach height between disconnected segments. ``reference_x``:
     "auto" (default), "horizontal", "tangent" or a 3-vector (frames.py). ``normals``
@@ -460,6 +465,22 @@ def project(
     direction, as in the thesis; all frames equal). Returns a ManufacturingPath whose
     ``report`` holds the placement, per-segment distortion metrics and a summary.
     """
+    if options is None:
+        try:
+            options = ProjectionOptions(**kw)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            name = str(err["loc"][0]) if err.get("loc") else "options"
+            raise InvalidInput(f"{name}: {err['msg']}", field=name) from None
+    elif kw:
+        raise InvalidInput("give the projection options either as a model or as keywords",
+                           field="options")
+    o = options
+    method, anchor, direction, location = o.method, o.anchor, o.direction, o.location
+    rotation, scale, plane_normal, resolution = o.rotation, o.scale, o.plane_normal, o.resolution
+    approach_distance, reference_x, up = o.approach_distance, o.reference_x, o.up
+    max_incidence, normals, segmentation = o.max_incidence, o.normals, o.segmentation
+    sharpness_threshold, solver, lead_in_out = o.sharpness_threshold, o.solver, o.lead_in_out
     mesh = check_mesh(mesh)
     if method not in ("lscm", "parallel"):
         raise InvalidInput(f"method must be 'lscm' or 'parallel', got {method!r}",

@@ -129,6 +129,19 @@ def test_typed_options_name_the_field() -> None:
     assert FastOptions.parse({"q_dist": 1}).q_dist == 1  # kept as given (int)
 
 
+def test_projection_and_map_options_name_the_field() -> None:
+    from cellsvc.geometry import generate
+    from cellsvc.geometry.projection import project
+    from cellsvc.planning.feasibility import feasibility_map
+
+    with pytest.raises(InvalidInput) as e:
+        project(generate.box(), generate.circle(0.01), methd="lscm")  # typo: no TypeError
+    assert e.value.field == "methd"
+    with pytest.raises(InvalidInput) as e:
+        feasibility_map(Cell(robot=KR8), kr8_path(), max_pose=3)
+    assert e.value.field == "max_pose"
+
+
 def test_auto_options_nested_prefixed_and_shared() -> None:
     o = AutoOptions.parse({"psi_step": 0.2, "graph_rot_step": 0.3,
                            "optimal": {"max_starts": 2}, "fast": {"objective": "margin"}})
