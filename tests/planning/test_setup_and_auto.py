@@ -10,6 +10,8 @@ import threading
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cellsvc.errors import InvalidInput
 from cellsvc.kinematics import robot_model
@@ -97,6 +99,22 @@ def test_pinocchio_data_is_per_thread() -> None:
         assert all(np.array_equal(h, expected[i]) for h in got[i])
 
 
+def test_collision_world_built_once_per_thread() -> None:
+    box = {"name": "box", "shape": {"type": "box", "size": [0.2, 0.2, 0.2]},
+           "pose": make_transform(None, [1.2, 0.0, 0.1])}
+    setup = build_setup(Cell(robot=KR8, obstacles=[box]), kr8_path(), "drawing")
+    a = setup.collision_checker()
+    assert a is setup.collision_checker() and a.names == ["box"]
+    assert setup.with_path(kr8_path(5)).collision_checker() is a  # same cell and robot
+    other: list[object] = []
+    t = threading.Thread(target=lambda: other.append(setup.collision_checker()))
+    t.start()
+    t.join()
+    assert other[0] is not a  # its own pinocchio Data and coal buffers
+    q = np.deg2rad([10, -80, 95, 30, 20, 40])
+    assert np.allclose(other[0].min_distances(q), a.min_distances(q))  # type: ignore[attr-defined]
+
+
 # ------------------------------------------------------------------------------- options
 def test_typed_options_name_the_field() -> None:
     with pytest.raises(InvalidInput) as e:
@@ -109,6 +127,19 @@ def test_typed_options_name_the_field() -> None:
         FastOptions.parse({"objective": "shortest"})
     assert e.value.field == "objective"
     assert FastOptions.parse({"q_dist": 1}).q_dist == 1  # kept as given (int)
+
+
+def test_projection_and_map_options_name_the_field() -> None:
+    from cellsvc.geometry import generate
+    from cellsvc.geometry.projection import project
+    from cellsvc.planning.feasibility import feasibility_map
+
+    with pytest.raises(InvalidInput) as e:
+        project(generate.box(), generate.circle(0.01), methd="lscm")  # typo: no TypeError
+    assert e.value.field == "methd"
+    with pytest.raises(InvalidInput) as e:
+        feasibility_map(Cell(robot=KR8), kr8_path(), max_pose=3)
+    assert e.value.field == "max_pose"
 
 
 def test_auto_options_nested_prefixed_and_shared() -> None:
@@ -180,3 +211,36 @@ def test_setup_is_a_planning_setup_in_every_stage() -> None:
     a = time_parametrize(setup, res, TimingOptions())
     b = time_parametrize(res, cell=setup.cell, path=setup.path, process=setup.process)
     assert np.array_equal(a.t, b.t) and np.array_equal(a.q, b.q)
+
+
+# ------------------------------------------------------------------------------- frames
+_ang = st.floats(-3.0, 3.0, allow_nan=False)
+_len = st.floats(-0.5, 0.5, allow_nan=False)
+_frame = st.tuples(_ang, _ang, _ang, _len, _len, _len)
+
+
+def _H(f: tuple[float, ...]) -> np.ndarray:
+    from cellsvc.transforms import rpy_to_matrix
+
+    return make_transform(rpy_to_matrix(f[:3]), f[3:])
+
+
+@settings(max_examples=30, deadline=None)
+@given(tcp=_frame, wp=_frame, base=_frame, stationary=st.booleans(),
+       q=st.lists(st.floats(-1.5, 1.5, allow_nan=False), min_size=6, max_size=6))
+def test_resolved_frames_reproduce_the_augmented_kinematics(
+        tcp: tuple[float, ...], wp: tuple[float, ...], base: tuple[float, ...],
+        stationary: bool, q: list[float]) -> None:
+    # H_P_T(q) from the mounting-free constants equals (2.9) / (2.10); the flange target
+    # of that pose gives back the flange pose.
+    cell = Cell(robot=KR8, tool={"tcp": _H(tcp)}, workpiece_pose=_H(wp), base=_H(base),
+                mounting="stationary" if stationary else "flange")
+    k = build_setup(cell, kr8_path(2)).kin
+    H_B_E = k.robot.fk(np.asarray(q))
+    if k.tool_on_flange:
+        expect = np.linalg.inv(k.H_B_fixed) @ H_B_E @ k.H_E_carried
+    else:
+        expect = np.linalg.inv(k.H_E_carried) @ np.linalg.inv(H_B_E) @ k.H_B_fixed
+    got = k.tcp_in_workpiece(np.asarray(q))
+    assert np.allclose(got, expect, atol=1e-9)
+    assert np.allclose(k.flange_targets(got), H_B_E, atol=1e-9)
