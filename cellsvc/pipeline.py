@@ -214,13 +214,20 @@ def run_pipeline(
     opts = dict(spec.planner_options)
     res = plan(spec.cell, path, process, planner=spec.planner, **opts)
     timings["plan_s"] = time.perf_counter() - t1
+    # 2b. task space between the poses (issue 13): verified, densified where it fails
+    from cellsvc.planning import fidelity
+
+    n_input = len(path)
+    t1 = time.perf_counter()
+    res, path, fid_plan = fidelity.check_plan(spec.cell, path, process, res)
+    timings["fidelity_s"] = time.perf_counter() - t1
     ck = CellKinematics(spec.cell)
     robot = ck.robot
     summary: dict[str, Any] = {
         "program": spec.name,
         "robot": robot.name,
         "planner": res.planner,
-        "poses": len(path),
+        "poses": n_input,
         "segments": len(path.segments),
         "plan_ok": res.ok,
         "plan_hash": digest,
@@ -229,6 +236,8 @@ def run_pipeline(
     }
     if job_id:
         summary["job_id"] = job_id
+    if fid_plan:
+        summary["fidelity"] = {"plan": fid_plan}
     files: dict[str, bytes] = {}
     traj = None
     if res.ok:
@@ -237,7 +246,20 @@ def run_pipeline(
         t2 = time.perf_counter()
         traj = time_parametrize(res, cell=spec.cell, path=path, process=process,
                                 mode=spec.timing.mode)
+
+        def retime(tol: float) -> Any:
+            return time_parametrize(res, cell=spec.cell, path=path, process=process,
+                                    mode=spec.timing.mode, tolerance=tol)
+
+        traj, fid_rep, fid_traj = fidelity.check_trajectory(spec.cell, path, process, traj,
+                                                            retime)
+        summary.setdefault("fidelity", {})["trajectory"] = fid_traj
         timings["timing_s"] = time.perf_counter() - t2
+        if not fid_rep.ok:
+            res.ok = False
+            res.failure = fid_rep.failure()
+            summary["plan_ok"] = False
+    if res.ok and traj is not None:
         summary["cycle_time_s"] = round(traj.duration, 3)
         for k in ("speed_not_held", "utilisation"):
             if k in traj.report:

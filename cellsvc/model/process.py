@@ -114,16 +114,34 @@ class ProcessSpec(BaseModel):
         return factory()
 
 
-def _spec(name: str, speed: float, **tol: AxisTolerance) -> ProcessSpec:
+# Every preset keeps a hard safety distance (5.29) > 0: with 0 the optimiser's soft term
+# lets a start ride an obstacle's surface at 0 m, and the between-pose check then rejects it
+# for a numerical -1e-10 m (issue 13).
+PRESET_HARD_MIN_DISTANCE = 0.002  # m
+
+
+def _spec(name: str, speed: float, collision: CollisionSpec | None = None,
+          continuity_weight: float = 1.0, centering_weight: float = 0.01,
+          **tol: AxisTolerance) -> ProcessSpec:
     t = {a: AxisTolerance.exact() for a in AXES}
     t.update(tol)
-    return ProcessSpec(name=name, tolerances=t, speed=speed)
+    return ProcessSpec(name=name, tolerances=t, speed=speed,
+                       collision=collision or CollisionSpec(
+                           hard_min_distance=PRESET_HARD_MIN_DISTANCE),
+                       continuity_weight=continuity_weight, centering_weight=centering_weight)
 
 
 def _drawing() -> ProcessSpec:
     # Tab. 5.1: nib position exact; orientation +-40 deg about x, y, +-20 deg about z,
-    # A_o = diag(1, 1, 30) (the rectangular nib makes spin the costly deviation).
+    # A_o = diag(1, 1, 30) (the rectangular nib makes spin the costly deviation); collision
+    # (5.28) A_v = 1e3 active within 40 mm, (5.29) >= 2 mm; continuity (5.32) A_s = 5 (the
+    # per-joint factors diag(2, 2, 1, ...) are the robot-specific option continuity_scale);
+    # centring (5.34) 0.1. Equal to cellsvc.scenarios.drawing.table_5_1_process().
     return _spec("drawing", 0.05,
+                 collision=CollisionSpec(hard_min_distance=PRESET_HARD_MIN_DISTANCE,
+                                         soft_activation_distance=0.04, soft_weight=1e3,
+                                         interpolation_step=0.01),
+                 continuity_weight=5.0, centering_weight=0.1,
                  rx=AxisTolerance.window(-40 * DEG, 40 * DEG, 1.0),
                  ry=AxisTolerance.window(-40 * DEG, 40 * DEG, 1.0),
                  rz=AxisTolerance.window(-20 * DEG, 20 * DEG, 30.0))
@@ -131,8 +149,13 @@ def _drawing() -> ProcessSpec:
 
 def _spraying() -> ProcessSpec:
     # Tab. 5.2 / (5.41): x, y exact; z in [-55, 45] mm with A_p,z = 90; rx, ry exact;
-    # spin about z free.
+    # spin about z free; collision (5.28) A_v = 1e4 within 30 mm, (5.29) >= 2 mm;
+    # continuity (5.32) A_s = 5 I; centring 0.1. Equal to table_5_2_process().
     return _spec("spraying", 0.2,
+                 collision=CollisionSpec(hard_min_distance=PRESET_HARD_MIN_DISTANCE,
+                                         soft_activation_distance=0.03, soft_weight=1e4,
+                                         interpolation_step=0.02),
+                 continuity_weight=5.0, centering_weight=0.1,
                  z=AxisTolerance.window(-0.055, 0.045, 90.0),
                  rz=AxisTolerance.free())
 

@@ -65,6 +65,12 @@ GRAPH_DEFAULTS: dict[str, Any] = {
     "q_max": None,
     "collision": None,
     "max_nodes_per_pose": 4000,  # memory guard: nodes of one rung within the joint limits
+    # Deviation *rate* between adjacent poses (issue 13): a tolerance step between poses
+    # 1 mm apart swings the TCP off the path along the joint motion between them. Edges pay
+    # deviation_rate_weight * |d dev|^2 / ds (rad^2 / m; translations scaled by 0.1 m), and
+    # edges faster than max_deviation_rate (rad per m of path; None: no cap) are dropped.
+    "deviation_rate_weight": 1e-2,
+    "max_deviation_rate": None,
 }
 
 _TARGET_CHUNK = 16384  # IK targets per ik_batch call (bounds the transient solution lists)
@@ -141,6 +147,10 @@ def _options(options: dict[str, Any], redundant: bool) -> dict[str, Any]:
     if kw is not None and not (isinstance(kw, (int, np.integer)) and kw >= 0):
         raise InvalidInput("max_window_axes must be a non-negative integer or None",
                            field="max_window_axes")
+    for name in ("deviation_rate_weight", "max_deviation_rate"):
+        v = opts[name]
+        if v is not None and not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+            raise InvalidInput(f"{name} must be a number >= 0", field=name)
     mn = opts["max_nodes_per_pose"]
     if not (isinstance(mn, (int, np.integer)) and mn > 0):
         raise InvalidInput("max_nodes_per_pose must be a positive integer",
@@ -491,8 +501,9 @@ def plan_graph(cell: Any, path: Any, process: ProcessSpec | None = None, **optio
     else:
         td = time.perf_counter()
         offsets = np.concatenate([[0], np.cumsum(counts)])
-        idx, dead_at, gap, _ = ladder_dp(Qn, pen, offsets, opts["q_dist"],
-                                         float(opts["motion_weight"]))
+        idx, dead_at, gap, _ = ladder_dp(
+            Qn, pen, offsets, opts["q_dist"], float(opts["motion_weight"]),
+            edge_cost=deviation_rate_cost(nodes["dev_all"][samp], poses, opts))
         t_dp = time.perf_counter() - td
         if idx is None:
             failure = PlanFailure(dead_at + 1, "continuity",
@@ -531,14 +542,44 @@ def plan_graph(cell: Any, path: Any, process: ProcessSpec | None = None, **optio
 
 
 # --------------------------------------------------------------------------- dynamic programme
+def deviation_rate_cost(dev: np.ndarray, poses: np.ndarray, opts: dict[str, Any]
+                        ) -> Any:
+    """Edge cost/filter on the deviation change between adjacent poses (see GRAPH_DEFAULTS):
+    ``f(k, i, j) -> (extra cost, keep)`` for edges from global node i (pose k - 1) to j."""
+    w = float(opts.get("deviation_rate_weight") or 0.0)
+    cap = opts.get("max_deviation_rate")
+    if w <= 0 and cap is None:
+        return None
+    P = np.asarray(poses)
+    ds = np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1)
+    # the path's own rotation counts as length at 0.1 m (a spin in place is a step too)
+    c = np.einsum("nij,nij->n", P[:-1, :3, :3], P[1:, :3, :3])
+    ds = np.maximum(ds + 0.1 * np.arccos(np.clip((c - 1.0) / 2.0, -1.0, 1.0)), 1e-4)
+    scaled = np.asarray(dev, float) * np.array([10.0, 10.0, 10.0, 1.0, 1.0, 1.0])
+
+    def f(k: int, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        d = scaled[j] - scaled[i]
+        d[:, 3:] = (d[:, 3:] + np.pi) % (2 * np.pi) - np.pi  # free spins wrap
+        step2 = np.einsum("ij,ij->i", d, d)
+        keep = None
+        if cap is not None:
+            keep = np.sqrt(step2) <= float(cap) * ds[k - 1] + 1e-12
+        return w * step2 / ds[k - 1], keep
+
+    return f
+
+
 def ladder_dp(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
-              motion_weight: float = 1.0) -> tuple[np.ndarray | None, int, float, float]:
+              motion_weight: float = 1.0, *, edge_cost: Any = None
+              ) -> tuple[np.ndarray | None, int, float, float]:
     """Min-plus DP over the rungs Q[offsets[k]:offsets[k+1]] (flat node arrays).
 
     Minimises sum_k pen[node_k] + motion_weight * sum_k ||q_k+1 - q_k||_2 over paths with
     every step below q_dist. Edges come from a KD-tree radius query per rung pair (only the
-    nodes still reachable), so the cost is O(edges). Returns (global node indices per pose or
-    None, last pose reached, nearest gap at the break, optimal cost).
+    nodes still reachable), so the cost is O(edges). ``edge_cost(k, i, j) -> (extra, keep)``
+    (global node indices of the edges into rung k) adds a cost per edge and may drop edges.
+    Returns (global node indices per pose or None, last pose reached, nearest gap at the
+    break, optimal cost).
     """
     from scipy.spatial import cKDTree
 
@@ -565,6 +606,13 @@ def ladder_dp(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float
         i = alive[m["i"]]
         j = m["j"]
         tot = cost[i] + motion_weight * m["v"]
+        if edge_cost is not None:
+            extra, keep = edge_cost(k, a0 + i, b0 + j)
+            tot = tot + extra
+            if keep is not None:
+                i, j, tot = i[keep], j[keep], tot[keep]
+                if not len(i):
+                    return None, k - 1, float(np.min(m["v"])), np.inf
         # Group minimum over the predecessors of each successor (unbuffered ufunc.at), then
         # the arg-min among the (few) edges attaining it; ties -> smallest predecessor index.
         new = np.full(b1 - b0, np.inf)

@@ -28,7 +28,12 @@ from cellsvc.model.cell import Cell
 from cellsvc.model.path import ManufacturingPath
 from cellsvc.model.process import ProcessSpec
 from cellsvc.planning.result import PlanResult
-from cellsvc.timing.smoothing import FittedPath, auto_tolerance, fit_joint_path
+from cellsvc.timing.smoothing import (
+    FittedPath,
+    auto_tolerance,
+    fit_joint_path,
+    fit_within_task_space,
+)
 from cellsvc.timing.toppra_path import ChainTiming, SpeedRange, TcpSpeedFn, toppra_chain
 from cellsvc.timing.trajectory import TimedSegment, TimedTrajectory
 from cellsvc.timing.transitions import ruckig_move
@@ -111,6 +116,7 @@ def time_parametrize(
     approach_speed: float | None = None,
     free_transitions: bool = False,
     verify_tol: float = 0.01,
+    task_tolerance: float | None = 1e-4,
 ) -> TimedTrajectory:
     """Time-parametrise a planned joint path (TOPPRA) with Ruckig free moves.
 
@@ -141,6 +147,10 @@ def time_parametrize(
         by a Ruckig move from the previous segment's last to the next one's first waypoint
         (faster, jerk-limited, but NOT along the planned, collision-checked poses; their
         ``waypoint_t`` is None). Default: time them along the planned path.
+    task_tolerance: with a cell, the smoothing fit must also keep the TCP at every waypoint
+        within this distance (m; and 10x it in rad of orientation) of the planned TCP: the
+        joint tolerance is tightened per chain until it does (``fit_tcp_position_m``).
+        None: joint-space tolerance only.
     Raises InvalidInput (naming the field) for bad input, Infeasible if no trajectory within
     the limits can be produced.
     """
@@ -237,6 +247,17 @@ def time_parametrize(
             raise _bad("cell", "a TCP speed bound needs a cell (or jacobian=)")
 
     v_plan, a_plan, j_plan = v_lim * limit_margin, a_lim * limit_margin, j_lim * limit_margin
+    tcp_fit: Callable[[np.ndarray, float], tuple[FittedPath, dict[str, float]]] | None = None
+    if task_tolerance is not None:
+        if not (isinstance(task_tolerance, int | float) and np.isfinite(task_tolerance)
+                and task_tolerance > 0):
+            raise _bad("task_tolerance", "must be a positive distance (m) or None")
+        if ck is not None:
+            tcp_batch = ck.tcp_in_workpiece_batch
+            ttol = float(task_tolerance)
+
+            def tcp_fit(qc: np.ndarray, t: float) -> tuple[FittedPath, dict[str, float]]:
+                return fit_within_task_space(qc, t, tcp_batch, ttol, 10.0 * ttol)
 
     # ------------------------------------------------------------------ chains
     chains, breaks = _split_chains(q, segs, tol, max_joint_step, corner_angle, warnings,
@@ -269,7 +290,7 @@ def time_parametrize(
     for ci, ch in enumerate(chains):
         piece, rep = _time_chain(q, ch, tol, auto_tol, v_lim, a_lim, v_plan, a_plan, gridpoints,
                                  v_proc, approach_speed, tcp_speed, verify_tol,
-                                 limit_margin)
+                                 limit_margin, tcp_fit=tcp_fit)
         toppra_s += rep.get("toppra_s", 0.0)
         fit_s += rep.get("fit_s", 0.0)
         rep["chain"] = ci
@@ -554,15 +575,22 @@ def _default_grid(fp: FittedPath) -> int:
 def _time_chain(q: np.ndarray, ch: _Chain, tol: float, auto_tol: bool, v_lim: np.ndarray,
                 a_lim: np.ndarray, v_plan: np.ndarray, a_plan: np.ndarray, gridpoints: int | None,
                 v_proc: float | None, v_free: float | None, tcp_speed: TcpSpeedFn | None,
-                verify_tol: float, margin: float) -> tuple[_Piece, dict[str, Any]]:
+                verify_tol: float, margin: float, *,
+                tcp_fit: Callable[[np.ndarray, float], tuple[FittedPath, dict[str, float]]]
+                | None = None) -> tuple[_Piece, dict[str, Any]]:
     qc = q[ch.r0:ch.r1 + 1]
     dof = q.shape[1]
     t0 = time.perf_counter()
     sigma = None
     if auto_tol:
         tol, sigma = auto_tolerance(qc, tol)
+    fit_tcp: dict[str, float] = {}
     try:
-        fp = fit_joint_path(qc, tol)
+        if tcp_fit is not None:
+            fp, fit_tcp = tcp_fit(qc, tol)
+            tol = fit_tcp.pop("tolerance_rad", tol)
+        else:
+            fp = fit_joint_path(qc, tol)
     except ValueError:
         fp = None
     fit_s = time.perf_counter() - t0
@@ -641,7 +669,7 @@ def _time_chain(q: np.ndarray, ch: _Chain, tol: float, auto_tol: bool, v_lim: np
         segs.append((seg, a, b))
     t_rows = ct.time_at(s_row)
     rows = {ch.r0 + i: float(tr) for i, tr in enumerate(t_rows)}
-    rep = {"rows": [ch.r0, ch.r1], **fp.report(), "tolerance_rad": tol,
+    rep = {"rows": [ch.r0, ch.r1], **fp.report(), **fit_tcp, "tolerance_rad": tol,
            "noise_estimate_rad": sigma, "fit_s": fit_s, "toppra_s": tp_s,
            "gridpoints": ct.info["gridpoints"], "attempts": attempts,
            "effective_margin": margin * cur_margin, "duration_s": ct.duration}

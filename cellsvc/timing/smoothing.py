@@ -10,6 +10,7 @@ from every waypoint stays within ``tolerance`` removes the noise and keeps the g
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -292,3 +293,34 @@ def _pspline_within(u: np.ndarray, qu: np.ndarray, q_all: np.ndarray, rep: np.nd
 def _bty(j0: np.ndarray, vals: np.ndarray, wy: np.ndarray, nb: int) -> np.ndarray:
     idx = j0[:, None] + np.arange(vals.shape[1])[None, :]
     return np.bincount(idx.ravel(), (vals * wy[:, None]).ravel(), minlength=nb)
+
+
+def fit_within_task_space(q: np.ndarray, tolerance: float,
+                          tcp_batch: Callable[[np.ndarray], np.ndarray],
+                          position_tol: float, angle_tol: float,
+                          fit: Callable[[np.ndarray, float], FittedPath] | None = None
+                          ) -> tuple[FittedPath, dict[str, float]]:
+    """:func:`fit_joint_path`, with the joint-space ``tolerance`` tightened until the TCP of
+    the fit at every waypoint stays within ``position_tol`` (m) and ``angle_tol`` (rad) of
+    the TCP of the waypoint (``tcp_batch(Q) -> (n, 4, 4)``). A joint tolerance of 1e-3 rad
+    moves an iiwa's pen by ~0.5 mm: the bound has to be in task space. Falls back to exact
+    interpolation (tolerance 0). Returns the fit and the TCP figures of the accepted one."""
+    fit = fit or fit_joint_path
+    H_way = tcp_batch(q)
+    tol = float(tolerance)
+    for _ in range(6):
+        fp = fit(q, tol)
+        if fp.method != "smoothing":  # interpolating: the waypoints are reproduced exactly
+            return fp, {"fit_tcp_position_m": 0.0, "fit_tcp_angle_rad": 0.0,
+                        "tolerance_rad": tol}
+        H_fit = tcp_batch(fp.path(fp.s_waypoints))
+        dp = float(np.max(np.linalg.norm(H_fit[:, :3, 3] - H_way[:, :3, 3], axis=1)))
+        c = np.einsum("nij,nij->n", H_fit[:, :3, :3], H_way[:, :3, :3])
+        da = float(np.max(np.arccos(np.clip((c - 1.0) / 2.0, -1.0, 1.0))))
+        ratio = max(dp / position_tol, da / angle_tol)
+        if ratio <= 1.0:
+            return fp, {"fit_tcp_position_m": dp, "fit_tcp_angle_rad": da,
+                        "tolerance_rad": tol}
+        tol *= max(0.05, 0.8 / ratio)
+    fp = fit(q, 0.0)
+    return fp, {"fit_tcp_position_m": 0.0, "fit_tcp_angle_rad": 0.0, "tolerance_rad": 0.0}

@@ -100,7 +100,8 @@ def test_planner_optimum_equals_dense_dp_on_spraying_prefix() -> None:
     pens = [nodes["pen"][nodes["pose"] == k] for k in range(12)]
     assert min(len(x) for x in layers) > 500  # a realistic rung: 216 samples x branches
     ref, ref_cost = ladder_dp_dense(layers, pens, opts["q_dist"], 1.0)
-    res = plan(sc.cell, path, sc.process, planner="graph")
+    # the reference DP has no deviation-rate edge cost: switch it off for the comparison
+    res = plan(sc.cell, path, sc.process, planner="graph", deviation_rate_weight=0.0)
     assert res.ok and ref is not None
     tols = sc.process.tolerances
     pen = sum(float(np.sum(res.deviations[:, i] ** 2)) * tols[a].weight
