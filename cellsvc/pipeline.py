@@ -33,6 +33,8 @@ class MeshInput(BaseModel):
     artifact: str | None = Field(default=None, pattern=r"^[0-9a-f]{64}$")
     file_type: str | None = Field(default=None, description="stl, obj, ply, glb")
     units: Literal["mm", "m"] = "mm"
+    # confirms a mesh whose size is implausible in ``units`` (1 mm .. 5 m); see load_mesh
+    force: bool = False
     generate: str | None = None
     params: dict[str, Any] = Field(default_factory=dict)
 
@@ -152,7 +154,8 @@ def _load_mesh(m: MeshInput, get_artifact: Callable[[str], bytes] | None) -> Any
     if get_artifact is None:
         raise InvalidInput("mesh artifacts need the service", field="workpiece.artifact")
     assert m.artifact is not None
-    return geometry.load_mesh(get_artifact(m.artifact), units=m.units, file_type=m.file_type)
+    return geometry.load_mesh(get_artifact(m.artifact), units=m.units, file_type=m.file_type,
+                              force=m.force)
 
 
 def _load_pattern(p: PatternInput) -> Any:

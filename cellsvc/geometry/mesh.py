@@ -104,16 +104,22 @@ def sniff_file_type(data: bytes) -> str | None:
     return None
 
 
+PLAUSIBLE_EXTENT = (1e-3, 5.0)  # m: largest bounding-box edge of a workpiece
+
+
 def load_mesh(
     source: str | os.PathLike | bytes | Any,
     units: str = "mm",
     file_type: str | None = None,
     max_faces: int = MAX_FACES,
     repair: bool = True,
+    force: bool = False,
 ) -> trimesh.Trimesh:
     """Load, check, repair and scale a workpiece mesh to metres (see module doc).
 
-    ``units`` states the units of the FILE ("mm", "m", "cm", "in"); there is no guessing.
+    ``units`` states the units of the FILE ("mm", "m", "cm", "in"); there is no guessing,
+    but a size outside ``PLAUSIBLE_EXTENT`` (1 mm .. 5 m after scaling: a part in mm
+    declared as m is 1000x too big) is refused unless ``force=True`` confirms it.
     """
     if units not in UNIT_SCALE:
         raise InvalidInput(f"units must be one of {sorted(UNIT_SCALE)}, got {units!r}",
@@ -142,6 +148,18 @@ def load_mesh(
         "fixed": [],
         "warnings": [],
     }
+    ext = float(np.max(V.max(axis=0) - V.min(axis=0))) * UNIT_SCALE[units]
+    lo, hi = PLAUSIBLE_EXTENT
+    if not force and not lo <= ext <= hi:
+        alt = [u for u, sc in UNIT_SCALE.items()
+               if lo <= ext / UNIT_SCALE[units] * sc <= hi]
+        raise InvalidInput(
+            f"the mesh is {ext:.4g} m across with units={units!r}, outside the plausible "
+            f"{lo:g}..{hi:g} m of a workpiece; check the units (plausible: {alt}) or confirm "
+            "with force=True", field="units", details={"extent_m": ext, "units": units,
+                                                       "plausible_units": alt})
+    if not lo <= ext <= hi:
+        report["warnings"].append(f"implausible size {ext:.4g} m accepted (force=True)")
     m = trimesh.Trimesh(V * UNIT_SCALE[units], F, process=False)
     if repair:
         _repair(m, report)

@@ -449,6 +449,7 @@ def project(
     sharpness_threshold: float = np.radians(30.0),
     solver: str = "igl",
     lead_in_out: bool = False,
+    distortion_limits: dict[str, tuple[float, float]] | None = None,
 ) -> ManufacturingPath:
     """Project ``pattern`` onto ``mesh``; see the module docstring for the method.
 
@@ -519,6 +520,8 @@ def project(
         seg_poses.append(frames_from_normals(r["p3"], r["normals"], x_ref, upv))
     report["segments"] = seg_metrics
     report["summary"] = metrics.summary(seg_metrics)
+    _check_distortion(seg_metrics, DEFAULT_DISTORTION_LIMITS if distortion_limits is None
+                      else distortion_limits, report)
     report["failures"] = []
     warnings: list[str] = []
     if report.get("lscm_flipped_faces"):
@@ -529,6 +532,38 @@ def project(
     return assemble_path(seg_poses, approach_distance=ad, names=pat.names,
                          resolution=resolution, lead_in_out=lead_in_out, report=report,
                          collides=_collider(mesh, 0.5 * ad) if ad > 0 else None)
+
+
+DEFAULT_DISTORTION_LIMITS: dict[str, tuple[float, float]] = {"length_ratio": (0.8, 1.25)}
+
+
+def _check_distortion(seg_metrics: list[dict[str, Any]],
+                      limits: dict[str, tuple[float, float]], report: dict[str, Any]) -> None:
+    """Refuse a pattern distorted beyond ``limits`` (an oversized LSCM pattern becomes a
+    path many times longer than drawn, with only a few flipped triangles to tell)."""
+    for name, bound in limits.items():
+        try:
+            lo, hi = (float(bound[0]), float(bound[1]))
+        except (TypeError, ValueError, IndexError):
+            raise InvalidInput(f"distortion_limits[{name!r}] must be (min, max)",
+                               field=f"distortion_limits.{name}") from None
+        if not lo <= hi:
+            raise InvalidInput(f"distortion_limits[{name!r}] needs min <= max",
+                               field=f"distortion_limits.{name}")
+        for i, m in enumerate(seg_metrics):
+            if name not in m:
+                raise InvalidInput(f"unknown distortion metric {name!r}; known: "
+                                   f"{sorted(k for k, v in m.items() if isinstance(v, float))}",
+                                   field=f"distortion_limits.{name}")
+            v = float(m[name])
+            if not lo <= v <= hi:
+                raise Infeasible(
+                    f"pattern segment {i}: {name} = {v:.4g} is outside [{lo:g}, {hi:g}] "
+                    "(the pattern is distorted too much on this surface; make it smaller, "
+                    "move the anchor or raise distortion_limits)",
+                    details={"metric": name, "value": v, "bound": [lo, hi], "segment": i,
+                             "constraint": f"distortion.{name}",
+                             "summary": report.get("summary")})
 
 
 def _collider(mesh: trimesh.Trimesh, clearance: float) -> Callable[[FloatArray], np.ndarray]:

@@ -16,8 +16,9 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from cellsvc.errors import InvalidInput
 from cellsvc.model._types import Transform, Vector
-from cellsvc.model.robot import RobotSpec
+from cellsvc.model.robot import BUILTIN_DOF, BuiltinRobotSpec, DHRobotSpec, RobotSpec
 
 MAX_INLINE_MESH_VERTICES = 200_000
 
@@ -137,6 +138,38 @@ class Cell(BaseModel):
     limits: Limits = Field(default_factory=Limits)
     home: Vector | None = Field(default=None, description="home configuration, rad")
     base_controller_index: int | None = Field(default=None, ge=1, le=32)
+
+    @model_validator(mode="after")
+    def _robot_and_vectors(self) -> Cell:
+        """Unknown robot names and wrong joint-vector lengths fail here, naming the field
+        (not later, in a job). Raises InvalidInput (not a pydantic error) so the field name
+        survives nesting; the API answers 422 with ``field`` = body.<field>."""
+        dof: int | None = None
+        r = self.robot
+        if isinstance(r, str):
+            if r in BUILTIN_DOF:
+                dof = BUILTIN_DOF[r]
+            elif not r.lower().endswith((".urdf", ".json")):
+                raise InvalidInput(f"unknown robot {r!r}; built-in robots: "
+                                   f"{sorted(BUILTIN_DOF)} (or a DH/URDF robot spec, or a "
+                                   ".urdf/.json file)", field="robot")
+        elif isinstance(r, BuiltinRobotSpec):
+            if r.name not in BUILTIN_DOF:
+                raise InvalidInput(f"unknown built-in robot {r.name!r}; choose from "
+                                   f"{sorted(BUILTIN_DOF)}", field="robot.name")
+            dof = BUILTIN_DOF[r.name]
+        elif isinstance(r, DHRobotSpec):
+            dof = len(r.joints)
+        if dof is None:
+            return self
+        vectors = {"home": self.home, "limits.v_max": self.limits.v_max,
+                   "limits.a_max": self.limits.a_max, "limits.j_max": self.limits.j_max}
+        for name, v in vectors.items():
+            if v is not None and np.asarray(v).shape != (dof,):
+                raise InvalidInput(f"{name} has {np.asarray(v).size} values; robot "
+                                   f"{self.robot_name} has {dof} axes (A1..A{dof}, rad)",
+                                   field=name)
+        return self
 
     @property
     def robot_name(self) -> str:

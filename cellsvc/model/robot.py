@@ -85,6 +85,15 @@ class URDFRobotSpec(BaseModel):
         return v
 
 
+# Built-in robots and their number of axes (the model layer must not import pinocchio; the
+# kinematics factory builds exactly these names).
+BUILTIN_DOF: dict[str, int] = {
+    "kuka_kr8_r1620": 6,
+    "kuka_lbr_iiwa14_r820": 7,
+    "kuka_lbr_iiwa14_r820_media_flange": 7,
+}
+
+
 class BuiltinRobotSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
 

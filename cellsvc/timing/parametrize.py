@@ -218,6 +218,11 @@ def time_parametrize(
     a_lim = _vec(a_max, dof, "a_max")
     j_lim = (DEFAULT_JERK_FACTOR * a_lim if j_max is None else _vec(j_max, dof, "j_max"))
     q_home = None if home is None else _vec(home, dof, "home", positive=False)
+    if q_lo is not None and q_hi is not None:
+        # name the quantity, the axis (A1..An) and the unit before any timing is attempted
+        if q_home is not None:
+            check_joint_limits(q_home[None], q_lo, q_hi, "home")
+        check_joint_limits(q, q_lo, q_hi, qname)
 
     segs: list[tuple[int, int, str, str | None]]
     if path is not None:
@@ -563,6 +568,25 @@ def _split_chains(q: np.ndarray, segs: list[tuple[int, int, str, str | None]], t
             p0[1].r_start = ch.r0
             del p0[0]
     return chains, breaks
+
+
+def check_joint_limits(q: np.ndarray, q_lo: np.ndarray, q_hi: np.ndarray, quantity: str,
+                       tol: float = 1e-9) -> None:
+    """InvalidInput naming the quantity ("home", or the row: start / waypoint k), the axis
+    A1..An (1-based) and the unit (rad; a value beyond 2 pi suggests degrees)."""
+    bad = (q < q_lo - tol) | (q > q_hi + tol)
+    if not bad.any():
+        return
+    k, j = (int(x) for x in np.argwhere(bad)[0])
+    what = quantity if quantity == "home" else ("start (waypoint 0)" if k == 0
+                                                else f"waypoint {k}")
+    v = float(q[k, j])
+    hint = " -- given in degrees? joint values are in rad" if abs(v) > 2 * np.pi else ""
+    raise InvalidInput(
+        f"{what}: A{j + 1} = {v:.6g} rad is outside its limits [{q_lo[j]:.4g}, "
+        f"{q_hi[j]:.4g}] rad{hint}", field=quantity,
+        details={"pose_index": None if quantity == "home" else k, "axis": f"A{j + 1}",
+                 "value": v, "limits": [float(q_lo[j]), float(q_hi[j])], "unit": "rad"})
 
 
 # ---------------------------------------------------------------------- one chain

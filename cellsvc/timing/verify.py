@@ -122,10 +122,15 @@ def verify_trajectory(traj: TimedTrajectory, v_max: np.ndarray, a_max: np.ndarra
     }
     if violations and raise_on_violation:
         v = violations[0]
+        # axes as the controller names them (A1..An, 1-based), with the unit and direction
+        unit = {"joint_position": "rad", "velocity": "rad/s",
+                "acceleration": "rad/s^2"}.get(v["constraint"], "")
+        rel = "<" if v["constraint"] == "joint_position" and v["value"] < v["limit"] else ">"
         raise Infeasible(
-            f"trajectory violates {v['constraint']} on joint {v['joint']}: "
-            f"{v['value']} > {v['limit']} at t={v['t']}",
-            details={"constraint": v["constraint"], "joint": v["joint"], "t": v["t"],
+            f"trajectory violates {v['constraint']} on axis A{v['joint'] + 1}: "
+            f"{v['value']:.6g} {unit} {rel} limit {v['limit']:.6g} {unit} at t={v['t']:.4g} s",
+            details={"constraint": v["constraint"], "joint": v["joint"],
+                     "axis": f"A{v['joint'] + 1}", "unit": unit, "t": v["t"],
                      "value": v["value"], "limit": v["limit"], "violations": violations},
         )
     return report

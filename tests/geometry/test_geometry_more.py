@@ -115,7 +115,10 @@ def test_process_presets_match_thesis_tables() -> None:
 def test_transition_does_not_cut_through_the_workpiece() -> None:
     sph = g.sphere(0.1, 4)
     pat = [np.array([[-0.12, 0.0], [-0.11, 0.0]]), np.array([[0.11, 0.0], [0.12, 0.0]])]
-    path = project(sph, pat, method="lscm", anchor=(0, 0, 0.1), approach_distance=0.01)
+    # strokes ~65 deg around the sphere: LSCM shortens them (ratio 0.79); this test is about
+    # the transition, so the distortion limit is lifted
+    path = project(sph, pat, method="lscm", anchor=(0, 0, 0.1), approach_distance=0.01,
+                   distortion_limits={})
     assert path.report["transition_bulges"]  # the straight line would cut the sphere
     tr = next(s for s in path.segments if s.kind == "transition")
     r = np.linalg.norm(path.positions[tr.start:tr.stop], axis=1)

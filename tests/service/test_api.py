@@ -393,3 +393,13 @@ def test_api_smoke_on_postgres(pg_url: str) -> None:
         assert c.post("/v1/workpieces", files={"file": ("b.stl", _stl())},
                       data={"name": "b"}, headers=h).status_code == 201
         _ = io
+
+
+def test_cell_with_unknown_robot_or_wrong_home_is_422_naming_the_field(api: Api) -> None:
+    c, h = api.client, api.admin
+    body = _problem(c.post("/v1/cells", json={"name": "c", "body": _cell(
+        robot="kuka_kr10_r1100")}, headers=h), 422)
+    assert body["field"] == "body.robot" and "kuka_kr8_r1620" in body["detail"]
+    body = _problem(c.post("/v1/cells", json={"name": "c", "body": _cell(
+        home=[0.0] * 7)}, headers=h), 422)
+    assert body["field"] == "body.home" and "6 axes" in body["detail"]
