@@ -77,6 +77,8 @@ def _resolve(ctx: Any, payload: dict[str, Any]) -> tuple[dict[str, Any], dict[st
         elif res["kind"] == "workpiece":
             mesh = {"artifact": body["artifact"], "file_type": body.get("file_type"),
                     "units": body.get("units", "mm")}
+            if body.get("force"):  # an upload confirmed as implausibly sized (load_mesh)
+                mesh["force"] = True
             out.setdefault("workpiece", mesh)
         else:
             out.setdefault(role, body)

@@ -59,8 +59,12 @@ def test_load_mesh_open_surface_reported() -> None:
 
 
 def test_load_mesh_units_warning() -> None:
-    m = load_mesh(g.box().export(file_type="stl"), units="mm", file_type="stl")
-    assert m.metadata["cellsvc_report"]["warnings"]  # 0.3 mm box: suspicious
+    stl = g.box().export(file_type="stl")
+    with pytest.raises(InvalidInput) as e:  # 0.3 mm box: implausible, needs confirmation
+        load_mesh(stl, units="mm", file_type="stl")
+    assert e.value.field == "units" and "m" in e.value.details["plausible_units"]
+    m = load_mesh(stl, units="mm", file_type="stl", force=True)
+    assert m.metadata["cellsvc_report"]["warnings"]
 
 
 @pytest.mark.parametrize(

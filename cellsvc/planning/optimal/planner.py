@@ -69,6 +69,11 @@ DEFAULTS: dict[str, Any] = {
                                   # incl. q_{k,0} of (5.32), is unchanged)
     "trust": 0.3,
     "keep_paths": False,          # return the joint path of every start in report
+    # Look-ahead (thesis future work, issue 13): the graph planner's global solution seeds
+    # an extra start (index 0) whose per-pose SQPs start at the graph's configuration.
+    "graph_seed": False,          # run the graph planner first (options: graph_options)
+    "graph_options": None,        # dict of graph-planner options for graph_seed
+    "seed_path": None,            # or give the seed joint path (N, dof) directly
 }
 
 
@@ -146,8 +151,18 @@ def _failure_reason(label: str) -> str:
     return "tolerance"
 
 
-def run_start(ctx: Context, index: int, q0: FloatArray) -> StartResult:
-    """Solve the series (5.6) from one start configuration."""
+def _seeded_guess(seed: FloatArray, k: int, q_prev: FloatArray, step: float) -> FloatArray:
+    """Initial guess of pose k from a seed path: the seed itself while the series follows
+    it, else the seed's increment applied to the last solution; inside the step bound."""
+    x = seed[k] if np.max(np.abs(seed[k] - q_prev)) <= step else \
+        q_prev + (seed[k] - seed[k - 1] if k > 0 else 0.0)
+    return np.clip(x, q_prev - step, q_prev + step)
+
+
+def run_start(ctx: Context, index: int, q0: FloatArray,
+              seed: FloatArray | None = None) -> StartResult:
+    """Solve the series (5.6) from one start configuration (``seed``: per-pose initial
+    guesses, e.g. the graph planner's path; the problems themselves are unchanged)."""
     N = len(ctx.path)
     Q = np.empty((N, ctx.n))
     times = np.zeros(N)
@@ -161,7 +176,9 @@ def run_start(ctx: Context, index: int, q0: FloatArray) -> StartResult:
     for k in range(N):
         step = ctx.opts["first_step"] if k == 0 else ctx.opts["max_joint_step"]
         prob = ctx.problem(k, q_prev, step)
-        if not ctx.opts["extrapolate"] or q_prev2 is None:
+        if seed is not None:
+            x0 = _seeded_guess(seed, k, q_prev, step)
+        elif not ctx.opts["extrapolate"] or q_prev2 is None:
             x0 = q_prev
         elif q_prev3 is None:
             x0 = 2.0 * q_prev - q_prev2
@@ -269,9 +286,9 @@ def _init_worker(payload: tuple[Any, ...]) -> None:
     _WORKER_CTX = Context(*payload)
 
 
-def _work(args: tuple[int, FloatArray]) -> StartResult:
+def _work(args: tuple[int, FloatArray, FloatArray | None]) -> StartResult:
     assert _WORKER_CTX is not None
-    return run_start(_WORKER_CTX, args[0], args[1])
+    return run_start(_WORKER_CTX, args[0], args[1], args[2])
 
 
 def _options(options: dict[str, Any]) -> dict[str, Any]:
@@ -299,11 +316,39 @@ def _options(options: dict[str, Any]) -> dict[str, Any]:
         if bad:
             raise InvalidInput(f"chi: unknown cost groups {sorted(bad)}; use {COST_GROUPS}",
                                field="chi")
+    if o["graph_options"] is not None and not isinstance(o["graph_options"], dict):
+        raise InvalidInput("graph_options must be a dict of graph-planner options",
+                           field="graph_options")
     if o["workpiece_shapes"] is not None:
         o["workpiece_shapes"] = [s if isinstance(s, CollisionObject)
                                  else CollisionObject.model_validate(s)
                                  for s in o["workpiece_shapes"]]
     return o
+
+
+def _graph_seed(cell: Cell, path: ManufacturingPath, process: ProcessSpec,
+                o: dict[str, Any], n: int) -> tuple[FloatArray | None, dict[str, Any]]:
+    """The seed path: ``seed_path`` as given, or the graph planner's solution
+    (``graph_seed``); a failed graph plan leaves the plain starts (reported)."""
+    if o["seed_path"] is not None:
+        try:
+            sp = np.asarray(o["seed_path"], float).reshape(len(path), n)
+        except (TypeError, ValueError):
+            raise InvalidInput(f"seed_path must be ({len(path)}, {n}) joint values",
+                               field="seed_path") from None
+        if not np.all(np.isfinite(sp)):
+            raise InvalidInput("seed_path contains NaN or infinity", field="seed_path")
+        return sp, {"source": "seed_path"}
+    if not o["graph_seed"]:
+        return None, {}
+    from cellsvc.planning.graph import plan_graph
+
+    t0 = time.perf_counter()
+    g = plan_graph(cell, path, process, **(o["graph_options"] or {}))
+    info: dict[str, Any] = {"source": "graph", "ok": g.ok,
+                            "time_s": time.perf_counter() - t0,
+                            "failure": None if g.failure is None else g.failure.to_dict()}
+    return (g.q if g.ok else None), info
 
 
 def deviations(ck: Any, Q: FloatArray, H_P_M: FloatArray) -> FloatArray:
@@ -345,6 +390,11 @@ def plan_optimal(cell: Cell, path: ManufacturingPath, process: ProcessSpec | Non
         sinfo: dict[str, Any] = {"given": len(starts)}
     else:
         starts, sinfo = starting_configurations(ctx)
+    seed, seed_info = _graph_seed(cell, path, process, o, n)
+    if seed_info:
+        report["graph_seed"] = seed_info
+    if seed is not None:
+        starts = np.vstack([seed[:1], starts.reshape(-1, n)])
     report["start_info"] = sinfo
     report["timings"]["starts_s"] = time.perf_counter() - t0
     if ctx.checker is not None:
@@ -358,9 +408,10 @@ def plan_optimal(cell: Cell, path: ManufacturingPath, process: ProcessSpec | Non
                           failure=fail)
 
     t0 = time.perf_counter()
-    jobs = [(i, q) for i, q in enumerate(starts)]
+    jobs = [(i, q, seed if (seed is not None and i == 0) else None)
+            for i, q in enumerate(starts)]
     if o["workers"] == 1 or len(jobs) == 1:
-        results = [run_start(ctx, i, q) for i, q in jobs]
+        results = [run_start(ctx, i, q, sd) for i, q, sd in jobs]
     else:
         payload = (cell, path, process, o)
         with ProcessPoolExecutor(max_workers=min(o["workers"], len(jobs)),
