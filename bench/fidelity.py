@@ -29,6 +29,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
+from cellsvc.errors import CellsvcError
 from cellsvc.planning import fidelity, plan
 from cellsvc.scenarios.drawing import drawing_scenario
 from cellsvc.scenarios.spraying import spraying_scenario
@@ -60,8 +61,12 @@ def _one(scn: Any, planner: str, opts: dict[str, Any]) -> dict[str, Any]:
                      "time_s": round(time.perf_counter() - t1, 3),
                      **{k: v for k, v in figs.items() if k.startswith("max_")}}
     if res2.ok:
-        traj = time_parametrize(res2, cell=scn.cell, path=path2, process=scn.process,
-                                mode="process_speed")
+        try:
+            traj = time_parametrize(res2, cell=scn.cell, path=path2, process=scn.process,
+                                    mode="process_speed")
+        except CellsvcError as exc:  # reported, not hidden: the plan cannot be timed
+            out["trajectory"] = {"ok": False, "timing_error": exc.message}
+            return out
         out["trajectory"] = _fid(fidelity.verify_trajectory(scn.cell, path2, scn.process,
                                                             traj))
         out["cycle_time_s"] = round(traj.duration, 2)
@@ -105,9 +110,11 @@ def main() -> None:
                 flat[f"{name}_{key}_repair_inserted_poses"] = r["repair"]["inserted_poses"]
             if "trajectory" in r:
                 t = r["trajectory"]
-                flat[f"{name}_{key}_trajectory_max_pos_mm"] = max(
-                    t["max_x_mm"], t["max_y_mm"], t["max_z_mm"])
                 flat[f"{name}_{key}_trajectory_ok"] = t["ok"]
+                if "max_x_mm" in t:
+                    flat[f"{name}_{key}_trajectory_max_xy_mm"] = max(t["max_x_mm"],
+                                                                     t["max_y_mm"])
+                    flat[f"{name}_{key}_trajectory_max_z_mm"] = t["max_z_mm"]
     print(json.dumps(flat))
 
 

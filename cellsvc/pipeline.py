@@ -250,12 +250,12 @@ def run_pipeline(
         traj = time_parametrize(res, cell=spec.cell, path=path, process=process,
                                 mode=spec.timing.mode)
 
-        def retime(tol: float) -> Any:
-            return time_parametrize(res, cell=spec.cell, path=path, process=process,
+        def retime(r: Any, p: ManufacturingPath, tol: float | None) -> Any:
+            return time_parametrize(r, cell=spec.cell, path=p, process=process,
                                     mode=spec.timing.mode, tolerance=tol)
 
-        traj, fid_rep, fid_traj = fidelity.check_trajectory(spec.cell, path, process, traj,
-                                                            retime)
+        traj, res, path, fid_rep, fid_traj = fidelity.check_trajectory(
+            spec.cell, path, process, traj, res, retime)
         summary.setdefault("fidelity", {})["trajectory"] = fid_traj
         timings["timing_s"] = time.perf_counter() - t2
         if not fid_rep.ok:

@@ -578,22 +578,51 @@ def _collision_after_repair(cell: Any, ck: Any, process: ProcessSpec | None,
 
 
 def check_trajectory(cell: Any, path: ManufacturingPath, process: ProcessSpec | None,
-                     traj: Any, retime: Any = None, *,
-                     position_tol: float = DEFAULT_POSITION_TOL,
+                     traj: Any, res: Any = None, retime: Any = None, *, rounds: int = 3,
+                     n_insert: int = 4, position_tol: float = DEFAULT_POSITION_TOL,
                      angle_tol: float = DEFAULT_ANGLE_TOL
-                     ) -> tuple[Any, FidelityReport, dict[str, Any]]:
-    """Verify the timed spline between the waypoints; if it fails and ``retime(tolerance)``
-    is given, re-time with an exactly interpolating fit (tolerance 0) and verify again.
-    Returns (trajectory, last report, figures)."""
+                     ) -> tuple[Any, Any, ManufacturingPath, FidelityReport, dict[str, Any]]:
+    """Verify the timed spline between the waypoints. On failure, with ``res`` (the plan)
+    and ``retime(res, path, tolerance)``: densify the failing spans and their neighbours
+    (a C2 spline through a kink rings over the adjacent spans by ~ spacing x angle; closer
+    waypoints confine it) and re-time, up to ``rounds``; then re-time with an exactly
+    interpolating fit (tolerance 0). Returns (trajectory, plan, path, last report,
+    figures); ``res``/``path`` are the densified ones if poses were inserted."""
     ck = _kinematics(cell)
     rep = verify_trajectory(ck, path, process, traj, position_tol=position_tol,
                             angle_tol=angle_tol)
     out: dict[str, Any] = {}
-    if not rep.ok and retime is not None:
-        out["before_retime"] = rep.summary()
-        traj = retime(0.0)
-        rep = verify_trajectory(ck, path, process, traj, position_tol=position_tol,
-                                angle_tol=angle_tol)
-        out["retimed_exact_fit"] = True
+    if not rep.ok and retime is not None and res is not None:
+        out["before_repair"] = rep.summary()
+        inserted = 0
+        orig = np.asarray(res.report.get("original_index", np.arange(len(path))))
+        for r in range(rounds):
+            if rep.ok:
+                break
+            spans = sorted({k + o for k in rep.failing_spans() for o in (-1, 0, 1)
+                            if 0 <= k + o < len(path) - 1})
+            d = densify(ck, path, res.q, res.deviations, spans, n_insert)
+            orig = np.where(d.original_index >= 0, orig[np.maximum(d.original_index, 0)], -1)
+            inserted += d.inserted
+            path, res.q = d.path, d.q
+            if d.deviations is not None:
+                res.deviations = d.deviations
+            traj = retime(res, path, None)
+            rep = verify_trajectory(ck, path, process, traj, position_tol=position_tol,
+                                    angle_tol=angle_tol)
+            out["rounds"] = r + 1
+        if inserted:
+            out["inserted_poses"] = inserted
+            res.report["original_index"] = orig.tolist()
+            hit, clearance = _collision_after_repair(cell, ck, process, res.q)
+            res.clearance = clearance
+            if hit is not None:
+                res.ok = False
+                res.failure = hit
+        if not rep.ok:
+            traj = retime(res, path, 0.0)
+            rep = verify_trajectory(ck, path, process, traj, position_tol=position_tol,
+                                    angle_tol=angle_tol)
+            out["retimed_exact_fit"] = True
     out.update(rep.summary())
-    return traj, rep, out
+    return traj, res, path, rep, out

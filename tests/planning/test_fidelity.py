@@ -212,3 +212,45 @@ def test_drawing_preset_plans_the_drawing_scenario_with_the_box() -> None:
                     d = fcl.distance(a_, b_, fcl.DistanceRequest(), fcl.DistanceResult())
                     dmin = min(dmin, d)
     assert dmin >= proc.collision.hard_min_distance - 2e-4, dmin
+
+
+def test_graph_seeded_optimal_planner_starts_from_the_graph_solution() -> None:
+    from cellsvc.planning.optimal.planner import deviations
+    from cellsvc.scenarios.drawing import drawing_scenario
+
+    scn = drawing_scenario(n_poses=60)
+    res = plan(scn.cell, scn.path, scn.process, planner="optimal", max_starts=1,
+               graph_seed=True, keep_paths=True, **scn.options)
+    assert res.report["graph_seed"]["ok"] and res.ok, res.failure
+    assert len(res.starts) == 2 and res.starts[0]["ok"]  # the seeded start + the plain one
+    # the seeded start is the graph's first node: pose 0 within the Tab. 5.1 bands
+    q0 = np.asarray(res.starts[0]["q0"])[None]
+    d = deviations(CellKinematics(scn.cell), q0, scn.path.poses[:1])[0]
+    assert np.abs(d[:3]).max() < 1e-8 and np.all(np.abs(d[3:]) <= np.deg2rad([40, 40, 20]))
+    seeded_path = res.report["paths"][0]
+    assert len(seeded_path) == len(scn.path)
+    with pytest.raises(Exception) as e:
+        plan(scn.cell, scn.path, scn.process, planner="optimal", seed_path=seeded_path[:5])
+    assert getattr(e.value, "field", None) == "seed_path"
+
+
+def test_pipeline_reports_the_between_pose_deviation() -> None:
+    from cellsvc.geometry.generate import planar_path, star
+    from cellsvc.pipeline import PipelineSpec, run_pipeline
+
+    cell = Cell(robot="kuka_kr8_r1620",
+                tool=Tool(name="pen", tcp=make_transform(rot_y(np.pi / 2), [0.15, 0, 0])),
+                workpiece_pose=make_transform(None, [0.9, 0.0, 0.3]))
+    spec = PipelineSpec(cell=cell, path=planar_path(star(), resolution=0.004),
+                        planner="fast", targets=["csv"], feasibility_map=False)
+    out = run_pipeline(spec)
+    assert out.ok
+    fid = out.summary["fidelity"]
+    assert fid["plan"]["ok"] and fid["trajectory"]["ok"]
+    assert fid["plan"]["max_x_mm"] <= 0.1 and fid["trajectory"]["samples"] > len(out.path)
+    assert fid["trajectory"]["max_y_mm"] <= 0.1
+    # the star's corners fall between 4 mm waypoints: the C2 spline rings ~0.24 mm over the
+    # adjacent spans, which the pipeline repaired by densifying them before re-timing
+    tr = fid["trajectory"]
+    assert tr["before_repair"]["max_x_mm"] > 0.1 and tr["inserted_poses"] > 0
+    assert len(out.path) == 55 + tr["inserted_poses"]
