@@ -67,8 +67,22 @@ def _one(scn: Any, planner: str, opts: dict[str, Any]) -> dict[str, Any]:
         except CellsvcError as exc:  # reported, not hidden: the plan cannot be timed
             out["trajectory"] = {"ok": False, "timing_error": exc.message}
             return out
-        out["trajectory"] = _fid(fidelity.verify_trajectory(scn.cell, path2, scn.process,
-                                                            traj))
+        def retime(r: Any, p: Any, tol: float | None) -> Any:
+            return time_parametrize(r, cell=scn.cell, path=p, process=scn.process,
+                                    mode="process_speed", tolerance=tol)
+
+        try:  # as the pipeline does: densify where the spline leaves the path, re-time
+            traj, _r, _p, rep, tfig = fidelity.check_trajectory(scn.cell, path2,
+                                                                 scn.process, traj, res2,
+                                                                 retime)
+        except CellsvcError as exc:
+            out["trajectory"] = {"ok": False, "timing_error": exc.message}
+            return out
+        out["trajectory"] = _fid(rep)
+        out["trajectory"]["inserted_poses"] = tfig.get("inserted_poses", 0)
+        if "before_repair" in tfig:
+            out["trajectory_before_repair"] = {k: v for k, v in tfig["before_repair"].items()
+                                               if k != "worst"}
         out["cycle_time_s"] = round(traj.duration, 2)
     return out
 
@@ -79,6 +93,7 @@ def main() -> None:
     ap.add_argument("--starts", type=int, default=6)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="256 poses, 2 starts")
+    ap.add_argument("--scenarios", default="drawing,spraying")
     a = ap.parse_args()
     if a.quick:
         a.poses, a.starts = 256, 2
@@ -88,8 +103,9 @@ def main() -> None:
     print(f"poses={a.poses} starts={a.starts} workers={a.workers}")
     flat: dict[str, Any] = {"cpu_count": os.cpu_count(), "poses": a.poses,
                             "load_avg_1min": round(load[0], 2)}
-    for name, scn in (("drawing", drawing_scenario(n_poses=a.poses)),
-                      ("spraying", spraying_scenario(n_poses=a.poses))):
+    makers = {"drawing": drawing_scenario, "spraying": spraying_scenario}
+    for name in a.scenarios.split(","):
+        scn = makers[name](n_poses=a.poses)
         opt = {"max_starts": a.starts, "workers": a.workers, **scn.options}
         runs = {"graph": ("graph", {}), "optimal": ("optimal", opt),
                 "optimal_graph_seeded": ("optimal", {**opt, "graph_seed": True})}
@@ -111,6 +127,10 @@ def main() -> None:
             if "trajectory" in r:
                 t = r["trajectory"]
                 flat[f"{name}_{key}_trajectory_ok"] = t["ok"]
+                if "trajectory_before_repair" in r:
+                    b0 = r["trajectory_before_repair"]
+                    flat[f"{name}_{key}_trajectory_before_repair_max_xy_mm"] = max(
+                        b0["max_x_mm"], b0["max_y_mm"])
                 if "max_x_mm" in t:
                     flat[f"{name}_{key}_trajectory_max_xy_mm"] = max(t["max_x_mm"],
                                                                      t["max_y_mm"])
