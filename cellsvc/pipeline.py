@@ -107,7 +107,11 @@ class PipelineSpec(BaseModel):
         return self
 
     def process_spec(self) -> ProcessSpec:
-        return ProcessSpec.preset(self.process) if isinstance(self.process, str) else self.process
+        from cellsvc.planning.setup import resolve_process
+
+        proc = resolve_process(self.process)
+        assert proc is not None
+        return proc
 
 
 @dataclass
@@ -181,10 +185,11 @@ def run_pipeline(
     get_artifact: Callable[[str], bytes] | None = None,
     job_id: str | None = None,
 ) -> PipelineOutput:
-    from cellsvc.kinematics import CellKinematics
     from cellsvc.planning import plan
+    from cellsvc.planning.options import parse_planner_options
+    from cellsvc.planning.setup import PlanningSetup
     from cellsvc.reports import build_report
-    from cellsvc.timing import time_parametrize
+    from cellsvc.timing import TimingOptions, time_parametrize
 
     say = progress or (lambda f, m: None)
     t0 = time.perf_counter()
@@ -211,21 +216,23 @@ def run_pipeline(
                        **kwargs)
     timings["path_s"] = time.perf_counter() - t0
 
-    # 2. plan
+    # 2. plan, on the setup (compiled once) that every later stage takes too
     say(0.15, f"planning {len(path)} poses ({spec.planner})")
     t1 = time.perf_counter()
-    opts = dict(spec.planner_options)
-    res = plan(spec.cell, path, process, planner=spec.planner, **opts)
+    options = parse_planner_options(spec.planner, spec.planner_options)
+    setup = PlanningSetup.build(spec.cell, path, process, seed=spec.seed)
+    res = plan(setup, options)
     timings["plan_s"] = time.perf_counter() - t1
     # 2b. task space between the poses (issue 13): verified, densified where it fails
     from cellsvc.planning import fidelity
 
     n_input = len(path)
     t1 = time.perf_counter()
-    res, path, fid_plan = fidelity.check_plan(spec.cell, path, process, res)
+    res, path, fid_plan = fidelity.check_plan(setup, path, process, res)
+    if len(path) != n_input:
+        setup = setup.with_path(path)  # the densified path: later stages see its rows
     timings["fidelity_s"] = time.perf_counter() - t1
-    ck = CellKinematics(spec.cell)
-    robot = ck.robot
+    robot = setup.robot
     summary: dict[str, Any] = {
         "program": spec.name,
         "robot": robot.name,
@@ -247,15 +254,16 @@ def run_pipeline(
         # 3. time
         say(0.6, "time parametrisation")
         t2 = time.perf_counter()
-        traj = time_parametrize(res, cell=spec.cell, path=path, process=process,
-                                mode=spec.timing.mode)
+        traj = time_parametrize(setup, res, TimingOptions(mode=spec.timing.mode))
 
         def retime(r: Any, p: ManufacturingPath, tol: float | None) -> Any:
-            return time_parametrize(r, cell=spec.cell, path=p, process=process,
-                                    mode=spec.timing.mode, tolerance=tol)
+            return time_parametrize(setup.with_path(p), r,
+                                    TimingOptions(mode=spec.timing.mode, tolerance=tol))
 
-        traj, res, path, fid_rep, fid_traj = fidelity.check_trajectory(
-            spec.cell, path, process, traj, res, retime)
+        traj, res, path2, fid_rep, fid_traj = fidelity.check_trajectory(
+            setup, path, process, traj, res, retime)
+        if path2 is not path:
+            path, setup = path2, setup.with_path(path2)
         summary.setdefault("fidelity", {})["trajectory"] = fid_traj
         timings["timing_s"] = time.perf_counter() - t2
         if not fid_rep.ok:
@@ -274,7 +282,7 @@ def run_pipeline(
 
         for target in spec.targets:
             out = render(target, traj, cell=spec.cell, name=spec.name,
-                         job_id=job_id or "", plan_hash=digest,
+                         job_id=job_id or "", plan_hash=digest, controller=setup.controller,
                          **spec.target_options.get(target, {}))
             for fname, text in out.items():
                 files[fname] = text.encode() if isinstance(text, str) else text
@@ -296,7 +304,7 @@ def run_pipeline(
         say(0.9, "feasibility map")
         t4 = time.perf_counter()
         images.append(("Feasibility map: pose x rotation about the tool axis",
-                       _feasibility_png(spec.cell, path, process, res)))
+                       _feasibility_png(setup, res)))
         timings["feasibility_map_s"] = time.perf_counter() - t4
     summary["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
     say(0.95, "report")
@@ -311,13 +319,12 @@ def run_pipeline(
                           path=path)
 
 
-def _feasibility_png(cell: Cell, path: ManufacturingPath, process: ProcessSpec,
-                     res: Any) -> bytes:
+def _feasibility_png(setup: Any, res: Any) -> bytes:
     import tempfile
 
     from cellsvc.planning.feasibility import feasibility_map
 
-    fm = feasibility_map(cell, path, axis="rz", max_poses=60, plan=res, process=process)
+    fm = feasibility_map(setup, axis="rz", max_poses=60, plan=res)
     with tempfile.TemporaryDirectory() as tmp:
         out = fm.save_png(str(Path(tmp) / "map.png"))
         return Path(out).read_bytes()

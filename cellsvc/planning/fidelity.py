@@ -149,10 +149,22 @@ def _slerp(Ra: np.ndarray, Rb: np.ndarray, t: np.ndarray) -> np.ndarray:
     return Ra @ Rotation.from_rotvec(rel * t[:, None]).as_matrix()
 
 
-def _kinematics(cell_or_ck: Any) -> Any:
+def _kinematics(x: Any) -> Any:
+    """The frame chain of a Cell, a PlanningSetup (its own) or a CellKinematics."""
     from cellsvc.kinematics import CellKinematics
+    from cellsvc.planning.setup import PlanningSetup, cell_kinematics
 
-    return cell_or_ck if isinstance(cell_or_ck, CellKinematics) else CellKinematics(cell_or_ck)
+    if isinstance(x, CellKinematics):
+        return x
+    if isinstance(x, PlanningSetup):
+        return x.kin
+    return cell_kinematics(x)[0]
+
+
+def _cell(x: Any) -> Any:
+    from cellsvc.planning.setup import PlanningSetup
+
+    return x.cell if isinstance(x, PlanningSetup) else x
 
 
 def reference_frames(path: ManufacturingPath, span: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -529,7 +541,7 @@ def check_plan(cell: Any, path: ManufacturingPath, process: ProcessSpec | None, 
     out: dict[str, Any] = {"before_repair": history[0], **rep.summary()}
     if dens is not None:
         # re-check the repaired motion for collisions (it left the joint-linear segments)
-        hit, clearance = _collision_after_repair(cell, ck, process, dens.q)
+        hit, clearance = _collision_after_repair(_cell(cell), ck, process, dens.q)
         if hit is not None:
             res.ok = False
             res.failure = hit
@@ -614,7 +626,7 @@ def check_trajectory(cell: Any, path: ManufacturingPath, process: ProcessSpec | 
         if inserted:
             out["inserted_poses"] = inserted
             res.report["original_index"] = orig.tolist()
-            hit, clearance = _collision_after_repair(cell, ck, process, res.q)
+            hit, clearance = _collision_after_repair(_cell(cell), ck, process, res.q)
             res.clearance = clearance
             if hit is not None:
                 res.ok = False

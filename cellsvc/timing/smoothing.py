@@ -290,11 +290,6 @@ def _pspline_within(u: np.ndarray, qu: np.ndarray, q_all: np.ndarray, rep: np.nd
     return None
 
 
-def _bty(j0: np.ndarray, vals: np.ndarray, wy: np.ndarray, nb: int) -> np.ndarray:
-    idx = j0[:, None] + np.arange(vals.shape[1])[None, :]
-    return np.bincount(idx.ravel(), (vals * wy[:, None]).ravel(), minlength=nb)
-
-
 def fit_within_task_space(q: np.ndarray, tolerance: float,
                           tcp_batch: Callable[[np.ndarray], np.ndarray],
                           position_tol: float, angle_tol: float,

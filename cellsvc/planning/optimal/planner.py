@@ -33,48 +33,17 @@ from cellsvc.planning.optimal.kin import TcpKinematics
 from cellsvc.planning.optimal.problem import COST_GROUPS, PoseProblem, TermSet, build_terms
 from cellsvc.planning.optimal.solver import SQPOptions, solve_sqp
 from cellsvc.planning.optimal.terms import PoseTarget
+from cellsvc.planning.options import OptimalOptions
 from cellsvc.planning.result import PlanFailure, PlanResult
+from cellsvc.planning.setup import Q_DIST, PlanningSetup, resolve_process
+from cellsvc.planning.tolerances import axis_samples as tolerance_samples
 from cellsvc.transforms import make_transform, matrix_to_rpy, rpy_to_matrix
 
 FloatArray = NDArray[np.float64]
 
-DEFAULTS: dict[str, Any] = {
-    "workers": 1,
-    "seed": 0,                    # accepted for the common interface; the planner is
-                                  # deterministic and draws no random numbers
-    "max_starts": 6,
-    "starts": None,               # explicit start configurations (k, dof), skips (5.1)-(5.5)
-    "d_grid": 2,
-    "phi_grid": 2,
-    "free_grid": 4,               # samples of a free rotation axis over [-pi, pi)
-    "q_dist": 0.5,                # (3.64)
-    "psi_step": None,             # iiwa arm-angle grid for the starts (robot default)
-    "eta_weight": 0.0,            # a_o of (5.18)
-    "continuity_scale": None,     # per-joint factors of A_s (5.32)
-    "collision": None,            # None: process.collision.enabled
-    "collision_weights": None,    # {obstacle name: factor of A_v}
-    "workpiece_shapes": None,     # [CollisionObject] in P, checked against tool/obstacles
-    "self_collision": True,
-    "allowed_pairs": (),
-    "orientation_window": "rpy",  # or "quaternion" for (5.22) on eps
-    "max_joint_step": 0.5,        # rad, hard bound |q_k - q_{k-1}| per joint (q_dist)
-    "first_step": 1.0,            # rad, same bound for pose 0 relative to the start
-    "collision_margin": 0.06,     # m, pairs nearer than this enter (5.28)/(5.29)
-    "check_step": None,           # rad, default process.collision.interpolation_step
-    "chi": None,                  # cost groups of (5.37); default: every cost group
-    "max_iter": 40,
-    "constraint_tol": 5e-7,       # hard constraints hold to this (m, rad); spec: 1e-6
-    "extrapolate": True,          # start pose k's SQP at a linear/quadratic extrapolation of the
-                                  # last solutions (the problem,
-                                  # incl. q_{k,0} of (5.32), is unchanged)
-    "trust": 0.3,
-    "keep_paths": False,          # return the joint path of every start in report
-    # Look-ahead (thesis future work, issue 13): the graph planner's global solution seeds
-    # an extra start (index 0) whose per-pose SQPs start at the graph's configuration.
-    "graph_seed": False,          # run the graph planner first (options: graph_options)
-    "graph_options": None,        # dict of graph-planner options for graph_seed
-    "seed_path": None,            # or give the seed joint path (N, dof) directly
-}
+# Defaults of OptimalOptions with q_dist / max_joint_step resolved (Q_DIST).
+DEFAULTS: dict[str, Any] = {**OptimalOptions().as_dict(), "q_dist": Q_DIST,
+                            "max_joint_step": Q_DIST}
 
 
 @dataclass
@@ -95,32 +64,28 @@ class StartResult:
 class Context:
     """Everything one process needs to solve series from starts (built once per worker)."""
 
-    def __init__(self, cell: Cell, path: ManufacturingPath, process: ProcessSpec,
-                 opts: dict[str, Any]) -> None:
-        from cellsvc.kinematics import CellKinematics
-
-        self.cell, self.path, self.process, self.opts = cell, path, process, opts
-        self.ck = CellKinematics(cell)
+    def __init__(self, setup: PlanningSetup, opts: dict[str, Any]) -> None:
+        process = setup.process
+        assert process is not None
+        self.setup = setup
+        self.cell, self.path, self.process, self.opts = setup.cell, setup.path, process, opts
+        self.ck = setup.kin
         self.robot = self.ck.robot
         self.n = self.robot.dof
-        self.kin = TcpKinematics(self.robot, cell)
-        self.q_min = np.asarray(self.robot.q_min, float)
-        self.q_max = np.asarray(self.robot.q_max, float)
+        self.kin = TcpKinematics(self.robot, self.ck)
+        self.q_min = setup.q_min
+        self.q_max = setup.q_max
         use_col = process.collision.enabled if opts["collision"] is None else bool(
             opts["collision"])
         self.checker = None
         if use_col:
-            from cellsvc.planning.collision import CollisionChecker
-
-            self.checker = CollisionChecker(
-                cell, self.robot, workpiece_shapes=opts["workpiece_shapes"] or (),
+            self.checker = setup.collision_world(
+                workpiece_shapes=opts["workpiece_shapes"] or (),
                 self_collision=opts["self_collision"], allowed_pairs=opts["allowed_pairs"])
             if not self.checker.pairs:
                 use_col = False
         self.use_col = use_col
-        self.segment = np.empty(len(path), dtype=int)
-        for i, s in enumerate(path.segments):
-            self.segment[s.start:s.stop] = i
+        self.segment = setup.segment_of
         self._terms: dict[int, TermSet] = {}
         self.sqp = SQPOptions(max_iter=opts["max_iter"], constraint_tol=opts["constraint_tol"],
                               trust=opts["trust"])
@@ -128,7 +93,7 @@ class Context:
     def terms(self, seg: int) -> TermSet:
         if seg not in self._terms:
             self._terms[seg] = build_terms(
-                self.process.for_segment(seg), self.process, self.q_min, self.q_max,
+                self.setup.segment_tolerances[seg], self.process, self.q_min, self.q_max,
                 eta_weight=self.opts["eta_weight"],
                 continuity_scale=self.opts["continuity_scale"], collision=self.use_col,
                 collision_weights=self.opts["collision_weights"],
@@ -224,17 +189,17 @@ def run_start(ctx: Context, index: int, q0: FloatArray,
 
 # ----------------------------------------------------------------------------- starts
 def _axis_samples(tol: Any, grid: int, free_grid: int, rotational: bool) -> FloatArray:
-    if tol.mode == "window":
-        return np.linspace(tol.min, tol.max, grid + 1) if grid > 0 else np.zeros(1)
-    if tol.mode == "free" and rotational:
-        return np.linspace(-np.pi, np.pi, max(free_grid, 1), endpoint=False)
-    return np.zeros(1)
+    """The starts' grid of one axis: ``grid`` window intervals, free rotations on
+    ``free_grid`` turns, free translations at 0 (:mod:`cellsvc.planning.tolerances`)."""
+    free = np.linspace(-np.pi, np.pi, max(free_grid, 1), endpoint=False) if rotational \
+        else None
+    return tolerance_samples(tol, window_n=grid + 1 if grid > 0 else 0, free=free)
 
 
 def starting_configurations(ctx: Context) -> tuple[FloatArray, dict[str, Any]]:
     """(5.1)-(5.5) + (3.64): start configurations for the first pose, best first."""
     o = ctx.opts
-    tol = ctx.process.for_segment(int(ctx.segment[0]))
+    tol = ctx.setup.segment_tolerances[int(ctx.segment[0])]
     d_axes = [_axis_samples(tol[a], o["d_grid"], 1, False) for a in AXES[:3]]
     r_axes = [_axis_samples(tol[a], o["phi_grid"], o["free_grid"], True) for a in AXES[3:]]
     grid_d = np.stack(np.meshgrid(*d_axes, indexing="ij"), -1).reshape(-1, 3)
@@ -282,8 +247,10 @@ _WORKER_CTX: Context | None = None
 
 
 def _init_worker(payload: tuple[Any, ...]) -> None:
+    # The setup is compiled again in each worker process (IK closures do not pickle).
     global _WORKER_CTX
-    _WORKER_CTX = Context(*payload)
+    cell, path, process, opts = payload
+    _WORKER_CTX = Context(PlanningSetup.build(cell, path, process), opts)
 
 
 def _work(args: tuple[int, FloatArray, FloatArray | None]) -> StartResult:
@@ -291,34 +258,14 @@ def _work(args: tuple[int, FloatArray, FloatArray | None]) -> StartResult:
     return run_start(_WORKER_CTX, args[0], args[1], args[2])
 
 
-def _options(options: dict[str, Any]) -> dict[str, Any]:
-    unknown = set(options) - set(DEFAULTS)
-    if unknown:
-        raise InvalidInput(f"unknown optimal-planner options {sorted(unknown)}; known: "
-                           f"{sorted(DEFAULTS)}", field=sorted(unknown)[0])
-    o = {**DEFAULTS, **options}
-    if not isinstance(o["workers"], int) or o["workers"] < 1:
-        raise InvalidInput("workers must be an integer >= 1", field="workers")
-    if not isinstance(o["max_starts"], int) or o["max_starts"] < 1:
-        raise InvalidInput("max_starts must be an integer >= 1", field="max_starts")
-    for k in ("d_grid", "phi_grid", "free_grid"):
-        if not isinstance(o[k], int) or o[k] < 0:
-            raise InvalidInput(f"{k} must be an integer >= 0", field=k)
-    for k in ("q_dist", "max_joint_step", "first_step", "trust", "collision_margin"):
-        v = o[k]
-        if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
-            raise InvalidInput(f"{k} must be a positive number", field=k)
-    if o["orientation_window"] not in ("rpy", "quaternion"):
-        raise InvalidInput("orientation_window must be 'rpy' or 'quaternion'",
-                           field="orientation_window")
-    if o["chi"] is not None:
-        bad = set(o["chi"]) - set(COST_GROUPS)
-        if bad:
-            raise InvalidInput(f"chi: unknown cost groups {sorted(bad)}; use {COST_GROUPS}",
-                               field="chi")
-    if o["graph_options"] is not None and not isinstance(o["graph_options"], dict):
-        raise InvalidInput("graph_options must be a dict of graph-planner options",
-                           field="graph_options")
+def _options(options: dict[str, Any] | OptimalOptions, q_dist: float = Q_DIST
+             ) -> dict[str, Any]:
+    """The options as a dict with q_dist / max_joint_step resolved and workpiece shapes
+    validated."""
+    o = OptimalOptions.parse(options).as_dict()
+    for k in ("q_dist", "max_joint_step"):
+        if o[k] is None:
+            o[k] = q_dist
     if o["workpiece_shapes"] is not None:
         o["workpiece_shapes"] = [s if isinstance(s, CollisionObject)
                                  else CollisionObject.model_validate(s)
@@ -326,25 +273,27 @@ def _options(options: dict[str, Any]) -> dict[str, Any]:
     return o
 
 
-def _graph_seed(cell: Cell, path: ManufacturingPath, process: ProcessSpec,
-                o: dict[str, Any], n: int) -> tuple[FloatArray | None, dict[str, Any]]:
+def _graph_seed(setup: PlanningSetup, o: dict[str, Any], n: int
+                ) -> tuple[FloatArray | None, dict[str, Any]]:
     """The seed path: ``seed_path`` as given, or the graph planner's solution
     (``graph_seed``); a failed graph plan leaves the plain starts (reported)."""
+    N = len(setup.path)
     if o["seed_path"] is not None:
         try:
-            sp = np.asarray(o["seed_path"], float).reshape(len(path), n)
+            sp = np.asarray(o["seed_path"], float).reshape(N, n)
         except (TypeError, ValueError):
-            raise InvalidInput(f"seed_path must be ({len(path)}, {n}) joint values",
+            raise InvalidInput(f"seed_path must be ({N}, {n}) joint values",
                                field="seed_path") from None
         if not np.all(np.isfinite(sp)):
             raise InvalidInput("seed_path contains NaN or infinity", field="seed_path")
         return sp, {"source": "seed_path"}
     if not o["graph_seed"]:
         return None, {}
-    from cellsvc.planning.graph import plan_graph
+    from cellsvc.planning.graph import plan_graph_setup
+    from cellsvc.planning.options import GraphOptions
 
     t0 = time.perf_counter()
-    g = plan_graph(cell, path, process, **(o["graph_options"] or {}))
+    g = plan_graph_setup(setup, GraphOptions.parse(o["graph_options"] or {}))
     info: dict[str, Any] = {"source": "graph", "ok": g.ok,
                             "time_s": time.perf_counter() - t0,
                             "failure": None if g.failure is None else g.failure.to_dict()}
@@ -362,35 +311,36 @@ def deviations(ck: Any, Q: FloatArray, H_P_M: FloatArray) -> FloatArray:
 
 def plan_optimal(cell: Cell, path: ManufacturingPath, process: ProcessSpec | None = None,
                  **options: Any) -> PlanResult:
-    """Chapter 5 planner; see the module docstring and ``DEFAULTS`` for the options."""
-    t_start = time.perf_counter()
+    """Chapter 5 planner on a cell (builds the setup; see :func:`plan_optimal_setup`)."""
     if process is None:
         raise InvalidInput("the optimal planner needs a process (ProcessSpec or preset name)",
                            field="process")
     if isinstance(process, str):
-        process = ProcessSpec.preset(process)
+        process = resolve_process(process)
     if not isinstance(cell, Cell):
         raise InvalidInput("cell must be a cellsvc.model.Cell", field="cell")
     if not isinstance(path, ManufacturingPath):
         raise InvalidInput("path must be a ManufacturingPath", field="path")
     if not isinstance(process, ProcessSpec):
         raise InvalidInput("process must be a ProcessSpec or a preset name", field="process")
-    o = _options(options)
-    ctx = Context(cell, path, process, o)
-    N, n = len(path), ctx.n
+    opts = OptimalOptions.parse(options)
+    return plan_optimal_setup(PlanningSetup.build(cell, path, process), opts)
+
+
+def plan_optimal_setup(setup: PlanningSetup, options: OptimalOptions | None = None
+                       ) -> PlanResult:
+    """Chapter 5 planner; see the module docstring and :class:`OptimalOptions`."""
+    t_start = time.perf_counter()
+    if setup.process is None:
+        raise InvalidInput("the optimal planner needs a process (ProcessSpec or preset name)",
+                           field="process")
+    o = _options(options or OptimalOptions(), setup.q_dist)
+    ctx = Context(setup, o)
+    n = ctx.n
     report: dict[str, Any] = {"timings": {}}
     t0 = time.perf_counter()
-    if o["starts"] is not None:
-        try:
-            starts = np.asarray(o["starts"], float).reshape(-1, n)
-        except (TypeError, ValueError):
-            raise InvalidInput(f"starts must be (k, {n}) joint values", field="starts") from None
-        if not np.all(np.isfinite(starts)):
-            raise InvalidInput("starts contain NaN or infinity", field="starts")
-        sinfo: dict[str, Any] = {"given": len(starts)}
-    else:
-        starts, sinfo = starting_configurations(ctx)
-    seed, seed_info = _graph_seed(cell, path, process, o, n)
+    starts, sinfo = _starts(ctx, o)
+    seed, seed_info = _graph_seed(setup, o, n)
     if seed_info:
         report["graph_seed"] = seed_info
     if seed is not None:
@@ -408,85 +358,126 @@ def plan_optimal(cell: Cell, path: ManufacturingPath, process: ProcessSpec | Non
                           failure=fail)
 
     t0 = time.perf_counter()
-    jobs = [(i, q, seed if (seed is not None and i == 0) else None)
-            for i, q in enumerate(starts)]
-    if o["workers"] == 1 or len(jobs) == 1:
-        results = [run_start(ctx, i, q, sd) for i, q, sd in jobs]
-    else:
-        payload = (cell, path, process, o)
-        with ProcessPoolExecutor(max_workers=min(o["workers"], len(jobs)),
-                                 initializer=_init_worker, initargs=(payload,)) as ex:
-            results = list(ex.map(_work, jobs))
+    results = _run_series(ctx, starts, o, seed)
     report["timings"]["series_s"] = time.perf_counter() - t0
-
     chi = tuple(o["chi"]) if o["chi"] is not None else COST_GROUPS
-    start_dicts = []
-    for r in results:
-        c = float(sum(v for g, v in r.costs.items() if g in chi))       # (5.37)
-        r.info["chi_cost"] = c
-        start_dicts.append({"index": r.index, "q0": r.q0, "reached": len(r.q), "ok": r.ok,
-                            "cost": c if r.ok else None, "costs": r.costs,
-                            "failure": r.failure,
-                            "median_solve_ms": float(np.median(r.times) * 1e3)
-                            if len(r.times) else None})
+    start_dicts = _start_reports(results, chi)
     all_times = np.concatenate([r.times for r in results])
     report["solve_ms_median"] = float(np.median(all_times) * 1e3) if all_times.size else None
     report["solves"] = int(all_times.size)
     if o["keep_paths"]:
         report["paths"] = [r.q for r in results]
-
-    # Candidates by (5.37), ties by start index; the winner must also pass the fine check.
-    ok = sorted((r for r in results if r.ok), key=lambda r: (r.info["chi_cost"], r.index))
-    check_step = o["check_step"] or process.collision.interpolation_step
-    chosen = None
-    rejected = []
-    for r in ok:
-        if ctx.checker is not None:
-            rep = ctx.checker.check_path(r.q, step=check_step,
-                                         min_distance=min(0.0, process.collision.
-                                                          hard_min_distance))
-            if not rep.ok:
-                rejected.append({"index": r.index, "first_collision": rep.first_collision,
-                                 "pair": rep.pair, "distance": rep.distance})
-                for s in start_dicts:
-                    if s["index"] == r.index:
-                        s["ok"] = False
-                        s["failure"] = {"pose_index": rep.first_collision,
-                                        "reason": "collision",
-                                        "constraint": f"collision {rep.pair} between poses",
-                                        "value": rep.distance}
-                continue
-            chosen = (r, rep)
-        else:
-            chosen = (r, None)
-        break
+    chosen, rejected = _choose(ctx, results, start_dicts)
     report["rejected_by_path_check"] = rejected
     if chosen is None:
         failed = sorted(results, key=lambda r: (-len(r.q), r.index))[0]
-        f = failed.failure
-        if f is None:   # complete, but the fine check between poses found a collision
-            rj = next(x for x in rejected if x["index"] == failed.index)
-            f = {"pose_index": rj["first_collision"], "reason": "collision",
-                 "constraint": f"collision {rj['pair']} between poses (path check)",
-                 "value": rj["distance"],
-                 "message": f"start {failed.index}: collision {rj['pair']} between poses "
-                            f"{rj['first_collision']} and {rj['first_collision'] + 1}"}
-        fail = PlanFailure(f.get("pose_index"), f.get("reason", "solver"),
-                           f.get("message", f"start {failed.index} failed: {f}"),
-                           constraint=f.get("constraint"), value=f.get("value"),
-                           details={"start": failed.index, "reached": len(failed.q)})
         report["timings"]["total_s"] = time.perf_counter() - t_start
         return PlanResult(False, "optimal", failed.q, starts=start_dicts, report=report,
-                          failure=fail)
+                          failure=_failure(failed, rejected))
     best, rep = chosen
-    Q = best.q
-    dev = deviations(ctx.ck, Q, path.poses)
-    clearance = rep.clearance if rep is not None else None
+    dev = deviations(ctx.ck, best.q, setup.path.poses)
+    report.update(_figures(ctx, best, chi, dev))
+    if rep is not None:
+        report["min_clearance"] = float(np.min(rep.min_distance))
+        report["path_check_samples"] = rep.samples
+    report["timings"]["total_s"] = time.perf_counter() - t_start
     names = list(ctx.checker.obstacle_names) if ctx.checker is not None else []
-    # Per-pose figures.
+    return PlanResult(True, "optimal", best.q, deviations=dev,
+                      clearance=rep.clearance if rep is not None else None,
+                      obstacle_names=names, starts=start_dicts, report=report)
+
+
+def _starts(ctx: Context, o: dict[str, Any]) -> tuple[FloatArray, dict[str, Any]]:
+    """The given start configurations (checked) or (5.1)-(5.5)."""
+    n = ctx.n
+    if o["starts"] is None:
+        return starting_configurations(ctx)
+    try:
+        starts = np.asarray(o["starts"], float).reshape(-1, n)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"starts must be (k, {n}) joint values", field="starts") from None
+    if not np.all(np.isfinite(starts)):
+        raise InvalidInput("starts contain NaN or infinity", field="starts")
+    return starts, {"given": len(starts)}
+
+
+def _run_series(ctx: Context, starts: FloatArray, o: dict[str, Any],
+                seed: FloatArray | None = None) -> list[StartResult]:
+    """The series (5.6) from every start, in ``workers`` processes (same result); start 0
+    follows ``seed`` (per-pose initial guesses) when one is given."""
+    jobs = [(i, q, seed if (seed is not None and i == 0) else None)
+            for i, q in enumerate(starts)]
+    if o["workers"] == 1 or len(jobs) == 1:
+        return [run_start(ctx, i, q, sd) for i, q, sd in jobs]
+    payload = (ctx.cell, ctx.path, ctx.process, o)
+    with ProcessPoolExecutor(max_workers=min(o["workers"], len(jobs)),
+                             initializer=_init_worker, initargs=(payload,)) as ex:
+        return list(ex.map(_work, jobs))
+
+
+def _start_reports(results: list[StartResult], chi: tuple[str, ...]) -> list[dict[str, Any]]:
+    """One dict per start with its (5.37) cost over ``chi`` (also kept in ``r.info``)."""
+    out = []
+    for r in results:
+        c = float(sum(v for g, v in r.costs.items() if g in chi))       # (5.37)
+        r.info["chi_cost"] = c
+        out.append({"index": r.index, "q0": r.q0, "reached": len(r.q), "ok": r.ok,
+                    "cost": c if r.ok else None, "costs": r.costs, "failure": r.failure,
+                    "median_solve_ms": float(np.median(r.times) * 1e3)
+                    if len(r.times) else None})
+    return out
+
+
+def _choose(ctx: Context, results: list[StartResult], start_dicts: list[dict[str, Any]]
+            ) -> tuple[tuple[StartResult, Any] | None, list[dict[str, Any]]]:
+    """The best complete path by (5.37) (ties: start index) that passes the fine collision
+    check between poses; the rejected ones (their start dicts are marked failed)."""
+    process = ctx.process
+    ok = sorted((r for r in results if r.ok), key=lambda r: (r.info["chi_cost"], r.index))
+    check_step = ctx.opts["check_step"] or process.collision.interpolation_step
+    rejected: list[dict[str, Any]] = []
+    for r in ok:
+        if ctx.checker is None:
+            return (r, None), rejected
+        rep = ctx.checker.check_path(r.q, step=check_step,
+                                     min_distance=min(0.0, process.collision.
+                                                      hard_min_distance))
+        if rep.ok:
+            return (r, rep), rejected
+        rejected.append({"index": r.index, "first_collision": rep.first_collision,
+                         "pair": rep.pair, "distance": rep.distance})
+        for s in start_dicts:
+            if s["index"] == r.index:
+                s["ok"] = False
+                s["failure"] = {"pose_index": rep.first_collision, "reason": "collision",
+                                "constraint": f"collision {rep.pair} between poses",
+                                "value": rep.distance}
+    return None, rejected
+
+
+def _failure(failed: StartResult, rejected: list[dict[str, Any]]) -> PlanFailure:
+    """Why the start that got farthest failed (or its path check between poses)."""
+    f = failed.failure
+    if f is None:   # complete, but the fine check between poses found a collision
+        rj = next(x for x in rejected if x["index"] == failed.index)
+        f = {"pose_index": rj["first_collision"], "reason": "collision",
+             "constraint": f"collision {rj['pair']} between poses (path check)",
+             "value": rj["distance"],
+             "message": f"start {failed.index}: collision {rj['pair']} between poses "
+                        f"{rj['first_collision']} and {rj['first_collision'] + 1}"}
+    return PlanFailure(f.get("pose_index"), f.get("reason", "solver"),
+                       f.get("message", f"start {failed.index} failed: {f}"),
+                       constraint=f.get("constraint"), value=f.get("value"),
+                       details={"start": failed.index, "reached": len(failed.q)})
+
+
+def _figures(ctx: Context, best: StartResult, chi: tuple[str, ...], dev: FloatArray
+             ) -> dict[str, Any]:
+    """Per-pose figures of the chosen path for the report."""
+    Q = best.q
     margins = np.asarray(ctx.robot.joint_margin(Q), float)
     smin = np.array([np.linalg.svd(ctx.robot.jacobian(q), compute_uv=False)[-1] for q in Q])
-    report.update({
+    return {
         "best_start": best.index,
         "cost": best.info["chi_cost"],
         "chi": list(chi),
@@ -496,12 +487,6 @@ def plan_optimal(cell: Cell, path: ManufacturingPath, process: ProcessSpec | Non
         "min_joint_margin": float(margins.min()),
         "sigma_min": smin.tolist(),
         "min_sigma_min": float(smin.min()),
-        "max_joint_step": float(np.max(np.abs(np.diff(Q, axis=0)))) if N > 1 else 0.0,
+        "max_joint_step": float(np.max(np.abs(np.diff(Q, axis=0)))) if len(Q) > 1 else 0.0,
         "max_abs_deviation": np.max(np.abs(dev), axis=0).tolist(),
-    })
-    if rep is not None:
-        report["min_clearance"] = float(np.min(rep.min_distance))
-        report["path_check_samples"] = rep.samples
-    report["timings"]["total_s"] = time.perf_counter() - t_start
-    return PlanResult(True, "optimal", Q, deviations=dev, clearance=clearance,
-                      obstacle_names=names, starts=start_dicts, report=report)
+    }
