@@ -186,7 +186,7 @@ def run_pipeline(
     job_id: str | None = None,
 ) -> PipelineOutput:
     from cellsvc.planning import plan
-    from cellsvc.planning.options import parse_planner_options
+    from cellsvc.planning.options import AutoOptions, parse_planner_options
     from cellsvc.planning.setup import PlanningSetup
     from cellsvc.reports import build_report
     from cellsvc.timing import TimingOptions, time_parametrize
@@ -228,7 +228,24 @@ def run_pipeline(
 
     n_input = len(path)
     t1 = time.perf_counter()
+    path0, setup0 = path, setup
     res, path, fid_plan = fidelity.check_plan(setup, path, process, res)
+    if (not res.ok and res.failure is not None and res.failure.reason == "tolerance"
+            and str(res.failure.constraint).startswith("between_poses")
+            and isinstance(options, AutoOptions) and res.planner != "optimal"
+            and process is not None):
+        # auto: a stage whose motion leaves the path between the poses has not planned it;
+        # hand on to the optimal stage (its deviations change smoothly from pose to pose)
+        first = res
+        res = plan(setup0, options.optimal)
+        res, path, fid_plan = fidelity.check_plan(setup0, path0, process, res)
+        res.report["auto"] = [
+            *first.report.get("auto", []),
+            {"planner": first.planner, "ok": False, "outcome": "between_poses",
+             "failure": None if first.failure is None else first.failure.to_dict()},
+            {"planner": "optimal", "ok": res.ok, "outcome": "planned" if res.ok else "failed",
+             "failure": None if res.failure is None else res.failure.to_dict()}]
+        fid_plan["auto_handed_on_from"] = first.planner
     if len(path) != n_input:
         setup = setup.with_path(path)  # the densified path: later stages see its rows
     timings["fidelity_s"] = time.perf_counter() - t1

@@ -254,3 +254,25 @@ def test_pipeline_reports_the_between_pose_deviation() -> None:
     tr = fid["trajectory"]
     assert tr["before_repair"]["max_x_mm"] > 0.1 and tr["inserted_poses"] > 0
     assert len(out.path) == 55 + tr["inserted_poses"]
+
+
+def test_auto_hands_a_swinging_graph_plan_on_to_the_optimal_stage(
+        saddle_line: ManufacturingPath) -> None:
+    """The iiwa case above through the pipeline with ``auto``: fast cannot follow exactly,
+    graph plans but swings off the line and is refused, optimal plans within 0.1 mm."""
+    from cellsvc.pipeline import PipelineSpec, run_pipeline
+
+    cell = Cell(robot="kuka_lbr_iiwa14_r820",
+                tool=Tool(name="pen", tcp=make_transform(None, [0, 0, 0.15])),
+                workpiece_pose=make_transform(None, [0.85, 0.0, -0.2]))
+    out = run_pipeline(PipelineSpec(cell=cell, path=saddle_line, planner="auto",
+                                    process="drawing", targets=["csv"], feasibility_map=False,
+                                    planner_options={"optimal": {"max_starts": 2}}))
+    assert out.ok, out.summary.get("failure")
+    fid = out.summary["fidelity"]
+    assert out.summary["planner"] == "optimal" and fid["plan"]["auto_handed_on_from"] == "graph"
+    assert fid["plan"]["ok"] and fid["trajectory"]["ok"]
+    stages = [(a["planner"], a.get("outcome")) for a in out.plan.report["auto"]]
+    assert ("graph", "between_poses") in stages and stages[-1] == ("optimal", "planned")
+    after = _tcp_deviation_between_poses(cell, out.path, out.plan.q)
+    assert np.abs(after).max() <= 1e-4
