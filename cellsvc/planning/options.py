@@ -125,11 +125,21 @@ class GraphOptions(_Options):
     q_max: Any = None
     collision: bool | None = None
     max_nodes_per_pose: int = 4000  # memory guard: nodes of one rung within the joint limits
+    # Deviation *rate* between adjacent poses (issue 13): a tolerance step between poses
+    # 1 mm apart swings the TCP off the path along the joint motion between them. Edges pay
+    # deviation_rate_weight * |d dev|^2 / ds (rad^2 / m; translations scaled by 0.1 m), and
+    # edges faster than max_deviation_rate (rad per m of path; None: no cap) are dropped.
+    deviation_rate_weight: Num = 1e-2
+    max_deviation_rate: Num | None = None
 
     @model_validator(mode="after")
     def _check(self) -> Self:
         if self.q_dist is not None:
             _positive(self.q_dist, "q_dist", "a positive number (rad)")
+        for name in ("deviation_rate_weight", "max_deviation_rate"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v >= 0):
+                raise InvalidInput(f"{name} must be a number >= 0", field=name)
         for name in ("rot_step", "rot_window_step", "psi_step"):
             v = getattr(self, name)
             if v is not None:
@@ -181,6 +191,11 @@ class OptimalOptions(_Options):
     extrapolate: bool = True
     trust: Num = 0.3
     keep_paths: bool = False  # return the joint path of every start in report
+    # Look-ahead (thesis future work, issue 13): the graph planner's global solution seeds
+    # an extra start (index 0) whose per-pose SQPs start at the graph's configuration.
+    graph_seed: bool = False  # run the graph planner first (its options: graph_options)
+    graph_options: dict[str, Any] | None = None  # graph-planner options for graph_seed
+    seed_path: Any = None  # or the seed joint path (N, dof) itself
 
     @model_validator(mode="after")
     def _check(self) -> Self:
