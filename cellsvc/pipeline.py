@@ -345,8 +345,9 @@ def run_pipeline(
     if res.clearance is not None and np.size(res.clearance):
         summary["min_clearance_mm"] = round(float(np.min(res.clearance)) * 1e3, 2)
     # the limits the planner used: the setup's, tightened by the planner's q_min/q_max
-    limited = setup.with_joint_limits(getattr(options, "q_min", None),
-                                      getattr(options, "q_max", None))
+    # (on the path as planned: the fidelity check may have densified it)
+    limited = (setup if setup.path is path else setup.with_path(path)).with_joint_limits(
+        getattr(options, "q_min", None), getattr(options, "q_max", None))
     if res.ok:
         # One definition everywhere (report, plan JSON, summary): 1 - max|q_bar| of (3.66).
         from cellsvc.planning.solutions import joint_margin
