@@ -172,7 +172,11 @@ class Demo:
                resources: dict[str, dict[str, Any]] | None = None) -> str:
         with self.queue.session() as s:
             refs = {r: self._resource(s, r, spec) for r, spec in (resources or {}).items()}
-            job, _ = self.queue.submit(s, "demo", job_type, payload, resources=refs)
+            job, created = self.queue.submit(s, "demo", job_type, payload, resources=refs)
+            if created:
+                from cellsvc.audit.snapshot import record_submission
+
+                record_submission(s, job, self.token["id"])
         print(f"submitted {job_type} job {job['id']}", flush=True)
         return str(job["id"])
 

@@ -13,6 +13,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
+from cellsvc.audit.snapshot import environment
 from cellsvc.errors import Infeasible, InvalidInput
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.model._types import Transform
@@ -113,7 +114,8 @@ def pipeline_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
             details={"failure": failure, "artifacts": artifacts},
         )
     ctx.progress(1.0, "done")
-    return {"ok": True, "summary": out.summary, "artifacts": artifacts, "inputs": used}
+    return {"ok": True, "summary": out.summary, "artifacts": artifacts, "inputs": used,
+            "environment": environment()}
 
 
 # ---------------------------------------------------------------- placement on the queue
@@ -267,4 +269,9 @@ def commission_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
         "child_evaluations": sum(e.n_evals for e in factory.evaluators) if factory else 0,
         "artifacts": artifacts,
         "inputs": used,
+        "environment": environment(),
     }
+
+
+# The audit's rerun job type (re-plans a past job from its input snapshot).
+import cellsvc.audit.rerun  # noqa: E402, F401

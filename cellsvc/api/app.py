@@ -6,7 +6,7 @@ from fastapi import FastAPI
 from sqlalchemy import Engine
 
 from cellsvc import __version__
-from cellsvc.api import jobs, ops, problems, resources
+from cellsvc.api import audit, jobs, ops, problems, resources
 from cellsvc.api.deps import TokenCache
 from cellsvc.api.limits import BodyLimitMiddleware
 from cellsvc.queue.core import Queue
@@ -42,6 +42,7 @@ def create_app(
     app.include_router(ops.router)
     app.include_router(resources.router)
     app.include_router(jobs.router)
+    app.include_router(audit.router)
     app.add_middleware(BodyLimitMiddleware, max_body=settings.max_body_bytes,  # type: ignore[arg-type]
                        max_upload=settings.max_upload_bytes)
     return app

@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy.orm import Session
 
 from cellsvc.api.deps import SESSION, Principal, get_queue, require
+from cellsvc.audit.snapshot import record_submission
 from cellsvc.errors import NotFound
 from cellsvc.queue.core import Queue
 from cellsvc.store import repo
@@ -75,7 +76,8 @@ def submit_job(data: JobIn, response: Response,
         idempotency_key=idempotency_key,
     )
     if created:
-        repo.audit(s, p.workspace, p.token_id, "job.submit", job["id"])
+        repo.audit(s, p.workspace, p.token_id, "job.submit", job["id"], {"type": data.type})
+        record_submission(s, job, p.token_id)  # the job's immutable input snapshot
     response.status_code = 201 if created else 200
     response.headers["Location"] = f"/v1/jobs/{job['id']}"
     return job

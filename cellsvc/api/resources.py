@@ -264,11 +264,14 @@ def update_workpiece(rid: str, file: UploadFile = File(...),
                      s: Session = SESSION) -> Any:
     repo.get_resource(s, p.workspace, "workpiece", rid)  # 404 before reading the upload
     body = _store_mesh(s, p, file, units)
-    return _out(repo.update_resource(s, p.workspace, "workpiece", rid, name, body))
+    d = repo.update_resource(s, p.workspace, "workpiece", rid, name, body)
+    repo.audit(s, p.workspace, p.token_id, "workpiece.update", f"{rid}@{d['version']}")
+    return _out(d)
 
 
 @router.delete("/v1/workpieces/{rid}", status_code=204, tags=["workpieces"])
 def delete_workpiece(rid: str, p: Principal = Depends(require("submit")),
                      s: Session = SESSION) -> Response:
     repo.delete_resource(s, p.workspace, "workpiece", rid)
+    repo.audit(s, p.workspace, p.token_id, "workpiece.delete", rid)
     return Response(status_code=204)

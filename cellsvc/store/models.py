@@ -150,6 +150,9 @@ class Job(Base):
 
 
 class AuditEvent(Base):
+    """Who did what: every state change through the API, with the acting token (append only;
+    no API edits or deletes these rows)."""
+
     __tablename__ = "audit_events"
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     workspace_id: Mapped[str] = mapped_column(String(64), nullable=False, index=True)
@@ -157,3 +160,38 @@ class AuditEvent(Base):
     action: Mapped[str] = mapped_column(String(64), nullable=False)
     subject: Mapped[str] = mapped_column(String(128), nullable=False)
     at: Mapped[float] = mapped_column(Float, nullable=False)
+    # e.g. {"of": <job id>} for a rerun, {"version": n} for an update
+    details: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+
+    __table_args__ = (Index("ix_audit_events_ws_at", "workspace_id", "at"),)
+
+
+class JobSnapshot(Base):
+    """Everything a job used, frozen at submission (cellsvc.audit.snapshot): the exact
+    resource versions with their bodies and content hashes, the fully resolved inputs a rerun
+    needs, the robot model and limits, the software environment. Written once, never
+    updated. The columns besides ``snapshot`` are copies for searching past plans."""
+
+    __tablename__ = "job_snapshots"
+    job_id: Mapped[str] = mapped_column(String(32), ForeignKey("jobs.id"), primary_key=True)
+    workspace_id: Mapped[str] = mapped_column(String(64), nullable=False)
+    job_type: Mapped[str] = mapped_column(String(64), nullable=False)
+    created_at: Mapped[float] = mapped_column(Float, nullable=False)
+    submitted_by: Mapped[str | None] = mapped_column(String(32))  # api_tokens.id
+    rerun_of: Mapped[str | None] = mapped_column(String(32))
+    cell_id: Mapped[str | None] = mapped_column(String(32))
+    cell_version: Mapped[int | None] = mapped_column(Integer)
+    cell_name: Mapped[str | None] = mapped_column(String(128))
+    robot: Mapped[str | None] = mapped_column(String(128))
+    tool: Mapped[str | None] = mapped_column(String(128))
+    product: Mapped[str | None] = mapped_column(String(255))
+    workpiece_sha256: Mapped[str | None] = mapped_column(String(64))
+    inputs_sha256: Mapped[str] = mapped_column(String(64), nullable=False)
+    software_version: Mapped[str] = mapped_column(String(32), nullable=False)
+    snapshot: Mapped[dict[str, Any]] = mapped_column(JSON, nullable=False)
+
+    __table_args__ = (
+        Index("ix_job_snapshots_ws_created", "workspace_id", "created_at"),
+        Index("ix_job_snapshots_ws_cell", "workspace_id", "cell_id"),
+        Index("ix_job_snapshots_ws_workpiece", "workspace_id", "workpiece_sha256"),
+    )

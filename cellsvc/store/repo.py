@@ -96,10 +96,13 @@ def lookup_token(s: Session, secret: str) -> dict[str, Any] | None:
     return {"id": t.id, "workspace": t.workspace_id, "scopes": t.scopes.split()}
 
 
-def audit(s: Session, workspace_id: str, token_id: str | None, action: str, subject: str) -> None:
+def audit(s: Session, workspace_id: str, token_id: str | None, action: str, subject: str,
+          details: dict[str, Any] | None = None) -> None:
+    """Append to the who-did-what log (listed by ``GET /v1/audit/events``, admin)."""
     s.add(
         AuditEvent(
-            workspace_id=workspace_id, token_id=token_id, action=action, subject=subject, at=now()
+            workspace_id=workspace_id, token_id=token_id, action=action, subject=subject,
+            at=now(), details=details,
         )
     )
 

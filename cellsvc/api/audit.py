@@ -1,0 +1,113 @@
+"""Audit of past plans: search, records, reruns, plan diffs, and the who-did-what log.
+
+Read-only except ``POST /v1/jobs/{id}/rerun``, which submits a ``rerun`` job (a thin caller of
+the queue's submit). Snapshots and audit events have no update or delete route.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Depends, Query, Response
+from fastapi.responses import HTMLResponse
+from sqlalchemy.orm import Session
+
+from cellsvc.api.deps import SESSION, Principal, get_queue, require
+from cellsvc.audit import log, snapshot
+from cellsvc.audit.commission import commission_record, compare_records
+from cellsvc.audit.diff import diff_plans, side_by_side_html
+from cellsvc.audit.rerun import RERUNNABLE
+from cellsvc.audit.views import plan_view
+from cellsvc.errors import Conflict, InvalidInput
+from cellsvc.queue.core import Queue
+from cellsvc.store import repo
+
+router = APIRouter(tags=["audit"])
+STATE_RE = "^(" + "|".join(repo.JOB_STATES) + ")$"
+
+
+@router.get("/v1/plans")
+def search_plans(
+    cell: str | None = Query(None, max_length=128, description="cell resource id or cell name"),
+    robot: str | None = Query(None, max_length=128),
+    product: str | None = Query(None, max_length=255,
+                                description="program or path name (prefix)"),
+    workpiece: str | None = Query(None, pattern="^[0-9a-fA-F]{64}$",
+                                  description="mesh sha256"),
+    since: float | None = Query(None, description="submitted at or after (epoch s)"),
+    until: float | None = Query(None, description="submitted before (epoch s)"),
+    outcome: str | None = Query(None, pattern=STATE_RE),
+    submitted_by: str | None = Query(None, max_length=128, description="token id or name"),
+    type: str | None = Query(None, max_length=64),
+    limit: int = Query(50, ge=1, le=200), cursor: str | None = None,
+    p: Principal = Depends(require("read")), s: Session = SESSION,
+) -> Any:
+    """Past plans of the workspace (jobs with an input snapshot), newest first."""
+    items, nxt = snapshot.search_plans(
+        s, p.workspace, cell=cell, robot=robot, product=product, workpiece=workpiece,
+        since=since, until=until, outcome=outcome, submitted_by=submitted_by, job_type=type,
+        limit=limit, cursor=cursor)
+    return {"items": items, "next_cursor": nxt}
+
+
+@router.get("/v1/plans/diff", response_model=None)
+def diff(a: str = Query(..., max_length=64), b: str = Query(..., max_length=64),
+         format: str = Query("json", pattern="^(json|html)$"),
+         p: Principal = Depends(require("read")), s: Session = SESSION) -> Any:
+    """Differences of two finished plans; ``format=html`` is a side-by-side page."""
+    va, vb = plan_view(s, p.workspace, a), plan_view(s, p.workspace, b)
+    if va["type"] == vb["type"] == "commission":
+        ra = commission_record(repo.get_job(s, p.workspace, a)["result"] or {})
+        rb = commission_record(repo.get_job(s, p.workspace, b)["result"] or {})
+        return {"a": a, "b": b, "commissioning": compare_records(ra, rb)}
+    d = diff_plans(va, vb)
+    if format == "html":
+        return HTMLResponse(side_by_side_html(va, vb, d))
+    return d
+
+
+@router.get("/v1/plans/{job_id}")
+def plan_record(job_id: str, p: Principal = Depends(require("read")),
+                s: Session = SESSION) -> Any:
+    """Everything a job used (snapshot) and produced (outcome, result, artifact hashes)."""
+    rec = snapshot.plan_record(s, p.workspace, job_id)
+    if rec["job_type"] == "commission" and rec["result"]:
+        rec["commissioning"] = commission_record(rec["result"])
+    return rec
+
+
+@router.post("/v1/jobs/{job_id}/rerun", status_code=201)
+def rerun(job_id: str, response: Response, p: Principal = Depends(require("submit")),
+          s: Session = SESSION, q: Queue = Depends(get_queue)) -> Any:
+    """Re-plan a job from its input snapshot alone; the rerun job's result.comparison says
+    whether the plan hash and every program's bytes are identical, and what differs."""
+    orig = snapshot.get_snapshot(s, p.workspace, job_id)
+    if orig["job_type"] not in RERUNNABLE:
+        raise InvalidInput(f"job {job_id} is a {orig['job_type']!r} job; reruns exist for "
+                           f"{list(RERUNNABLE)}", field="id")
+    state = repo.get_job(s, p.workspace, job_id)["state"]
+    if state not in ("succeeded", "failed"):
+        raise Conflict(f"job {job_id} is {state}; rerun a finished job", field="state")
+    job, _ = q.submit(s, p.workspace, "rerun", {"of": job_id})
+    snap = {**orig["snapshot"], "environment": snapshot.environment(), "rerun_of": job_id}
+    snapshot.record_submission(s, job, p.token_id, snapshot=snap, rerun_of=job_id)
+    log.record(s, p.workspace, p.token_id, "job.rerun", job["id"], {"of": job_id})
+    response.headers["Location"] = f"/v1/jobs/{job['id']}"
+    return job
+
+
+@router.get("/v1/audit/events")
+def audit_events(
+    action: str | None = Query(None, max_length=64,
+                               description="e.g. job.submit, or job for every job action"),
+    subject: str | None = Query(None, max_length=128),
+    token_id: str | None = Query(None, max_length=32),
+    since: float | None = None, until: float | None = None,
+    limit: int = Query(100, ge=1, le=500), cursor: str | None = None,
+    p: Principal = Depends(require("admin")), s: Session = SESSION,
+) -> Any:
+    """Who did what (admin): every state change with the acting token and time."""
+    items, nxt = log.list_events(s, p.workspace, action=action, subject=subject,
+                                 token_id=token_id, since=since, until=until, limit=limit,
+                                 cursor=cursor)
+    return {"items": items, "next_cursor": nxt}
