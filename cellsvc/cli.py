@@ -1,4 +1,4 @@
-"""``cellsvc`` command line: serve, worker, db upgrade|current, token create, demo.
+"""``cellsvc`` command line: serve, worker, db upgrade|current, token create, demo, plan, job.
 
 Configuration comes from ``CELLSVC_*`` environment variables (cellsvc.settings); flags
 override them.
@@ -290,6 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", default="demo-out")
     sp.add_argument("--db", help="database URL (default: SQLite file in --out)")
     sp.set_defaults(fn=cmd_demo)
+
+    from cellsvc.cli_workflow import register
+
+    register(sub)  # plan, job submit|status|wait|fetch|rerun
     return p
 
 

@@ -21,7 +21,8 @@ router = APIRouter()
 
 MAX_MESH_FACES = 5_000_000
 MESH_TYPES = {"stl": "model/stl", "obj": "model/obj", "ply": "application/ply",
-              "glb": "model/gltf-binary"}
+              "glb": "model/gltf-binary", "step": "model/step", "stp": "model/step"}
+STEP_TYPES = ("step", "stp")
 UNIT_SCALE = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "in": 0.0254}
 
 _ROBOT = TypeAdapter(Annotated[RobotSpec, Field(discriminator="kind")])
@@ -236,7 +237,42 @@ def _read_upload(file: UploadFile, units: str) -> tuple[bytes, str, dict[str, An
     return data, ext, mesh_stats(data, ext, UNIT_SCALE[units])
 
 
-def _store_mesh(s: Session, p: Principal, file: UploadFile, units: str) -> dict[str, Any]:
+def _store_step(s: Session, p: Principal, file: UploadFile, units: str,
+                chordal_tolerance_mm: float) -> dict[str, Any]:
+    """A STEP upload is tessellated once, here (OpenCASCADE via cascadio): the workpiece is
+    the resulting mesh (binary STL, metres), so every later plan reads the same triangles;
+    the STEP file itself stays stored and named in ``source``."""
+    import importlib.metadata
+
+    from cellsvc.geometry.mesh import step_to_mesh
+
+    name = file.filename or "part.step"
+    ext = name.rsplit(".", 1)[-1].lower()
+    data = file.file.read()
+    if not data:
+        raise InvalidInput("empty file", field="file")
+    try:
+        mesh = step_to_mesh(data, chordal_tolerance_mm)
+    except InvalidInput as exc:
+        raise InvalidInput(exc.message, field="chordal_tolerance_mm"
+                           if exc.field == "chordal_tolerance_mm" else "file") from None
+    stl = mesh.export(file_type="stl")
+    stem = name.rsplit(".", 1)[0]
+    src = repo.put_artifact(s, p.workspace, data, name=name, content_type=MESH_TYPES[ext])
+    sha = repo.put_artifact(s, p.workspace, stl, name=f"{stem}.stl", content_type="model/stl")
+    return {"artifact": sha, "file_type": "stl", "filename": f"{stem}.stl", "units": "m",
+            "bytes": len(stl), "stats": mesh_stats(stl, "stl", 1.0),
+            "source": {"artifact": src, "file_type": ext, "filename": name, "bytes": len(data),
+                       "units": "declared by the STEP file",
+                       "chordal_tolerance_mm": chordal_tolerance_mm,
+                       "reader": f"cascadio {importlib.metadata.version('cascadio')}"}}
+
+
+def _store_mesh(s: Session, p: Principal, file: UploadFile, units: str,
+                chordal_tolerance_mm: float = 0.05) -> dict[str, Any]:
+    name = file.filename or ""
+    if "." in name and name.rsplit(".", 1)[-1].lower() in STEP_TYPES:
+        return _store_step(s, p, file, units, chordal_tolerance_mm)
     data, ext, stats = _read_upload(file, units)
     sha = repo.put_artifact(s, p.workspace, data, name=file.filename or f"mesh.{ext}",
                             content_type=MESH_TYPES[ext])
@@ -248,9 +284,12 @@ def _store_mesh(s: Session, p: Principal, file: UploadFile, units: str) -> dict[
 def create_workpiece(response: Response, file: UploadFile = File(...),
                      name: str = Form(..., min_length=1, max_length=128),
                      units: str = Form("mm"),
+                     chordal_tolerance_mm: float = Form(0.05, gt=0, le=100),
                      p: Principal = Depends(require("submit")),
                      s: Session = SESSION) -> Any:
-    body = _store_mesh(s, p, file, units)
+    """Upload a mesh (STL, OBJ, PLY, GLB) or a STEP file (tessellated with
+    ``chordal_tolerance_mm``)."""
+    body = _store_mesh(s, p, file, units, chordal_tolerance_mm)
     d = repo.create_resource(s, p.workspace, "workpiece", name, body)
     repo.audit(s, p.workspace, p.token_id, "workpiece.create", d["id"])
     response.headers["Location"] = f"/v1/workpieces/{d['id']}"
@@ -260,10 +299,11 @@ def create_workpiece(response: Response, file: UploadFile = File(...),
 @router.put("/v1/workpieces/{rid}", response_model=ResourceOut, tags=["workpieces"])
 def update_workpiece(rid: str, file: UploadFile = File(...),
                      name: str | None = Form(None, max_length=128), units: str = Form("mm"),
+                     chordal_tolerance_mm: float = Form(0.05, gt=0, le=100),
                      p: Principal = Depends(require("submit")),
                      s: Session = SESSION) -> Any:
     repo.get_resource(s, p.workspace, "workpiece", rid)  # 404 before reading the upload
-    body = _store_mesh(s, p, file, units)
+    body = _store_mesh(s, p, file, units, chordal_tolerance_mm)
     d = repo.update_resource(s, p.workspace, "workpiece", rid, name, body)
     repo.audit(s, p.workspace, p.token_id, "workpiece.update", f"{rid}@{d['version']}")
     return _out(d)

@@ -1,4 +1,5 @@
-"""Workpiece mesh import with checks and repairs (STL, OBJ, PLY, GLB/GLTF, OFF via trimesh).
+"""Workpiece mesh import with checks and repairs (STL, OBJ, PLY, GLB/GLTF, OFF via trimesh;
+STEP via OpenCASCADE (cascadio), tessellated to a chordal tolerance).
 
 ``load_mesh`` returns a ``trimesh.Trimesh`` in METRES. Its check/repair report is in
 ``mesh.metadata["cellsvc_report"]`` (also returned by :func:`mesh_report`):
@@ -29,10 +30,45 @@ from cellsvc.units import MM
 MAX_FACES = 2_000_000
 MAX_WINDING_FIX_FACES = 300_000  # trimesh.repair.fix_winding walks the faces in Python
 UNIT_SCALE = {"m": 1.0, "mm": MM, "cm": 10 * MM, "in": 25.4 * MM}
-FILE_TYPES = ("stl", "obj", "ply", "glb", "gltf", "off")
+FILE_TYPES = ("stl", "obj", "ply", "glb", "gltf", "off", "step", "stp")
+STEP_TYPES = ("step", "stp")
+# Chordal tolerance of STEP tessellation: max distance of a triangle from the exact surface.
+DEFAULT_STEP_TOLERANCE_MM = 0.05
+STEP_ANGULAR_TOLERANCE_RAD = 0.5
 
 
-def _read(source: Any, file_type: str | None) -> trimesh.Trimesh:
+def step_to_mesh(data: bytes, chordal_tolerance_mm: float = DEFAULT_STEP_TOLERANCE_MM,
+                 angular_tolerance_rad: float = STEP_ANGULAR_TOLERANCE_RAD) -> trimesh.Trimesh:
+    """Tessellate STEP (AP203/AP214/AP242) B-rep data with OpenCASCADE (via ``cascadio``)
+    into a triangle mesh in METRES: the STEP file declares its own length unit, OpenCASCADE
+    converts it. ``chordal_tolerance_mm`` bounds the distance of each triangle from the exact
+    surface (OCC's linear deflection, absolute, in mm)."""
+    if not (0 < chordal_tolerance_mm <= 100):
+        raise InvalidInput("chordal tolerance must be in (0, 100] mm",
+                           field="chordal_tolerance_mm")
+    try:
+        import cascadio
+    except ImportError as exc:  # pragma: no cover - a dependency of the package
+        raise InvalidInput(f"STEP needs the cascadio package: {exc}", field="file_type") from exc
+    glb = cascadio.to_glb_bytes(bytes(data), cascadio.FileType.STEP,
+                                tol_linear=float(chordal_tolerance_mm),
+                                tol_angular=float(angular_tolerance_rad), use_parallel=False)
+    if not glb:
+        raise InvalidInput("could not read the STEP data (OpenCASCADE found no shape)",
+                           field="mesh")
+    m = trimesh.load(io.BytesIO(glb), file_type="glb", force="mesh", process=False)
+    if isinstance(m, trimesh.Scene):
+        geoms = [g for g in m.geometry.values() if isinstance(g, trimesh.Trimesh)]
+        if not geoms:
+            raise InvalidInput("STEP file contains no solid or surface", field="mesh")
+        m = trimesh.util.concatenate(geoms)
+    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+        raise InvalidInput("STEP file contains no solid or surface", field="mesh")
+    return m
+
+
+def _read(source: Any, file_type: str | None, step_tol: float = DEFAULT_STEP_TOLERANCE_MM
+          ) -> trimesh.Trimesh:
     if isinstance(source, trimesh.Trimesh):
         return source.copy()
     kw: dict[str, Any] = {"force": "mesh", "process": False}
@@ -42,6 +78,8 @@ def _read(source: Any, file_type: str | None) -> trimesh.Trimesh:
             if file_type is None:
                 raise InvalidInput("cannot tell the mesh format from the bytes; give file_type "
                                    f"(one of {FILE_TYPES})", field="file_type")
+            if file_type in STEP_TYPES:
+                return step_to_mesh(bytes(source), step_tol)
             loaded = trimesh.load(io.BytesIO(bytes(source)), file_type=file_type, **kw)
         elif isinstance(source, (str, os.PathLike)):
             p = Path(source)
@@ -56,6 +94,8 @@ def _read(source: Any, file_type: str | None) -> trimesh.Trimesh:
             if ft not in FILE_TYPES:
                 raise InvalidInput(f"unsupported mesh file type {ft!r}; use {FILE_TYPES}",
                                    field="file_type")
+            if ft in STEP_TYPES:
+                return step_to_mesh(p.read_bytes(), step_tol)
             loaded = trimesh.load(str(p), file_type=ft, **kw)
         elif hasattr(source, "read"):
             if file_type is None:
@@ -85,6 +125,8 @@ def _read(source: Any, file_type: str | None) -> trimesh.Trimesh:
 def sniff_file_type(data: bytes) -> str | None:
     """Mesh format from the content: PLY/GLB magic, binary STL size, ASCII STL/OBJ/OFF."""
     head = data[:512]
+    if head.lstrip().startswith(b"ISO-10303-21"):
+        return "step"
     if head.startswith(b"ply"):
         return "ply"
     if head.startswith(b"glTF"):
@@ -110,10 +152,13 @@ def load_mesh(
     file_type: str | None = None,
     max_faces: int = MAX_FACES,
     repair: bool = True,
+    chordal_tolerance_mm: float = DEFAULT_STEP_TOLERANCE_MM,
 ) -> trimesh.Trimesh:
     """Load, check, repair and scale a workpiece mesh to metres (see module doc).
 
     ``units`` states the units of the FILE ("mm", "m", "cm", "in"); there is no guessing.
+    STEP (``.step``/``.stp``, tessellated by OpenCASCADE with ``chordal_tolerance_mm``)
+    declares its own length unit, so ``units`` does not apply to it.
     """
     if units not in UNIT_SCALE:
         raise InvalidInput(f"units must be one of {sorted(UNIT_SCALE)}, got {units!r}",
@@ -123,7 +168,15 @@ def load_mesh(
         if file_type not in FILE_TYPES:
             raise InvalidInput(f"unsupported file_type {file_type!r}; use {FILE_TYPES}",
                                field="file_type")
-    m = _read(source, file_type)
+    is_step = file_type in STEP_TYPES or (
+        file_type is None and (
+            (isinstance(source, (str, os.PathLike)) and str(source).lower().endswith(
+                (".step", ".stp")))
+            or (isinstance(source, (bytes, bytearray, memoryview))
+                and sniff_file_type(bytes(source)) == "step")))
+    m = _read(source, file_type, chordal_tolerance_mm)
+    if is_step:
+        units = "m"  # tessellated into metres from the file's own unit
     V = np.asarray(m.vertices, dtype=float)
     F = np.asarray(m.faces)
     if len(F) == 0 or len(V) == 0:
@@ -142,6 +195,10 @@ def load_mesh(
         "fixed": [],
         "warnings": [],
     }
+    if is_step:
+        report["step"] = {"chordal_tolerance_mm": chordal_tolerance_mm,
+                          "angular_tolerance_rad": STEP_ANGULAR_TOLERANCE_RAD,
+                          "units": "declared by the STEP file"}
     m = trimesh.Trimesh(V * UNIT_SCALE[units], F, process=False)
     if repair:
         _repair(m, report)
