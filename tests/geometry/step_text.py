@@ -17,10 +17,10 @@ class _Writer:
         return ref
 
     def point(self, p: tuple[float, float, float]) -> str:
-        return self.add("CARTESIAN_POINT('',(%s))" % ",".join(_f(x) for x in p))
+        return self.add(f"CARTESIAN_POINT('',({','.join(_f(x) for x in p)}))")
 
     def direction(self, d: tuple[float, float, float]) -> str:
-        return self.add("DIRECTION('',(%s))" % ",".join(_f(x) for x in d))
+        return self.add(f"DIRECTION('',({','.join(_f(x) for x in d)}))")
 
     def axis(self, o: tuple[float, float, float], z: tuple[float, float, float],
              x: tuple[float, float, float]) -> str:
@@ -42,7 +42,8 @@ def _document(build: Callable[[_Writer], str], name: str) -> str:
     sr = w.add("( NAMED_UNIT(*) SI_UNIT($,.STERADIAN.) SOLID_ANGLE_UNIT() )")
     unc = w.add(f"UNCERTAINTY_MEASURE_WITH_UNIT(LENGTH_MEASURE(1.E-07),{mm},"
                 "'distance_accuracy_value','confusion accuracy')")
-    ctx = w.add(f"( GEOMETRIC_REPRESENTATION_CONTEXT(3) GLOBAL_UNCERTAINTY_ASSIGNED_CONTEXT(({unc}))"
+    ctx = w.add(f"( GEOMETRIC_REPRESENTATION_CONTEXT(3) "
+                f"GLOBAL_UNCERTAINTY_ASSIGNED_CONTEXT(({unc}))"
                 f" GLOBAL_UNIT_ASSIGNED_CONTEXT(({mm},{rad},{sr})) REPRESENTATION_CONTEXT('',''))")
     origin = w.axis((0, 0, 0), (0, 0, 1), (1, 0, 0))
     rep = w.add(f"ADVANCED_BREP_SHAPE_REPRESENTATION('',({brep},{origin}),{ctx})")
