@@ -93,7 +93,7 @@ def rerun(job_id: str, response: Response, p: Principal = Depends(require("submi
     snapshot.record_submission(s, job, p.token_id, snapshot=snap, rerun_of=job_id)
     log.record(s, p.workspace, p.token_id, "job.rerun", job["id"], {"of": job_id})
     response.headers["Location"] = f"/v1/jobs/{job['id']}"
-    return job
+    return job.to_dict() if hasattr(job, "to_dict") else job  # a Job value or a dict
 
 
 @router.get("/v1/audit/events")
