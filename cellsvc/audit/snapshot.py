@@ -55,12 +55,19 @@ class _Loaded:
         raise NotFound(f"{kind} {rid} not in the snapshot", field="resources")
 
 
-def resolve_inputs(payload: dict[str, Any], resources: dict[str, dict[str, Any]]
-                   ) -> dict[str, Any]:
-    from cellsvc.jobs import _resolve
+APP_TYPES = ("pipeline", "commission")
 
-    inputs, _ = _resolve(_Loaded(resources), payload)
-    return inputs
+
+def resolve_inputs(job_type: str, payload: dict[str, Any],
+                   resources: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The payload with the resource bodies merged in, as the job's handler resolves it."""
+    if job_type in APP_TYPES:
+        from cellsvc.jobs import _resolve
+
+        inputs, _ = _resolve(_Loaded(resources), payload)
+        return inputs
+    # other handlers load their resources themselves: record payload and bodies side by side
+    return {**payload, "resources": {k: v["body"] for k, v in resources.items()}}
 
 
 def robot_limits(cell_body: Any) -> dict[str, Any] | None:
@@ -102,7 +109,7 @@ def build_snapshot(s: Session, job: dict[str, Any]) -> dict[str, Any]:
         if d["kind"] == "workpiece":
             entry["mesh_sha256"] = d["body"].get("artifact")
         resources[role] = entry
-    inputs = resolve_inputs(job["payload"], resources)
+    inputs = resolve_inputs(job["type"], job["payload"], resources)
     return {"format": SNAPSHOT_FORMAT, "job_type": job["type"], "payload": job["payload"],
             "resources": resources, "inputs": inputs,
             "inputs_sha256": repo.canonical_hash(inputs),
