@@ -13,7 +13,6 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-from cellsvc.audit.snapshot import environment
 from cellsvc.errors import Infeasible, InvalidInput
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.model._types import Transform
@@ -115,7 +114,7 @@ def pipeline_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
         )
     ctx.progress(1.0, "done")
     return {"ok": True, "summary": out.summary, "artifacts": artifacts, "inputs": used,
-            "environment": environment()}
+            "environment": _environment()}
 
 
 # ---------------------------------------------------------------- placement on the queue
@@ -269,9 +268,27 @@ def commission_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
         "child_evaluations": sum(e.n_evals for e in factory.evaluators) if factory else 0,
         "artifacts": artifacts,
         "inputs": used,
-        "environment": environment(),
+        "environment": _environment(),
     }
 
 
-# The audit's rerun job type (re-plans a past job from its input snapshot).
-import cellsvc.audit.rerun  # noqa: E402, F401
+
+def _environment() -> dict[str, Any]:
+    """Software versions this worker planned with (recorded in every result, for audits)."""
+    from cellsvc.audit.snapshot import environment
+
+    return environment()
+
+
+def _rerun_validate(payload: dict[str, Any], roles: set[str]) -> None:
+    from cellsvc.audit.rerun import validate
+
+    validate(payload, roles)
+
+
+@register("rerun", max_attempts=2, validate=_rerun_validate)
+def rerun_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
+    """Re-plan a past pipeline/commission job from its input snapshot; compare the bytes."""
+    from cellsvc.audit.rerun import rerun
+
+    return rerun(ctx, payload, commission=commission_job)

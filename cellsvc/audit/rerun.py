@@ -1,4 +1,5 @@
-"""The ``rerun`` job: re-plan a past job from its input snapshot alone.
+"""The ``rerun`` job: re-plan a past job from its input snapshot alone (registered by
+``cellsvc.jobs``, which passes in the commission handler: this module imports no handler).
 
 ``POST /v1/jobs/{id}/rerun`` submits ``rerun`` with payload ``{"of": <job id>}``. The handler
 reads the original's snapshot (never the current resources: they may have changed since),
@@ -16,12 +17,12 @@ from typing import Any
 from cellsvc.audit.diff import is_program, program_diffs
 from cellsvc.audit.snapshot import environment
 from cellsvc.errors import InvalidInput, NotFound
-from cellsvc.queue.registry import register
 
 RERUNNABLE = ("pipeline", "commission")
 
 
-def _validate(payload: dict[str, Any], roles: set[str]) -> None:
+def validate(payload: dict[str, Any], roles: set[str]) -> None:
+    """Submission check of a rerun payload."""
     if set(payload) != {"of"} or not isinstance(payload.get("of"), str):
         raise InvalidInput("rerun payload is {\"of\": <job id>}", field="payload.of")
 
@@ -46,8 +47,8 @@ def _load_original(ctx: Any, job_id: str) -> tuple[dict[str, Any], dict[str, Any
     return snap, job, {k: v.decode("utf-8", "replace") for k, v in files.items()}
 
 
-@register("rerun", max_attempts=2, validate=_validate)
-def rerun_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
+def rerun(ctx: Any, payload: dict[str, Any], *, commission: Any) -> dict[str, Any]:
+    """Run a rerun job; ``commission`` is the commission handler (ctx, payload) -> result."""
     of = payload["of"]
     snap, orig, orig_files = _load_original(ctx, of)
     kind = snap.get("job_type")
@@ -61,7 +62,7 @@ def rerun_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
                 "same_version": env_orig.get("cellsvc") == env_now["cellsvc"],
                 "same_libraries": env_orig.get("libraries") == env_now["libraries"]}
     if kind == "commission":
-        return _rerun_commission(ctx, of, snap, orig_result, software)
+        return _rerun_commission(ctx, of, snap, orig_result, software, commission)
     return _rerun_pipeline(ctx, of, snap, orig, orig_files, software)
 
 
@@ -69,13 +70,15 @@ def _rerun_pipeline(ctx: Any, of: str, snap: dict[str, Any], orig: dict[str, Any
                     orig_files: dict[str, str], software: dict[str, Any]) -> dict[str, Any]:
     from pydantic import ValidationError
 
-    from cellsvc.jobs import _validation_error
     from cellsvc.pipeline import PipelineSpec, content_type, run_pipeline
 
     try:
         spec = PipelineSpec.model_validate(snap["inputs"])
-    except ValidationError as exc:
-        raise _validation_error(exc) from None
+    except ValidationError as exc:  # a snapshot of an older, incompatible version
+        e = exc.errors()[0]
+        loc = ".".join(str(x) for x in e.get("loc", ()))
+        raise InvalidInput(f"the snapshot of job {of} no longer validates: {loc}: "
+                           f"{e.get('msg')}", field=f"snapshot.inputs.{loc}") from None
     # The original job id as provenance: a reproduction of job X writes X's programs.
     out = run_pipeline(spec, progress=ctx.progress, get_artifact=ctx.get_artifact, job_id=of)
     artifacts = []
@@ -118,12 +121,11 @@ def _rerun_pipeline(ctx: Any, of: str, snap: dict[str, Any], orig: dict[str, Any
 
 
 def _rerun_commission(ctx: Any, of: str, snap: dict[str, Any], orig_result: dict[str, Any],
-                      software: dict[str, Any]) -> dict[str, Any]:
+                      software: dict[str, Any], commission: Any) -> dict[str, Any]:
     from cellsvc.audit.commission import commission_record, compare_records
-    from cellsvc.jobs import commission_job
 
     # The inputs carry every resource body inline: the handler resolves nothing else.
-    res = commission_job(ctx, dict(snap["inputs"]))
+    res = commission(ctx, dict(snap["inputs"]))
     a, b = commission_record(orig_result), commission_record(res)
     cmp_ = compare_records(a, b)
     comparison = {"of": of, "identical": cmp_["same_decisions"] and cmp_["same_proposals"],

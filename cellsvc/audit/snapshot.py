@@ -10,6 +10,8 @@ from the job row and its artifact links, which only the worker writes.
 
 from __future__ import annotations
 
+import copy
+import functools
 import importlib.metadata
 import platform
 from typing import Any
@@ -30,6 +32,13 @@ SNAPSHOT_FORMAT = 1
 
 def environment() -> dict[str, Any]:
     """Versions of cellsvc, Python and the numerical libraries of this process."""
+    return copy.deepcopy(_environment())
+
+
+@functools.cache
+def _environment() -> dict[str, Any]:
+    # importlib.metadata scans sys.path (~50 ms); the versions cannot change while a
+    # process runs (an upgrade needs a restart to take effect), so look them up once.
     libs: dict[str, str | None] = {}
     for name in LIBRARIES:
         try:
@@ -39,34 +48,43 @@ def environment() -> dict[str, Any]:
     return {"cellsvc": __version__, "python": platform.python_version(), "libraries": libs}
 
 
-class _Loaded:
-    """A stand-in for the job context over already-loaded resources, so the snapshot's inputs
-    come from the handlers' own resolver (cellsvc.jobs._resolve) and cannot drift from it."""
-
-    def __init__(self, resources: dict[str, dict[str, Any]]) -> None:
-        self._by_id = {(r["kind"], r["id"], r["version"]): r for r in resources.values()}
-        self.resources = {k: {"kind": v["kind"], "id": v["id"], "version": v["version"]}
-                          for k, v in resources.items() if not k.startswith("payload.")}
-
-    def load_resource(self, kind: str, rid: str, version: int | None = None) -> dict[str, Any]:
-        for (k, i, v), r in self._by_id.items():
-            if k == kind and i == rid and (version is None or v == version):
-                return r
-        raise NotFound(f"{kind} {rid} not in the snapshot", field="resources")
-
-
 APP_TYPES = ("pipeline", "commission")
+
+
+def merge_resources(payload: dict[str, Any], resources: dict[str, dict[str, Any]]
+                    ) -> dict[str, Any]:
+    """The payload with the resource bodies merged in, exactly as the app handlers resolve
+    them (``cellsvc.jobs._resolve``; tests/audit/test_snapshot_inputs.py holds the two
+    together): payload values win, a workpiece becomes a mesh reference by artifact, roles
+    ``paths.<i>`` become the ``paths`` list in index order. Payload ``$ref`` pins are not
+    merged (handlers load those themselves)."""
+    out = dict(payload)
+    out.pop("resources", None)
+    paths: list[tuple[int, Any]] = []
+    for role, res in sorted(resources.items()):
+        if role.startswith("payload."):
+            continue
+        body = res["body"]
+        if role.startswith("paths."):
+            paths.append((int(role.split(".", 1)[1]), body))
+        elif res["kind"] == "workpiece":
+            out.setdefault("workpiece", {"artifact": body["artifact"],
+                                         "file_type": body.get("file_type"),
+                                         "units": body.get("units", "mm")})
+        else:
+            out.setdefault(role, body)
+    if paths:
+        out.setdefault("paths", [b for _, b in sorted(paths)])
+    return out
 
 
 def resolve_inputs(job_type: str, payload: dict[str, Any],
                    resources: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """The payload with the resource bodies merged in, as the job's handler resolves it."""
+    """What the job's handler plans from: for the app's job types the merged payload (a
+    rerun replans from exactly this); other handlers load their resources themselves, so
+    their payload and resource bodies are recorded side by side."""
     if job_type in APP_TYPES:
-        from cellsvc.jobs import _resolve
-
-        inputs, _ = _resolve(_Loaded(resources), payload)
-        return inputs
-    # other handlers load their resources themselves: record payload and bodies side by side
+        return merge_resources(payload, resources)
     return {**payload, "resources": {k: v["body"] for k, v in resources.items()}}
 
 
