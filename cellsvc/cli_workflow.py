@@ -371,6 +371,7 @@ def _plan_flags(sp: argparse.ArgumentParser) -> None:
                     help="output target (repeat; default kuka_krl)")
     sp.add_argument("--name", default="PART_1", help="program name")
     sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--no-map", action="store_true", help="skip the feasibility map")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
 
 
@@ -386,7 +387,6 @@ def register(sub: Any) -> None:
     sp = sub.add_parser("plan", help="plan one part from files (no server): programs + report")
     sp.add_argument("cell", help="cell file, YAML or JSON (the API's cell body)")
     _plan_flags(sp)
-    sp.add_argument("--no-map", action="store_true", help="skip the feasibility map")
     sp.add_argument("-o", "--out", default="out", help="output folder")
     sp.set_defaults(fn=_guard(cmd_plan))
 

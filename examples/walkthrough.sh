@@ -94,10 +94,19 @@ curl -fsS -H "$H" "$URL/v1/plans?cell=$CELL" | json items.0 | "$PY" -c 'import j
 p = json.load(sys.stdin); print(p["job_id"], p["state"], "by", p["submitted_by"]["name"],
       "robot", p["robot"], "tool", p["tool"], "plan", p["plan_hash"][:12])'
 export CELLSVC_TOKEN="$TOKEN"
+"$CELLSVC" job status "$JOB" --url "$URL"
 "$CELLSVC" job rerun "$JOB" --wait --quiet --url "$URL"      # exit 1 unless identical
 "$CELLSVC" job fetch "$JOB" -o "$WORK/fetched" --url "$URL" >/dev/null
 cmp "$WORK/fetched/PART_1.src" "$WORK/PART_1.src"
 curl -fsS -H "Authorization: Bearer $ADMIN" "$URL/v1/audit/events" | json items | "$PY" -c \
   'import json, sys; [print(e["action"], e["subject"][:12], "by", e["token_name"]) for e in json.load(sys.stdin)]'
+
+step "the same without curl: cellsvc job submit (existing cell and part, a circle) --wait"
+OUT=$("$CELLSVC" job submit --cell-id "$CELL" --workpiece-id "$PART" --url "$URL" \
+  --pattern generate:circle --name PART_2 --no-map --wait --quiet)
+echo "$OUT"
+JOB2=${OUT%%$'\n'*}                                          # first line: the job id
+"$CELLSVC" job fetch "$JOB2" -o "$WORK/part2" --url "$URL"
+grep -q '^DEF PART_2' "$WORK/part2/PART_2.src"
 
 echo; echo "walkthrough: OK in $(( $(date +%s) - t0 )) s"

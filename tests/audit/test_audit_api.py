@@ -37,6 +37,10 @@ def svc(db_url: str) -> Iterator[tuple[TestClient, dict[str, dict[str, str]], An
     app.state.queue.engine.dispose()
 
 
+def svc_queue(c: TestClient) -> Any:
+    return c.app.state.queue  # type: ignore[attr-defined]
+
+
 def _wait(c: TestClient, h: dict[str, str], jid: str, timeout: float = 120) -> dict[str, Any]:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
@@ -124,6 +128,17 @@ def test_rerun_search_diff_and_audit_log(svc: Any) -> None:
     assert cmp_["software"]["same_version"] is True
     for n in ("DEMO_KR8_STAR.src", "DEMO_KR8_STAR.dat"):
         assert _file(c, h["bob"], rr["id"], n) == _file(c, h["alice"], a["id"], n)
+    # An old job planned by another version: the rerun still runs and shows both versions.
+    from cellsvc.store.models import Job
+
+    with svc_queue(c).session() as s:
+        j = s.get(Job, a["id"])
+        j.result = {**j.result, "environment": {**j.result["environment"], "cellsvc": "0.0.9"}}
+    r = c.post(f"/v1/jobs/{a['id']}/rerun", headers=h["bob"])
+    rr2 = _wait(c, h["bob"], r.json()["id"])
+    sw = rr2["result"]["comparison"]["software"]
+    assert sw["same_version"] is False and sw["original"]["cellsvc"] == "0.0.9"
+    assert sw["rerun"]["cellsvc"] == rr["result"]["comparison"]["software"]["rerun"]["cellsvc"]
     # ... while the second plan (other tool) is not identical to the first.
     assert _file(c, h["bob"], b["id"], "DEMO_KR8_STAR.dat") != \
         _file(c, h["alice"], a["id"], "DEMO_KR8_STAR.dat")
@@ -131,7 +146,7 @@ def test_rerun_search_diff_and_audit_log(svc: Any) -> None:
     # Search: both jobs of the cell (and the rerun), with who submitted them.
     found = c.get("/v1/plans", headers=h["alice"], params={"cell": cell["id"]}).json()["items"]
     by_id = {x["job_id"]: x for x in found}
-    assert {a["id"], b["id"], rr["id"]} == set(by_id)
+    assert {a["id"], b["id"], rr["id"], rr2["id"]} == set(by_id)
     assert by_id[a["id"]]["submitted_by"]["name"] == "alice"
     assert by_id[b["id"]]["submitted_by"]["name"] == "bob"
     assert by_id[rr["id"]]["rerun_of"] == a["id"] and by_id[rr["id"]]["cell_version"] == 1
@@ -182,8 +197,9 @@ def test_rerun_search_diff_and_audit_log(svc: Any) -> None:
     assert {("cell.create", "alice"), ("workpiece.create", "alice"), ("job.submit", "alice"),
             ("cell.update", "bob"), ("job.submit", "bob"), ("cell.delete", "bob"),
             ("job.rerun", "bob")} <= seen
-    rerun_ev = [e for e in ev if e["action"] == "job.rerun"]
-    assert rerun_ev[0]["subject"] == rr["id"] and rerun_ev[0]["details"] == {"of": a["id"]}
+    rerun_ev = {e["subject"]: e for e in ev if e["action"] == "job.rerun"}
+    assert set(rerun_ev) == {rr["id"], rr2["id"]}
+    assert rerun_ev[rr["id"]]["details"] == {"of": a["id"]}
     assert all(e["at"] >= a["created_at"] - 60 for e in ev)
     jobs_only = c.get("/v1/audit/events", headers=h["admin"],
                       params={"action": "job"}).json()["items"]
