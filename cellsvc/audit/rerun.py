@@ -12,6 +12,7 @@ shown next to the original's.
 from __future__ import annotations
 
 import hashlib
+import json
 from typing import Any
 
 from cellsvc.audit.diff import is_program, program_diffs
@@ -44,6 +45,13 @@ def _load_original(ctx: Any, job_id: str) -> tuple[dict[str, Any], dict[str, Any
         _, arts = job_outputs(job)
         files = {a.get("path") or a["name"]: repo.get_artifact_bytes(s, a["sha256"])
                  for a in arts if is_program(a.get("path") or a["name"])}
+        if not (job.get("result") or {}).get("summary"):
+            # a failed plan has no result; its stored plan json holds the summary
+            for a in arts:
+                if a["name"].endswith("_plan.json"):
+                    summ = json.loads(repo.get_artifact_bytes(s, a["sha256"])).get("summary")
+                    job = {**dict(job.to_dict() if hasattr(job, "to_dict") else job),
+                           "failed_summary": summ}
     return snap, job, {k: v.decode("utf-8", "replace") for k, v in files.items()}
 
 
@@ -87,9 +95,8 @@ def _rerun_pipeline(ctx: Any, of: str, snap: dict[str, Any], orig: dict[str, Any
         sha = ctx.put_artifact(data, name=name, content_type=content_type(name))
         artifacts.append({"name": name, "path": path_name, "sha256": sha,
                           "content_type": content_type(name), "bytes": len(data)})
-    orig_summary = (orig.get("result") or {}).get("summary") or {}
-    if not orig_summary:  # a failed original: its plan json holds the summary
-        orig_summary = {"plan_hash": None, "plan_ok": False}
+    orig_summary = ((orig.get("result") or {}).get("summary") or orig.get("failed_summary")
+                    or {"plan_hash": None, "plan_ok": False})
     new_files = {k: v.decode("utf-8", "replace") for k, v in out.files.items()
                  if is_program(k)}
     progs = program_diffs(orig_files, new_files)
@@ -101,20 +108,23 @@ def _rerun_pipeline(ctx: Any, of: str, snap: dict[str, Any], orig: dict[str, Any
     same_hash = orig_summary.get("plan_hash") == out.summary["plan_hash"]
     comparison = {
         "of": of,
-        "identical": bool(same_hash and progs and all(p["identical"] for p in progs.values())
-                          and orig_summary.get("plan_ok", orig["state"] == "succeeded")
-                          == out.ok),
+        # a plan that fails again at the same pose with the same hash is reproduced too
+        "identical": bool(same_hash and all(p["identical"] for p in progs.values())
+                          and (bool(progs) or not out.ok)
+                          and (orig["state"] == "succeeded") == out.ok
+                          and (out.ok or orig_summary.get("failure") ==
+                               out.summary.get("failure"))),
         "plan_hash": {"original": orig_summary.get("plan_hash"),
                       "rerun": out.summary["plan_hash"], "same": same_hash},
         "plan_ok": {"original": orig["state"] == "succeeded", "rerun": out.ok},
+        "failure": {"original": orig_summary.get("failure"),
+                    "rerun": out.summary.get("failure")},
         "cycle_time_s": {"original": orig_summary.get("cycle_time_s"),
                          "rerun": out.summary.get("cycle_time_s")},
         "programs": progs,
         "software": software,
         "inputs_sha256": snap.get("inputs_sha256"),
     }
-    if not out.ok:
-        comparison["failure"] = out.summary.get("failure")
     ctx.progress(1.0, "done: " + ("identical" if comparison["identical"] else "differs"))
     return {"ok": out.ok, "summary": out.summary, "artifacts": artifacts,
             "comparison": comparison, "environment": software["rerun"]}

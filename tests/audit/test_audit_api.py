@@ -220,3 +220,24 @@ def test_rerun_refuses_what_it_cannot_rerun(svc: Any) -> None:
     direct = c.post("/v1/jobs", headers=h["alice"],
                     json={"type": "rerun", "payload": {"of": jid, "x": 1}})
     assert direct.status_code == 422
+
+
+def test_rerun_of_a_failed_plan_reproduces_the_failure(svc: Any) -> None:
+    c, h, _ = svc
+    cell = dict(demo_jobs()[0]["resources"]["cell"]["body"])
+    cell["workpiece_pose"] = [[1, 0, 0, 4.0], [0, 1, 0, 0], [0, 0, 1, 0.3], [0, 0, 0, 1]]
+    payload = {"name": "FAR", "cell": cell, "workpiece": {"generate": "blob"},
+               "pattern": {"generate": "circle", "params": {"radius": 0.02}},
+               "planner": "fast", "feasibility_map": False}
+    r = c.post("/v1/jobs", headers=h["alice"], json={"type": "pipeline", "payload": payload})
+    assert r.status_code == 201, r.text
+    a = _wait(c, h["alice"], r.json()["id"])
+    assert a["state"] == "failed" and a["error"]["details"]["failure"]["pose_index"] == 0
+    rr = _wait(c, h["alice"], c.post(f"/v1/jobs/{a['id']}/rerun",
+                                     headers=h["alice"]).json()["id"])
+    assert rr["state"] == "succeeded", rr["error"]
+    cmp_ = rr["result"]["comparison"]
+    assert cmp_["plan_ok"] == {"original": False, "rerun": False}
+    assert cmp_["failure"]["rerun"]["reason"] == "reach"
+    assert cmp_["failure"]["original"] == cmp_["failure"]["rerun"]
+    assert cmp_["plan_hash"]["same"] and cmp_["identical"] is True
