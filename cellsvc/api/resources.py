@@ -16,6 +16,7 @@ from cellsvc.api.problems import validation_problem
 from cellsvc.errors import InvalidInput, NotFound
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec, RobotSpec, Tool
 from cellsvc.store import repo
+from cellsvc.units import LENGTH_UNITS
 
 router = APIRouter()
 
@@ -23,7 +24,7 @@ MAX_MESH_FACES = 5_000_000
 MESH_TYPES = {"stl": "model/stl", "obj": "model/obj", "ply": "application/ply",
               "glb": "model/gltf-binary", "step": "model/step", "stp": "model/step"}
 STEP_TYPES = ("step", "stp")
-UNIT_SCALE = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "in": 0.0254}
+UNIT_SCALE = LENGTH_UNITS  # cellsvc.units
 
 _ROBOT = TypeAdapter(Annotated[RobotSpec, Field(discriminator="kind")])
 VALIDATORS: dict[str, Any] = {
