@@ -93,10 +93,11 @@ def robot_limits(cell_body: Any) -> dict[str, Any] | None:
     if not isinstance(cell_body, dict):
         return None
     try:
-        from cellsvc.kinematics import CellKinematics
         from cellsvc.model import Cell
+        from cellsvc.planning.setup import cell_kinematics
 
-        r = CellKinematics(Cell.model_validate(cell_body)).robot
+        # the robot with the effective limits (cell.limits applied), as planning sees it
+        r = cell_kinematics(Cell.model_validate(cell_body))[0].robot
     except Exception as exc:  # an invalid cell fails the job later with its own reason
         return {"error": f"{type(exc).__name__}: {exc}"[:500]}
     return {"name": r.name, "dof": r.dof, "ik": r.ik_kind,
