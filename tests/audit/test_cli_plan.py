@@ -59,7 +59,7 @@ def test_plan_of_an_unreachable_part_fails_with_pose_and_reason(
     f = tmp_path / "far.json"
     f.write_text(json.dumps(cell))
     rc = main(["plan", str(f), "--workpiece", str(part), "--pattern",
-               str(EX / "patterns" / "star.svg"), "--no-map", "-q", "--planner", "fast", "-o",
+               str(EX / "patterns" / "star.svg"), "--no-map", "-q", "-o",
                str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 1
