@@ -1,15 +1,15 @@
 """audit: job input snapshots, audit event details
 
-Revision ID: 0002_audit
-Revises: 0001
+Revision ID: 0003_audit
+Revises: 0002_tokens
 Create Date: 2026-12-17 08:30:00
 """
 from alembic import op
 import sqlalchemy as sa
 
 
-revision = '0002_audit'
-down_revision = '0001'
+revision = '0003_audit'
+down_revision = '0002_tokens'
 branch_labels = None
 depends_on = None
 
