@@ -10,9 +10,11 @@ from typing import Any
 
 from fastapi import APIRouter, Depends, Query, Response
 from fastapi.responses import HTMLResponse
+from pydantic import BaseModel, ConfigDict
 from sqlalchemy.orm import Session
 
 from cellsvc.api.deps import SESSION, Principal, get_queue, require
+from cellsvc.api.jobs import JobOut
 from cellsvc.audit import log, snapshot
 from cellsvc.audit.commission import commission_record, compare_records
 from cellsvc.audit.diff import diff_plans, side_by_side_html
@@ -26,7 +28,64 @@ router = APIRouter(tags=["audit"])
 STATE_RE = "^(" + "|".join(repo.JOB_STATES) + ")$"
 
 
-@router.get("/v1/plans")
+class _Open(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+
+class PlanItem(_Open):
+    job_id: str
+    job_type: str
+    created_at: float
+    state: str
+    submitted_by: dict[str, Any]
+    rerun_of: str | None = None
+    cell_id: str | None = None
+    cell_version: int | None = None
+    cell_name: str | None = None
+    robot: str | None = None
+    tool: str | None = None
+    product: str | None = None
+    workpiece_sha256: str | None = None
+    inputs_sha256: str
+    software_version: str
+    plan_hash: str | None = None
+    cycle_time_s: float | None = None
+
+
+class PlanPage(BaseModel):
+    items: list[PlanItem]
+    next_cursor: str | None
+
+
+class PlanRecord(PlanItem):
+    snapshot: dict[str, Any]
+    result: dict[str, Any] | None = None
+    error: dict[str, Any] | None = None
+    executed_with: dict[str, Any] | None = None
+    artifacts: list[dict[str, Any]]
+
+
+class PlanDiff(_Open):
+    a: str | None = None
+    b: str | None = None
+
+
+class AuditEventOut(BaseModel):
+    id: int
+    at: float
+    action: str
+    subject: str
+    token_id: str | None
+    token_name: str | None
+    details: dict[str, Any] | None
+
+
+class EventPage(BaseModel):
+    items: list[AuditEventOut]
+    next_cursor: str | None
+
+
+@router.get("/v1/plans", response_model=PlanPage)
 def search_plans(
     cell: str | None = Query(None, max_length=128, description="cell resource id or cell name"),
     robot: str | None = Query(None, max_length=128),
@@ -50,7 +109,9 @@ def search_plans(
     return {"items": items, "next_cursor": nxt}
 
 
-@router.get("/v1/plans/diff", response_model=None)
+@router.get("/v1/plans/diff", response_model=PlanDiff,
+            responses={200: {"content": {"text/html": {}},
+                             "description": "the diff (JSON), or a side-by-side page"}})
 def diff(a: str = Query(..., max_length=64), b: str = Query(..., max_length=64),
          format: str = Query("json", pattern="^(json|html)$"),
          p: Principal = Depends(require("read")), s: Session = SESSION) -> Any:
@@ -66,7 +127,7 @@ def diff(a: str = Query(..., max_length=64), b: str = Query(..., max_length=64),
     return d
 
 
-@router.get("/v1/plans/{job_id}")
+@router.get("/v1/plans/{job_id}", response_model=PlanRecord)
 def plan_record(job_id: str, p: Principal = Depends(require("read")),
                 s: Session = SESSION) -> Any:
     """Everything a job used (snapshot) and produced (outcome, result, artifact hashes)."""
@@ -76,7 +137,7 @@ def plan_record(job_id: str, p: Principal = Depends(require("read")),
     return rec
 
 
-@router.post("/v1/jobs/{job_id}/rerun", status_code=201)
+@router.post("/v1/jobs/{job_id}/rerun", status_code=201, response_model=JobOut)
 def rerun(job_id: str, response: Response, p: Principal = Depends(require("submit")),
           s: Session = SESSION, q: Queue = Depends(get_queue)) -> Any:
     """Re-plan a job from its input snapshot alone; the rerun job's result.comparison says
@@ -96,7 +157,7 @@ def rerun(job_id: str, response: Response, p: Principal = Depends(require("submi
     return job.to_dict() if hasattr(job, "to_dict") else job  # a Job value or a dict
 
 
-@router.get("/v1/audit/events")
+@router.get("/v1/audit/events", response_model=EventPage)
 def audit_events(
     action: str | None = Query(None, max_length=64,
                                description="e.g. job.submit, or job for every job action"),
