@@ -1,5 +1,5 @@
 """``cellsvc`` command line: serve, worker, db upgrade|current, token create|list|revoke,
-demo.
+demo, plan, job.
 
 Configuration comes from ``CELLSVC_*`` environment variables (cellsvc.settings); flags
 override them.
@@ -227,7 +227,11 @@ class Demo:
                resources: dict[str, dict[str, Any]] | None = None) -> str:
         with self.queue.session() as s:
             refs = {r: self._resource(s, r, spec) for r, spec in (resources or {}).items()}
-            job, _ = self.queue.submit(s, "demo", job_type, payload, resources=refs)
+            job, created = self.queue.submit(s, "demo", job_type, payload, resources=refs)
+            if created:
+                from cellsvc.audit.snapshot import record_submission
+
+                record_submission(s, job, self.token["id"])
         print(f"submitted {job_type} job {job['id']}", flush=True)
         return str(job["id"])
 
@@ -354,6 +358,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", default="demo-out")
     sp.add_argument("--db", help="database URL (default: SQLite file in --out)")
     sp.set_defaults(fn=cmd_demo)
+
+    from cellsvc.cli_workflow import register
+
+    register(sub)  # plan, job submit|status|wait|fetch|rerun
     return p
 
 
