@@ -65,7 +65,7 @@ def _seed(url: str) -> tuple[str, list[str]]:
             r = repo.create_resource(s, "bench", "cell", f"c{i}", {"robot": "kuka_kr8_r1620"})
             paths.append(f"/v1/cells/{r['id']}")
             j, _ = q.submit(s, "bench", "echo", {"i": i})
-            paths.append(f"/v1/jobs/{j['id']}")
+            paths.append(f"/v1/jobs/{j.id}")
     paths.append("/v1/jobs?limit=20")
     q.engine.dispose()
     return tok, paths
@@ -147,7 +147,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--pg", default=os.environ.get("CELLSVC_TEST_PG_URL", DEFAULT_PG))
     a = ap.parse_args()
-    load_handlers(app=False)
+    load_handlers(["tests.service.qhandlers"], app=False)  # echo: a test-only handler
     print(f"machine: {platform.platform()}, {os.cpu_count()} CPUs, Python "
           f"{platform.python_version()}; {a.clients} concurrent clients, up to {a.requests} "
           f"GETs or {a.seconds} s per backend, uvicorn single process on loopback")

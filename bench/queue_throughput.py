@@ -34,11 +34,13 @@ from cellsvc.store import repo  # noqa: E402
 from cellsvc.store.migrate import upgrade  # noqa: E402
 from cellsvc.store.models import Job  # noqa: E402
 
+TEST_HANDLERS = "tests.service.qhandlers"
 DEFAULT_PG = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 
 
 def _workers(url: str, n: int) -> list[subprocess.Popen[bytes]]:
     env = {**os.environ, "CELLSVC_LOAD_APP_HANDLERS": "0", "CELLSVC_POLL_INTERVAL_S": "0.5",
+           "CELLSVC_HANDLER_MODULES": json.dumps([TEST_HANDLERS]), "PYTHONPATH": str(ROOT),
            "CELLSVC_LOG_LEVEL": "WARNING", "CELLSVC_LEASE_SECONDS": "30"}
     return [subprocess.Popen([sys.executable, "-m", "cellsvc.cli", "worker", "-c", "1",
                               "--db", url], cwd=ROOT, env=env) for _ in range(n)]
@@ -80,7 +82,7 @@ def run(url: str, n_jobs: int, n_workers: int, n_lat: int, rate: float) -> dict[
         ids = []
         for i in range(n_lat):
             with q.session() as s:
-                ids.append(q.submit(s, "bench", "echo", {"lat": i})[0]["id"])
+                ids.append(q.submit(s, "bench", "echo", {"lat": i})[0].id)
             time.sleep(1.0 / rate)
         _wait_done(q, done + n_lat, 120)
         with q.session() as s:
@@ -105,7 +107,7 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=50.0, help="latency phase submissions/s")
     ap.add_argument("--no-sqlite", action="store_true")
     a = ap.parse_args()
-    load_handlers(app=False)
+    load_handlers([TEST_HANDLERS], app=False)  # echo: a test handler, never in production
     print(f"machine: {platform.platform()}, {os.cpu_count()} CPUs, Python "
           f"{platform.python_version()}; {a.workers} worker processes, {a.jobs} echo jobs, "
           f"{a.latency_jobs} paced jobs at {a.rate}/s")

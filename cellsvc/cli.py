@@ -1,4 +1,5 @@
-"""``cellsvc`` command line: serve, worker, db upgrade|current, token create, demo.
+"""``cellsvc`` command line: serve, worker, db upgrade|current, token create, maintenance
+purge, demo.
 
 Configuration comes from ``CELLSVC_*`` environment variables (cellsvc.settings); flags
 override them.
@@ -7,12 +8,9 @@ override them.
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import os
 import sys
-import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +30,15 @@ def _settings(args: argparse.Namespace, **extra: Any) -> Settings:
     if getattr(args, "db", None):
         over["database_url"] = args.db
     return Settings(**over)
+
+
+def __getattr__(name: str) -> object:
+    # `cellsvc.cli.Demo` moved to cellsvc.demo; kept importable for older scripts.
+    if name == "Demo":
+        from cellsvc.demo import EmbeddedService
+
+        return EmbeddedService
+    raise AttributeError(name)
 
 
 def _die(msg: str, code: int = 2) -> int:
@@ -110,134 +117,43 @@ def cmd_token(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- demo
 
 
-class Demo:
-    """Embedded service for ``cellsvc demo``: SQLite, in-process worker thread, one token.
-
-    ``submit(job_type, payload, resources=None) -> job_id``: ``resources`` maps a role to
-    either a reference ``{"kind", "id", "version"?}``, a new resource ``{"kind", "body",
-    "name"?}``, or a mesh ``{"kind": "workpiece", "data": bytes, "filename": "x.stl",
-    "units": "mm"}``. ``wait(job_id) -> job dict`` prints progress, and writes the job's
-    artifacts to ``out/artifacts/<type>-<id8>/`` (the dict gets ``artifacts_dir``).
-    """
-
-    def __init__(self, out: Path, db: str | None) -> None:
-        from cellsvc.queue.core import Queue
-        from cellsvc.queue.registry import load_handlers
-        from cellsvc.queue.worker import Worker
-        from cellsvc.store import migrate, repo
-
-        self.out = out
-        out.mkdir(parents=True, exist_ok=True)
-        url = db or f"sqlite:///{(out / 'cellsvc.db').resolve()}"
-        migrate.upgrade(url)
-        self.settings = Settings(database_url=url, poll_interval_s=0.05, lease_seconds=60)
-        self.types = load_handlers(self.settings.handler_modules)
-        self.queue = Queue(self.settings)
-        with self.queue.session() as s:
-            self.token = repo.create_token(s, "demo", ["admin"], "demo")
-        self._last: dict[str, str] = {}
-        self.worker = Worker(self.queue, on_progress=self._progress)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.worker.run, args=(self.stop,), daemon=True)
-        self.thread.start()
-
-    def _progress(self, job: dict[str, Any], fraction: float, message: str) -> None:
-        line = f"  [{job['type']} {job['id'][:8]}] {fraction * 100:5.1f}%  {message}"
-        if self._last.get(job["id"]) != line:
-            self._last[job["id"]] = line
-            print(line, flush=True)
-
-    def _resource(self, s: Any, role: str, spec: dict[str, Any]) -> dict[str, Any]:
-        from cellsvc.api.resources import MESH_TYPES, UNIT_SCALE, mesh_stats, validate_body
-        from cellsvc.store import repo
-
-        kind = spec.get("kind")
-        if "id" in spec:
-            return {k: spec[k] for k in ("kind", "id", "version") if k in spec}
-        name = spec.get("name", role)
-        if kind == "workpiece" and "data" in spec:
-            fn = spec.get("filename", "mesh.stl")
-            ext = fn.rsplit(".", 1)[-1].lower()
-            units = spec.get("units", "mm")
-            stats = mesh_stats(spec["data"], ext, UNIT_SCALE[units])
-            sha = repo.put_artifact(s, "demo", spec["data"], name=fn, content_type=MESH_TYPES[ext])
-            body = {"artifact": sha, "file_type": ext, "filename": fn, "units": units,
-                    "bytes": len(spec["data"]), "stats": stats}
-        else:
-            body = validate_body(str(kind), spec["body"])
-        d = repo.create_resource(s, "demo", str(kind), name, body)
-        return {"kind": d["kind"], "id": d["id"], "version": d["version"]}
-
-    def submit(self, job_type: str, payload: dict[str, Any],
-               resources: dict[str, dict[str, Any]] | None = None) -> str:
-        with self.queue.session() as s:
-            refs = {r: self._resource(s, r, spec) for r, spec in (resources or {}).items()}
-            job, _ = self.queue.submit(s, "demo", job_type, payload, resources=refs)
-        print(f"submitted {job_type} job {job['id']}", flush=True)
-        return str(job["id"])
-
-    def wait(self, job_id: str, timeout_s: float | None = None) -> dict[str, Any]:
-        from cellsvc.store import repo
-
-        t0 = time.monotonic()
-        while True:
-            job = self.queue.job(job_id)
-            if job["state"] in repo.TERMINAL_STATES:
-                break
-            if timeout_s is not None and time.monotonic() - t0 > timeout_s:
-                raise TimeoutError(f"job {job_id} still {job['state']} after {timeout_s} s")
-            time.sleep(0.05)
-        d = self.out / "artifacts" / f"{job['type']}-{job_id[:8]}"
-        with self.queue.session() as s:
-            arts = repo.list_job_artifacts(s, job_id)
-            if arts:
-                d.mkdir(parents=True, exist_ok=True)
-            for a in arts:
-                (d / a["name"]).write_bytes(repo.get_artifact_bytes(s, a["sha256"]))
-        job["artifacts_dir"] = str(d) if arts else None
-        err = job["error"] or {}
-        print(f"job {job_id} {job['state']} in {time.monotonic() - t0:.1f} s"
-              + (f": {err.get('type')}: {err.get('message')}" if job["state"] != "succeeded"
-                 else "") + (f"; {len(arts)} artifact(s) in {d}" if arts else ""), flush=True)
-        return job
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(timeout=30)
-        self.queue.engine.dispose()
-
-
 def cmd_demo(args: argparse.Namespace) -> int:
+    from cellsvc.demo import EmbeddedService, run_demo
+
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     out = Path(args.out)
-    demo = Demo(out, args.db)
+    demo = EmbeddedService(out, args.db)
     print(f"cellsvc demo: database {demo.settings.database_url}\n"
           f"job types: {', '.join(demo.types)}\nworkspace 'demo', admin token: "
           f"{demo.token['token']}", flush=True)
-    rc = 0
     try:
-        try:
-            pipeline = importlib.import_module("cellsvc.pipeline")
-        except ModuleNotFoundError as exc:
-            if exc.name != "cellsvc.pipeline":
-                raise
-            pipeline = None
-        run_demo = getattr(pipeline, "run_demo", None)
-        if run_demo is None:
-            print("cellsvc.pipeline.run_demo is not available yet: running an echo job end to "
-                  "end instead", flush=True)
-            job = demo.wait(demo.submit("echo", {"hello": "cellsvc"}))
-            (out / "echo-result.json").write_text(__import__("json").dumps(job["result"]))
-            rc = 0 if job["state"] == "succeeded" else 1
-        else:
-            res = run_demo(demo.submit, demo.wait, out)
-            rc = 1 if res is False else 0
+        ok = run_demo(demo.submit, demo.wait, out)
     finally:
         demo.close()
     print(f"\noutputs are in {out.resolve()}\n  database: {demo.settings.database_url}\n"
           f"  serve them: cellsvc serve --db '{demo.settings.database_url}'  "
           f"(token above)", flush=True)
-    return rc
+    return 0 if ok else 1
+
+
+def cmd_maintenance(args: argparse.Namespace) -> int:
+    """Retention: purge finished jobs (and their artifacts) older than the given age."""
+    from cellsvc.queue.core import Queue
+    from cellsvc.store.migrate import ensure_migrated
+
+    s = _settings(args)
+    days = args.older_than_days if args.older_than_days is not None else s.retention_days
+    if days is None:
+        return _die("give --older-than-days or set CELLSVC_RETENTION_DAYS")
+    q = Queue(s)
+    try:
+        ensure_migrated(q.engine)
+        n = q.purge(days * 86400.0)
+    finally:
+        q.engine.dispose()
+    print(f"purged {n['jobs']} job(s), {n['workpiece_blobs']} deleted workpiece blob(s), "
+          f"{n['blobs']} unreferenced blob(s) older than {days:g} days")
+    return 0
 
 
 # ---------------------------------------------------------------- parser
@@ -281,6 +197,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="read, submit or admin (repeat or comma-separate)")
     tc.add_argument("--name")
     sp.set_defaults(fn=cmd_token)
+
+    sp = sub.add_parser("maintenance", help="retention and clean-up")
+    msub = sp.add_subparsers(dest="maint_cmd", required=True)
+    pg = msub.add_parser("purge", help="delete finished jobs and artifacts past retention")
+    db_flag(pg)
+    pg.add_argument("--older-than-days", type=float,
+                    help="age of finished jobs to delete (default CELLSVC_RETENTION_DAYS)")
+    sp.set_defaults(fn=cmd_maintenance)
 
     sp = sub.add_parser("demo", help="run the main job end to end on embedded SQLite")
     sp.add_argument("--out", default="demo-out")

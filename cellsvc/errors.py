@@ -59,3 +59,10 @@ class TransientError(CellsvcError):
 
     http_status = 503
     retryable = True
+
+
+class QuotaExceeded(CellsvcError):
+    """A per-workspace quota (queued jobs, children per job, artifact bytes) is used up.
+    ``details`` names the quota, its limit and the current use."""
+
+    http_status = 429

@@ -8,93 +8,125 @@ artifacts. No planning logic lives here.
 from __future__ import annotations
 
 import json
-from typing import Any, Literal
+import math
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
-from cellsvc.errors import Infeasible, InvalidInput
+from cellsvc.errors import Infeasible
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.model._types import Transform
 from cellsvc.pipeline import PipelineSpec
-from cellsvc.queue.registry import register
+from cellsvc.queue.registry import register, submission_model, validation_error
+from cellsvc.settings import get_settings
+
+if TYPE_CHECKING:
+    from cellsvc.placement import PlacementObjective
+    from cellsvc.queue.context import JobContext
+
+M = TypeVar("M", bound=BaseModel)
+
+# ---------------------------------------------------------------- bounded free-form options
+
+# Upper bounds of numeric planner options that multiply work (starts, grids, iterations);
+# ``workers`` is bounded by CELLSVC_MAX_PLANNER_WORKERS. Every number must be finite and
+# within +-1e9, containers at most 10 000 items, 8 levels deep.
+OPTION_CAPS: dict[str, int] = {"max_starts": 64, "max_iter": 1000, "d_grid": 32,
+                               "phi_grid": 32, "free_grid": 64}
+MAX_OPTION_ITEMS = 10_000
 
 
-def _validation_error(exc: ValidationError, prefix: str = "") -> InvalidInput:
-    err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err.get("loc", ()))
-    field = f"{prefix}{loc}" if loc else prefix.rstrip(".") or None
-    return InvalidInput(f"{field}: {err.get('msg')}" if field else str(err.get("msg")),
-                        field=field, details={"errors": exc.errors(include_url=False,
-                                                                   include_input=False)})
+def _walk_option(v: object, path: str, depth: int = 0) -> None:
+    if depth > 8:
+        raise ValueError(f"{path}: nested too deeply")
+    if isinstance(v, bool) or v is None or isinstance(v, str):
+        return
+    if isinstance(v, int | float):
+        if not math.isfinite(v) or abs(v) > 1e9:
+            raise ValueError(f"{path}: {v!r} is out of range (finite, |x| <= 1e9)")
+        return
+    if isinstance(v, dict | list | tuple):
+        items = list(v.items()) if isinstance(v, dict) else list(enumerate(v))
+        if len(items) > MAX_OPTION_ITEMS:
+            raise ValueError(f"{path}: more than {MAX_OPTION_ITEMS} items")
+        for k, x in items:
+            _walk_option(x, f"{path}.{k}", depth + 1)
 
 
-def _partial_validator(model: type[BaseModel], *, resource_fields: dict[str, str],
-                       ignore: tuple[str, ...] = ("resources",)) -> Any:
-    """Validate a payload at submission, field by field, against ``model``: unknown fields,
-    wrong types and missing required fields become InvalidInput naming ``payload.<field>``.
-    Fields that a resource role supplies (``resource_fields``: field -> role prefix) may be
-    absent. Cross-field rules run in the worker, where the resources are loaded."""
-    adapters = {k: TypeAdapter(f.annotation) for k, f in model.model_fields.items()}
-
-    def validate(payload: dict[str, Any], roles: set[str]) -> None:
-        for k, v in payload.items():
-            if k in ignore:
-                continue
-            if k not in adapters:
-                raise InvalidInput(f"payload.{k}: unknown field; expected one of "
-                                   f"{sorted(adapters)}", field=f"payload.{k}")
-            try:
-                adapters[k].validate_python(v)
-            except ValidationError as exc:
-                raise _validation_error(exc, prefix=f"payload.{k}.") from None
-        for k, f in model.model_fields.items():
-            role = resource_fields.get(k)
-            supplied = role is not None and any(r == role or r.startswith(role + ".")
-                                                for r in roles)
-            if f.is_required() and k not in payload and not supplied:
-                raise InvalidInput(f"payload.{k}: required", field=f"payload.{k}")
-
-    return validate
+def _bounded_options(v: dict[str, Any]) -> dict[str, Any]:
+    if len(v) > 64:
+        raise ValueError("at most 64 options")
+    _walk_option(v, "options")
+    caps = {**OPTION_CAPS, "workers": get_settings().max_planner_workers}
+    for k, cap in caps.items():
+        x = v.get(k)
+        if x is not None and isinstance(x, int | float) and not isinstance(x, bool) and x > cap:
+            raise ValueError(f"{k} = {x} is over its bound of {cap}")
+    return v
 
 
-def _resolve(ctx: Any, payload: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Merge the job's stored resources (exact versions) into the payload.
+BoundedOptions = Annotated[dict[str, Any], AfterValidator(_bounded_options)]
 
-    ``ctx.resources`` maps a role ("cell", "workpiece", "path", ...) to {kind, id, version};
-    inline payload values win. A workpiece resource becomes a mesh reference by artifact.
-    Returns (payload, the versions used) so the result records what was planned against.
+
+def _validated(model: type[M], body: dict[str, Any]) -> M:
+    try:
+        return model.model_validate(body)
+    except ValidationError as exc:
+        raise validation_error(exc) from None
+
+
+def _given(p: BaseModel) -> dict[str, Any]:
+    """The fields the submitter gave, as validated values (not re-validated later)."""
+    return {k: getattr(p, k) for k in p.model_fields_set}
+
+
+def _resolve(ctx: JobContext, given: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Merge the job's stored resources (exact versions) into the given payload fields.
+
+    ``ctx.resources`` maps a role ("cell", "workpiece", "path", "paths.<i>") to {kind, id,
+    version}; payload values win. A workpiece resource becomes a mesh reference by
+    artifact. Returns (fields, the versions used) so the result records what was planned
+    against.
     """
-    out = dict(payload)
-    out.pop("resources", None)  # the worker mirrors ctx.resources into the payload
+    out = dict(given)
     used: dict[str, Any] = {}
-    for role, ref in sorted((getattr(ctx, "resources", None) or {}).items()):
+    paths: list[tuple[int, Any]] = []
+    for role, ref in sorted(ctx.resources.items()):
         res = ctx.load_resource(ref["kind"], ref["id"], ref.get("version"))
         used[role] = {"kind": res["kind"], "id": res["id"], "version": res["version"]}
-        body = res["body"]
+        body: Any = res["body"]
         if role.startswith("paths."):
-            out.setdefault("_paths", []).append((int(role.split(".", 1)[1]), body))
+            paths.append((int(role.split(".", 1)[1]), body))
         elif res["kind"] == "workpiece":
             mesh = {"artifact": body["artifact"], "file_type": body.get("file_type"),
                     "units": body.get("units", "mm")}
             out.setdefault("workpiece", mesh)
         else:
             out.setdefault(role, body)
-    if "_paths" in out:
-        out.setdefault("paths", [b for _, b in sorted(out.pop("_paths"))])
+    if paths:
+        out.setdefault("paths", [b for _, b in sorted(paths)])
     return out, used
 
 
-@register("pipeline", max_attempts=2, validate=_partial_validator(
-    PipelineSpec, resource_fields={"cell": "cell", "workpiece": "workpiece", "path": "path"}))
-def pipeline_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
+class PipelineJob(PipelineSpec):
+    """The pipeline as a job: PipelineSpec with its free-form options bounded."""
+
+    planner_options: BoundedOptions = Field(default_factory=dict)
+    target_options: dict[str, BoundedOptions] = Field(default_factory=dict, max_length=8)
+
+
+PIPELINE_RESOURCES = {"cell": "cell", "workpiece": "workpiece", "path": "path"}
+PipelinePayload = submission_model(PipelineJob, PIPELINE_RESOURCES)
+
+
+@register("pipeline", payload=PipelinePayload, max_attempts=2,
+          resource_fields=PIPELINE_RESOURCES, full_model=PipelineJob)
+def pipeline_job(ctx: JobContext, payload: BaseModel) -> dict[str, Any]:
     from cellsvc.pipeline import content_type, run_pipeline
 
-    body, used = _resolve(ctx, payload)
-    try:
-        spec = PipelineSpec.model_validate(body)
-    except ValidationError as exc:
-        raise _validation_error(exc) from None
+    body, used = _resolve(ctx, _given(payload))
+    spec = _validated(PipelineJob, body)
     out = run_pipeline(spec, progress=ctx.progress, get_artifact=ctx.get_artifact,
                        job_id=ctx.job_id)
     artifacts = []
@@ -119,9 +151,10 @@ def pipeline_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
 # ---------------------------------------------------------------- placement on the queue
 
 
-def _objective_spec(obj: Any) -> dict[str, Any]:
-    """Everything a child job needs to rebuild a PlacementObjective (JSON)."""
-    q_min, q_max = obj._q_override
+def _objective_spec(obj: PlacementObjective) -> dict[str, Any]:
+    """Everything a child job needs to rebuild a PlacementObjective (JSON). The effective
+    joint limits stand in for the overrides: intersecting them with the robot's limits
+    again gives the same limits."""
     return {
         "cell": obj.cell.model_dump(mode="json"),
         "paths": [p.model_dump(mode="json") for p in obj.paths],
@@ -129,17 +162,17 @@ def _objective_spec(obj: Any) -> dict[str, Any]:
                      "frame": None if obj.variable.frame is None
                      else np.asarray(obj.variable.frame).tolist()},
         "options": {"weights": list(obj.weights), "e_max": obj.e_max, "q_dist": obj.q_dist,
-                    "q_min": None if q_min is None else np.asarray(q_min).tolist(),
-                    "q_max": None if q_max is None else np.asarray(q_max).tolist(),
+                    "q_min": np.asarray(obj.q_min, dtype=float).tolist(),
+                    "q_max": np.asarray(obj.q_max, dtype=float).tolist(),
                     "psi_step": obj.psi_step, "executable_bonus": obj.executable_bonus,
                     "graph": obj.graph},
     }
 
 
-_OBJECTIVES: dict[str, Any] = {}  # per worker process: objective spec sha -> objective
+_OBJECTIVES: dict[str, PlacementObjective] = {}  # per process: spec sha -> objective
 
 
-def _objective_from_artifact(ctx: Any, sha: str) -> Any:
+def _objective_from_artifact(ctx: JobContext, sha: str) -> PlacementObjective:
     from cellsvc.model import Cell, ManufacturingPath
     from cellsvc.placement import PlacementObjective, Variable
 
@@ -160,10 +193,11 @@ class QueueEvaluator:
     """Evaluates a batch of placement candidates as child jobs, so the workers of several
     machines share one optimisation. The objective travels once, as an artifact."""
 
-    def __init__(self, ctx: Any, objective: Any) -> None:
+    def __init__(self, ctx: JobContext, objective: PlacementObjective, index: int) -> None:
         self.ctx = ctx
         data = json.dumps(_objective_spec(objective), sort_keys=True).encode()
-        self.sha = ctx.put_artifact(data, name="placement_objective.json",
+        # One artifact per objective (TCP, base...): names are unique per job.
+        self.sha = ctx.put_artifact(data, name=f"placement_objective_{index}.json",
                                     content_type="application/json")
         self.n_evals = 0
 
@@ -177,25 +211,26 @@ class QueueEvaluator:
 
 
 class QueueEvaluatorFactory:
-    def __init__(self, ctx: Any) -> None:
+    def __init__(self, ctx: JobContext) -> None:
         self.ctx = ctx
         self.evaluators: list[QueueEvaluator] = []
 
-    def for_objective(self, objective: Any) -> QueueEvaluator:
-        ev = QueueEvaluator(self.ctx, objective)
+    def for_objective(self, objective: PlacementObjective) -> QueueEvaluator:
+        ev = QueueEvaluator(self.ctx, objective, len(self.evaluators))
         self.evaluators.append(ev)
         return ev
 
 
-@register("placement_eval", max_attempts=3)
-def placement_eval_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
-    sha = payload.get("objective")
-    x = payload.get("x")
-    if not isinstance(sha, str) or not isinstance(x, list):
-        raise InvalidInput("placement_eval needs objective (sha256) and x (list)",
-                           field="objective" if not isinstance(sha, str) else "x")
-    obj = _objective_from_artifact(ctx, sha)
-    ev = obj.details(np.asarray(x, dtype=float))
+class PlacementEvalPayload(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    objective: str = Field(pattern=r"^[0-9a-f]{64}$", description="objective artifact sha256")
+    x: list[Annotated[float, Field(allow_inf_nan=False)]] = Field(min_length=1, max_length=32)
+
+
+@register("placement_eval", payload=PlacementEvalPayload, max_attempts=3)
+def placement_eval_job(ctx: JobContext, payload: PlacementEvalPayload) -> dict[str, Any]:
+    obj = _objective_from_artifact(ctx, payload.objective)
+    ev = obj.details(np.asarray(payload.x, dtype=float))
     return {"value": float(ev.value), "n_executable": int(ev.n_executable)}
 
 
@@ -209,16 +244,21 @@ class CommissionSpec(BaseModel):
     base_bounds: tuple[list[float], list[float]] | None = None
     base_variable: Literal["base_xy", "base_xyz_yaw", "base_w_in_b"] = "base_xy"
     budget: int = Field(default=40, ge=4, le=2000)
-    map_grid: tuple[int, int] | None = (7, 7)
-    q_min: list[float] | None = None
-    q_max: list[float] | None = None
+    map_grid: tuple[Annotated[int, Field(ge=2, le=50)],
+                    Annotated[int, Field(ge=2, le=50)]] | None = (7, 7)
+    q_min: list[float] | None = Field(default=None, max_length=16)
+    q_max: list[float] | None = Field(default=None, max_length=16)
     distributed: bool = True  # evaluate candidates as child jobs on the queue
     seed: int = 0
 
 
-@register("commission", max_attempts=2, validate=_partial_validator(
-    CommissionSpec, resource_fields={"cell": "cell", "paths": "paths"}))
-def commission_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
+COMMISSION_RESOURCES = {"cell": "cell", "paths": "paths"}
+CommissionPayload = submission_model(CommissionSpec, COMMISSION_RESOURCES)
+
+
+@register("commission", payload=CommissionPayload, max_attempts=2,
+          resource_fields=COMMISSION_RESOURCES, full_model=CommissionSpec)
+def commission_job(ctx: JobContext, payload: BaseModel) -> dict[str, Any]:
     """Commission a product (a set of paths) against a cell: executable as is? If not,
     propose a TCP and a base change (verified by re-planning), with before/after maps."""
     import tempfile
@@ -226,11 +266,8 @@ def commission_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
 
     from cellsvc.placement import commission
 
-    body, used = _resolve(ctx, payload)
-    try:
-        spec = CommissionSpec.model_validate(body)
-    except ValidationError as exc:
-        raise _validation_error(exc) from None
+    body, used = _resolve(ctx, _given(payload))
+    spec = _validated(CommissionSpec, body)
     process = (ProcessSpec.preset(spec.process) if isinstance(spec.process, str)
                else spec.process)
     factory = QueueEvaluatorFactory(ctx) if spec.distributed else None

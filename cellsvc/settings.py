@@ -36,6 +36,24 @@ class Settings(BaseSettings):
     load_app_handlers: bool = True
     log_level: str = "INFO"
 
+    # ---- queue and store (bounds, quotas, outages, retention)
+    max_job_attempts: int = Field(default=10, ge=1, le=100,
+                                  description="upper bound of a job's max_attempts")
+    max_planner_workers: int = Field(default=4, ge=1, le=64,
+                                     description="upper bound of planner_options.workers")
+    quota_queued_jobs: int = Field(default=10_000, ge=1,
+                                   description="per workspace: queued top-level jobs")
+    quota_running_jobs: int = Field(default=32, ge=1,
+                                    description="per workspace: jobs running at once")
+    quota_children_per_job: int = Field(default=5000, ge=0,
+                                        description="child jobs one job may spawn")
+    quota_artifact_bytes: int = Field(default=20_000_000_000, ge=0,
+                                      description="per workspace: stored artifact bytes")
+    db_retry_s: float = Field(default=20.0, ge=0, description="retry a statement this long "
+                              "when the database connection is lost")
+    retention_days: float | None = Field(default=None, gt=0, description="purge finished "
+                                         "jobs and their artifacts after this many days")
+
 
 @lru_cache(maxsize=1)
 def get_settings() -> Settings:

@@ -1,4 +1,4 @@
-"""README's first command, `make demo`, runs cellsvc.pipeline.run_demo through the embedded
+"""README's first command, `make demo`, runs cellsvc.demo.run_demo through the embedded
 service: every demo job must succeed and write real programs, reports and maps."""
 
 from __future__ import annotations
@@ -7,8 +7,7 @@ from pathlib import Path
 
 
 def test_demo_runs_every_job_and_writes_programs(tmp_path: Path) -> None:
-    from cellsvc.cli import Demo
-    from cellsvc.pipeline import run_demo
+    from cellsvc.demo import Demo, run_demo
     from postprocessors import parse
     from postprocessors.krl_check import check
 

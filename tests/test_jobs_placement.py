@@ -19,7 +19,7 @@ from cellsvc.scenarios.trim import (
 
 
 def test_commission_job_fans_out_and_matches_local(tmp_path: Path) -> None:
-    from cellsvc.cli import Demo
+    from cellsvc.demo import Demo
 
     q_min, q_max = trim_joint_limits(robot_model("kuka_kr8_r1620"))
     cell = trim_cell((0.9, 0.0))

@@ -9,8 +9,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from cellsvc.demo import demo_jobs
 from cellsvc.kinematics import robot_model
-from cellsvc.pipeline import PipelineSpec, demo_jobs, run_pipeline
+from cellsvc.pipeline import PipelineSpec, run_pipeline
 from cellsvc.transforms import make_transform, rot_y
 
 
@@ -82,7 +83,7 @@ def test_pipeline_spec_names_bad_fields() -> None:
 def test_pipeline_job_through_the_queue(tmp_path: Path) -> None:
     """The demo's plumbing: resources stored with versions, a worker runs the job, the
     programs come back as verified artifacts; bad input fails permanently, naming the field."""
-    from cellsvc.cli import Demo
+    from cellsvc.demo import Demo
 
     demo = Demo(tmp_path / "out", None)
     try:

@@ -75,10 +75,10 @@ def submit_job(data: JobIn, response: Response,
         idempotency_key=idempotency_key,
     )
     if created:
-        repo.audit(s, p.workspace, p.token_id, "job.submit", job["id"])
+        repo.audit(s, p.workspace, p.token_id, "job.submit", job.id)
     response.status_code = 201 if created else 200
-    response.headers["Location"] = f"/v1/jobs/{job['id']}"
-    return job
+    response.headers["Location"] = f"/v1/jobs/{job.id}"
+    return job.to_dict()
 
 
 @router.get("/v1/jobs", response_model=JobPage)
@@ -100,18 +100,18 @@ def get_job(job_id: str, p: Principal = Depends(require("read")),
 
 @router.post("/v1/jobs/{job_id}/cancel", response_model=JobOut, status_code=202)
 def cancel_job(job_id: str, p: Principal = Depends(require("submit")),
-               s: Session = SESSION) -> Any:
-    j = repo.cancel_job(s, p.workspace, job_id)
+               s: Session = SESSION, q: Queue = Depends(get_queue)) -> Any:
+    j = q.cancel(s, p.workspace, job_id)
     repo.audit(s, p.workspace, p.token_id, "job.cancel", job_id)
-    return j
+    return j.to_dict()
 
 
 @router.post("/v1/jobs/{job_id}/retry", response_model=JobOut, status_code=202)
 def retry_job(job_id: str, p: Principal = Depends(require("submit")),
-              s: Session = SESSION) -> Any:
-    j = repo.retry_job(s, p.workspace, job_id)
+              s: Session = SESSION, q: Queue = Depends(get_queue)) -> Any:
+    j = q.retry(s, p.workspace, job_id)  # re-queues and NOTIFYs the workers
     repo.audit(s, p.workspace, p.token_id, "job.retry", job_id)
-    return j
+    return j.to_dict()
 
 
 @router.get("/v1/jobs/{job_id}/artifacts")

@@ -1,5 +1,9 @@
 """What a job handler sees: ``JobContext`` (progress, artifacts, resources, child jobs).
 
+Every write through the context is fenced on (worker, attempt) by the queue: after a lost
+lease the context raises ``LeaseLost`` and nothing of this execution is stored. Artifacts
+are staged under the attempt and become visible when the attempt completes.
+
 Waiting for children (``ctx.wait``): the parent keeps its worker slot and its lease (the
 heartbeat thread renews it) and, while any of its children is still queued, claims and runs
 that child itself in the same process. So N workers that all run fanning-out parents cannot
@@ -14,10 +18,11 @@ import hashlib
 import math
 import threading
 import time
-from typing import TYPE_CHECKING, Any
+from types import TracebackType
+from typing import TYPE_CHECKING
 
 from cellsvc.errors import CellsvcError, InvalidInput, TransientError
-from cellsvc.store import repo
+from cellsvc.queue.job import Job, JobState, JsonObject, ResourcePin
 
 if TYPE_CHECKING:
     from cellsvc.queue.worker import Worker
@@ -50,27 +55,29 @@ class ChildJobFailed(CellsvcError):
     http_status = 422
 
 
-def role_resources(pins: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+def role_resources(pins: dict[str, ResourcePin]) -> dict[str, ResourcePin]:
+    """Roles given at submission ("$ref"s pinned from the payload are "payload.<path>")."""
     return {k: v for k, v in pins.items() if not k.startswith("payload.")}
 
 
 class Lease:
     """Heartbeat thread: renews the lease every lease/3 s and picks up cancel requests."""
 
-    def __init__(self, worker: Worker, job: dict[str, Any]) -> None:
+    def __init__(self, worker: Worker, job: Job) -> None:
         self.worker = worker
         self.job = job
-        self.cancelled = bool(job.get("cancel_requested"))
+        self.cancelled = job.cancel_requested
         self.lost = False
         self.release = False
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True, name=f"lease-{job['id']}")
+        self._thread = threading.Thread(target=self._run, daemon=True, name=f"lease-{job.id}")
 
     def __enter__(self) -> Lease:
         self._thread.start()
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
+                 tb: TracebackType | None) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
 
@@ -78,8 +85,9 @@ class Lease:
         period = max(0.05, self.worker.queue.settings.lease_seconds / 3)
         while not self._stop.wait(period):
             try:
+                # Queue.renew retries a lost connection itself (settings.db_retry_s).
                 r = self.worker.queue.renew(self.job, self.worker.worker_id)
-            except Exception:  # database hiccup: try again next period; lease may lapse
+            except Exception:  # database still away: try again next period
                 continue
             if r is None:
                 self.lost = True
@@ -88,25 +96,24 @@ class Lease:
 
 
 class JobContext:
-    def __init__(self, worker: Worker, job: dict[str, Any], lease: Lease) -> None:
+    def __init__(self, worker: Worker, job: Job, lease: Lease) -> None:
         self._worker = worker
         self._queue = worker.queue
         self._job = job
         self._lease = lease
         self._t0 = time.monotonic()
-        self._timeout = job.get("timeout_s")
+        self._timeout = job.timeout_s
         self._last_write = 0.0
         self._spawn_calls = 0
-        self.job_id: str = job["id"]
-        self.workspace: str = job["workspace"]
-        self.attempt: int = job["attempts"]
-        self.job_type: str = job["type"]
-        pins = dict(job.get("resources") or {})
+        self.job_id: str = job.id
+        self.workspace: str = job.workspace
+        self.attempt: int = job.attempts
+        self.job_type: str = job.type
+        self._pins: dict[str, ResourcePin] = dict(job.resources)
         # Roles given at submission; "$ref"s found in the payload are pinned too (keys
         # "payload.<path>") but only consulted by load_resource.
-        self._pins: dict[str, dict[str, Any]] = pins
-        self.resources: dict[str, dict[str, Any]] = role_resources(pins)
-        seed = job["payload"].get("seed") if isinstance(job.get("payload"), dict) else None
+        self.resources: dict[str, ResourcePin] = role_resources(self._pins)
+        seed = job.payload.get("seed")
         self.seed: int = (
             int(seed) if isinstance(seed, int) and not isinstance(seed, bool)
             else int(hashlib.sha256(self.job_id.encode()).hexdigest()[:8], 16)
@@ -128,9 +135,7 @@ class JobContext:
                 details={"timeout_s": self._timeout},
             )
 
-    def _refresh(self) -> None:
-        """Renew the lease now and pick up a cancel request (raises like check())."""
-        r = self._queue.renew(self._job, self._worker.worker_id)
+    def _renewed(self, r: bool | None) -> None:
         if r is None:
             self._lease.lost = True
         elif r:
@@ -146,66 +151,56 @@ class JobContext:
         t = time.monotonic()
         if t - self._last_write >= 0.2 or fraction >= 1.0:
             self._last_write = t
-            r = self._queue.renew(
-                self._job, self._worker.worker_id, progress=fraction, message=str(message)
-            )
-            if r is None:
-                self._lease.lost = True
-            elif r:
-                self._lease.cancelled = True
-            self.check()
+            self._renewed(self._queue.renew(self._job, self._worker.worker_id,
+                                            progress=fraction, message=str(message)))
         self._worker.on_progress(self._job, fraction, str(message))
 
     # ------------------------------------------------------------ artifacts and resources
 
     def put_artifact(self, data: bytes, *, name: str, content_type: str) -> str:
+        """Stage an artifact of this attempt (visible when the job completes). Names are
+        unique per job: the same name twice must carry the same bytes."""
         if not isinstance(data, bytes | bytearray | memoryview):
             raise InvalidInput("artifact data must be bytes", field="data")
-        if not name or "/" in name or "\\" in name or len(name) > 255:
+        if (not name or "/" in name or "\\" in name or len(name) > 255
+                or any(ord(c) < 32 for c in name)):
             raise InvalidInput("artifact name must be a plain file name", field="name")
-        with self._queue.session() as s:
-            return repo.put_artifact(
-                s, self.workspace, bytes(data), name=name, content_type=content_type,
-                job_id=self.job_id,
-            )
+        self.check()
+        sha = self._queue.put_artifact(self._job, self._worker.worker_id, bytes(data),
+                                       name=name, content_type=content_type)
+        if sha is None:
+            self._lease.lost = True
+            raise LeaseLost(self.job_id)
+        return sha
 
     def get_artifact(self, sha256: str) -> bytes:
-        with self._queue.session() as s:
-            return repo.get_artifact_for_workspace(s, self.workspace, sha256)[0]
+        return self._queue.get_artifact(self.workspace, sha256)
 
-    def load_resource(
-        self, kind: str, resource_id: str, version: int | None = None
-    ) -> dict[str, Any]:
+    def load_resource(self, kind: str, resource_id: str, version: int | None = None
+                      ) -> dict[str, object]:
         """The resource of this workspace; without ``version``, the version the job was
         submitted with (if it references the resource), else the latest."""
         if version is None:
             for ref in self._pins.values():
                 if ref.get("id") == resource_id and ref.get("kind") == kind:
                     version = ref["version"]
-        with self._queue.session() as s:
-            d = repo.get_resource(s, self.workspace, kind, resource_id, version,
-                                  include_deleted=True)
+        d = self._queue.load_resource(self.workspace, kind, resource_id, version)
         return {k: d[k] for k in ("id", "kind", "version", "name", "body")}
 
     # ------------------------------------------------------------ child jobs
 
-    def spawn(self, children: list[tuple[str, dict[str, Any]]]) -> list[str]:
-        """Enqueue child jobs. Keys derived from (parent, call number, index) make a retried
-        parent find the children of its earlier attempt instead of duplicating them."""
+    def spawn(self, children: list[tuple[str, dict[str, object]]]) -> list[str]:
+        """Enqueue child jobs (fenced; bounded by the children-per-job quota)."""
         self.check()
         call = self._spawn_calls
         self._spawn_calls += 1
-        ids: list[str] = []
-        with self._queue.session() as s:
-            for i, (job_type, payload) in enumerate(children):
-                j, _ = self._queue.submit(
-                    s, self.workspace, job_type, payload, parent_id=self.job_id,
-                    resources=None, idempotency_key=f"spawn:{self.job_id}:{call}:{i}",
-                )
-                ids.append(j["id"])
+        ids = self._queue.spawn(self._job, self._worker.worker_id, children, call)
+        if ids is None:
+            self._lease.lost = True
+            raise LeaseLost(self.job_id)
         return ids
 
-    def wait(self, child_ids: list[str], timeout_s: float | None = None) -> list[dict[str, Any]]:
+    def wait(self, child_ids: list[str], timeout_s: float | None = None) -> list[JsonObject]:
         """Results of the children in order; runs queued children inline while waiting."""
         t0 = time.monotonic()
         pause = 0.01
@@ -216,21 +211,22 @@ class JobContext:
             if missing:
                 raise InvalidInput(f"unknown child jobs {missing}", field="child_ids")
             for c in child_ids:
-                if st[c]["state"] in ("failed", "cancelled"):
+                if st[c].state in (JobState.FAILED, JobState.CANCELLED):
                     # Cancelling a parent cancels its children: report it as our own cancel.
-                    self._refresh()
+                    self._renewed(self._queue.renew(self._job, self._worker.worker_id))
                     raise ChildJobFailed(
-                        f"child job {c} ({st[c]['type']}) {st[c]['state']}",
-                        details={"child_id": c, "error": st[c]["error"]},
+                        f"child job {c} ({st[c].type}) {st[c].state.value}",
+                        details={"child_id": c, "error": st[c].error},
                     )
-            if all(st[c]["state"] == "succeeded" for c in child_ids):
-                return [st[c]["result"] or {} for c in child_ids]
+            if all(st[c].state is JobState.SUCCEEDED for c in child_ids):
+                return [st[c].result or {} for c in child_ids]
             if timeout_s is not None and time.monotonic() - t0 > timeout_s:
                 raise TransientError(
                     f"children not finished after {timeout_s} s",
-                    details={"pending": [c for c in child_ids if st[c]["state"] != "succeeded"]},
+                    details={"pending": [c for c in child_ids
+                                         if st[c].state is not JobState.SUCCEEDED]},
                 )
-            queued = [c for c in child_ids if st[c]["state"] == "queued"]
+            queued = [c for c in child_ids if st[c].state is JobState.QUEUED]
             job = self._worker.claim(only_ids=queued) if queued else None
             if job is not None:
                 self._worker.execute(job)

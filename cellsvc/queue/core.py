@@ -1,27 +1,55 @@
-"""The job queue on SQLAlchemy: submit, claim, lease renewal, completion, lease reaping.
+"""The job queue on SQLAlchemy: every state transition of a job lives here.
+
+Transitions: ``submit`` (→ queued), ``claim`` (queued → running), ``renew`` (lease and
+progress of a running job), ``finish`` (running → succeeded | failed | cancelled, or back to
+queued for a retry with backoff or a refunded release), ``cancel`` (queued → cancelled,
+running → cancel requested), ``retry`` (failed | cancelled → queued), ``reap`` (running with
+an expired lease → queued | failed | cancelled). Each transition that makes a job claimable
+sends ``NOTIFY`` on PostgreSQL in the same transaction.
 
 Guarantees
 - A claim is one ``UPDATE … WHERE id = (SELECT … FOR UPDATE SKIP LOCKED LIMIT 1)`` statement:
   on PostgreSQL row locks make concurrent claimers skip each other's rows; on SQLite the
   whole transaction holds the single write lock (``BEGIN IMMEDIATE``, see store.db).
-- Every state change of a running job is fenced on (id, state='running', worker_id,
-  attempts): a worker that lost its lease (it stalled, its job was re-queued and claimed by
-  another) can no longer write progress or a result; it notices and drops the job.
-- A job whose lease expired (worker died) is re-queued by any worker's reaper, or failed if
-  it used up its attempts.
+- Every write of a running job — progress, artifacts, child jobs, its result — is fenced on
+  (id, state='running', worker_id, attempts): a worker that lost its lease can no longer
+  write anything. Artifacts are staged per attempt and become visible in the same
+  transaction as the fenced completion, so a crashed attempt's partial set is never seen.
+- Leases are computed with the database's clock on PostgreSQL (workers on several hosts
+  need not agree on the time); SQLite is one host by construction.
+- A lost database connection is transient: the statement is retried (``db_retry_s``) and
+  the running job keeps its lease and attempt.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-from typing import Any
+import time
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+from dataclasses import dataclass
+from typing import TypeVar
 
-from sqlalchemy import Engine, bindparam, select, text, update
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy import (
+    Engine,
+    Float,
+    Select,
+    Update,
+    bindparam,
+    cast,
+    extract,
+    func,
+    select,
+    text,
+    update,
+)
+from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.sql.elements import ColumnElement
 
-from cellsvc.errors import Conflict, InvalidInput
+from cellsvc.errors import Conflict, InvalidInput, NotFound, QuotaExceeded
+from cellsvc.queue.job import Job, JobState, JsonObject
 from cellsvc.queue.registry import get_handler
 from cellsvc.settings import Settings
 from cellsvc.store import repo
@@ -33,72 +61,75 @@ from cellsvc.store.db import (
     read_engine,
     session_scope,
 )
-from cellsvc.store.models import Job
+from cellsvc.store.models import Job as JobRow
 
 log = logging.getLogger("cellsvc.queue")
 NOTIFY_CHANNEL = "cellsvc_jobs"
 MAX_PAYLOAD_BYTES = 5_000_000
+PRIORITY_MIN, PRIORITY_MAX = -1000, 1000
+T = TypeVar("T")
+
+_JOBS = JobRow.__table__
+_Q, _R = JobState.QUEUED.value, JobState.RUNNING.value
 
 
-_JOBS = Job.__table__
+def _server_now() -> ColumnElement[float]:
+    """The database server's clock (PostgreSQL), seconds since the epoch."""
+    return cast(extract("epoch", func.statement_timestamp()), Float)
 
 
-def _claim_stmt(with_ids: bool) -> Any:
-    """Built once; parameters bound per call (keeps the hot path free of SQL compilation)."""
+def _clock(sqlite: bool) -> ColumnElement[float]:
+    return bindparam("now", type_=Float) if sqlite else _server_now()
+
+
+def _claim_stmt(with_ids: bool, sqlite: bool) -> Update:
+    """Built once per (variant, dialect); parameters bound per call."""
     c = _JOBS.alias("cand")  # an alias: the subquery must not correlate with the UPDATE
-    cand = select(c.c.id).where(
-        c.c.state == "queued", c.c.run_after <= bindparam("now"),
-        c.c.type.in_(bindparam("types", expanding=True)),
-    )
-    if with_ids:
-        cand = cand.where(c.c.id.in_(bindparam("ids", expanding=True)))
-    cand = (cand.order_by(c.c.priority.desc(), c.c.created_at).limit(1)
-            .with_for_update(skip_locked=True).scalar_subquery())
+    t = _clock(sqlite)
+    cand = _candidates(c, with_ids, t)
+    cand_id = (cand.order_by(c.c.priority.desc(), c.c.created_at).limit(1)
+               .with_for_update(skip_locked=True).scalar_subquery())
     return (
         _JOBS.update()
-        .where(_JOBS.c.id == cand, _JOBS.c.state == "queued")
-        .values(state="running", worker_id=bindparam("worker"), attempts=_JOBS.c.attempts + 1,
-                lease_expires_at=bindparam("lease"), started_at=bindparam("now"),
+        .where(_JOBS.c.id == cand_id, _JOBS.c.state == _Q)
+        .values(state=_R, worker_id=bindparam("worker"), attempts=_JOBS.c.attempts + 1,
+                lease_expires_at=t + bindparam("lease_s", type_=Float), started_at=t,
                 finished_at=None)
         .returning(*_JOBS.c)
     )
 
 
-_CLAIM = _claim_stmt(False)
-_CLAIM_IDS = _claim_stmt(True)
-
-
-def _peek_stmt(with_ids: bool) -> Any:
-    c = _JOBS.alias("cand")
-    q = select(c.c.id).where(
-        c.c.state == "queued", c.c.run_after <= bindparam("now"),
-        c.c.type.in_(bindparam("types", expanding=True)),
-    )
+def _candidates(c: object, with_ids: bool, t: ColumnElement[float]) -> Select[tuple[str]]:
+    cc = c.c  # type: ignore[attr-defined]
+    q = select(cc.id).where(cc.state == _Q, cc.run_after <= t,
+                            cc.type.in_(bindparam("types", expanding=True)))
     if with_ids:
-        q = q.where(c.c.id.in_(bindparam("ids", expanding=True)))
-    return q.limit(1)
+        # A waiting parent runs its own children in its slot: no running quota applies.
+        return q.where(cc.id.in_(bindparam("ids", expanding=True)))
+    r = _JOBS.alias("busy")
+    busy = (select(r.c.workspace_id).where(r.c.state == _R).group_by(r.c.workspace_id)
+            .having(func.count() >= bindparam("max_running")))
+    return q.where(cc.workspace_id.not_in(busy))
 
 
-_PEEKS = {id(_CLAIM): _peek_stmt(False), id(_CLAIM_IDS): _peek_stmt(True)}
+_STMTS: dict[tuple[bool, bool], tuple[Update, Select[tuple[str]]]] = {
+    (ids, lite): (_claim_stmt(ids, lite), _candidates(_JOBS.alias("cand"), ids,
+                                                       _clock(lite)).limit(1))
+    for ids in (False, True) for lite in (False, True)
+}
 
 
-def _peek(claim_stmt: Any) -> Any:
-    return _PEEKS[id(claim_stmt)]
-
-
-def _row_dict(row: Any) -> dict[str, Any]:
-    d = dict(row)
-    d["workspace"] = d.pop("workspace_id")
-    d.pop("request_hash", None)
-    return d
-
-
-def _payload_refs(payload: dict[str, Any], prefix: str = "payload") -> dict[str, dict[str, Any]]:
+def _payload_refs(payload: object, prefix: str = "payload") -> dict[str, dict[str, object]]:
     """``{"$ref": {"kind", "id", "version"?}}`` values anywhere in the payload: pinned to an
     exact version at submission (role = their path), so that ctx.load_resource without a
     version returns what existed when the job was submitted."""
-    out: dict[str, dict[str, Any]] = {}
-    items = payload.items() if isinstance(payload, dict) else enumerate(payload)
+    out: dict[str, dict[str, object]] = {}
+    if isinstance(payload, dict):
+        items: list[tuple[object, object]] = list(payload.items())
+    elif isinstance(payload, list):
+        items = list(enumerate(payload))
+    else:
+        return out
     for k, v in items:
         path = f"{prefix}.{k}"
         if isinstance(v, dict) and "$ref" in v:
@@ -111,8 +142,50 @@ def _payload_refs(payload: dict[str, Any], prefix: str = "payload") -> dict[str,
                 raise InvalidInput("$ref version must be an integer", field=path)
             out[path] = {"kind": ref["kind"], "id": ref["id"], "version": ver}
         elif isinstance(v, dict) or (isinstance(v, list) and v and isinstance(v[0], dict)):
-            out.update(_payload_refs(v, path))  # type: ignore[arg-type]
+            out.update(_payload_refs(v, path))
     return out
+
+
+def _connection_lost(exc: DBAPIError) -> bool:
+    if exc.connection_invalidated:
+        return True
+    try:
+        import psycopg
+    except ImportError:  # pragma: no cover - psycopg is a dependency
+        return False
+    # OperationalError: refused/closed connections, admin shutdown, server starting up.
+    return isinstance(exc.orig, psycopg.OperationalError)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a running attempt ends (see ``Queue.finish``)."""
+
+    state: JobState
+    result: JsonObject | None = None
+    error: JsonObject | None = None
+    retry_delay: float | None = None  # queued again after this delay; the attempt counts
+    refund: bool = False  # queued again at once, the attempt refunded (drain, release)
+
+    @classmethod
+    def succeeded(cls, result: JsonObject) -> Outcome:
+        return cls(JobState.SUCCEEDED, result=result)
+
+    @classmethod
+    def failed(cls, error: JsonObject) -> Outcome:
+        return cls(JobState.FAILED, error=error)
+
+    @classmethod
+    def retry(cls, error: JsonObject, delay: float) -> Outcome:
+        return cls(JobState.QUEUED, error=error, retry_delay=delay)
+
+    @classmethod
+    def cancelled(cls, message: str = "cancelled while running") -> Outcome:
+        return cls(JobState.CANCELLED, error={"type": "Cancelled", "message": message})
+
+    @classmethod
+    def released(cls) -> Outcome:
+        return cls(JobState.QUEUED, refund=True)
 
 
 class Queue:
@@ -124,17 +197,55 @@ class Queue:
         self.ro_sm: sessionmaker[Session] = make_sessionmaker(read_engine(self.engine))
         self._idle = True
 
-    def session(self) -> Any:
+    def session(self) -> AbstractContextManager[Session]:
         return session_scope(self.sm)
 
-    def read_session(self) -> Any:
+    def read_session(self) -> AbstractContextManager[Session]:
         """A transaction that must not write (SQLite: no write lock)."""
         return session_scope(self.ro_sm)
+
+    # ------------------------------------------------------------ plumbing
+
+    def _now(self) -> ColumnElement[float]:
+        return bindparam(None, now(), type_=Float) if self.sqlite else _server_now()
 
     def _notify(self, s: Session) -> None:
         if not self.sqlite:
             # Delivered at commit; idle workers LISTENing wake up at once.
             s.execute(text(f"NOTIFY {NOTIFY_CHANNEL}"))
+
+    def db(self, fn: Callable[[], T], what: str = "statement") -> T:
+        """Run ``fn`` (one whole transaction), retrying it while the PostgreSQL connection is
+        lost, for up to ``settings.db_retry_s``. ``fn`` must be safe to repeat."""
+        if self.sqlite:
+            return fn()
+        deadline = time.monotonic() + self.settings.db_retry_s
+        pause = 0.05
+        while True:
+            try:
+                return fn()
+            except DBAPIError as exc:
+                if not _connection_lost(exc) or time.monotonic() > deadline:
+                    raise
+                log.warning("database connection lost during %s; retrying in %.2f s",
+                            what, pause)
+            time.sleep(pause)
+            pause = min(pause * 2, 0.5)
+
+    def _fenced(self, job: Job, worker_id: str) -> Update:
+        return _JOBS.update().where(
+            _JOBS.c.id == job.id, _JOBS.c.state == _R,
+            _JOBS.c.worker_id == worker_id, _JOBS.c.attempts == job.attempts,
+        )
+
+    def _holds(self, s: Session, job: Job, worker_id: str) -> bool:
+        """Inside a write transaction: does ``worker_id`` still hold this attempt? Locks the
+        row (PostgreSQL) so the lease cannot be reaped before the transaction commits."""
+        return s.execute(
+            select(_JOBS.c.id).where(
+                _JOBS.c.id == job.id, _JOBS.c.state == _R, _JOBS.c.worker_id == worker_id,
+                _JOBS.c.attempts == job.attempts).with_for_update()
+        ).first() is not None
 
     # ------------------------------------------------------------ submission
 
@@ -143,16 +254,17 @@ class Queue:
         s: Session,
         workspace_id: str,
         job_type: str,
-        payload: dict[str, Any],
+        payload: dict[str, object],
         *,
-        resources: dict[str, dict[str, Any]] | None = None,
+        resources: dict[str, dict[str, object]] | None = None,
         priority: int = 0,
         max_attempts: int | None = None,
         idempotency_key: str | None = None,
         parent_id: str | None = None,
-    ) -> tuple[dict[str, Any], bool]:
+    ) -> tuple[Job, bool]:
         """Insert a job; returns (job, created). Same idempotency key + same request →
-        the existing job (created=False); same key + different request → Conflict."""
+        the existing job (created=False); same key + different request → Conflict.
+        Top-level jobs count against the workspace's queued-jobs quota (QuotaExceeded)."""
         spec = get_handler(job_type)
         if not isinstance(payload, dict):
             raise InvalidInput("payload must be a JSON object", field="payload")
@@ -162,8 +274,16 @@ class Queue:
             raise InvalidInput(f"payload is not JSON: {exc}", field="payload") from exc
         if size > MAX_PAYLOAD_BYTES:
             raise InvalidInput(f"payload over {MAX_PAYLOAD_BYTES} bytes", field="payload")
-        if spec.validate is not None:
-            spec.validate(payload, set(resources or {}))
+        if isinstance(priority, bool) or not isinstance(priority, int) or not (
+                PRIORITY_MIN <= priority <= PRIORITY_MAX):
+            raise InvalidInput(f"priority must be an integer in [{PRIORITY_MIN}, "
+                               f"{PRIORITY_MAX}]", field="priority")
+        cap = self.settings.max_job_attempts
+        if max_attempts is not None and (isinstance(max_attempts, bool) or not isinstance(
+                max_attempts, int) or not 1 <= max_attempts <= cap):
+            raise InvalidInput(f"max_attempts must be an integer in [1, {cap}]",
+                               field="max_attempts")
+        spec.check_submission(payload, set(resources or {}))
         req = {"type": job_type, "payload": payload, "resources": resources or {},
                "priority": priority, "max_attempts": max_attempts, "parent_id": parent_id}
         rhash = repo.canonical_hash(req) if idempotency_key else None
@@ -174,21 +294,24 @@ class Queue:
             old = repo.find_idempotent(s, workspace_id, idempotency_key)
             if old is not None:
                 return self._same_or_conflict(old, rhash), False
+        if parent_id is None:
+            self._check_queued_quota(s, workspace_id)
         refs = dict(resources or {})
         refs.update(_payload_refs(payload))
-        resolved = repo.resolve_refs(s, workspace_id, refs)
-        kw: dict[str, Any] = dict(
-            resources=resolved, priority=priority, max_attempts=max_attempts or spec.max_attempts,
+        resolved = repo.resolve_refs(s, workspace_id, refs)  # type: ignore[arg-type]
+        kw: dict[str, object] = dict(
+            resources=resolved, priority=priority,
+            max_attempts=min(max_attempts or spec.max_attempts, cap),
             timeout_s=spec.timeout_s, parent_id=parent_id, idempotency_key=idempotency_key,
             request_hash=rhash,
         )
         if not idempotency_key:  # no unique key to collide on: skip the savepoint round trips
-            j = repo.insert_job(s, workspace_id, job_type, payload, **kw)
+            j = repo.insert_job(s, workspace_id, job_type, payload, **kw)  # type: ignore[arg-type]
             self._notify(s)
-            return repo.job_dict(j), True
+            return Job.from_row(repo.job_dict(j)), True
         try:
             with s.begin_nested():
-                j = repo.insert_job(s, workspace_id, job_type, payload, **kw)
+                j = repo.insert_job(s, workspace_id, job_type, payload, **kw)  # type: ignore[arg-type]
         except IntegrityError:
             # Lost a race with a concurrent request carrying the same key.
             old = repo.find_idempotent(s, workspace_id, idempotency_key or "")
@@ -196,117 +319,280 @@ class Queue:
                 raise
             return self._same_or_conflict(old, rhash), False
         self._notify(s)
-        return repo.job_dict(j), True
+        return Job.from_row(repo.job_dict(j)), True
+
+    def _check_queued_quota(self, s: Session, workspace_id: str) -> None:
+        limit = self.settings.quota_queued_jobs
+        n = s.scalar(select(func.count()).select_from(JobRow).where(
+            JobRow.workspace_id == workspace_id, JobRow.state == _Q,
+            JobRow.parent_id.is_(None))) or 0
+        if n >= limit:
+            raise QuotaExceeded(
+                f"workspace {workspace_id!r} has {n} queued jobs; the quota is {limit}",
+                field="type", details={"quota": "queued_jobs", "limit": limit, "used": n})
 
     @staticmethod
-    def _same_or_conflict(old: Job, rhash: str | None) -> dict[str, Any]:
+    def _same_or_conflict(old: JobRow, rhash: str | None) -> Job:
         if old.request_hash != rhash:
             raise Conflict(
                 "Idempotency-Key was already used with a different request",
                 field="Idempotency-Key", details={"job_id": old.id},
             )
-        return repo.job_dict(old)
+        return Job.from_row(repo.job_dict(old))
+
+    def cancel(self, s: Session, workspace_id: str | None, job_id: str) -> Job:
+        """Queued → cancelled at once; running → cancel requested (the handler sees it at
+        its next ctx call, the heartbeat within lease/3 s). Children are cancelled with
+        their parent. Terminal jobs are unchanged."""
+        j = s.get(JobRow, job_id)
+        if j is None or (workspace_id is not None and j.workspace_id != workspace_id):
+            raise NotFound(f"job {job_id} not found", field="id")
+        t = self._now()
+        todo = [job_id]
+        while todo:
+            jid = todo.pop()
+            s.execute(
+                update(JobRow).where(JobRow.id == jid, JobRow.state == _Q)
+                .values(state=JobState.CANCELLED.value, finished_at=t, cancel_requested=True,
+                        error={"type": "Cancelled", "message": "cancelled before it started"})
+            )
+            s.execute(update(JobRow).where(JobRow.id == jid, JobRow.state == _R)
+                      .values(cancel_requested=True))
+            todo.extend(s.scalars(
+                select(JobRow.id).where(JobRow.parent_id == jid, JobRow.state.in_((_Q, _R)))
+            ).all())
+        s.flush()
+        s.expire_all()
+        return Job.from_row(repo.job_dict(s.get(JobRow, job_id)))  # type: ignore[arg-type]
+
+    def retry(self, s: Session, workspace_id: str | None, job_id: str) -> Job:
+        """Failed or cancelled → queued with fresh attempts (procrastinate's retry). The
+        earlier run's artifacts are dropped: a job's artifacts are those of its last run."""
+        j = s.get(JobRow, job_id)
+        if j is None or (workspace_id is not None and j.workspace_id != workspace_id):
+            raise NotFound(f"job {job_id} not found", field="id")
+        if j.state not in (JobState.FAILED.value, JobState.CANCELLED.value):
+            raise Conflict(f"job {job_id} is {j.state}; only failed or cancelled jobs can be "
+                           "retried", field="state")
+        if j.parent_id is None:
+            self._check_queued_quota(s, j.workspace_id)
+        j.state = _Q
+        j.attempts = 0
+        j.cancel_requested = False
+        j.run_after = 0.0
+        j.finished_at = None
+        j.worker_id = None
+        j.lease_expires_at = None
+        repo.discard_artifacts(s, job_id)
+        s.flush()
+        self._notify(s)
+        return Job.from_row(repo.job_dict(j))
 
     # ------------------------------------------------------------ worker side
 
-    def claim(
-        self, worker_id: str, job_types: list[str], *, only_ids: list[str] | None = None
-    ) -> dict[str, Any] | None:
-        stmt = _CLAIM_IDS if only_ids is not None else _CLAIM
-        t = now()
-        params: dict[str, Any] = {"now": t, "types": list(job_types), "worker": worker_id,
-                                  "lease": t + self.settings.lease_seconds}
+    def claim(self, worker_id: str, job_types: list[str], *,
+              only_ids: list[str] | None = None) -> Job | None:
+        if only_ids is not None and not only_ids:
+            return None
+        stmt, peek = _STMTS[(only_ids is not None, self.sqlite)]
+        params: dict[str, object] = {
+            "types": list(job_types), "worker": worker_id,
+            "lease_s": self.settings.lease_seconds,
+            "max_running": self.settings.quota_running_jobs}
+        if self.sqlite:
+            params["now"] = now()
         if only_ids is not None:
-            if not only_ids:
-                return None
             params["ids"] = list(only_ids)
         if self.sqlite and self._idle:
             # Idle: peek without the write lock first, so polling does not serialise writers.
             with self.read_session() as s:
-                if s.connection().execute(_peek(stmt), params).first() is None:
+                if s.connection().execute(peek, params).first() is None:
                     return None
-        with self.session() as s:
-            row = s.connection().execute(stmt, params).mappings().first()
-        self._idle = row is None
-        return None if row is None else _row_dict(row)
 
-    def _fenced(self, job: dict[str, Any], worker_id: str) -> Any:
-        return _JOBS.update().where(
-            _JOBS.c.id == job["id"], _JOBS.c.state == "running",
-            _JOBS.c.worker_id == worker_id, _JOBS.c.attempts == job["attempts"],
-        )
+        def tx() -> Job | None:
+            with self.session() as s:
+                row = s.connection().execute(stmt, params).mappings().first()
+            return None if row is None else Job.from_row(row)
 
-    def renew(
-        self, job: dict[str, Any], worker_id: str, *, progress: float | None = None,
-        message: str | None = None,
-    ) -> bool | None:
+        # A claim whose commit succeeded but whose answer was lost is not repeated blindly:
+        # the retry claims another job and the first one is reaped after its lease.
+        job = self.db(tx, "claim")
+        self._idle = job is None
+        return job
+
+    def renew(self, job: Job, worker_id: str, *, progress: float | None = None,
+              message: str | None = None) -> bool | None:
         """Extend the lease (and store progress). Returns cancel_requested, or None when
         the lease was lost."""
-        vals: dict[str, Any] = {"lease_expires_at": now() + self.settings.lease_seconds}
-        if progress is not None:
-            vals["progress"] = progress
-        if message is not None:
-            vals["progress_message"] = message[:2000]
-        with self.session() as s:
-            row = s.execute(
-                self._fenced(job, worker_id).values(**vals).returning(Job.cancel_requested)
-            ).first()
-        return None if row is None else bool(row[0])
+        def tx() -> bool | None:
+            vals: dict[str, object] = {
+                "lease_expires_at": self._now() + self.settings.lease_seconds}
+            if progress is not None:
+                vals["progress"] = progress
+            if message is not None:
+                vals["progress_message"] = message[:2000]
+            with self.session() as s:
+                row = s.execute(self._fenced(job, worker_id).values(**vals)
+                                .returning(_JOBS.c.cancel_requested)).first()
+            return None if row is None else bool(row[0])
 
-    def finish(self, job: dict[str, Any], worker_id: str, **vals: Any) -> bool:
-        """Terminal or re-queue transition; False if the lease was lost (result dropped)."""
-        if vals.get("state") in repo.TERMINAL_STATES:
-            vals.setdefault("finished_at", now())
-        if vals.get("state") == "queued":
-            vals.setdefault("worker_id", None)
-            vals.setdefault("lease_expires_at", None)
-        with self.session() as s:
-            row = s.execute(self._fenced(job, worker_id).values(**vals).returning(Job.id)).first()
-            if row is not None and vals.get("state") == "queued":
-                self._notify(s)
-        return row is not None
+        return self.db(tx, "lease renewal")
+
+    def finish(self, job: Job, worker_id: str, outcome: Outcome) -> bool:
+        """End the running attempt (fenced); False if the lease was lost (nothing written).
+        Succeeded/failed: the attempt's staged artifacts become visible in the same
+        transaction; re-queued/cancelled: they are dropped."""
+        tries = 0
+
+        def tx() -> bool:
+            nonlocal tries
+            tries += 1
+            t = self._now()
+            vals: dict[str, object] = {"state": outcome.state.value}
+            if outcome.state is JobState.SUCCEEDED:
+                vals.update(result=outcome.result, progress=1.0, error=None, finished_at=t)
+            elif outcome.state.terminal:
+                vals.update(error=outcome.error, finished_at=t)
+            else:
+                vals.update(worker_id=None, lease_expires_at=None)
+                if outcome.refund:
+                    vals.update(attempts=job.attempts - 1, run_after=0.0)
+                else:
+                    vals.update(error=outcome.error,
+                                run_after=t + float(outcome.retry_delay or 0.0))
+            with self.session() as s:
+                row = s.execute(self._fenced(job, worker_id).values(**vals)
+                                .returning(_JOBS.c.id)).first()
+                if row is None:
+                    return tries > 1 and self._already_finished(s, job, outcome)
+                if outcome.state in (JobState.SUCCEEDED, JobState.FAILED):
+                    repo.publish_artifacts(s, job.id, job.attempts)
+                else:
+                    repo.discard_artifacts(s, job.id, job.attempts)
+                if outcome.state is JobState.QUEUED:
+                    self._notify(s)
+            return True
+
+        return self.db(tx, "job completion")
+
+    @staticmethod
+    def _already_finished(s: Session, job: Job, outcome: Outcome) -> bool:
+        """After a retried completion: did the first try commit before the connection
+        dropped? (Then the job is in the outcome's state with our attempt.)"""
+        row = s.execute(select(_JOBS.c.state, _JOBS.c.attempts).where(
+            _JOBS.c.id == job.id)).first()
+        want = job.attempts - 1 if outcome.refund else job.attempts
+        return row is not None and row[0] == outcome.state.value and row[1] == want
 
     def reap(self) -> int:
         """Re-queue (or fail, when out of attempts) running jobs whose lease expired."""
-        t = now()
-        base = update(Job).where(
-            Job.state == "running", Job.lease_expires_at < t
-        ).execution_options(synchronize_session=False)
-        lost = {"type": "LeaseExpired", "message": "worker stopped renewing its lease"}
-        if self.sqlite:
-            # Nothing expired (the usual case): do not take the single write lock.
-            with self.read_session() as s:
-                if s.scalar(select(Job.id).where(Job.state == "running",
-                                                 Job.lease_expires_at < t).limit(1)) is None:
-                    return 0
-        with self.session() as s:
-            n = s.execute(
-                base.where(Job.cancel_requested).values(
-                    state="cancelled", finished_at=t, worker_id=None,
+        def tx() -> int:
+            t = self._now()
+            expired = (JobRow.state == _R, JobRow.lease_expires_at < t)
+            base = update(JobRow).where(*expired).execution_options(
+                synchronize_session=False)
+            lost = {"type": "LeaseExpired", "message": "worker stopped renewing its lease"}
+            if self.sqlite:
+                # Nothing expired (the usual case): do not take the single write lock.
+                with self.read_session() as s:
+                    if s.scalar(select(JobRow.id).where(*expired).limit(1)) is None:
+                        return 0
+            with self.session() as s:
+                n = s.execute(base.where(JobRow.cancel_requested).values(
+                    state=JobState.CANCELLED.value, finished_at=t, worker_id=None,
                     error={"type": "Cancelled", "message": "cancelled (worker lost)"},
-                )
-            ).rowcount
-            n += s.execute(
-                base.where(Job.attempts >= Job.max_attempts).values(
-                    state="failed", finished_at=t, worker_id=None, error=lost,
-                )
-            ).rowcount
-            requeued = s.execute(
-                base.where(Job.attempts < Job.max_attempts).values(
-                    state="queued", worker_id=None, lease_expires_at=None, run_after=t,
-                    error=lost,
-                )
-            ).rowcount
-            if requeued:
-                log.warning("re-queued %d job(s) with expired leases", requeued)
-                self._notify(s)
-        return n + requeued
+                )).rowcount
+                n += s.execute(base.where(JobRow.attempts >= JobRow.max_attempts).values(
+                    state=JobState.FAILED.value, finished_at=t, worker_id=None, error=lost,
+                )).rowcount
+                requeued = s.execute(base.where(JobRow.attempts < JobRow.max_attempts).values(
+                    state=_Q, worker_id=None, lease_expires_at=None, run_after=0.0, error=lost,
+                )).rowcount
+                if requeued:
+                    log.warning("re-queued %d job(s) with expired leases", requeued)
+                    self._notify(s)
+            return int(n + requeued)
 
-    def job(self, job_id: str) -> dict[str, Any]:
-        with self.read_session() as s:
-            return repo.get_job(s, None, job_id)
+        return self.db(tx, "reaper")
 
-    def states(self, job_ids: list[str]) -> dict[str, dict[str, Any]]:
-        with self.read_session() as s:
-            rows = s.scalars(select(Job).where(Job.id.in_(job_ids))).all()
-            return {j.id: repo.job_dict(j) for j in rows}
+    # ------------------------------------------------------------ writes of a running job
+
+    def put_artifact(self, job: Job, worker_id: str, data: bytes, *, name: str,
+                     content_type: str) -> str | None:
+        """Stage an artifact of this attempt; None if the lease was lost (nothing stored)."""
+        def tx() -> str | None:
+            with self.session() as s:
+                if not self._holds(s, job, worker_id):
+                    return None
+                return repo.put_artifact(
+                    s, job.workspace, data, name=name, content_type=content_type,
+                    job_id=job.id, attempt=job.attempts,
+                    quota_bytes=self.settings.quota_artifact_bytes)
+
+        return self.db(tx, "artifact write")
+
+    def spawn(self, parent: Job, worker_id: str, children: list[tuple[str, dict[str, object]]],
+              call: int) -> list[str] | None:
+        """Enqueue child jobs of a running parent; None if the parent's lease was lost.
+        Keys derived from (parent, call number, index) make a retried parent find the
+        children of its earlier attempt instead of duplicating them."""
+        limit = self.settings.quota_children_per_job
+
+        def tx() -> list[str] | None:
+            with self.session() as s:
+                if not self._holds(s, parent, worker_id):
+                    return None
+                ids = [self.submit(s, parent.workspace, jt, payload, parent_id=parent.id,
+                                   idempotency_key=f"spawn:{parent.id}:{call}:{i}")[0].id
+                       for i, (jt, payload) in enumerate(children)]
+                n = s.scalar(select(func.count()).select_from(JobRow)
+                             .where(JobRow.parent_id == parent.id)) or 0
+                if n > limit:
+                    raise QuotaExceeded(
+                        f"job {parent.id} would have {n} child jobs; the quota is {limit}",
+                        field="children",
+                        details={"quota": "children_per_job", "limit": limit, "used": n})
+                return ids
+
+        return self.db(tx, "spawn")
+
+    def get_artifact(self, workspace_id: str, sha256: str) -> bytes:
+        """A blob of the workspace, staged ones included (a child reads its parent's)."""
+        def tx() -> bytes:
+            with self.read_session() as s:
+                return repo.get_artifact_for_workspace(s, workspace_id, sha256,
+                                                       include_staged=True)[0]
+
+        return self.db(tx, "artifact read")
+
+    def load_resource(self, workspace_id: str, kind: str, rid: str,
+                      version: int | None) -> dict[str, object]:
+        def tx() -> dict[str, object]:
+            with self.read_session() as s:
+                return repo.get_resource(s, workspace_id, kind, rid, version,
+                                         include_deleted=True)
+
+        return self.db(tx, "resource read")
+
+    # ------------------------------------------------------------ reads
+
+    def job(self, job_id: str) -> Job:
+        def tx() -> Job:
+            with self.read_session() as s:
+                return Job.from_row(repo.get_job(s, None, job_id))
+
+        return self.db(tx, "job read")
+
+    def states(self, job_ids: list[str]) -> dict[str, Job]:
+        def tx() -> dict[str, Job]:
+            with self.read_session() as s:
+                rows = s.scalars(select(JobRow).where(JobRow.id.in_(job_ids))).all()
+                return {j.id: Job.from_row(repo.job_dict(j)) for j in rows}
+
+        return self.db(tx, "job read")
+
+    def purge(self, older_than_s: float) -> dict[str, int]:
+        """Retention (``cellsvc maintenance purge``): see ``repo.purge``."""
+        with self.session() as s:
+            return repo.purge(s, now() - older_than_s)
+

@@ -1,54 +1,122 @@
-"""Job handler registry: ``@register("type")`` on ``def handler(ctx, payload) -> dict``."""
+"""Job handler registry: ``@register("type", payload=Model)`` on
+``def handler(ctx, payload: Model) -> dict``.
+
+The payload model is checked at submission (a 422 naming ``payload.<field>``) and parsed
+again in the worker, so a handler receives a typed value, never a raw dict. Fields that a
+resource role supplies (``resource_fields``: field -> role) may be absent from the payload.
+
+Production registers only ``cellsvc.jobs`` (and ``CELLSVC_HANDLER_MODULES``); the queue's
+test handlers live in ``tests/service/qhandlers.py`` and are never importable from an
+installed service.
+"""
 
 from __future__ import annotations
 
+import copy
 import importlib
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
+
+from pydantic import BaseModel, ValidationError, create_model
 
 from cellsvc.errors import InvalidInput
 
 if TYPE_CHECKING:
     from cellsvc.queue.context import JobContext
 
-Handler = Callable[["JobContext", dict[str, Any]], dict[str, Any]]
-# validate(payload, resource roles) raises InvalidInput at submission (a 422 naming the
-# field) instead of accepting a job that can only fail later in a worker.
-Validator = Callable[[dict[str, Any], set[str]], None]
+P = TypeVar("P", bound=BaseModel)
+Result = dict[str, object]
+Handler = Callable[["JobContext", P], Result]
+
+
+def validation_error(exc: ValidationError, prefix: str = "") -> InvalidInput:
+    """The first pydantic error as InvalidInput naming ``prefix + loc``."""
+    err = exc.errors(include_url=False)[0]
+    loc = ".".join(str(p) for p in err.get("loc", ()))
+    fld = f"{prefix}{loc}" if loc else prefix.rstrip(".") or None
+    return InvalidInput(f"{fld}: {err.get('msg')}" if fld else str(err.get("msg")),
+                        field=fld, details={"errors": exc.errors(
+                            include_url=False, include_input=False, include_context=False)})
+
+
+def submission_model(model: type[BaseModel], optional: Iterable[str]) -> type[BaseModel]:
+    """``model``'s fields (constraints included) with ``optional`` ones defaulting to None
+    and without ``model``'s cross-field validators: what a payload must satisfy before the
+    resources that complete it are loaded."""
+    opt = set(optional)
+    fields: dict[str, Any] = {}
+    for name, f in model.model_fields.items():
+        fi = copy.copy(f)
+        ann = f.annotation
+        if name in opt:
+            fi.default = None
+            fi.default_factory = None
+            ann = ann | None  # type: ignore[operator]
+        fields[name] = (ann, fi)
+    return create_model(f"{model.__name__}Payload", __config__=model.model_config,
+                        **fields)
 
 
 @dataclass(frozen=True)
-class HandlerSpec:
+class HandlerSpec(Generic[P]):
     job_type: str
-    fn: Handler
+    fn: Handler[P]
+    payload: type[P]
     max_attempts: int = 3
     timeout_s: float | None = None
-    validate: Validator | None = None
+    # payload field -> resource role that can supply it (role or "role.<i>")
+    resource_fields: Mapping[str, str] = field(default_factory=dict)
+    # the complete model (resources merged in): its required fields decide which of the
+    # resource fields must be present in the payload or as a role
+    full_model: type[BaseModel] | None = None
+
+    def parse(self, payload: object) -> P:
+        """The typed payload, or InvalidInput naming ``payload.<field>``."""
+        if not isinstance(payload, dict):
+            raise InvalidInput("payload must be a JSON object", field="payload")
+        try:
+            return self.payload.model_validate(payload)
+        except ValidationError as exc:
+            raise validation_error(exc, prefix="payload.") from None
+
+    def check_submission(self, payload: dict[str, object], roles: set[str]) -> None:
+        self.parse(payload)
+        full = self.full_model
+        if full is None:
+            return
+        for name, role in self.resource_fields.items():
+            f = full.model_fields.get(name)
+            supplied = any(r == role or r.startswith(role + ".") for r in roles)
+            if f is not None and f.is_required() and name not in payload and not supplied:
+                raise InvalidInput(f"payload.{name}: required (in the payload or as the "
+                                   f"{role!r} resource)", field=f"payload.{name}")
 
 
-_REGISTRY: dict[str, HandlerSpec] = {}
+_REGISTRY: dict[str, HandlerSpec[Any]] = {}
 APP_HANDLERS_MODULE = "cellsvc.jobs"
 
 
 def register(
-    job_type: str, *, max_attempts: int = 3, timeout_s: float | None = None,
-    validate: Validator | None = None,
-) -> Callable[[Handler], Handler]:
+    job_type: str, *, payload: type[P], max_attempts: int = 3,
+    timeout_s: float | None = None, resource_fields: Mapping[str, str] | None = None,
+    full_model: type[BaseModel] | None = None,
+) -> Callable[[Handler[P]], Handler[P]]:
     if not job_type or len(job_type) > 64:
         raise ValueError("job type must be 1..64 characters")
     if max_attempts < 1:
         raise ValueError("max_attempts must be >= 1")
 
-    def deco(fn: Handler) -> Handler:
+    def deco(fn: Handler[P]) -> Handler[P]:
         # Re-registration (module re-import) replaces the entry; last one wins.
-        _REGISTRY[job_type] = HandlerSpec(job_type, fn, max_attempts, timeout_s, validate)
+        _REGISTRY[job_type] = HandlerSpec(job_type, fn, payload, max_attempts, timeout_s,
+                                          dict(resource_fields or {}), full_model)
         return fn
 
     return deco
 
 
-def get_handler(job_type: str) -> HandlerSpec:
+def get_handler(job_type: str) -> HandlerSpec[Any]:
     try:
         return _REGISTRY[job_type]
     except KeyError:
@@ -62,12 +130,11 @@ def job_types() -> list[str]:
 
 
 def load_handlers(extra: Iterable[str] = (), *, app: bool = True) -> list[str]:
-    """Import the built-in handlers, the application's (``cellsvc.jobs``) and ``extra``.
+    """Import the application's handlers (``cellsvc.jobs``) and ``extra`` modules.
 
     Only the absence of ``cellsvc.jobs`` itself is tolerated; an import error inside it
     (a missing dependency, a bug) propagates so that a broken deployment fails loudly.
     """
-    importlib.import_module("cellsvc.queue.builtin_handlers")
     if app:
         try:
             importlib.import_module(APP_HANDLERS_MODULE)

@@ -8,6 +8,7 @@ released (the job goes back to queued with its attempt refunded) and the process
 
 from __future__ import annotations
 
+import ctypes
 import json
 import logging
 import math
@@ -15,12 +16,16 @@ import multiprocessing as mp
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 import traceback
 import uuid
 from collections.abc import Callable
-from typing import Any
+from types import FrameType
+from typing import TYPE_CHECKING
+
+from pydantic import BaseModel
 
 from cellsvc.errors import CellsvcError
 from cellsvc.queue.context import (
@@ -31,19 +36,26 @@ from cellsvc.queue.context import (
     Lease,
     LeaseLost,
 )
-from cellsvc.queue.core import NOTIFY_CHANNEL, Queue
+from cellsvc.queue.core import NOTIFY_CHANNEL, Outcome, Queue
+from cellsvc.queue.job import Job, JobState, JsonObject
 from cellsvc.queue.registry import get_handler, job_types, load_handlers
 from cellsvc.settings import Settings
 
+if TYPE_CHECKING:
+    import psycopg
+
 log = logging.getLogger("cellsvc.worker")
-ProgressFn = Callable[[dict[str, Any], float, str], None]
+ProgressFn = Callable[[Job, float, str], None]
 
 
-def _jsonable(result: Any) -> dict[str, Any]:
+def _jsonable(result: object) -> JsonObject:
+    if isinstance(result, BaseModel):
+        result = result.model_dump(mode="json")
     if not isinstance(result, dict):
         raise TypeError(f"handler returned {type(result).__name__}, expected a dict")
     # Round-trip: what is stored is exactly what a client will read back.
-    return json.loads(json.dumps(result, allow_nan=False))
+    out: JsonObject = json.loads(json.dumps(result, allow_nan=False))
+    return out
 
 
 class Worker:
@@ -60,22 +72,23 @@ class Worker:
         self.worker_id = worker_id or f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
         self._on_progress = on_progress
         self._last_reap = 0.0
-        self.current: dict[str, Any] | None = None
+        self._last_purge = time.monotonic()
+        self.current: Job | None = None
         self._leases: list[Lease] = []
         self.jobs_done = 0
         self._last_log: dict[str, float] = {}
 
-    def on_progress(self, job: dict[str, Any], fraction: float, message: str) -> None:
+    def on_progress(self, job: Job, fraction: float, message: str) -> None:
         if self._on_progress is not None:
             self._on_progress(job, fraction, message)
             return
         # Default: a log line per job at most every 2 s, so long work shows progress.
         t = time.monotonic()
-        if t - self._last_log.get(job["id"], 0.0) >= 2.0:
-            self._last_log[job["id"]] = t
-            log.info("job %s (%s) %5.1f%% %s", job["id"], job["type"], fraction * 100, message)
+        if t - self._last_log.get(job.id, 0.0) >= 2.0:
+            self._last_log[job.id] = t
+            log.info("job %s (%s) %5.1f%% %s", job.id, job.type, fraction * 100, message)
 
-    def claim(self, only_ids: list[str] | None = None) -> dict[str, Any] | None:
+    def claim(self, only_ids: list[str] | None = None) -> Job | None:
         return self.queue.claim(self.worker_id, self.types, only_ids=only_ids)
 
     def release_all(self) -> None:
@@ -85,78 +98,86 @@ class Worker:
 
     # ------------------------------------------------------------ one job
 
-    def execute(self, job: dict[str, Any]) -> str:
+    def execute(self, job: Job) -> str:
         """Run one claimed job to its next state; returns that state ("lost" if dropped)."""
-        q, wid = self.queue, self.worker_id
-        log.info("job %s (%s) attempt %d/%d started", job["id"], job["type"], job["attempts"],
-                 job["max_attempts"])
+        log.info("job %s (%s) attempt %d/%d started", job.id, job.type, job.attempts,
+                 job.max_attempts)
         t0 = time.monotonic()
         lease = Lease(self, job)
         self._leases.append(lease)
-        outcome: dict[str, Any]
+        outcome: Outcome
         try:
             with lease:
                 try:
-                    spec = get_handler(job["type"])
+                    spec = get_handler(job.type)
                     ctx = JobContext(self, job, lease)
-                    payload = dict(job["payload"])
-                    if ctx.resources:
-                        payload.setdefault("resources", ctx.resources)
+                    payload = spec.parse(job.payload)
                     ctx.check()
-                    result = _jsonable(spec.fn(ctx, payload))
-                    outcome = {"state": "succeeded", "result": result, "progress": 1.0,
-                               "error": None}
+                    outcome = Outcome.succeeded(_jsonable(spec.fn(ctx, payload)))
                 except JobCancelled:
-                    outcome = {"state": "cancelled",
-                               "error": {"type": "Cancelled", "message": "cancelled while running"}}
+                    outcome = Outcome.cancelled()
                 except LeaseLost:
-                    log.warning("job %s: lease lost, dropping this execution", job["id"])
+                    log.warning("job %s: lease lost, dropping this execution", job.id)
                     return "lost"
                 except JobReleased:
-                    outcome = {"state": "queued", "attempts": job["attempts"] - 1}
+                    outcome = Outcome.released()
                 except JobTimeout as exc:
                     outcome = self._failure(job, exc, retry=False)
                 except CellsvcError as exc:
                     outcome = self._failure(job, exc, retry=exc.retryable)
+                except (OverflowError, MemoryError) as exc:
+                    # Input too large or numbers out of range: the same input fails again.
+                    outcome = self._failure(job, exc, retry=False)
                 except Exception as exc:
                     outcome = self._failure(job, exc, retry=True)
         finally:
             self._leases.remove(lease)
         # A cancel that arrived after the handler's last check still wins over a retry.
-        if lease.cancelled and outcome["state"] == "queued" and "attempts" not in outcome:
-            outcome = {"state": "cancelled",
-                       "error": {"type": "Cancelled", "message": "cancelled while running"}}
-        self._last_log.pop(job["id"], None)
-        ok = q.finish(job, wid, **outcome)
-        state = outcome["state"] if ok else "lost"
+        if lease.cancelled and outcome.state is JobState.QUEUED and not outcome.refund:
+            outcome = Outcome.cancelled()
+        self._last_log.pop(job.id, None)
+        ok = self.queue.finish(job, self.worker_id, outcome)
+        state = outcome.state.value if ok else "lost"
         self.jobs_done += 1
-        log.info("job %s -> %s in %.3f s", job["id"], state, time.monotonic() - t0)
+        log.info("job %s -> %s in %.3f s", job.id, state, time.monotonic() - t0)
         return state
 
-    def _failure(self, job: dict[str, Any], exc: BaseException, *, retry: bool) -> dict[str, Any]:
+    def _failure(self, job: Job, exc: BaseException, *, retry: bool) -> Outcome:
+        err: JsonObject
         if isinstance(exc, CellsvcError):
-            err = exc.to_dict()
+            err = dict(exc.to_dict())
             err.setdefault("field", None)
             err.setdefault("details", None)
+        elif isinstance(exc, OverflowError | MemoryError):
+            # No input field is known this deep in the core; the payload as a whole.
+            err = {"type": type(exc).__name__, "field": "payload",
+                   "message": f"input out of range or too large: {exc}"[:2000],
+                   "details": {"traceback": traceback.format_exc()[-8000:]}}
         else:
             err = {"type": type(exc).__name__, "message": str(exc), "field": None,
                    "details": {"traceback": traceback.format_exc()[-8000:]}}
-        err["attempt"] = job["attempts"]
-        if retry and job["attempts"] < job["max_attempts"]:
-            delay = backoff_delay(self.queue.settings, job["attempts"])
-            return {"state": "queued", "error": err, "run_after": time.time() + delay}
-        return {"state": "failed", "error": err}
+        err["attempt"] = job.attempts
+        if retry and job.attempts < job.max_attempts:
+            return Outcome.retry(err, backoff_delay(self.queue.settings, job.attempts))
+        return Outcome.failed(err)
 
     # ------------------------------------------------------------ loop
 
     def run_once(self) -> bool:
         t = time.monotonic()
-        if t - self._last_reap > min(1.0, self.queue.settings.lease_seconds / 2):
+        settings = self.queue.settings
+        if t - self._last_reap > min(1.0, settings.lease_seconds / 2):
             self._last_reap = t
             try:
                 self.queue.reap()
             except Exception:
                 log.exception("reaper failed")
+        if settings.retention_days is not None and t - self._last_purge > 3600:
+            self._last_purge = t
+            try:
+                log.info("retention: purged %s", self.queue.purge(settings.retention_days * 86400))
+            except Exception:
+                log.exception("retention purge failed")
         job = self.claim()
         if job is None:
             return False
@@ -179,7 +200,7 @@ class Worker:
                 except Exception:
                     log.exception("worker loop error; retrying")
                     busy = False
-                    stop.wait(poll)
+                    stop.wait(min(poll, 0.2))
                 if max_jobs is not None and self.jobs_done >= max_jobs:
                     return
                 if not busy:
@@ -195,30 +216,44 @@ class Worker:
 
 
 class _Listener:
-    """LISTEN/NOTIFY wake-up on PostgreSQL (falls back to polling on any error)."""
+    """LISTEN/NOTIFY wake-up on PostgreSQL. A lost connection (database restart) is
+    re-established at the next wait, and LISTEN re-issued; meanwhile the worker polls."""
+
+    RECONNECT_S = 0.2
 
     def __init__(self, queue: Queue) -> None:
-        self.conn: Any = None
-        try:
-            import psycopg
+        self.url = queue.engine.url.set(drivername="postgresql").render_as_string(
+            hide_password=False)
+        self.conn: psycopg.Connection[tuple[object, ...]] | None = None
+        self._next_try = 0.0
+        self._connect()
 
-            url = queue.engine.url.set(drivername="postgresql")
-            self.conn = psycopg.connect(url.render_as_string(hide_password=False),
-                                        autocommit=True)
-            self.conn.execute(f"LISTEN {NOTIFY_CHANNEL}")
-        except Exception:
-            log.warning("LISTEN unavailable; polling", exc_info=True)
-            self.conn = None
+    def _connect(self) -> None:
+        import psycopg
+
+        self._next_try = time.monotonic() + self.RECONNECT_S
+        try:
+            conn = psycopg.connect(self.url, autocommit=True, connect_timeout=2)
+            conn.execute(f"LISTEN {NOTIFY_CHANNEL}")
+        except Exception as exc:
+            log.warning("LISTEN unavailable (%s); polling", str(exc).strip()[:200])
+            return
+        self.conn = conn
 
     def wait(self, timeout: float, stop: threading.Event) -> None:
+        if self.conn is None and time.monotonic() >= self._next_try:
+            self._connect()
+            if self.conn is not None:
+                log.info("LISTEN re-established")
+                return  # notifications may have been missed: look at the queue now
         if self.conn is None:
-            stop.wait(timeout)
+            stop.wait(min(timeout, self.RECONNECT_S))
             return
         try:
             for _ in self.conn.notifies(timeout=timeout, stop_after=1):
                 break
         except Exception:
-            log.warning("LISTEN connection lost; polling", exc_info=True)
+            log.warning("LISTEN connection lost; reconnecting")
             self.close()
 
     def close(self) -> None:
@@ -232,9 +267,29 @@ class _Listener:
 
 # ---------------------------------------------------------------- processes
 
+PR_SET_PDEATHSIG = 1
 
-def worker_main(settings: Settings, index: int = 0) -> None:
+
+def die_with_parent(sig: int = signal.SIGTERM) -> None:
+    """Linux: the kernel sends ``sig`` to this process when its parent dies, so a
+    ``kill -9`` of the supervisor does not leave orphaned workers running jobs (they drain
+    and exit). Elsewhere a no-op; the supervisor also runs in its own process group."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
+            log.warning("prctl(PR_SET_PDEATHSIG) failed: errno %d", ctypes.get_errno())
+    except (OSError, AttributeError):
+        log.warning("prctl unavailable; workers may outlive a killed supervisor")
+
+
+def worker_main(settings: Settings, index: int = 0, parent_pid: int | None = None) -> None:
     """Entry point of one worker process."""
+    if parent_pid is not None:
+        die_with_parent()
+        if os.getppid() != parent_pid:  # the parent died before prctl took effect
+            return
     logging.basicConfig(level=settings.log_level,
                         format=f"%(asctime)s worker[{index}] %(levelname)s %(message)s")
     load_handlers(settings.handler_modules, app=settings.load_app_handlers)
@@ -245,7 +300,7 @@ def worker_main(settings: Settings, index: int = 0) -> None:
     worker = Worker(queue)
     stop = threading.Event()
 
-    def _term(signum: int, _frame: Any) -> None:
+    def _term(signum: int, _frame: FrameType | None) -> None:
         if stop.is_set():
             return
         stop.set()
@@ -254,14 +309,14 @@ def worker_main(settings: Settings, index: int = 0) -> None:
 
     def _drain_deadline() -> None:
         time.sleep(settings.drain_timeout_s)
-        if worker.current is not None:
-            job = worker.current
-            log.warning("drain timeout: releasing job %s", job["id"])
+        job = worker.current
+        if job is not None:
+            log.warning("drain timeout: releasing job %s", job.id)
             worker.release_all()
             # Handlers that do not call ctx often: hand the job back ourselves and leave.
             time.sleep(min(2.0, settings.lease_seconds / 3))
             if worker.current is not None:
-                queue.finish(job, worker.worker_id, state="queued", attempts=job["attempts"] - 1)
+                queue.finish(job, worker.worker_id, Outcome.released())
                 os._exit(0)
 
     signal.signal(signal.SIGTERM, _term)
@@ -272,7 +327,8 @@ def worker_main(settings: Settings, index: int = 0) -> None:
 
 
 def run_workers(settings: Settings, concurrency: int) -> int:
-    """Supervise ``concurrency`` worker processes; restart crashed ones; SIGTERM drains all."""
+    """Supervise ``concurrency`` worker processes; restart crashed ones; SIGTERM drains all.
+    The workers die with the supervisor (PR_SET_PDEATHSIG), even on ``kill -9``."""
     if concurrency <= 1:
         worker_main(settings, 0)
         return 0
@@ -281,15 +337,16 @@ def run_workers(settings: Settings, concurrency: int) -> int:
     # when it forks, and each child builds its own engine.
     load_handlers(settings.handler_modules, app=settings.load_app_handlers)
     ctx = mp.get_context("fork" if hasattr(os, "fork") else "spawn")
-    procs: dict[int, Any] = {}
+    procs: dict[int, mp.process.BaseProcess] = {}
     stopping = threading.Event()
+    me = os.getpid()
 
     def start(i: int) -> None:
-        p = ctx.Process(target=worker_main, args=(settings, i), name=f"cellsvc-worker-{i}")
+        p = ctx.Process(target=worker_main, args=(settings, i, me), name=f"cellsvc-worker-{i}")
         p.start()
         procs[i] = p
 
-    def _term(signum: int, _frame: Any) -> None:
+    def _term(signum: int, _frame: FrameType | None) -> None:
         stopping.set()
         for p in procs.values():
             if p.is_alive() and p.pid:

@@ -20,6 +20,7 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    true,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
@@ -101,10 +102,16 @@ class ArtifactLink(Base):
     name: Mapped[str] = mapped_column(String(255), nullable=False)
     content_type: Mapped[str] = mapped_column(String(128), nullable=False)
     created_at: Mapped[float] = mapped_column(Float, nullable=False)
+    # Job artifacts are staged per attempt and become visible atomically with the fenced
+    # completion of that attempt; uploads (job_id NULL) are visible at once.
+    attempt: Mapped[int | None] = mapped_column(Integer)
+    visible: Mapped[bool] = mapped_column(Boolean, nullable=False, default=True,
+                                          server_default=true())
 
     __table_args__ = (
         Index("ix_artifact_links_ws_sha", "workspace_id", "sha256"),
         Index("ix_artifact_links_job", "job_id"),
+        UniqueConstraint("job_id", "attempt", "name", name="uq_artifact_links_job_name"),
     )
 
 
@@ -115,7 +122,7 @@ class Job(Base):
         String(64), ForeignKey("workspaces.id"), nullable=False
     )
     type: Mapped[str] = mapped_column(String(64), nullable=False)
-    # queued | running | succeeded | failed | cancelled
+    # cellsvc.store.states.JobState values
     state: Mapped[str] = mapped_column(String(16), nullable=False)
     priority: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     payload: Mapped[dict[str, Any]] = mapped_column(JSON, nullable=False)
@@ -146,6 +153,8 @@ class Job(Base):
         Index("ix_jobs_ws_created", "workspace_id", "created_at"),
         Index("ix_jobs_parent", "parent_id"),
         Index("ix_jobs_state_lease", "state", "lease_expires_at"),
+        # per-workspace quota counts (queued / running jobs)
+        Index("ix_jobs_ws_state", "workspace_id", "state"),
     )
 
 

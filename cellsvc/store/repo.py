@@ -13,11 +13,11 @@ import secrets
 import uuid
 from typing import Any
 
-from sqlalchemy import and_, or_, select, update
+from sqlalchemy import Text, and_, cast, delete, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from cellsvc.errors import CellsvcError, Conflict, InvalidInput, NotFound
+from cellsvc.errors import CellsvcError, Conflict, InvalidInput, NotFound, QuotaExceeded
 from cellsvc.store.db import now
 from cellsvc.store.models import (
     ApiToken,
@@ -29,11 +29,12 @@ from cellsvc.store.models import (
     ResourceVersion,
     Workspace,
 )
+from cellsvc.store.states import STATE_VALUES, TERMINAL_VALUES, JobState
 
 SCOPES = ("read", "submit", "admin")
 RESOURCE_KINDS = ("robot", "tool", "workpiece", "cell", "path", "process")
-JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
-TERMINAL_STATES = ("succeeded", "failed", "cancelled")
+JOB_STATES = STATE_VALUES
+TERMINAL_STATES = TERMINAL_VALUES
 
 
 class ArtifactCorrupt(CellsvcError):
@@ -228,6 +229,9 @@ def delete_resource(s: Session, workspace_id: str, kind: str, rid: str) -> None:
         raise NotFound(f"{kind} {rid} not found", field="id")
     r.deleted = True
     r.updated_at = now()
+    if kind == "workpiece":
+        s.flush()
+        drop_unreferenced_workpiece_blobs(s, workspace_id, [rid])
 
 
 def list_resources(
@@ -276,11 +280,44 @@ def resolve_refs(
 # ---------------------------------------------------------------- artifacts
 
 
+def artifact_bytes_used(s: Session, workspace_id: str) -> int:
+    """Bytes of the distinct blobs a workspace links to (staged links included)."""
+    shas = select(ArtifactLink.sha256).where(ArtifactLink.workspace_id == workspace_id
+                                             ).distinct().scalar_subquery()
+    return int(s.scalar(select(func.coalesce(func.sum(Artifact.size), 0))
+                        .where(Artifact.sha256.in_(shas))) or 0)
+
+
 def put_artifact(
     s: Session, workspace_id: str, data: bytes, *, name: str, content_type: str,
-    job_id: str | None = None,
+    job_id: str | None = None, attempt: int | None = None, quota_bytes: int | None = None,
 ) -> str:
+    """Store a blob and link it to the workspace under ``name``.
+
+    Without ``job_id`` (uploads) the link is visible at once. With ``job_id`` the link is
+    staged under ``attempt`` and becomes visible only when that attempt completes
+    (``publish_artifacts``, called by the fenced completion); a name is unique per attempt.
+    ``quota_bytes`` bounds the workspace's stored bytes (QuotaExceeded, 429).
+    """
     sha = hashlib.sha256(data).hexdigest()
+    if job_id is not None:
+        same = s.scalar(select(ArtifactLink).where(
+            ArtifactLink.job_id == job_id, ArtifactLink.attempt == attempt,
+            ArtifactLink.name == name))
+        if same is not None:
+            if same.sha256 == sha:
+                return sha  # a retried statement: same name, same content
+            raise InvalidInput(f"artifact name {name!r} was already written by this job "
+                               "with other content; names are unique per job", field="name")
+    linked = s.scalar(select(ArtifactLink.id).where(
+        ArtifactLink.workspace_id == workspace_id, ArtifactLink.sha256 == sha).limit(1))
+    if quota_bytes is not None and linked is None:
+        used = artifact_bytes_used(s, workspace_id)
+        if used + len(data) > quota_bytes:
+            raise QuotaExceeded(
+                f"artifact storage quota of workspace {workspace_id!r} exceeded "
+                f"({used} + {len(data)} > {quota_bytes} bytes)", field="artifacts",
+                details={"quota": "artifact_bytes", "limit": quota_bytes, "used": used})
     # Existence check by key only: do not load a possibly large blob.
     if s.scalar(select(Artifact.sha256).where(Artifact.sha256 == sha)) is None:
         try:
@@ -288,23 +325,34 @@ def put_artifact(
                 s.add(Artifact(sha256=sha, size=len(data), data=data, created_at=now()))
         except IntegrityError:
             pass  # another writer stored the same content: content-addressed, so fine
-    existing = s.scalar(
-        select(ArtifactLink).where(
-            ArtifactLink.workspace_id == workspace_id,
-            ArtifactLink.sha256 == sha,
-            ArtifactLink.job_id == job_id if job_id is not None else ArtifactLink.job_id.is_(None),
-            ArtifactLink.name == name,
-        )
-    )
-    if existing is None:
-        s.add(
-            ArtifactLink(
-                workspace_id=workspace_id, sha256=sha, job_id=job_id, name=name,
-                content_type=content_type, created_at=now(),
-            )
-        )
+    if job_id is None:
+        existing = s.scalar(select(ArtifactLink.id).where(
+            ArtifactLink.workspace_id == workspace_id, ArtifactLink.sha256 == sha,
+            ArtifactLink.job_id.is_(None), ArtifactLink.name == name))
+        if existing is not None:
+            return sha
+    s.add(ArtifactLink(workspace_id=workspace_id, sha256=sha, job_id=job_id, attempt=attempt,
+                       visible=job_id is None, name=name, content_type=content_type,
+                       created_at=now()))
     s.flush()
     return sha
+
+
+def publish_artifacts(s: Session, job_id: str, attempt: int) -> None:
+    """Make the artifacts staged by ``attempt`` visible; drop every other attempt's."""
+    s.execute(delete(ArtifactLink).where(ArtifactLink.job_id == job_id,
+                                         ArtifactLink.attempt != attempt))
+    s.execute(update(ArtifactLink).where(ArtifactLink.job_id == job_id,
+                                         ArtifactLink.attempt == attempt)
+              .values(visible=True))
+
+
+def discard_artifacts(s: Session, job_id: str, attempt: int | None = None) -> None:
+    """Drop the links of one attempt (or all of the job's links)."""
+    stmt = delete(ArtifactLink).where(ArtifactLink.job_id == job_id)
+    if attempt is not None:
+        stmt = stmt.where(ArtifactLink.attempt == attempt)
+    s.execute(stmt)
 
 
 def get_artifact_bytes(s: Session, sha: str) -> bytes:
@@ -318,30 +366,97 @@ def get_artifact_bytes(s: Session, sha: str) -> bytes:
 
 
 def get_artifact_for_workspace(
-    s: Session, workspace_id: str, sha: str
+    s: Session, workspace_id: str, sha: str, *, include_staged: bool = False,
 ) -> tuple[bytes, str, str]:
-    """(data, content_type, file name); 404 unless the workspace has a link to it."""
-    link = s.scalar(
-        select(ArtifactLink).where(
-            ArtifactLink.workspace_id == workspace_id, ArtifactLink.sha256 == sha
-        ).order_by(ArtifactLink.id.desc()).limit(1)
-    )
+    """(data, content_type, file name); 404 unless the workspace has a visible link to it
+    (``include_staged``: also links of running attempts, for the workers' own reads)."""
+    stmt = select(ArtifactLink).where(
+        ArtifactLink.workspace_id == workspace_id, ArtifactLink.sha256 == sha)
+    if not include_staged:
+        stmt = stmt.where(ArtifactLink.visible)
+    link = s.scalar(stmt.order_by(ArtifactLink.id.desc()).limit(1))
     if link is None:
         raise NotFound(f"artifact {sha} not found", field="sha256")
     return get_artifact_bytes(s, sha), link.content_type, link.name
 
 
 def list_job_artifacts(s: Session, job_id: str) -> list[dict[str, Any]]:
+    """The job's visible artifacts (those of its completed attempt)."""
     rows = s.execute(
         select(ArtifactLink, Artifact.size)
         .join(Artifact, Artifact.sha256 == ArtifactLink.sha256)
-        .where(ArtifactLink.job_id == job_id)
+        .where(ArtifactLink.job_id == job_id, ArtifactLink.visible)
         .order_by(ArtifactLink.id)
     ).all()
     return [
         {"sha256": lk.sha256, "name": lk.name, "content_type": lk.content_type, "size": size}
         for lk, size in rows
     ]
+
+
+def delete_orphan_blobs(s: Session) -> int:
+    """Delete blobs no link refers to any more."""
+    used = select(ArtifactLink.sha256).distinct()
+    return int(s.execute(delete(Artifact).where(Artifact.sha256.not_in(used))).rowcount or 0)
+
+
+def drop_unreferenced_workpiece_blobs(s: Session, workspace_id: str,
+                                      resource_ids: list[str] | None = None) -> int:
+    """Deleted workpieces that no job references: remove their upload links and then the
+    blobs nobody else links to. Returns the number of blobs deleted."""
+    stmt = select(Resource.id).where(Resource.workspace_id == workspace_id,
+                                     Resource.kind == "workpiece", Resource.deleted)
+    if resource_ids is not None:
+        stmt = stmt.where(Resource.id.in_(resource_ids))
+    shas: set[str] = set()
+    for rid in s.scalars(stmt).all():
+        # Jobs pin resources by id in their `resources` JSON; a text match finds them on
+        # SQLite and PostgreSQL alike (ids are 32 hex characters, no false positives).
+        if s.scalar(select(Job.id).where(Job.workspace_id == workspace_id,
+                                         cast(Job.resources, Text).contains(rid)).limit(1)):
+            continue
+        for body in s.scalars(select(ResourceVersion.body)
+                              .where(ResourceVersion.resource_id == rid)).all():
+            if isinstance(body, dict) and isinstance(body.get("artifact"), str):
+                shas.add(body["artifact"])
+    if not shas:
+        return 0
+    s.execute(delete(ArtifactLink).where(ArtifactLink.workspace_id == workspace_id,
+                                         ArtifactLink.job_id.is_(None),
+                                         ArtifactLink.sha256.in_(shas)))
+    still = set(s.scalars(select(ArtifactLink.sha256).where(
+        ArtifactLink.sha256.in_(shas))).all())
+    gone = shas - still
+    if not gone:
+        return 0
+    return int(s.execute(delete(Artifact).where(Artifact.sha256.in_(gone))).rowcount or 0)
+
+
+def purge(s: Session, before: float) -> dict[str, int]:
+    """Retention: delete top-level jobs finished before ``before`` whose whole family
+    (children, grandchildren) is finished, with their artifact links; then the blobs of
+    deleted workpieces no job references, then every blob no link refers to."""
+    roots = s.scalars(select(Job.id).where(Job.state.in_(TERMINAL_VALUES),
+                                           Job.finished_at < before,
+                                           Job.parent_id.is_(None))).all()
+    n_jobs = 0
+    for root in roots:
+        levels = [[root]]
+        while levels[-1]:
+            levels.append(list(s.scalars(select(Job.id).where(
+                Job.parent_id.in_(levels[-1]))).all()))
+        family = [j for lv in levels for j in lv]
+        if s.scalar(select(Job.id).where(Job.id.in_(family),
+                                         Job.state.not_in(TERMINAL_VALUES)).limit(1)):
+            continue  # a child still runs: keep the family
+        s.execute(delete(ArtifactLink).where(ArtifactLink.job_id.in_(family)))
+        for lv in reversed(levels):  # children before parents (parent_id foreign key)
+            if lv:
+                n_jobs += int(s.execute(delete(Job).where(Job.id.in_(lv))).rowcount or 0)
+    n_wp = sum(drop_unreferenced_workpiece_blobs(s, ws)
+               for ws in s.scalars(select(Workspace.id)).all())
+    n_blobs = delete_orphan_blobs(s)
+    return {"jobs": n_jobs, "workpiece_blobs": n_wp, "blobs": n_blobs}
 
 
 # ---------------------------------------------------------------- jobs
@@ -352,7 +467,7 @@ def job_dict(j: Job) -> dict[str, Any]:
         "id": j.id,
         "workspace": j.workspace_id,
         "type": j.type,
-        "state": j.state,
+        "state": JobState(j.state).value,
         "priority": j.priority,
         "payload": j.payload,
         "resources": j.resources,
@@ -392,14 +507,14 @@ def insert_job(
         id=new_id(),
         workspace_id=workspace_id,
         type=job_type,
-        state="queued",
+        state=JobState.QUEUED.value,
         priority=priority,
         payload=payload,
         resources=resources or {},
         attempts=0,
         max_attempts=max_attempts,
         timeout_s=timeout_s,
-        run_after=t,
+        run_after=0.0,  # runnable at once, whatever the clocks of API and database say
         cancel_requested=False,
         progress=0.0,
         progress_message="",
@@ -441,49 +556,3 @@ def list_jobs(
     nxt = encode_cursor(rows[limit - 1].created_at, rows[limit - 1].id) if len(
         rows) > limit else None
     return [job_dict(j) for j in rows[:limit]], nxt
-
-
-def cancel_job(s: Session, workspace_id: str | None, job_id: str) -> dict[str, Any]:
-    """Queued → cancelled at once; running → cancel requested (the handler sees it at its next
-    progress call). Children are cancelled with their parent. Terminal jobs are unchanged."""
-    j = s.get(Job, job_id)
-    if j is None or (workspace_id is not None and j.workspace_id != workspace_id):
-        raise NotFound(f"job {job_id} not found", field="id")
-    t = now()
-    todo = [job_id]
-    while todo:
-        jid = todo.pop()
-        s.execute(
-            update(Job).where(Job.id == jid, Job.state == "queued")
-            .values(state="cancelled", finished_at=t, cancel_requested=True,
-                    error={"type": "Cancelled", "message": "cancelled before it started"})
-        )
-        s.execute(
-            update(Job).where(Job.id == jid, Job.state == "running")
-            .values(cancel_requested=True)
-        )
-        todo.extend(s.scalars(
-            select(Job.id).where(Job.parent_id == jid, Job.state.in_(("queued", "running")))
-        ).all())
-    s.flush()
-    s.expire_all()
-    return job_dict(s.get(Job, job_id))  # type: ignore[arg-type]
-
-
-def retry_job(s: Session, workspace_id: str, job_id: str) -> dict[str, Any]:
-    """Re-queue a failed or cancelled job with fresh attempts (procrastinate's retry)."""
-    j = s.get(Job, job_id)
-    if j is None or j.workspace_id != workspace_id:
-        raise NotFound(f"job {job_id} not found", field="id")
-    if j.state not in ("failed", "cancelled"):
-        raise Conflict(f"job {job_id} is {j.state}; only failed or cancelled jobs can be retried",
-                       field="state")
-    j.state = "queued"
-    j.attempts = 0
-    j.cancel_requested = False
-    j.run_after = now()
-    j.finished_at = None
-    j.worker_id = None
-    j.lease_expires_at = None
-    s.flush()
-    return job_dict(j)

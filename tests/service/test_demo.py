@@ -6,7 +6,7 @@ from pathlib import Path
 
 import trimesh
 
-from cellsvc.cli import Demo
+from cellsvc.demo import EmbeddedService as Demo
 
 
 def test_demo_submit_wait_writes_artifacts(tmp_path: Path) -> None:

@@ -17,7 +17,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from cellsvc.api.app import create_app
-from cellsvc.pipeline import demo_jobs
+from cellsvc.demo import demo_jobs
 from cellsvc.settings import Settings
 from cellsvc.store import repo
 

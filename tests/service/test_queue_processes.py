@@ -44,41 +44,41 @@ def _run_scenario(url: str, tmp: Path, n_workers: int, n_jobs: int) -> None:
         repo.ensure_workspace(s, "w")
         # The slow job has the highest priority, so some worker starts on it at once.
         slow = q.submit(s, "w", "record_slow", {"dir": str(rec), "seconds": 1.0},
-                        priority=10)[0]
-        ids = [q.submit(s, "w", "record", {"dir": str(rec), "i": i})[0]["id"]
+                        priority=10)[0].id
+        ids = [q.submit(s, "w", "record", {"dir": str(rec), "i": i})[0].id
                for i in range(n_jobs)]
     sup = _start_workers(url, n_workers, tmp / "worker.log")
     try:
-        marker = wait_for(lambda: next(rec.glob(f"start-{slow['id']}-1"), None), timeout=30,
+        marker = wait_for(lambda: next(rec.glob(f"start-{slow}-1"), None), timeout=30,
                           what="slow job start")
         victim = int(marker.read_text())
         assert victim != sup.pid  # a worker process, not the supervisor
         os.kill(victim, signal.SIGKILL)  # the supervisor starts a replacement
         done = wait_for(
-            lambda: (st := q.states([slow["id"], *ids])) and all(
-                j["state"] in repo.TERMINAL_STATES for j in st.values()) and st,
+            lambda: (st := q.states([slow, *ids])) and all(
+                j.terminal for j in st.values()) and st,
             timeout=90, what="all jobs terminal")
-        assert {j["state"] for j in done.values()} == {"succeeded"}
+        assert {j.state for j in done.values()} == {"succeeded"}
         # Exactly once: one record per job, and no job's record was attempted twice.
         runs = sorted(p.name for p in rec.glob("run-*"))
         assert runs == sorted(f"run-{i}" for i in ids)
         assert not list(rec.glob("dup-*"))
-        assert all(done[i]["attempts"] == 1 for i in ids)
+        assert all(done[i].attempts == 1 for i in ids)
         # Several worker processes really shared the work.
         pids = {int((rec / f"run-{i}").read_text()) for i in ids}
         assert len(pids) >= 2 and sup.pid not in pids
         # The killed job was re-run by another worker after its lease expired.
-        s_job = done[slow["id"]]
-        assert s_job["attempts"] == 2 and s_job["result"]["attempt"] == 2
-        assert int((rec / f"start-{slow['id']}-2").read_text()) != victim
-        assert s_job["result"]["pid"] != victim
+        s_job = done[slow]
+        assert s_job.attempts == 2 and s_job.result["attempt"] == 2
+        assert int((rec / f"start-{slow}-2").read_text()) != victim
+        assert s_job.result["pid"] != victim
         # SIGTERM drains: the running job finishes, then all processes exit, status 0.
         with q.session() as s:
             last = q.submit(s, "w", "sleep", {"seconds": 1.0})[0]
-        wait_for(lambda: q.job(last["id"])["state"] == "running", timeout=20, what="sleep")
+        wait_for(lambda: q.job(last.id).state == "running", timeout=20, what="sleep")
         sup.send_signal(signal.SIGTERM)
         assert sup.wait(timeout=30) == 0
-        assert q.job(last["id"])["state"] == "succeeded"
+        assert q.job(last.id).state == "succeeded"
         with q.session() as s:
             assert s.scalar(select(func.count()).select_from(Job)) == n_jobs + 2
     finally:
@@ -107,11 +107,11 @@ def test_sigterm_drain_timeout_releases_the_job(sqlite_url: str, tmp_path: Path)
     env_extra = {"CELLSVC_DRAIN_TIMEOUT_S": "0.5"}
     w = _start_workers(sqlite_url, 1, tmp_path / "w.log", env_extra)
     try:
-        wait_for(lambda: q.job(j["id"])["progress"] > 0, timeout=30, what="sleep running")
+        wait_for(lambda: q.job(j.id).progress > 0, timeout=30, what="sleep running")
         w.send_signal(signal.SIGTERM)
         assert w.wait(timeout=30) == 0
-        d = q.job(j["id"])
-        assert d["state"] == "queued" and d["attempts"] == 0 and d["worker_id"] is None
+        d = q.job(j.id)
+        assert d.state == "queued" and d.attempts == 0 and d.worker_id is None
     finally:
         if w.poll() is None:
             os.killpg(w.pid, signal.SIGKILL)
