@@ -46,12 +46,17 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 
 class PrivateCluster:
-    def __init__(self, listen: str = "127.0.0.1", port: int | None = None) -> None:
+    def __init__(self, listen: str = "127.0.0.1", port: int | None = None,
+                 trust_net: str | None = None) -> None:
+        """``listen``: comma-separated addresses; ``trust_net``: a CIDR whose clients may
+        connect without a password (besides loopback)."""
         bindir = pg_bindir()
         assert bindir is not None, unavailable_reason()
         self.bindir = bindir
         self.listen = listen
-        self.port = port or free_port()
+        self.host = listen.split(",")[0]
+        self.trust_net = trust_net
+        self.port = port or free_port(self.host)
         self.root = Path(tempfile.mkdtemp(prefix="cellsvc-pg-", dir="/tmp"))
         self.data = self.root / "data"
         self.log = self.root / "server.log"
@@ -68,6 +73,9 @@ class PrivateCluster:
         if not self.data.exists():
             self._run(str(self.bindir / "initdb"), "-D", str(self.data), "-U", "postgres",
                       "-A", "trust", "--no-sync", "-E", "UTF8")
+            if self.trust_net:
+                with open(self.data / "pg_hba.conf", "a") as f:
+                    f.write(f"host all all {self.trust_net} trust\n")
         # Durability off: a test database; restarts stay well under a second.
         opts = (f"-p {self.port} -h {self.listen} -k {self.root} -c fsync=off "
                 "-c synchronous_commit=off -c full_page_writes=off -c max_connections=60")
@@ -85,13 +93,13 @@ class PrivateCluster:
         self.start()
         return time.monotonic() - t0
 
-    def url(self, db: str = "postgres") -> str:
-        return f"postgresql+psycopg://postgres@{self.listen}:{self.port}/{db}"
+    def url(self, db: str = "postgres", host: str | None = None) -> str:
+        return f"postgresql+psycopg://postgres@{host or self.host}:{self.port}/{db}"
 
     def create_db(self, name: str) -> str:
         import psycopg
 
-        with psycopg.connect(f"postgresql://postgres@{self.listen}:{self.port}/postgres",
+        with psycopg.connect(f"postgresql://postgres@{self.host}:{self.port}/postgres",
                              autocommit=True) as c:
             c.execute(f'CREATE DATABASE "{name}"')
         return self.url(name)
