@@ -233,3 +233,27 @@ def test_purge_and_workpiece_blob_removal(db_url: str) -> None:
         assert s.get(Artifact, sha_b) is None  # its last job was purged
         assert s.get(Artifact, q.job(new.id).result["sha256"]) is not None
         assert s.get(Artifact, "0" * 64) is None
+
+
+def test_api_answers_quota_and_bounds_as_problem_json(sqlite_url: str) -> None:
+    from fastapi.testclient import TestClient
+
+    from cellsvc.api.app import create_app
+    from tests.service.helpers import settings
+
+    app = create_app(settings(sqlite_url, quota_queued_jobs=1))
+    with app.state.queue.session() as s:
+        tok = repo.create_token(s, "ws", ["submit"])["token"]
+    h = {"Authorization": f"Bearer {tok}"}
+    with TestClient(app, raise_server_exceptions=False) as c:
+        assert c.post("/v1/jobs", json={"type": "echo"}, headers=h).status_code == 201
+        r = c.post("/v1/jobs", json={"type": "echo"}, headers=h)
+        assert r.status_code == 429 and r.headers["content-type"].startswith(
+            "application/problem+json")
+        body = r.json()
+        assert body["title"] == "Too Many Requests" and body["details"]["quota"] == "queued_jobs"
+        r = c.post("/v1/jobs", json={"type": "fanout", "payload": {"n": 10**9}}, headers=h)
+        assert r.status_code == 429  # the quota is checked before anything is stored
+        jobs = c.get("/v1/jobs", headers=h).json()["items"]
+        assert len(jobs) == 1
+    app.state.queue.engine.dispose()
