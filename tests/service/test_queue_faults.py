@@ -162,7 +162,9 @@ def test_stale_worker_after_sigstop_writes_nothing(pg_url: str, tmp_path: Path) 
         q.engine.dispose()
 
 
-def test_crash_mid_write_leaves_no_partial_artifacts(db_url: str, tmp_path: Path) -> None:
+@pytest.mark.postgres
+def test_crash_mid_write_leaves_no_partial_artifacts(pg_url: str, tmp_path: Path) -> None:
+    db_url = pg_url
     q = make_queue(db_url)
     rec = tmp_path / "rec"
     rec.mkdir()

@@ -257,3 +257,18 @@ def test_api_answers_quota_and_bounds_as_problem_json(sqlite_url: str) -> None:
         jobs = c.get("/v1/jobs", headers=h).json()["items"]
         assert len(jobs) == 1
     app.state.queue.engine.dispose()
+
+
+def test_cli_maintenance_purge(sqlite_url: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from cellsvc.cli import main
+
+    q = make_queue(sqlite_url)
+    j = submit(q, "w", "echo", {})
+    Worker(q, worker_id="x").run_once()
+    with q.session() as s:
+        s.execute(update(Job).where(Job.id == j.id).values(finished_at=time.time() - 3 * 86400))
+    assert main(["maintenance", "purge", "--db", sqlite_url, "--older-than-days", "2"]) == 0
+    assert "purged 1 job(s)" in capsys.readouterr().out
+    assert main(["maintenance", "purge", "--db", sqlite_url]) == 2  # no age given
+    with q.read_session() as s:
+        assert s.get(Job, j.id) is None

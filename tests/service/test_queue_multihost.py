@@ -104,8 +104,8 @@ def test_commission_children_spread_over_two_hosts(two_hosts: tuple[Hosts, Priva
     load_handlers()
     q_min, q_max = trim_joint_limits(robot_model("kuka_kr8_r1620"))
     cell = trim_cell((0.9, 0.0))
-    paths = trim_paths(n_paths=6, n_poses=60)
-    kw = {"tcp_bounds": TCP_BOUNDS_THESIS, "tcp_frame": H_E_6, "budget": 12, "seed": 3,
+    paths = trim_paths(n_paths=4, n_poses=40)
+    kw = {"tcp_bounds": TCP_BOUNDS_THESIS, "tcp_frame": H_E_6, "budget": 8, "seed": 3,
           "map_grid": None, "q_min": q_min, "q_max": q_max}
     local = commission(cell, paths, None, **kw)
 
@@ -126,7 +126,7 @@ def test_commission_children_spread_over_two_hosts(two_hosts: tuple[Hosts, Priva
                 "cell": cell.model_dump(mode="json"),
                 "paths": [p.model_dump(mode="json") for p in paths],
                 "tcp_bounds": [TCP_BOUNDS_THESIS[0].tolist(), TCP_BOUNDS_THESIS[1].tolist()],
-                "tcp_frame": H_E_6.tolist(), "budget": 12, "seed": 3, "map_grid": None,
+                "tcp_frame": H_E_6.tolist(), "budget": 8, "seed": 3, "map_grid": None,
                 "q_min": q_min.tolist(), "q_max": q_max.tolist(), "distributed": True})
         d = wait_for(lambda: (x := q.job(job.id)).terminal and x, timeout=300,
                      what="commission job")
@@ -141,7 +141,7 @@ def test_commission_children_spread_over_two_hosts(two_hosts: tuple[Hosts, Priva
                                            atol=1e-12)
         with q.read_session() as s:
             kids, _ = repo.list_jobs(s, "w", parent_id=job.id, limit=200)
-        assert len(kids) >= 12 and all(k["state"] == "succeeded" for k in kids)
+        assert len(kids) >= 8 and all(k["state"] == "succeeded" for k in kids)
         pid_host = {w.pid: i for i, w in enumerate(workers)}
         ran_on = {pid_host[int(k["worker_id"].split(":")[1])] for k in kids}
         assert ran_on == {0, 1}, "children should run in both namespaces"

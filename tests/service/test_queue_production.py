@@ -39,9 +39,13 @@ def test_installed_api_rejects_test_job_types_and_unbounded_options(sqlite_url: 
                                                                     tmp_path: Path) -> None:
     env = _env(sqlite_url)
     cli = [sys.executable, "-m", "cellsvc.cli"]
-    tok = subprocess.run([*cli, "token", "create", "--workspace", "acme", "--scope", "submit"],
-                         env=env, cwd="/", capture_output=True, text=True, timeout=120,
-                         check=True).stdout.strip()
+    from cellsvc.store import repo
+    from tests.service.helpers import make_queue
+
+    q = make_queue(sqlite_url)
+    with q.session() as s:
+        tok = repo.create_token(s, "acme", ["submit"])["token"]
+    q.engine.dispose()
     with socket.socket() as sk:
         sk.bind(("127.0.0.1", 0))
         port = sk.getsockname()[1]
