@@ -105,6 +105,7 @@ class JobContext:
         self._timeout = job.timeout_s
         self._last_write = 0.0
         self._spawn_calls = 0
+        self.staged = 0  # artifacts written by this attempt
         self.job_id: str = job.id
         self.workspace: str = job.workspace
         self.attempt: int = job.attempts
@@ -171,6 +172,7 @@ class JobContext:
         if sha is None:
             self._lease.lost = True
             raise LeaseLost(self.job_id)
+        self.staged += 1
         return sha
 
     def get_artifact(self, sha256: str) -> bytes:

@@ -438,10 +438,12 @@ class Queue:
 
         return self.db(tx, "lease renewal")
 
-    def finish(self, job: Job, worker_id: str, outcome: Outcome) -> bool:
+    def finish(self, job: Job, worker_id: str, outcome: Outcome, *,
+               staged: bool = True) -> bool:
         """End the running attempt (fenced); False if the lease was lost (nothing written).
         Succeeded/failed: the attempt's staged artifacts become visible in the same
-        transaction; re-queued/cancelled: they are dropped."""
+        transaction; re-queued/cancelled: they are dropped. ``staged=False`` (the attempt
+        wrote no artifact) saves those statements on the first attempt."""
         tries = 0
 
         def tx() -> bool:
@@ -465,10 +467,11 @@ class Queue:
                                 .returning(_JOBS.c.id)).first()
                 if row is None:
                     return tries > 1 and self._already_finished(s, job, outcome)
-                if outcome.state in (JobState.SUCCEEDED, JobState.FAILED):
-                    repo.publish_artifacts(s, job.id, job.attempts)
-                else:
-                    repo.discard_artifacts(s, job.id, job.attempts)
+                if staged or job.attempts > 1:  # earlier attempts may have staged some
+                    if outcome.state in (JobState.SUCCEEDED, JobState.FAILED):
+                        repo.publish_artifacts(s, job.id, job.attempts)
+                    else:
+                        repo.discard_artifacts(s, job.id, job.attempts)
                 if outcome.state is JobState.QUEUED:
                     self._notify(s)
             return True

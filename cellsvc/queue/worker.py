@@ -106,6 +106,7 @@ class Worker:
         lease = Lease(self, job)
         self._leases.append(lease)
         outcome: Outcome
+        ctx: JobContext | None = None
         try:
             with lease:
                 try:
@@ -136,7 +137,8 @@ class Worker:
         if lease.cancelled and outcome.state is JobState.QUEUED and not outcome.refund:
             outcome = Outcome.cancelled()
         self._last_log.pop(job.id, None)
-        ok = self.queue.finish(job, self.worker_id, outcome)
+        ok = self.queue.finish(job, self.worker_id, outcome,
+                               staged=ctx is None or ctx.staged > 0)
         state = outcome.state.value if ok else "lost"
         self.jobs_done += 1
         log.info("job %s -> %s in %.3f s", job.id, state, time.monotonic() - t0)
