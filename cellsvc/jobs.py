@@ -76,8 +76,12 @@ def _validated(model: type[M], body: dict[str, Any]) -> M:
         raise validation_error(exc) from None
 
 
-def _given(p: BaseModel) -> dict[str, Any]:
-    """The fields the submitter gave, as validated values (not re-validated later)."""
+def _given(p: BaseModel | dict[str, Any]) -> dict[str, Any]:
+    """The fields the submitter gave, as validated values (not re-validated later). A dict
+    (a caller that re-runs a handler on stored inputs) is taken as is: the full model
+    validates it."""
+    if isinstance(p, dict):
+        return dict(p)
     return {k: getattr(p, k) for k in p.model_fields_set}
 
 
@@ -122,7 +126,7 @@ PipelinePayload = submission_model(PipelineJob, PIPELINE_RESOURCES)
 
 @register("pipeline", payload=PipelinePayload, max_attempts=2,
           resource_fields=PIPELINE_RESOURCES, full_model=PipelineJob)
-def pipeline_job(ctx: JobContext, payload: BaseModel) -> dict[str, Any]:
+def pipeline_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict[str, Any]:
     from cellsvc.pipeline import content_type, run_pipeline
 
     body, used = _resolve(ctx, _given(payload))
@@ -258,7 +262,7 @@ CommissionPayload = submission_model(CommissionSpec, COMMISSION_RESOURCES)
 
 @register("commission", payload=CommissionPayload, max_attempts=2,
           resource_fields=COMMISSION_RESOURCES, full_model=CommissionSpec)
-def commission_job(ctx: JobContext, payload: BaseModel) -> dict[str, Any]:
+def commission_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict[str, Any]:
     """Commission a product (a set of paths) against a cell: executable as is? If not,
     propose a TCP and a base change (verified by re-planning), with before/after maps."""
     import tempfile

@@ -70,5 +70,17 @@ class Job:
     def terminal(self) -> bool:
         return self.state.terminal
 
+    def __getitem__(self, key: str) -> object:
+        """Read access by the JSON field name (``job["id"]``), for code written against
+        the dict form; new code uses the attributes."""
+        if key not in _NAMES:
+            raise KeyError(key)
+        v = getattr(self, key)
+        return v.value if isinstance(v, JobState) else v
+
+    def get(self, key: str, default: object = None) -> object:
+        return self[key] if key in _NAMES else default
+
 
 _FIELDS = dataclasses.fields(Job)
+_NAMES = frozenset(f.name for f in _FIELDS)

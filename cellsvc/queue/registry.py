@@ -28,6 +28,15 @@ if TYPE_CHECKING:
 P = TypeVar("P", bound=BaseModel)
 Result = dict[str, object]
 Handler = Callable[["JobContext", P], Result]
+# Legacy form (before typed payloads): validate(payload, resource roles) raises InvalidInput
+# at submission and the handler receives the raw dict. New handlers pass ``payload=``.
+Validator = Callable[[dict[str, object], set[str]], None]
+
+
+class RawPayload(BaseModel):
+    """Stands for "no payload model" (legacy handlers): parse() hands over the dict."""
+
+    model_config = {"extra": "allow"}
 
 
 def validation_error(exc: ValidationError, prefix: str = "") -> InvalidInput:
@@ -70,11 +79,14 @@ class HandlerSpec(Generic[P]):
     # the complete model (resources merged in): its required fields decide which of the
     # resource fields must be present in the payload or as a role
     full_model: type[BaseModel] | None = None
+    validate: Validator | None = None
 
     def parse(self, payload: object) -> P:
         """The typed payload, or InvalidInput naming ``payload.<field>``."""
         if not isinstance(payload, dict):
             raise InvalidInput("payload must be a JSON object", field="payload")
+        if self.payload is RawPayload:
+            return dict(payload)  # type: ignore[return-value]  # legacy dict handler
         try:
             return self.payload.model_validate(payload)
         except ValidationError as exc:
@@ -82,6 +94,8 @@ class HandlerSpec(Generic[P]):
 
     def check_submission(self, payload: dict[str, object], roles: set[str]) -> None:
         self.parse(payload)
+        if self.validate is not None:
+            self.validate(payload, roles)
         full = self.full_model
         if full is None:
             return
@@ -98,9 +112,9 @@ APP_HANDLERS_MODULE = "cellsvc.jobs"
 
 
 def register(
-    job_type: str, *, payload: type[P], max_attempts: int = 3,
+    job_type: str, *, payload: type[P] | None = None, max_attempts: int = 3,
     timeout_s: float | None = None, resource_fields: Mapping[str, str] | None = None,
-    full_model: type[BaseModel] | None = None,
+    full_model: type[BaseModel] | None = None, validate: Validator | None = None,
 ) -> Callable[[Handler[P]], Handler[P]]:
     if not job_type or len(job_type) > 64:
         raise ValueError("job type must be 1..64 characters")
@@ -109,8 +123,9 @@ def register(
 
     def deco(fn: Handler[P]) -> Handler[P]:
         # Re-registration (module re-import) replaces the entry; last one wins.
-        _REGISTRY[job_type] = HandlerSpec(job_type, fn, payload, max_attempts, timeout_s,
-                                          dict(resource_fields or {}), full_model)
+        _REGISTRY[job_type] = HandlerSpec(
+            job_type, fn, payload or RawPayload, max_attempts,  # type: ignore[arg-type]
+            timeout_s, dict(resource_fields or {}), full_model, validate)
         return fn
 
     return deco

@@ -272,3 +272,27 @@ def test_cli_maintenance_purge(sqlite_url: str, capsys: pytest.CaptureFixture[st
     assert main(["maintenance", "purge", "--db", sqlite_url]) == 2  # no age given
     with q.read_session() as s:
         assert s.get(Job, j.id) is None
+
+
+def test_legacy_dict_handlers_still_register(sqlite_url: str) -> None:
+    """Handlers written before typed payloads (``validate=``, a dict payload) keep working;
+    the Job value also answers ``job["id"]`` for code written against the dict form."""
+    from cellsvc.queue.registry import register
+
+    def _check(payload: dict[str, object], roles: set[str]) -> None:
+        if "x" not in payload:
+            raise InvalidInput("x is required", field="payload.x")
+
+    @register("legacy_echo", max_attempts=1, validate=_check)
+    def legacy(ctx, payload):  # type: ignore[no-untyped-def]
+        assert isinstance(payload, dict)
+        return {"x": payload["x"]}
+
+    q = make_queue(sqlite_url)
+    with pytest.raises(InvalidInput) as ei:
+        submit(q, "w", "legacy_echo", {})
+    assert ei.value.field == "payload.x"
+    j = submit(q, "w", "legacy_echo", {"x": 5})
+    assert j["id"] == j.id and j["state"] == "queued" and j.get("nope") is None
+    Worker(q, worker_id="l", types=["legacy_echo"]).run_once()
+    assert q.job(j.id).result == {"x": 5}
