@@ -1,6 +1,6 @@
 """artifact staging per attempt, unique artifact names per job, quota index
 
-Revision ID: 0002
+Revision ID: 0002_queue
 Revises: 0001
 Create Date: 2026-12-17 08:40:00
 """
@@ -8,7 +8,7 @@ from alembic import op
 import sqlalchemy as sa
 
 
-revision = '0002'
+revision = '0002_queue'
 down_revision = '0001'
 branch_labels = None
 depends_on = None
