@@ -261,8 +261,10 @@ class Queue:
         max_attempts: int | None = None,
         idempotency_key: str | None = None,
         parent_id: str | None = None,
+        notify: bool = True,
     ) -> tuple[Job, bool]:
-        """Insert a job; returns (job, created). Same idempotency key + same request →
+        """Insert a job; returns (job, created) (``notify=False``: the caller NOTIFYs once
+        for a batch). Same idempotency key + same request →
         the existing job (created=False); same key + different request → Conflict.
         Top-level jobs count against the workspace's queued-jobs quota (QuotaExceeded)."""
         spec = get_handler(job_type)
@@ -307,7 +309,8 @@ class Queue:
         )
         if not idempotency_key:  # no unique key to collide on: skip the savepoint round trips
             j = repo.insert_job(s, workspace_id, job_type, payload, **kw)  # type: ignore[arg-type]
-            self._notify(s)
+            if notify:
+                self._notify(s)
             return Job.from_row(repo.job_dict(j)), True
         try:
             with s.begin_nested():
@@ -318,7 +321,8 @@ class Queue:
             if old is None:
                 raise
             return self._same_or_conflict(old, rhash), False
-        self._notify(s)
+        if notify:
+            self._notify(s)
         return Job.from_row(repo.job_dict(j)), True
 
     def _check_queued_quota(self, s: Session, workspace_id: str) -> None:
@@ -546,7 +550,8 @@ class Queue:
                 if not self._holds(s, parent, worker_id):
                     return None
                 ids = [self.submit(s, parent.workspace, jt, payload, parent_id=parent.id,
-                                   idempotency_key=f"spawn:{parent.id}:{call}:{i}")[0].id
+                                   idempotency_key=f"spawn:{parent.id}:{call}:{i}",
+                                   notify=False)[0].id
                        for i, (jt, payload) in enumerate(children)]
                 n = s.scalar(select(func.count()).select_from(JobRow)
                              .where(JobRow.parent_id == parent.id)) or 0
@@ -555,6 +560,8 @@ class Queue:
                         f"job {parent.id} would have {n} child jobs; the quota is {limit}",
                         field="children",
                         details={"quota": "children_per_job", "limit": limit, "used": n})
+                if ids:
+                    self._notify(s)
                 return ids
 
         return self.db(tx, "spawn")
