@@ -17,7 +17,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 from cellsvc.errors import Infeasible
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.model._types import Transform
-from cellsvc.pipeline import PipelineSpec
+from cellsvc.pipeline import MeshInput, PatternInput, PipelineSpec, ProjectionInput
 from cellsvc.queue.registry import register, submission_model, validation_error
 from cellsvc.settings import get_settings
 
@@ -113,11 +113,34 @@ def _resolve(ctx: JobContext, given: dict[str, Any]) -> tuple[dict[str, Any], di
     return out, used
 
 
+def _bounded_free_dicts(m: BaseModel) -> BaseModel:
+    """The free-form ``options``/``params`` dicts of a nested input (projection options,
+    generator parameters): the same generic bounds as planner options."""
+    for attr in ("options", "params"):
+        v = getattr(m, attr, None)
+        if isinstance(v, dict):
+            if len(v) > 64:
+                raise ValueError(f"{attr}: at most 64 entries")
+            _walk_option(v, attr)
+    return m
+
+
+M2 = TypeVar("M2", bound=BaseModel)
+
+
+def _bounded(model: type[M2]) -> Any:
+    return Annotated[model, AfterValidator(_bounded_free_dicts)]
+
+
 class PipelineJob(PipelineSpec):
     """The pipeline as a job: PipelineSpec with its free-form options bounded."""
 
     planner_options: BoundedOptions = Field(default_factory=dict)
     target_options: dict[str, BoundedOptions] = Field(default_factory=dict, max_length=8)
+    workpiece: _bounded(MeshInput) | None = None  # type: ignore[valid-type]
+    pattern: _bounded(PatternInput) | None = None  # type: ignore[valid-type]
+    projection: _bounded(ProjectionInput) = Field(  # type: ignore[valid-type]
+        default_factory=ProjectionInput)
 
 
 PIPELINE_RESOURCES = {"cell": "cell", "workpiece": "workpiece", "path": "path"}

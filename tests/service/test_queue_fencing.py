@@ -146,6 +146,14 @@ def test_bounds_at_submission(sqlite_url: str) -> None:
                                         "workpiece": {"generate": "blob"},
                                         "planner_options": opts})
         assert ei.value.field == fld, opts
+    for extra, fld in (({"pattern": {"generate": "star", "params": {"n": 1e300}}},
+                        "payload.pattern"),
+                       ({"projection": {"options": {"x": [0.0] * 20_000}}},
+                        "payload.projection")):
+        with pytest.raises(InvalidInput) as ei:
+            submit(q, "w", "pipeline", {"cell": cell, "pattern": {"generate": "star"},
+                                        "workpiece": {"generate": "blob"}, **extra})
+        assert ei.value.field == fld, extra
     with pytest.raises(InvalidInput) as ei:
         submit(q, "w", "commission", {"cell": cell, "map_grid": [10000, 10000]})
     assert ei.value.field == "payload.map_grid.0"
