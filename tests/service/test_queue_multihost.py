@@ -143,7 +143,9 @@ def test_commission_children_spread_over_two_hosts(two_hosts: tuple[Hosts, Priva
             kids, _ = repo.list_jobs(s, "w", parent_id=job.id, limit=200)
         assert len(kids) >= 8 and all(k["state"] == "succeeded" for k in kids)
         pid_host = {w.pid: i for i, w in enumerate(workers)}
-        ran_on = {pid_host[int(k["worker_id"].split(":")[1])] for k in kids}
+        hosts_of = [pid_host[int(k["worker_id"].split(":")[1])] for k in kids]
+        print("children per namespace:", [hosts_of.count(i) for i in range(2)])
+        ran_on = set(hosts_of)
         assert ran_on == {0, 1}, "children should run in both namespaces"
     finally:
         stop_all(*workers)
