@@ -85,19 +85,20 @@ def _given(p: BaseModel | dict[str, Any]) -> dict[str, Any]:
     return {k: getattr(p, k) for k in p.model_fields_set}
 
 
-def _resolve(ctx: JobContext, given: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Merge the job's stored resources (exact versions) into the given payload fields.
+def merge_inputs(given: dict[str, Any], loaded: dict[str, dict[str, Any]]
+                 ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Merge loaded resources into the given payload fields (pure; the one place that
+    knows how roles map to fields — audit snapshots use it too).
 
-    ``ctx.resources`` maps a role ("cell", "workpiece", "path", "paths.<i>") to {kind, id,
-    version}; payload values win. A workpiece resource becomes a mesh reference by
-    artifact. Returns (fields, the versions used) so the result records what was planned
-    against.
+    ``loaded`` maps a role ("cell", "workpiece", "path", "paths.<i>") to the loaded resource
+    (kind, id, version, body); payload values win. A workpiece resource becomes a mesh
+    reference by artifact. Returns (fields, the versions used) so the result records what
+    was planned against.
     """
     out = dict(given)
     used: dict[str, Any] = {}
     paths: list[tuple[int, Any]] = []
-    for role, ref in sorted(ctx.resources.items()):
-        res = ctx.load_resource(ref["kind"], ref["id"], ref.get("version"))
+    for role, res in sorted(loaded.items()):
         used[role] = {"kind": res["kind"], "id": res["id"], "version": res["version"]}
         body: Any = res["body"]
         if role.startswith("paths."):
@@ -111,6 +112,13 @@ def _resolve(ctx: JobContext, given: dict[str, Any]) -> tuple[dict[str, Any], di
     if paths:
         out.setdefault("paths", [b for _, b in sorted(paths)])
     return out, used
+
+
+def _resolve(ctx: JobContext, given: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Load the job's pinned resources (exact versions) and merge them (merge_inputs)."""
+    loaded = {role: ctx.load_resource(ref["kind"], ref["id"], ref.get("version"))
+              for role, ref in sorted(ctx.resources.items())}
+    return merge_inputs(given, loaded)
 
 
 def _bounded_free_dicts(m: BaseModel) -> BaseModel:
