@@ -304,3 +304,16 @@ def test_legacy_dict_handlers_still_register(sqlite_url: str) -> None:
     assert j["id"] == j.id and j["state"] == "queued" and j.get("nope") is None
     Worker(q, worker_id="l", types=["legacy_echo"]).run_once()
     assert q.job(j.id).result == {"x": 5}
+
+
+def test_worker_purges_when_retention_is_set(sqlite_url: str) -> None:
+    q = make_queue(sqlite_url, retention_days=1.0)
+    j = submit(q, "w", "echo", {})
+    w = Worker(q, worker_id="r")
+    w.run_once()
+    with q.session() as s:
+        s.execute(update(Job).where(Job.id == j.id).values(finished_at=time.time() - 2 * 86400))
+    w._last_purge = time.monotonic() - 4000  # an hour since the last purge
+    w.run_once()
+    with q.read_session() as s:
+        assert s.get(Job, j.id) is None
