@@ -106,7 +106,11 @@ class PipelineSpec(BaseModel):
         return self
 
     def process_spec(self) -> ProcessSpec:
-        return ProcessSpec.preset(self.process) if isinstance(self.process, str) else self.process
+        from cellsvc.planning.setup import resolve_process
+
+        proc = resolve_process(self.process)
+        assert proc is not None
+        return proc
 
 
 @dataclass
@@ -179,10 +183,11 @@ def run_pipeline(
     get_artifact: Callable[[str], bytes] | None = None,
     job_id: str | None = None,
 ) -> PipelineOutput:
-    from cellsvc.kinematics import CellKinematics
     from cellsvc.planning import plan
+    from cellsvc.planning.options import parse_planner_options
+    from cellsvc.planning.setup import PlanningSetup
     from cellsvc.reports import build_report
-    from cellsvc.timing import time_parametrize
+    from cellsvc.timing import TimingOptions, time_parametrize
 
     say = progress or (lambda f, m: None)
     t0 = time.perf_counter()
@@ -209,14 +214,14 @@ def run_pipeline(
                        **kwargs)
     timings["path_s"] = time.perf_counter() - t0
 
-    # 2. plan
+    # 2. plan, on the setup (compiled once) that every later stage takes too
     say(0.15, f"planning {len(path)} poses ({spec.planner})")
     t1 = time.perf_counter()
-    opts = dict(spec.planner_options)
-    res = plan(spec.cell, path, process, planner=spec.planner, **opts)
+    options = parse_planner_options(spec.planner, spec.planner_options)
+    setup = PlanningSetup.build(spec.cell, path, process, seed=spec.seed)
+    res = plan(setup, options)
     timings["plan_s"] = time.perf_counter() - t1
-    ck = CellKinematics(spec.cell)
-    robot = ck.robot
+    robot = setup.robot
     summary: dict[str, Any] = {
         "program": spec.name,
         "robot": robot.name,
@@ -236,8 +241,7 @@ def run_pipeline(
         # 3. time
         say(0.6, "time parametrisation")
         t2 = time.perf_counter()
-        traj = time_parametrize(res, cell=spec.cell, path=path, process=process,
-                                mode=spec.timing.mode)
+        traj = time_parametrize(setup, res, TimingOptions(mode=spec.timing.mode))
         timings["timing_s"] = time.perf_counter() - t2
         summary["cycle_time_s"] = round(traj.duration, 3)
         for k in ("speed_not_held", "utilisation"):
@@ -250,7 +254,7 @@ def run_pipeline(
 
         for target in spec.targets:
             out = render(target, traj, cell=spec.cell, name=spec.name,
-                         job_id=job_id or "", plan_hash=digest,
+                         job_id=job_id or "", plan_hash=digest, controller=setup.controller,
                          **spec.target_options.get(target, {}))
             for fname, text in out.items():
                 files[fname] = text.encode() if isinstance(text, str) else text
@@ -272,7 +276,7 @@ def run_pipeline(
         say(0.9, "feasibility map")
         t4 = time.perf_counter()
         images.append(("Feasibility map: pose x rotation about the tool axis",
-                       _feasibility_png(spec.cell, path, process, res)))
+                       _feasibility_png(setup, res)))
         timings["feasibility_map_s"] = time.perf_counter() - t4
     summary["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
     say(0.95, "report")
@@ -287,13 +291,12 @@ def run_pipeline(
                           path=path)
 
 
-def _feasibility_png(cell: Cell, path: ManufacturingPath, process: ProcessSpec,
-                     res: Any) -> bytes:
+def _feasibility_png(setup: Any, res: Any) -> bytes:
     import tempfile
 
     from cellsvc.planning.feasibility import feasibility_map
 
-    fm = feasibility_map(cell, path, axis="rz", max_poses=60, plan=res, process=process)
+    fm = feasibility_map(setup, axis="rz", max_poses=60, plan=res)
     with tempfile.TemporaryDirectory() as tmp:
         out = fm.save_png(str(Path(tmp) / "map.png"))
         return Path(out).read_bytes()
