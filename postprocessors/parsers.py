@@ -27,6 +27,16 @@ from cellsvc.errors import InvalidInput
 from cellsvc.units import rad_to_deg
 
 _num = r"-?\d+(?:\.\d+)?"
+_MOTION = re.compile(rf"^(SPTP|PTP|SLIN|LIN)\s+(\w+)(?:\s+WITH\s+\$VEL_AXIS\[1\]\s*=\s*"
+                     rf"SVEL_JOINT\(({_num})\))?(?:\s+(C_\w+))?$", re.I)
+_VEL_AXIS = re.compile(rf"^\$VEL_AXIS\[1\]\s*=\s*({_num})$", re.I)
+_VEL_CP = re.compile(rf"^\$VEL\.CP\s*=\s*({_num})$", re.I)
+_WAIT = re.compile(r"^WAIT\s+SEC\s+(" + _num + r")$", re.I)
+_ADVANCE = re.compile(r"^\$ADVANCE\s*=\s*(\d+)$", re.I)
+_ACC_BAS = re.compile(rf"^BAS\s*\(\s*#ACC_PTP\s*,\s*({_num})\s*\)$", re.I)
+_ACC_AXIS = re.compile(rf"^\$ACC_AXIS\[1\]\s*=\s*({_num})$", re.I)
+_CALL = re.compile(r"^(\w+)\s*\(\s*\)$")
+_DECL = re.compile(r"^DECL\s+(\w+)\s+(\w+)\s*=\s*(\{.*\})\s*$", re.I)
 
 
 @dataclass
@@ -83,7 +93,7 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
     for mod, text in dats.items():
         d: dict[str, tuple[str, dict[str, float]]] = {}
         for ln in _krl_lines(text):
-            m = re.match(r"^DECL\s+(\w+)\s+(\w+)\s*=\s*(\{.*\})\s*$", ln, re.I)
+            m = _DECL.match(ln)
             if m:
                 d[m.group(2).upper()] = (m.group(1).upper(), _agg(m.group(3)))
         decls[mod] = d
@@ -98,7 +108,7 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
         raise InvalidInput(f"cannot tell the main module among {sorted(srcs)}", field="files")
     main = mains[0]
 
-    state: dict[str, Any] = {"vel_axis": None, "vel_cp": None}
+    state: dict[str, Any] = {"vel_axis": None, "vel_cp": None, "advance": 3, "acc": 100.0}
     moves: list[dict[str, Any]] = []
     segments: list[dict[str, Any]] = []
     lines_per_module: dict[str, int] = {}
@@ -123,20 +133,25 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
                 continue
             if not ln or ln.startswith(";") or ln.startswith("&"):
                 continue
-            m = re.match(rf"^\$VEL_AXIS\[1\]\s*=\s*({_num})$", ln, re.I)
-            if m:
-                state["vel_axis"] = float(m.group(1))
+            m = _MOTION.match(ln) if up[:1] in ("S", "P", "L") else None
+            if m is None:
+                for pat, key in ((_VEL_AXIS, "vel_axis"), (_VEL_CP, "vel_cp"),
+                                 (_ACC_BAS, "acc"), (_ACC_AXIS, "acc")):
+                    mm = pat.match(ln)
+                    if mm:
+                        state[key] = float(mm.group(1))
+                        break
+                else:
+                    mm = _WAIT.match(ln)
+                    if mm:
+                        waits[0] += float(mm.group(1))
+                        if moves:
+                            moves[-1]["wait_after"] += float(mm.group(1))
+                    elif (mm := _ADVANCE.match(ln)):
+                        state["advance"] = int(mm.group(1))
+                    elif (mm := _CALL.match(ln)) and mm.group(1).upper() in srcs:
+                        run(mm.group(1).upper())
                 continue
-            m = re.match(rf"^\$VEL\.CP\s*=\s*({_num})$", ln, re.I)
-            if m:
-                state["vel_cp"] = float(m.group(1))
-                continue
-            m = re.match(r"^WAIT\s+SEC\s+(" + _num + r")$", ln, re.I)
-            if m:
-                waits[0] += float(m.group(1))
-                continue
-            m = re.match(rf"^(SPTP|PTP|SLIN|LIN)\s+(\w+)(?:\s+WITH\s+\$VEL_AXIS\[1\]\s*=\s*"
-                         rf"SVEL_JOINT\(({_num})\))?(?:\s+(C_\w+))?$", ln, re.I)
             if m:
                 kw, pt = m.group(1).upper(), m.group(2).upper()
                 typ, vals = decls[mod][pt]
@@ -148,16 +163,15 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
                 if fold == "HOME":
                     home.append(vals)
                     continue
+                seg_fold = next((f for f in reversed(folds) if f.startswith("SEG ")), "")
                 moves.append({"kw": kw, "point": pt, "type": typ, "values": vals,
                               "speed": sp, "approx": m.group(4), "fold": fold,
-                              "module": mod})
+                              "module": mod, "wait_after": 0.0,
+                              "kind": seg_fold.split(" ")[2].lower() if seg_fold else fold})
                 lines_per_module[mod] += 1
                 if fold.startswith("SEG ") and segments:
                     segments[-1]["moves"] += 1
                 continue
-            m = re.match(r"^(\w+)\s*\(\s*\)$", ln)
-            if m and m.group(1).upper() in srcs:
-                run(m.group(1).upper())
 
     run(main)
     if not moves or moves[0]["fold"] != "START":
@@ -191,7 +205,10 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
                  "motion_lines": lines_per_module, "files": sorted(files),
                  "approximated": sum(1 for mv in moves if mv["approx"]),
                  "motion": moves[-1]["kw"].lower() if len(moves) > 1 else None,
-                 "start": start}
+                 "start": start, "advance": state["advance"], "acc_pct": state["acc"],
+                 # per timed move: approximated?, WAIT SEC after it, segment kind
+                 "timeline": [{"approx": bool(mv["approx"]), "wait_after": mv["wait_after"],
+                               "kind": mv["kind"]} for mv in moves[1:]]}
     return ParsedProgram("kuka_krl", "deg" if joint else "mm_deg", axes, pts, speeds,
                          home_arr, waits[0], segments, structure, st)
 
@@ -233,37 +250,66 @@ def parse_sunrise(files: dict[str, str]) -> ParsedProgram:
     segments: list[dict[str, Any]] = []
     seg_names = re.findall(r"// segment (\d+): (\w+)(?: (.*))?", src)
     spline_points = int(re.search(r"SPLINE_POINTS = (\d+);", src).group(1))
+    bm = re.search(r"BLENDING_REL = (-?[\d.]+);", src)
+    blending = float(bm.group(1)) if bm else 0.0
+    use_spline = "USE_SPLINE = true" in src
     splines: list[int] = []  # moves per SplineJP/MotionBatch, as run() groups them
+    timeline: list[dict[str, Any]] = []  # per move: group, approx, wait_after, kind
+    kind_now = "process"
     pending = 0
-    for r in rows:
+    group = 0
+    kinds_rows = [int(r[0]) for r in rows]
+
+    def more_motion(i: int) -> bool:  # as moreMotion() in the generated class
+        for k in kinds_rows[i + 1:]:
+            if k == 0:
+                return True
+            if k == 1:
+                return False
+        return False
+
+    def flush(more: bool) -> None:
+        nonlocal pending, group
+        if not pending:
+            return
+        splines.append(pending)
+        # the group's last move blends into the next group only when sent asynchronously
+        timeline[-1]["approx"] = bool(more and blending > 0.0)
+        pending = 0
+        group += 1
+
+    for i, r in enumerate(rows):
         kind = int(r[0])
         if kind == 0:  # move
             pts.append(r[2:])
             sp.append(r[1])
             if segments:
                 segments[-1]["moves"] += 1
+            # inside a spline every point is passed through; in a batch only with blending
+            timeline.append({"group": group, "approx": use_spline or blending > 0.0,
+                             "wait_after": 0.0, "kind": kind_now})
             pending += 1
             if pending >= spline_points:
-                splines.append(pending)
-                pending = 0
+                flush(more_motion(i))
         elif kind == 1:  # wait
             waits += r[1]
-            if pending:
-                splines.append(pending)
-                pending = 0
+            flush(False)
+            if timeline:
+                timeline[-1]["wait_after"] += r[1]
         elif kind == 2:  # segment start
             idx = int(r[1])
-            label = next((f"{k} {i}" for i, k, _ in seg_names if int(i) == idx), str(idx))
-            segments.append({"kind": label.split(" ")[0], "label": label, "moves": 0})
+            label = next((f"{k} {i2}" for i2, k, _ in seg_names if int(i2) == idx), str(idx))
+            kind_now = label.split(" ")[0]
+            segments.append({"kind": kind_now, "label": label, "moves": 0})
         elif kind == 3:  # start point
             pts.insert(0, r[2:])
             sp.insert(0, np.nan)
-    if pending:
-        splines.append(pending)
+    flush(False)
     n = len(pts[0]) if pts else 0
     structure = {"class": java[0], "package": (re.search(r"^package ([\w.]+);", src, re.M)
                                                 or [None, None])[1],
-                 "resource": bool(m), "spline_points": spline_points, "splines": splines}
+                 "resource": bool(m), "spline_points": spline_points, "splines": splines,
+                 "timeline": timeline, "blending_rel": blending}
     return ParsedProgram("kuka_sunrise", "rad", [f"A{i + 1}" for i in range(n)],
                          np.array(pts), np.array(sp), home, waits, segments, structure)
 
