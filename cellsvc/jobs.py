@@ -17,6 +17,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 from cellsvc.errors import Infeasible
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.model._types import Transform
+from cellsvc.naming import safe_name
 from cellsvc.pipeline import MeshInput, PatternInput, PipelineSpec, ProjectionInput
 from cellsvc.queue.registry import register, submission_model, validation_error
 from cellsvc.settings import get_settings
@@ -168,6 +169,8 @@ def pipeline_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict[s
     for path_name, data in sorted(out.files.items()):
         # Artifacts are flat file names; a target's sub-folder (Sunrise's package dir)
         # is kept in "path" so a client can rebuild the project tree.
+        # User text (the pipeline's name) is in these: one sanitiser for every component.
+        path_name = "/".join(safe_name(part) for part in path_name.split("/") if part)
         name = path_name.rsplit("/", 1)[-1]
         sha = ctx.put_artifact(data, name=name, content_type=content_type(name))
         artifacts.append({"name": name, "path": path_name, "sha256": sha,

@@ -69,7 +69,12 @@ def _read(source: Any, file_type: str | None) -> trimesh.Trimesh:
     except InvalidInput:
         raise
     except Exception as exc:  # trimesh raises many types on corrupt files
-        raise InvalidInput(f"cannot read mesh: {type(exc).__name__}: {exc}",
+        if isinstance(exc, ImportError):
+            # trimesh imports optional decoders lazily on odd bytes; "No module named ..."
+            # says nothing about the file and leaks the server's set-up.
+            raise InvalidInput(f"cannot read mesh: not a valid {file_type or 'mesh'} file",
+                               field="mesh") from None
+        raise InvalidInput(f"cannot read mesh: {type(exc).__name__}: {str(exc)[:200]}",
                            field="mesh") from exc
     if isinstance(loaded, trimesh.Scene):  # force="mesh" normally concatenates
         geoms = [g for g in loaded.geometry.values() if isinstance(g, trimesh.Trimesh)]
@@ -231,4 +236,27 @@ def mesh_report(m: trimesh.Trimesh) -> dict[str, Any]:
         "extents_m": [float(x) for x in m.extents],
         "area_m2": float(m.area),
         "volume_m3": float(m.volume) if m.is_watertight else None,
+    }
+
+
+def check_upload(data: bytes, file_type: str, units: str) -> dict[str, Any]:
+    """An uploaded mesh checked by the worker's own loader and limits (:func:`load_mesh`:
+    face cap, NaN/inf vertices, face indices, units), so the API accepts exactly what a job
+    can load; returns summary stats in metres. Errors name ``file`` or ``units``."""
+    try:
+        # max_faces read here, not bound at import: the worker's limit, whatever it is now
+        m = load_mesh(data, units=units, file_type=file_type, repair=False,
+                      max_faces=MAX_FACES)
+    except InvalidInput as exc:
+        raise InvalidInput(exc.message, field="units" if exc.field == "units" else "file",
+                           details=exc.details) from None
+    m.merge_vertices()  # STL stores three vertices per face: merge for the topology stats
+    v = np.asarray(m.vertices)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    watertight = bool(m.is_watertight)
+    return {
+        "vertices": len(v), "faces": len(m.faces),
+        "bounds_m": [lo.tolist(), hi.tolist()], "extent_m": (hi - lo).tolist(),
+        "area_m2": float(m.area), "watertight": watertight,
+        "volume_m3": float(m.volume) if watertight else None,
     }

@@ -163,9 +163,7 @@ class JobContext:
         unique per job: the same name twice must carry the same bytes."""
         if not isinstance(data, bytes | bytearray | memoryview):
             raise InvalidInput("artifact data must be bytes", field="data")
-        if (not name or "/" in name or "\\" in name or len(name) > 255
-                or any(ord(c) < 32 for c in name)):
-            raise InvalidInput("artifact name must be a plain file name", field="name")
+        # The name is made a safe single file name (cellsvc.naming) where it is stored.
         self.check()
         sha = self._queue.put_artifact(self._job, self._worker.worker_id, bytes(data),
                                        name=name, content_type=content_type)
