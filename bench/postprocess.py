@@ -68,8 +68,9 @@ def timed(fn, repeat: int, cpu: list[float] | None = None) -> tuple[float, objec
 
 def scenarios() -> list[tuple[str, Cell, TimedTrajectory]]:
     """The demo star (as the demo job plans it) and the spraying path at 1 m/s."""
+    from cellsvc.demo import demo_jobs
     from cellsvc.geometry import project
-    from cellsvc.pipeline import PipelineSpec, _load_mesh, _load_pattern, demo_jobs
+    from cellsvc.pipeline import PipelineSpec, _load_mesh, _load_pattern
     from cellsvc.planning import plan
     from cellsvc.scenarios.spraying import spraying_scenario
     from cellsvc.timing import time_parametrize

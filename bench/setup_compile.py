@@ -45,7 +45,8 @@ def _median(fn, repeat: int) -> float:  # type: ignore[no-untyped-def]
 
 
 def _compilations_per_job() -> int:
-    from cellsvc.pipeline import PipelineSpec, demo_jobs, run_pipeline
+    from cellsvc.demo import demo_jobs
+    from cellsvc.pipeline import PipelineSpec, run_pipeline
 
     count = [0]
     orig = kcell.CellKinematics.__init__

@@ -1,5 +1,5 @@
 """``cellsvc`` command line: serve, worker, db upgrade|current, token create|list|revoke,
-maintenance purge, demo.
+maintenance purge, demo, plan, job.
 
 Configuration comes from ``CELLSVC_*`` environment variables (cellsvc.settings); flags
 override them.
@@ -276,6 +276,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", default="demo-out")
     sp.add_argument("--db", help="database URL (default: SQLite file in --out)")
     sp.set_defaults(fn=cmd_demo)
+
+    from cellsvc.cli_workflow import register
+
+    register(sub)  # plan, job submit|status|wait|fetch|rerun
     return p
 
 

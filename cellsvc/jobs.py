@@ -107,6 +107,8 @@ def merge_inputs(given: dict[str, Any], loaded: dict[str, dict[str, Any]]
         elif res["kind"] == "workpiece":
             mesh = {"artifact": body["artifact"], "file_type": body.get("file_type"),
                     "units": body.get("units", "mm")}
+            if body.get("force"):  # an upload confirmed as implausibly sized (load_mesh)
+                mesh["force"] = True
             out.setdefault("workpiece", mesh)
         else:
             out.setdefault(role, body)
@@ -183,7 +185,8 @@ def pipeline_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict[s
             details={"failure": failure, "artifacts": artifacts},
         )
     ctx.progress(1.0, "done")
-    return {"ok": True, "summary": out.summary, "artifacts": artifacts, "inputs": used}
+    return {"ok": True, "summary": out.summary, "artifacts": artifacts, "inputs": used,
+            "environment": _environment()}
 
 
 # ---------------------------------------------------------------- placement on the queue
@@ -342,4 +345,27 @@ def commission_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict
         "child_evaluations": sum(e.n_evals for e in factory.evaluators) if factory else 0,
         "artifacts": artifacts,
         "inputs": used,
+        "environment": _environment(),
     }
+
+
+
+def _environment() -> dict[str, Any]:
+    """Software versions this worker planned with (recorded in every result, for audits)."""
+    from cellsvc.audit.snapshot import environment
+
+    return environment()
+
+
+def _rerun_validate(payload: dict[str, Any], roles: set[str]) -> None:
+    from cellsvc.audit.rerun import validate
+
+    validate(payload, roles)
+
+
+@register("rerun", max_attempts=2, validate=_rerun_validate)
+def rerun_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
+    """Re-plan a past pipeline/commission job from its input snapshot; compare the bytes."""
+    from cellsvc.audit.rerun import rerun
+
+    return rerun(ctx, payload, commission=commission_job)

@@ -35,6 +35,8 @@ class MeshInput(BaseModel):
     artifact: str | None = Field(default=None, pattern=r"^[0-9a-f]{64}$")
     file_type: str | None = Field(default=None, description="stl, obj, ply, glb")
     units: Literal["mm", "m"] = "mm"
+    # confirms a mesh whose size is implausible in ``units`` (1 mm .. 5 m); see load_mesh
+    force: bool = False
     generate: str | None = None
     params: dict[str, Any] = Field(default_factory=dict)
 
@@ -184,7 +186,8 @@ def _load_mesh(m: MeshInput, get_artifact: Callable[[str], bytes] | None) -> Any
     if get_artifact is None:
         raise InvalidInput("mesh artifacts need the service", field="workpiece.artifact")
     assert m.artifact is not None
-    return geometry.load_mesh(get_artifact(m.artifact), units=m.units, file_type=m.file_type)
+    return geometry.load_mesh(get_artifact(m.artifact), units=m.units, file_type=m.file_type,
+                              force=m.force)
 
 
 def _load_pattern(p: PatternInput) -> Any:
@@ -211,7 +214,7 @@ def run_pipeline(
     job_id: str | None = None,
 ) -> PipelineOutput:
     from cellsvc.planning import plan
-    from cellsvc.planning.options import parse_planner_options
+    from cellsvc.planning.options import AutoOptions, parse_planner_options
     from cellsvc.planning.setup import PlanningSetup
     from cellsvc.reports import build_report
     from cellsvc.timing import TimingOptions, time_parametrize
@@ -248,12 +251,38 @@ def run_pipeline(
     setup = PlanningSetup.build(spec.cell, path, process, seed=spec.seed)
     res = plan(setup, options)
     timings["plan_s"] = time.perf_counter() - t1
+    # 2b. task space between the poses (issue 13): verified, densified where it fails
+    from cellsvc.planning import fidelity
+
+    n_input = len(path)
+    t1 = time.perf_counter()
+    path0, setup0 = path, setup
+    res, path, fid_plan = fidelity.check_plan(setup, path, process, res)
+    if (not res.ok and res.failure is not None and res.failure.reason == "tolerance"
+            and str(res.failure.constraint).startswith("between_poses")
+            and isinstance(options, AutoOptions) and res.planner != "optimal"
+            and process is not None):
+        # auto: a stage whose motion leaves the path between the poses has not planned it;
+        # hand on to the optimal stage (its deviations change smoothly from pose to pose)
+        first = res
+        res = plan(setup0, options.optimal)
+        res, path, fid_plan = fidelity.check_plan(setup0, path0, process, res)
+        res.report["auto"] = [
+            *first.report.get("auto", []),
+            {"planner": first.planner, "ok": False, "outcome": "between_poses",
+             "failure": None if first.failure is None else first.failure.to_dict()},
+            {"planner": "optimal", "ok": res.ok, "outcome": "planned" if res.ok else "failed",
+             "failure": None if res.failure is None else res.failure.to_dict()}]
+        fid_plan["auto_handed_on_from"] = first.planner
+    if len(path) != n_input:
+        setup = setup.with_path(path)  # the densified path: later stages see its rows
+    timings["fidelity_s"] = time.perf_counter() - t1
     robot = setup.robot
     summary: dict[str, Any] = {
         "program": spec.name,
         "robot": robot.name,
         "planner": res.planner,
-        "poses": len(path),
+        "poses": n_input,
         "segments": len(path.segments),
         "plan_ok": res.ok,
         "plan_hash": digest,
@@ -262,6 +291,8 @@ def run_pipeline(
     }
     if job_id:
         summary["job_id"] = job_id
+    if fid_plan:
+        summary["fidelity"] = {"plan": fid_plan}
     files: dict[str, bytes] = {}
     traj = None
     if res.ok:
@@ -269,7 +300,22 @@ def run_pipeline(
         say(0.6, "time parametrisation")
         t2 = time.perf_counter()
         traj = time_parametrize(setup, res, TimingOptions(mode=spec.timing.mode))
+
+        def retime(r: Any, p: ManufacturingPath, tol: float | None) -> Any:
+            return time_parametrize(setup.with_path(p), r,
+                                    TimingOptions(mode=spec.timing.mode, tolerance=tol))
+
+        traj, res, path2, fid_rep, fid_traj = fidelity.check_trajectory(
+            setup, path, process, traj, res, retime)
+        if path2 is not path:
+            path, setup = path2, setup.with_path(path2)
+        summary.setdefault("fidelity", {})["trajectory"] = fid_traj
         timings["timing_s"] = time.perf_counter() - t2
+        if not fid_rep.ok:
+            res.ok = False
+            res.failure = fid_rep.failure()
+            summary["plan_ok"] = False
+    if res.ok and traj is not None:
         summary["cycle_time_s"] = round(traj.duration, 3)
         for k in ("speed_not_held", "utilisation"):
             if k in traj.report:

@@ -9,7 +9,7 @@ from fastapi.openapi.utils import get_openapi
 from sqlalchemy import Engine
 
 from cellsvc import __version__
-from cellsvc.api import jobs, ops, problems, resources
+from cellsvc.api import audit, jobs, ops, problems, resources
 from cellsvc.api.deps import TokenCache
 from cellsvc.api.edge import AuthGateMiddleware, EdgeMiddleware
 from cellsvc.api.limits import BodyLimitMiddleware
@@ -104,6 +104,7 @@ def create_app(
     app.include_router(ops.router)
     app.include_router(resources.router)
     app.include_router(jobs.router)
+    app.include_router(audit.router)
     # Outermost last: Edge (HEAD, bad characters, 500s that keep the connection) → auth
     # gate (token checked before the body is read) → body limit (counted while streaming).
     app.add_middleware(BodyLimitMiddleware, max_body=settings.max_body_bytes,  # type: ignore[arg-type]

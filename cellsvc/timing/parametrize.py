@@ -30,7 +30,12 @@ from cellsvc.model.path import ManufacturingPath
 from cellsvc.model.process import ProcessSpec
 from cellsvc.planning.options import Q_DIST
 from cellsvc.planning.result import PlanResult
-from cellsvc.timing.smoothing import FittedPath, auto_tolerance, fit_joint_path
+from cellsvc.timing.smoothing import (
+    FittedPath,
+    auto_tolerance,
+    fit_joint_path,
+    fit_within_task_space,
+)
 from cellsvc.timing.toppra_path import ChainTiming, SpeedRange, TcpSpeedFn, toppra_chain
 from cellsvc.timing.trajectory import TimedSegment, TimedTrajectory
 from cellsvc.timing.transitions import ruckig_move
@@ -114,6 +119,9 @@ class TimingOptions(BaseModel):
     approach_speed: Num | None = None
     free_transitions: bool = False
     verify_tol: Num = 0.01
+    # With a cell: the smoothing fit keeps the TCP at every waypoint within this distance
+    # (m; and 10x it in rad) of the planned TCP; None: the joint tolerance only (issue 13).
+    task_tolerance: Num | None = 1e-4
 
     @classmethod
     def parse(cls, options: Any = None) -> TimingOptions:
@@ -147,6 +155,9 @@ class TimingOptions(BaseModel):
         a = self.approach_speed
         if a is not None and not (np.isfinite(a) and a > 0):
             raise _bad("approach_speed", f"must be > 0, got {a}")
+        tt = self.task_tolerance
+        if tt is not None and not (np.isfinite(tt) and tt > 0):
+            raise _bad("task_tolerance", "must be a positive distance (m) or None")
         return self
 
 
@@ -170,6 +181,7 @@ class _Job:
     auto_tol: bool
     max_joint_step: float
     o: TimingOptions
+    tcp_batch: Callable[[np.ndarray], np.ndarray] | None = None  # H_P_T(Q), for task_tolerance
 
 
 @dataclass
@@ -224,6 +236,10 @@ def time_parametrize(
         by a Ruckig move from the previous segment's last to the next one's first waypoint
         (faster, jerk-limited, but NOT along the planned, collision-checked poses; their
         ``waypoint_t`` is None). Default: time them along the planned path.
+    task_tolerance: with a cell, the smoothing fit must also keep the TCP at every waypoint
+        within this distance (m; and 10x it in rad of orientation) of the planned TCP: the
+        joint tolerance is tightened per chain until it does (``fit_tcp_position_m``).
+        None: joint-space tolerance only.
     Raises InvalidInput (naming the field) for bad input, Infeasible if no trajectory within
     the limits can be produced.
     """
@@ -308,6 +324,11 @@ def _resolve(q: np.ndarray, qname: str, kin: Any, cell_home: Any, path: Any, pro
     a_lim = _vec(a_max, dof, "a_max")
     j_lim = (DEFAULT_JERK_FACTOR * a_lim if j_max is None else _vec(j_max, dof, "j_max"))
     q_home = None if home is None else _vec(home, dof, "home", positive=False)
+    if q_lo is not None and q_hi is not None:
+        # name the quantity, the axis (A1..An) and the unit before any timing is attempted
+        if q_home is not None:
+            check_joint_limits(q_home[None], q_lo, q_hi, "home")
+        check_joint_limits(q, q_lo, q_hi, qname)
 
     segs: list[tuple[int, int, str, str | None]]
     if path is not None:
@@ -336,7 +357,28 @@ def _resolve(q: np.ndarray, qname: str, kin: Any, cell_home: Any, path: Any, pro
     tol = DEFAULT_TOLERANCE if o.tolerance is None else o.tolerance
     step = q_dist if o.max_joint_step is None else o.max_joint_step
     return _Job(q, qname, segs, v_lim, a_lim, j_lim, q_lo, q_hi, q_home, robot_name, v_proc,
-                tcp_speed, tol, o.tolerance is None, float(step), o)
+                tcp_speed, tol, o.tolerance is None, float(step), o,
+                kin.tcp_in_workpiece_batch if (kin is not None and o.task_tolerance is not None)
+                else None)
+
+
+def check_joint_limits(q: np.ndarray, q_lo: np.ndarray, q_hi: np.ndarray, quantity: str,
+                       tol: float = 1e-9) -> None:
+    """InvalidInput naming the quantity ("home", or the row: start / waypoint k), the axis
+    A1..An (1-based) and the unit (rad; a value beyond 2 pi suggests degrees)."""
+    bad = (q < q_lo - tol) | (q > q_hi + tol)
+    if not bad.any():
+        return
+    k, j = (int(x) for x in np.argwhere(bad)[0])
+    what = quantity if quantity == "home" else ("start (waypoint 0)" if k == 0
+                                                else f"waypoint {k}")
+    v = float(q[k, j])
+    hint = " -- given in degrees? joint values are in rad" if abs(v) > 2 * np.pi else ""
+    raise InvalidInput(
+        f"{what}: A{j + 1} = {v:.6g} rad is outside its limits [{q_lo[j]:.4g}, "
+        f"{q_hi[j]:.4g}] rad{hint}", field=quantity,
+        details={"pose_index": None if quantity == "home" else k, "axis": f"A{j + 1}",
+                 "value": v, "limits": [float(q_lo[j]), float(q_hi[j])], "unit": "rad"})
 
 
 def _time(job: _Job) -> TimedTrajectory:
@@ -674,8 +716,14 @@ def _time_chain(job: _Job, ch: _Chain) -> tuple[_Piece, dict[str, Any]]:
     sigma = None
     if job.auto_tol:
         tol, sigma = auto_tolerance(qc, tol)
+    fit_tcp: dict[str, float] = {}
     try:
-        fp = fit_joint_path(qc, tol)
+        if job.tcp_batch is not None and job.o.task_tolerance is not None:
+            ttol = float(job.o.task_tolerance)
+            fp, fit_tcp = fit_within_task_space(qc, tol, job.tcp_batch, ttol, 10.0 * ttol)
+            tol = fit_tcp.pop("tolerance_rad", tol)
+        else:
+            fp = fit_joint_path(qc, tol)
     except ValueError:
         fp = None
     fit_s = time.perf_counter() - t0
@@ -707,7 +755,7 @@ def _time_chain(job: _Job, ch: _Chain) -> tuple[_Piece, dict[str, Any]]:
         segs.append((seg, a, b))
     t_rows = ct.time_at(s_row)
     rows = {ch.r0 + i: float(tr) for i, tr in enumerate(t_rows)}
-    rep = {"rows": [ch.r0, ch.r1], **fp.report(), "tolerance_rad": tol,
+    rep = {"rows": [ch.r0, ch.r1], **fp.report(), **fit_tcp, "tolerance_rad": tol,
            "noise_estimate_rad": sigma, "fit_s": fit_s, "toppra_s": tp_s,
            "gridpoints": ct.info["gridpoints"], "attempts": attempts,
            "effective_margin": job.o.limit_margin * cur_margin, "duration_s": ct.duration}

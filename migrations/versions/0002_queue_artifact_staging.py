@@ -1,7 +1,7 @@
 """artifact staging per attempt, unique artifact names per job, quota index
 
 Revision ID: 0002_queue
-Revises: 0002_tokens
+Revises: 0003_audit
 Create Date: 2026-12-17 08:40:00
 """
 from alembic import op
@@ -9,7 +9,7 @@ import sqlalchemy as sa
 
 
 revision = '0002_queue'
-down_revision = '0002_tokens'
+down_revision = '0003_audit'
 branch_labels = None
 depends_on = None
 

@@ -116,8 +116,18 @@ def _failure_reason(label: str) -> str:
     return "tolerance"
 
 
-def run_start(ctx: Context, index: int, q0: FloatArray) -> StartResult:
-    """Solve the series (5.6) from one start configuration."""
+def _seeded_guess(seed: FloatArray, k: int, q_prev: FloatArray, step: float) -> FloatArray:
+    """Initial guess of pose k from a seed path: the seed itself while the series follows
+    it, else the seed's increment applied to the last solution; inside the step bound."""
+    x = seed[k] if np.max(np.abs(seed[k] - q_prev)) <= step else \
+        q_prev + (seed[k] - seed[k - 1] if k > 0 else 0.0)
+    return np.clip(x, q_prev - step, q_prev + step)
+
+
+def run_start(ctx: Context, index: int, q0: FloatArray,
+              seed: FloatArray | None = None) -> StartResult:
+    """Solve the series (5.6) from one start configuration (``seed``: per-pose initial
+    guesses, e.g. the graph planner's path; the problems themselves are unchanged)."""
     N = len(ctx.path)
     Q = np.empty((N, ctx.n))
     times = np.zeros(N)
@@ -131,7 +141,9 @@ def run_start(ctx: Context, index: int, q0: FloatArray) -> StartResult:
     for k in range(N):
         step = ctx.opts["first_step"] if k == 0 else ctx.opts["max_joint_step"]
         prob = ctx.problem(k, q_prev, step)
-        if not ctx.opts["extrapolate"] or q_prev2 is None:
+        if seed is not None:
+            x0 = _seeded_guess(seed, k, q_prev, step)
+        elif not ctx.opts["extrapolate"] or q_prev2 is None:
             x0 = q_prev
         elif q_prev3 is None:
             x0 = 2.0 * q_prev - q_prev2
@@ -241,9 +253,9 @@ def _init_worker(payload: tuple[Any, ...]) -> None:
     _WORKER_CTX = Context(PlanningSetup.build(cell, path, process), opts)
 
 
-def _work(args: tuple[int, FloatArray]) -> StartResult:
+def _work(args: tuple[int, FloatArray, FloatArray | None]) -> StartResult:
     assert _WORKER_CTX is not None
-    return run_start(_WORKER_CTX, args[0], args[1])
+    return run_start(_WORKER_CTX, args[0], args[1], args[2])
 
 
 def _options(options: dict[str, Any] | OptimalOptions, q_dist: float = Q_DIST
@@ -259,6 +271,33 @@ def _options(options: dict[str, Any] | OptimalOptions, q_dist: float = Q_DIST
                                  else CollisionObject.model_validate(s)
                                  for s in o["workpiece_shapes"]]
     return o
+
+
+def _graph_seed(setup: PlanningSetup, o: dict[str, Any], n: int
+                ) -> tuple[FloatArray | None, dict[str, Any]]:
+    """The seed path: ``seed_path`` as given, or the graph planner's solution
+    (``graph_seed``); a failed graph plan leaves the plain starts (reported)."""
+    N = len(setup.path)
+    if o["seed_path"] is not None:
+        try:
+            sp = np.asarray(o["seed_path"], float).reshape(N, n)
+        except (TypeError, ValueError):
+            raise InvalidInput(f"seed_path must be ({N}, {n}) joint values",
+                               field="seed_path") from None
+        if not np.all(np.isfinite(sp)):
+            raise InvalidInput("seed_path contains NaN or infinity", field="seed_path")
+        return sp, {"source": "seed_path"}
+    if not o["graph_seed"]:
+        return None, {}
+    from cellsvc.planning.graph import plan_graph_setup
+    from cellsvc.planning.options import GraphOptions
+
+    t0 = time.perf_counter()
+    g = plan_graph_setup(setup, GraphOptions.parse(o["graph_options"] or {}))
+    info: dict[str, Any] = {"source": "graph", "ok": g.ok,
+                            "time_s": time.perf_counter() - t0,
+                            "failure": None if g.failure is None else g.failure.to_dict()}
+    return (g.q if g.ok else None), info
 
 
 def deviations(ck: Any, Q: FloatArray, H_P_M: FloatArray) -> FloatArray:
@@ -301,6 +340,11 @@ def plan_optimal_setup(setup: PlanningSetup, options: OptimalOptions | None = No
     report: dict[str, Any] = {"timings": {}}
     t0 = time.perf_counter()
     starts, sinfo = _starts(ctx, o)
+    seed, seed_info = _graph_seed(setup, o, n)
+    if seed_info:
+        report["graph_seed"] = seed_info
+    if seed is not None:
+        starts = np.vstack([seed[:1], starts.reshape(-1, n)])
     report["start_info"] = sinfo
     report["timings"]["starts_s"] = time.perf_counter() - t0
     if ctx.checker is not None:
@@ -314,7 +358,7 @@ def plan_optimal_setup(setup: PlanningSetup, options: OptimalOptions | None = No
                           failure=fail)
 
     t0 = time.perf_counter()
-    results = _run_series(ctx, starts, o)
+    results = _run_series(ctx, starts, o, seed)
     report["timings"]["series_s"] = time.perf_counter() - t0
     chi = tuple(o["chi"]) if o["chi"] is not None else COST_GROUPS
     start_dicts = _start_reports(results, chi)
@@ -357,11 +401,14 @@ def _starts(ctx: Context, o: dict[str, Any]) -> tuple[FloatArray, dict[str, Any]
     return starts, {"given": len(starts)}
 
 
-def _run_series(ctx: Context, starts: FloatArray, o: dict[str, Any]) -> list[StartResult]:
-    """The series (5.6) from every start, in ``workers`` processes (same result)."""
-    jobs = [(i, q) for i, q in enumerate(starts)]
+def _run_series(ctx: Context, starts: FloatArray, o: dict[str, Any],
+                seed: FloatArray | None = None) -> list[StartResult]:
+    """The series (5.6) from every start, in ``workers`` processes (same result); start 0
+    follows ``seed`` (per-pose initial guesses) when one is given."""
+    jobs = [(i, q, seed if (seed is not None and i == 0) else None)
+            for i, q in enumerate(starts)]
     if o["workers"] == 1 or len(jobs) == 1:
-        return [run_start(ctx, i, q) for i, q in jobs]
+        return [run_start(ctx, i, q, sd) for i, q, sd in jobs]
     payload = (ctx.cell, ctx.path, ctx.process, o)
     with ProcessPoolExecutor(max_workers=min(o["workers"], len(jobs)),
                              initializer=_init_worker, initargs=(payload,)) as ex:
