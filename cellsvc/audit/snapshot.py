@@ -59,7 +59,6 @@ def merge_resources(payload: dict[str, Any], resources: dict[str, dict[str, Any]
     ``paths.<i>`` become the ``paths`` list in index order. Payload ``$ref`` pins are not
     merged (handlers load those themselves)."""
     out = dict(payload)
-    out.pop("resources", None)
     paths: list[tuple[int, Any]] = []
     for role, res in sorted(resources.items()):
         if role.startswith("payload."):
