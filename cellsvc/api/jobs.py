@@ -129,11 +129,11 @@ def submit_job(data: JobIn, response: Response,
         idempotency_key=idempotency_key,
     )
     if created:
-        repo.audit(s, p.workspace, p.token_id, "job.submit", job["id"], {"type": data.type})
-        record_submission(s, job, p.token_id)  # the job's immutable input snapshot
+        repo.audit(s, p.workspace, p.token_id, "job.submit", job.id, {"type": data.type})
+        record_submission(s, job.to_dict(), p.token_id)  # the job's immutable input snapshot
     response.status_code = 201 if created else 200
-    response.headers["Location"] = f"/v1/jobs/{job['id']}"
-    return redact(job, p)
+    response.headers["Location"] = f"/v1/jobs/{job.id}"
+    return redact(job.to_dict(), p)
 
 
 @router.get("/v1/jobs", response_model=JobPage)
@@ -156,18 +156,18 @@ def get_job(job_id: JobId, p: Principal = Depends(require("read")),
 
 @router.post("/v1/jobs/{job_id}/cancel", response_model=JobOut, status_code=202)
 def cancel_job(job_id: JobId, p: Principal = Depends(require("submit")),
-               s: Session = SESSION) -> Any:
-    j = repo.cancel_job(s, p.workspace, job_id)
+               s: Session = SESSION, q: Queue = Depends(get_queue)) -> Any:
+    j = q.cancel(s, p.workspace, job_id)
     repo.audit(s, p.workspace, p.token_id, "job.cancel", job_id)
-    return redact(j, p)
+    return redact(j.to_dict(), p)
 
 
 @router.post("/v1/jobs/{job_id}/retry", response_model=JobOut, status_code=202)
 def retry_job(job_id: JobId, p: Principal = Depends(require("submit")),
-              s: Session = SESSION) -> Any:
-    j = repo.retry_job(s, p.workspace, job_id)
+              s: Session = SESSION, q: Queue = Depends(get_queue)) -> Any:
+    j = q.retry(s, p.workspace, job_id)  # re-queues and NOTIFYs the workers
     repo.audit(s, p.workspace, p.token_id, "job.retry", job_id)
-    return redact(j, p)
+    return redact(j.to_dict(), p)
 
 
 @router.get("/v1/jobs/{job_id}/artifacts", response_model=ArtifactList)

@@ -13,9 +13,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from cellsvc.api.app import create_app
+from cellsvc.demo import demo_jobs
 from cellsvc.errors import InvalidInput
 from cellsvc.geometry import load_mesh
-from cellsvc.pipeline import demo_jobs
 from cellsvc.settings import Settings
 from cellsvc.store import repo
 from tests.geometry.step_text import box_step, cylinder_step

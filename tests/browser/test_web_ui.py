@@ -11,7 +11,7 @@ from typing import Any
 
 import httpx
 
-from cellsvc.pipeline import demo_jobs
+from cellsvc.demo import demo_jobs
 from tests.browser.conftest import Console, LiveService, canvas_variance, wait_js
 
 

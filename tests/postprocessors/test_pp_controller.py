@@ -28,8 +28,9 @@ def kr8():
 def demo_star():
     """The demo KR8 star exactly as the demo job plans it (generated blob instead of the
     uploaded STL of the same mesh)."""
+    from cellsvc.demo import demo_jobs
     from cellsvc.geometry import project
-    from cellsvc.pipeline import PipelineSpec, _load_mesh, _load_pattern, demo_jobs
+    from cellsvc.pipeline import PipelineSpec, _load_mesh, _load_pattern
     from cellsvc.planning import plan
     from cellsvc.timing import time_parametrize
 
@@ -93,7 +94,8 @@ def test_demo_star_runs_as_planned_on_the_controller_model():
 
 
 def test_pipeline_summary_carries_the_controller_figures():
-    from cellsvc.pipeline import PipelineSpec, demo_jobs, run_pipeline
+    from cellsvc.demo import demo_jobs
+    from cellsvc.pipeline import PipelineSpec, run_pipeline
 
     job = demo_jobs()[0]
     spec = PipelineSpec.model_validate({
