@@ -1,6 +1,6 @@
 """artifact staging per attempt, unique artifact names per job, quota index
 
-Revision ID: 0002_queue
+Revision ID: 0004_queue
 Revises: 0003_audit
 Create Date: 2026-12-17 08:40:00
 """
@@ -8,7 +8,7 @@ from alembic import op
 import sqlalchemy as sa
 
 
-revision = '0002_queue'
+revision = '0004_queue'
 down_revision = '0003_audit'
 branch_labels = None
 depends_on = None
