@@ -64,11 +64,37 @@ def _seeds(robot: Any, q_min: np.ndarray, q_max: np.ndarray, extra: list[np.ndar
     return out
 
 
+def reach_sphere(robot: Any) -> tuple[np.ndarray, float] | None:
+    """(centre, radius) of a sphere that holds every flange position of an all-revolute
+    serial chain: the first joint's origin never moves, and every later link adds at most
+    the fixed distance between its joint origins. None for other chains."""
+    model = robot.model
+    n = model.njoints - 1
+    if n < 1 or model.nq != n or any(int(model.parents[j]) != j - 1 for j in range(1, n + 1)):
+        return None
+    if not all(model.joints[j].shortname().startswith(("JointModelR", "JointModelRevolute"))
+               for j in range(1, n + 1)):
+        return None
+    frame = model.frames[robot.flange_frame_id]
+    parent = int(frame.parentJoint if hasattr(frame, "parentJoint") else frame.parent)
+    if parent != n:
+        return None
+    radius = sum(float(np.linalg.norm(model.jointPlacements[j].translation))
+                 for j in range(2, n + 1)) + float(np.linalg.norm(frame.placement.translation))
+    return np.array(model.jointPlacements[1].translation, dtype=float), radius
+
+
 def classify_unreachable(robot: Any, H_B_E: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
                          seeds: list[np.ndarray] | None = None, seed: int = 0
                          ) -> dict[str, Any]:
     """Why a pose has no IK solution within the limits: 'joint_limit' (which joint, value) or
     'reach'."""
+    sphere = reach_sphere(robot)
+    # Beyond the reach sphere by more than the IK's acceptance (1e-4 m) no seed can converge:
+    # the answer is 'reach' without the damped-least-squares runs (unreachable maps: 95 s -> ms).
+    if sphere is not None and np.linalg.norm(H_B_E[:3, 3] - sphere[0]) > sphere[1] + 2e-4:
+        return {"reason": "reach", "constraint": "distance_from_base",
+                "value": float(np.linalg.norm(H_B_E[:3, 3])), "q": None}
     for s in _seeds(robot, q_min, q_max, seeds or [], seed):
         q, ok = unconstrained_ik(robot, H_B_E, s)
         if ok:
