@@ -49,9 +49,11 @@ def _run_scenario(url: str, tmp: Path, n_workers: int, n_jobs: int) -> None:
                for i in range(n_jobs)]
     sup = _start_workers(url, n_workers, tmp / "worker.log")
     try:
-        marker = wait_for(lambda: next(rec.glob(f"start-{slow}-1"), None), timeout=30,
-                          what="slow job start")
-        victim = int(marker.read_text())
+        # The marker is created (O_EXCL) before its pid is written: wait for the content.
+        marker = rec / f"start-{slow}-1"
+        text = wait_for(lambda: marker.exists() and marker.read_text().strip(), timeout=30,
+                        what="slow job start")
+        victim = int(text)
         assert victim != sup.pid  # a worker process, not the supervisor
         os.kill(victim, signal.SIGKILL)  # the supervisor starts a replacement
         done = wait_for(
