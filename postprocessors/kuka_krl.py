@@ -36,7 +36,6 @@ import numpy as np
 from cellsvc.errors import Infeasible, InvalidInput
 from cellsvc.model.cell import Cell
 from cellsvc.timing.trajectory import TimedTrajectory
-from cellsvc.transforms import inv
 from cellsvc.units import m_to_mm, matrix_to_kuka_frame, rad_to_deg
 from postprocessors import krl_check
 from postprocessors._common import (
@@ -318,6 +317,7 @@ def _render_once(traj: TimedTrajectory, cell: Cell, name: str, opts: dict[str, A
     max_bytes = int(opts.pop("max_program_bytes", 3_500_000))
     tool_index = opts.pop("tool_index", cell.tool.controller_index)
     base_index = opts.pop("base_index", cell.base_controller_index)
+    ctrl = opts["controller"]  # set by render(); controller_data() pops it
     prov = provenance(traj, cell, opts)
     ipo = float(opts.get("ipo_s", KRC4_IPO_S))
     faster = float(opts.get("speed_tolerance", 0.0))
@@ -470,8 +470,8 @@ def _render_once(traj: TimedTrajectory, cell: Cell, name: str, opts: dict[str, A
             return [f"SPTP {pt} WITH $VEL_AXIS[1] = SVEL_JOINT({fixed(home_speed, 1)})"]
         return [*vel_lines(home_speed), f"PTP {pt}"]
 
-    tool_lines, base_lines = _tool_base_lines(cell, tool_index, base_index, data.report)
-    ipo_mode = "#TCP" if cell.mounting == "stationary" else "#BASE"
+    tool_lines, base_lines = _tool_base_lines(cell, ctrl, tool_index, base_index, data.report)
+    ipo_mode = ctrl.ipo_mode
     th = data.report["thinning"]
     acc_lines: list[str] = []
     if speed_mode == "ptp":  # classic motions read $ACC_AXIS/$ACC_EXTAX directly
@@ -484,9 +484,10 @@ def _render_once(traj: TimedTrajectory, cell: Cell, name: str, opts: dict[str, A
         src += [f"; {k}: {safe_comment(v)}" for k, v in prov.items()]
         src += [
             f"; axes: {','.join(names)}",
-            f"; mounting: {cell.mounting}  ipo_mode: {ipo_mode}",
-            f"; tool frame (H_E_T or H_E_P): {frame_literal(_tool_frame(cell))}",
-            f"; base frame (in robot base): {frame_literal(_base_frame(cell))}",
+            f"; mounting: {'flange' if ipo_mode == '#BASE' else 'stationary'}  "
+            f"ipo_mode: {ipo_mode}",
+            f"; tool frame (H_E_T or H_E_P): {frame_literal(ctrl.tool_frame)}",
+            f"; base frame (in robot base): {frame_literal(ctrl.base_frame)}",
             f"; robroot (cell.base, H_W_B): {frame_literal(cell.base)}",
             f"; motion: {motion}  points: {len(prog.points)}  knots: {th['knots']}  "
             f"max_joint_step: {th['max_joint_step']:.4g}  tolerance: {th['tolerance']:.4g}  "
@@ -648,7 +649,7 @@ def controller_problems(sim: Any, t_plan: np.ndarray, point_names: list[str],
     return out
 
 
-def _tool_base_lines(cell: Cell, tool_index: int | None, base_index: int | None,
+def _tool_base_lines(cell: Cell, ctrl: Any, tool_index: int | None, base_index: int | None,
                      report: dict[str, Any]) -> tuple[list[str], list[str]]:
     """Tool and base the controller's own way: ``BAS(#TOOL,n)`` / ``BAS(#BASE,n)`` set
     $TOOL, $LOAD and $ACT_TOOL (resp. $BASE, $ACT_BASE) from the indexed data; with a load
@@ -670,7 +671,7 @@ def _tool_base_lines(cell: Cell, tool_index: int | None, base_index: int | None,
                 f"controller's LOAD_DATA[{n}]")
         tool.append(f"BAS(#TOOL,{n})")
     else:
-        tool.append(f"$TOOL={frame_literal(_tool_frame(cell))}")
+        tool.append(f"$TOOL={frame_literal(ctrl.tool_frame)}")
         if lit is not None:
             tool.append(f"$LOAD={lit}")
         else:
@@ -680,7 +681,7 @@ def _tool_base_lines(cell: Cell, tool_index: int | None, base_index: int | None,
     if base_index is not None:
         base = [f"BAS(#BASE,{int(base_index)})"]
     else:
-        base = [f"$BASE={frame_literal(_base_frame(cell))}"]
+        base = [f"$BASE={frame_literal(ctrl.base_frame)}"]
     return tool, base
 
 
@@ -691,19 +692,3 @@ def _dat(name: str, decls: list[str], public: bool = False) -> str:
              ";ENDFOLD", "ENDDAT"]
     return "\n".join(lines) + "\n"
 
-
-def _tool_frame(cell: Cell) -> np.ndarray:
-    """$TOOL: the TCP on the flange (H_E_T), or the workpiece on the flange (H_E_P)."""
-    return np.asarray(cell.tool.tcp if cell.mounting == "flange" else cell.workpiece_pose)
-
-
-def _base_frame(cell: Cell) -> np.ndarray:
-    """$BASE relative to the robot base ($WORLD = $ROBROOT assumed): the workpiece (flange
-    tool) or the fixed external tool (stationary tool)."""
-    other = cell.workpiece_pose if cell.mounting == "flange" else cell.tool.tcp
-    return inv(np.asarray(cell.base)) @ np.asarray(other)
-
-
-def axis_speeds_deg(robot: Any) -> np.ndarray:
-    """Machine axis speeds in controller units (for replay)."""
-    return rad_to_deg(np.asarray(robot.v_max, float))

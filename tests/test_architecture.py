@@ -156,7 +156,8 @@ def test_no_module_rebuilds_the_kinematics_the_setup_carries(root: str) -> None:
 def test_mounting_is_read_in_one_module() -> None:
     # ``cell.mounting`` decides what Tool.tcp means; only kinematics/cell.py interprets it.
     reads = []
-    for p in sorted(PKG.rglob("*.py")):
+    files = sorted(PKG.rglob("*.py")) + sorted((ROOT / "postprocessors").rglob("*.py"))
+    for p in files:
         rel = p.relative_to(ROOT).as_posix()
         if rel.startswith(("cellsvc/model/", "cellsvc/scenarios/")):
             continue  # the schema defines the field; scenarios set it
