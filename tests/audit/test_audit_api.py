@@ -6,7 +6,6 @@ the admin-only audit log."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -18,7 +17,7 @@ from cellsvc.api.app import create_app
 from cellsvc.demo import demo_jobs
 from cellsvc.settings import Settings
 from cellsvc.store import repo
-from tests.service.helpers import ThreadWorkers
+from tests.service.helpers import ThreadWorkers, wait_job
 
 
 @pytest.fixture
@@ -39,16 +38,6 @@ def svc(db_url: str) -> Iterator[tuple[TestClient, dict[str, dict[str, str]], An
 
 def svc_queue(c: TestClient) -> Any:
     return c.app.state.queue  # type: ignore[attr-defined]
-
-
-def _wait(c: TestClient, h: dict[str, str], jid: str, timeout: float = 120) -> dict[str, Any]:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        j = c.get(f"/v1/jobs/{jid}", headers=h).json()
-        if j["state"] in ("succeeded", "failed", "cancelled"):
-            return j  # type: ignore[no-any-return]
-        time.sleep(0.1)
-    raise AssertionError(f"job {jid} not finished after {timeout} s")
 
 
 def _file(c: TestClient, h: dict[str, str], jid: str, name: str) -> bytes:
@@ -80,7 +69,7 @@ def test_rerun_search_diff_and_audit_log(svc: Any) -> None:
                          "workpiece": {"kind": "workpiece", "id": part["id"]}}}
     r = c.post("/v1/jobs", headers=h["alice"], json=req)
     assert r.status_code == 201, r.text
-    a = _wait(c, h["alice"], r.json()["id"])
+    a = wait_job(c, h["alice"], r.json()["id"])
     assert a["state"] == "succeeded", a["error"]
 
     # The snapshot: exact versions, content hashes, mesh sha, robot limits, environment.
@@ -108,7 +97,7 @@ def test_rerun_search_diff_and_audit_log(svc: Any) -> None:
     r = c.put(f"/v1/cells/{cell['id']}", headers=h["bob"], json={"name": "kr8", "body": longer})
     assert r.status_code == 200 and r.json()["version"] == 2, r.text
     r = c.post("/v1/jobs", headers=h["bob"], json=req)
-    b = _wait(c, h["bob"], r.json()["id"])
+    b = wait_job(c, h["bob"], r.json()["id"])
     assert b["state"] == "succeeded", b["error"]
     assert b["result"]["inputs"]["cell"]["version"] == 2
     # Deleting the cell hides it but keeps what the past jobs reference.
@@ -118,7 +107,7 @@ def test_rerun_search_diff_and_audit_log(svc: Any) -> None:
     # Rerun of the first job from its snapshot alone: identical plan hash and bytes.
     r = c.post(f"/v1/jobs/{a['id']}/rerun", headers=h["bob"])
     assert r.status_code == 201, r.text
-    rr = _wait(c, h["bob"], r.json()["id"])
+    rr = wait_job(c, h["bob"], r.json()["id"])
     assert rr["state"] == "succeeded", rr["error"]
     cmp_ = rr["result"]["comparison"]
     assert cmp_["identical"] is True, cmp_
@@ -135,7 +124,7 @@ def test_rerun_search_diff_and_audit_log(svc: Any) -> None:
         j = s.get(Job, a["id"])
         j.result = {**j.result, "environment": {**j.result["environment"], "cellsvc": "0.0.9"}}
     r = c.post(f"/v1/jobs/{a['id']}/rerun", headers=h["bob"])
-    rr2 = _wait(c, h["bob"], r.json()["id"])
+    rr2 = wait_job(c, h["bob"], r.json()["id"])
     sw = rr2["result"]["comparison"]["software"]
     assert sw["same_version"] is False and sw["original"]["cellsvc"] == "0.0.9"
     assert sw["rerun"]["cellsvc"] == rr["result"]["comparison"]["software"]["rerun"]["cellsvc"]
@@ -211,7 +200,7 @@ def test_rerun_refuses_what_it_cannot_rerun(svc: Any) -> None:
     r = c.post("/v1/jobs", headers=h["alice"], json={"type": "echo", "payload": {"x": 1}})
     assert r.status_code == 201, r.text
     jid = r.json()["id"]
-    _wait(c, h["alice"], jid)
+    wait_job(c, h["alice"], jid)
     bad = c.post(f"/v1/jobs/{jid}/rerun", headers=h["alice"])
     assert bad.status_code == 422 and bad.json()["field"] == "id"
     assert c.post("/v1/jobs/nope/rerun", headers=h["alice"]).status_code == 404
@@ -231,9 +220,9 @@ def test_rerun_of_a_failed_plan_reproduces_the_failure(svc: Any) -> None:
                "planner": "fast", "feasibility_map": False}
     r = c.post("/v1/jobs", headers=h["alice"], json={"type": "pipeline", "payload": payload})
     assert r.status_code == 201, r.text
-    a = _wait(c, h["alice"], r.json()["id"])
+    a = wait_job(c, h["alice"], r.json()["id"])
     assert a["state"] == "failed" and a["error"]["details"]["failure"]["pose_index"] == 0
-    rr = _wait(c, h["alice"], c.post(f"/v1/jobs/{a['id']}/rerun",
+    rr = wait_job(c, h["alice"], c.post(f"/v1/jobs/{a['id']}/rerun",
                                      headers=h["alice"]).json()["id"])
     assert rr["state"] == "succeeded", rr["error"]
     cmp_ = rr["result"]["comparison"]

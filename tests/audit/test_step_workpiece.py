@@ -5,8 +5,6 @@ through OpenCASCADE (cascadio) to the chordal tolerance asked for, uploads as a 
 from __future__ import annotations
 
 import math
-import time
-from typing import Any
 
 import numpy as np
 import pytest
@@ -19,7 +17,7 @@ from cellsvc.geometry import load_mesh
 from cellsvc.settings import Settings
 from cellsvc.store import repo
 from tests.geometry.step_text import box_step, cylinder_step
-from tests.service.helpers import ThreadWorkers
+from tests.service.helpers import ThreadWorkers, wait_job
 
 
 def test_box_loads_exactly_in_metres() -> None:
@@ -58,16 +56,6 @@ def test_finer_tolerance_gives_more_triangles_and_garbage_is_refused() -> None:
         load_mesh(b"ISO-10303-21;\nHEADER;\nENDSEC;\nDATA;\nENDSEC;\nEND-ISO-10303-21;\n")
 
 
-def _wait(c: TestClient, h: dict[str, str], jid: str, timeout: float = 120) -> dict[str, Any]:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        j = c.get(f"/v1/jobs/{jid}", headers=h).json()
-        if j["state"] in ("succeeded", "failed", "cancelled"):
-            return j  # type: ignore[no-any-return]
-        time.sleep(0.1)
-    raise AssertionError(f"job {jid} not finished after {timeout} s")
-
-
 def test_step_upload_and_plan(sqlite_url: str) -> None:
     app = create_app(Settings(database_url=sqlite_url, poll_interval_s=0.05))
     with app.state.queue.session() as s:
@@ -103,7 +91,7 @@ def test_step_upload_and_plan(sqlite_url: str) -> None:
                                                     "workpiece": {"kind": "workpiece",
                                                                   "id": r.json()["id"]}}})
         assert r.status_code == 201, r.text
-        job = _wait(c, h, r.json()["id"])
+        job = wait_job(c, h, r.json()["id"])
         assert job["state"] == "succeeded", job["error"]
         assert job["result"]["summary"]["poses"] > 20
         names = {a["name"] for a in job["result"]["artifacts"]}

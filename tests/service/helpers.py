@@ -34,15 +34,26 @@ def submit(q: Queue, ws: str, job_type: str, payload: dict[str, Any], **kw: Any
         return q.submit(s, ws, job_type, payload, **kw)[0]
 
 
-def wait_for(pred: Callable[[], Any], timeout: float = 20.0, what: str = "condition") -> Any:
+def wait_for(pred: Callable[[], Any], timeout: float = 20.0, what: str = "condition",
+             poll: float = 0.05) -> Any:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         v = pred()
         if v:
             return v
-        time.sleep(0.05)
+        time.sleep(poll)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
+
+
+def wait_job(client: Any, headers: dict[str, str], job_id: str, timeout: float = 120,
+             poll: float = 0.1) -> dict[str, Any]:
+    """Poll GET /v1/jobs/{id} through a TestClient until the job is terminal."""
+    def done() -> dict[str, Any] | None:
+        j: dict[str, Any] = client.get(f"/v1/jobs/{job_id}", headers=headers).json()
+        return j if j["state"] in ("succeeded", "failed", "cancelled") else None
+
+    return wait_for(done, timeout=timeout, what=f"job {job_id} to finish", poll=poll)
 
 class ThreadWorkers:
     """n in-process worker threads (each its own Worker) for fast queue tests."""

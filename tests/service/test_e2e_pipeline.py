@@ -9,9 +9,7 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
-from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
@@ -20,6 +18,7 @@ from cellsvc.api.app import create_app
 from cellsvc.demo import demo_jobs
 from cellsvc.settings import Settings
 from cellsvc.store import repo
+from tests.service.helpers import wait_job
 
 pytestmark = pytest.mark.postgres
 
@@ -32,16 +31,6 @@ def service(pg_url: str) -> Iterator[tuple[TestClient, dict[str, str], str]]:
     with TestClient(app, raise_server_exceptions=False) as c:
         yield c, {"Authorization": f"Bearer {tok['token']}"}, pg_url
     app.state.queue.engine.dispose()
-
-
-def _wait(c: TestClient, h: dict[str, str], jid: str, timeout: float = 300) -> dict[str, Any]:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        j = c.get(f"/v1/jobs/{jid}", headers=h).json()
-        if j["state"] in ("succeeded", "failed", "cancelled"):
-            return j  # type: ignore[no-any-return]
-        time.sleep(0.2)
-    raise AssertionError(f"job {jid} not finished after {timeout} s")
 
 
 def test_pipeline_over_http_with_worker_processes(
@@ -75,7 +64,7 @@ def test_pipeline_over_http_with_worker_processes(
                                "--concurrency", "2"], env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        done = _wait(c, h, jid)
+        done = wait_job(c, h, jid, timeout=300, poll=0.2)
     finally:
         worker.send_signal(signal.SIGTERM)  # drains: no job is left half-done
         out, _ = worker.communicate(timeout=60)
