@@ -190,6 +190,15 @@ def test_db_unavailable_is_503_and_keeps_the_connection(sqlite_url: str, caplog:
     app.state.queue.engine.dispose()
 
 
+def _run(coro: Any) -> Any:
+    """asyncio.run in a thread of its own: another test in this xdist worker (Playwright's
+    sync API in the browser tests) may leave an event loop running in the main thread."""
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1) as pool:
+        return pool.submit(asyncio.run, coro).result()
+
 def test_unhandled_error_is_500_problem_and_keeps_the_connection() -> None:
     from cellsvc.api.edge import EdgeMiddleware
 
@@ -204,10 +213,9 @@ def test_unhandled_error_is_500_problem_and_keeps_the_connection() -> None:
     async def receive() -> dict[str, Any]:
         return {"type": "http.request", "body": b""}
 
-    import asyncio
 
     # Returns normally (does not re-raise), so the server keeps the connection open.
-    asyncio.run(EdgeMiddleware(broken)({"type": "http", "method": "GET", "path": "/x",
+    _run(EdgeMiddleware(broken)({"type": "http", "method": "GET", "path": "/x",
                                         "query_string": b"", "headers": []}, receive, send))
     assert sent[0]["status"] == 500
     assert json.loads(sent[1]["body"])["detail"] == "internal error"
@@ -246,7 +254,7 @@ def _asgi_post(app: Any, headers: list[tuple[bytes, bytes]], chunks: list[bytes]
              "query_string": b"", "headers": headers, "http_version": "1.1",
              "scheme": "http", "server": ("t", 80), "client": ("c", 1), "root_path": "",
              "app": app, "state": {}}
-    asyncio.run(asyncio.wait_for(app(scope, receive, send), 20))
+    _run(asyncio.wait_for(app(scope, receive, send), 20))
     return sent, pulled
 
 
