@@ -49,6 +49,12 @@ VECTOR_SPAN = 12
 LIMIT_TOL = 1e-3
 # How much faster than planned a move outside process segments may run (speed grid).
 NON_PROCESS_FASTER = 0.10
+# A knot where every axis moves slower than this fraction of its v_max is a planned rest.
+REST_SPEED = 1e-6
+# How much faster than planned a process move may run in the controller model by default
+# (``speed_tolerance``; the check refuses above 2 %): a little room lets a move catch up
+# after a slow one, whose single speed holds the next back where the plan accelerates.
+DEFAULT_SPEED_TOLERANCE = 0.0175
 
 
 # --------------------------------------------------------------------------- robot + units
@@ -72,6 +78,9 @@ class ControllerData:
     report: dict[str, Any]
     perm: NDArray[np.int64]  # controller axis k is model joint perm[k]
     controller: Any = None  # cellsvc.planning.setup.ControllerFrames (robot, frames, $TOOL..)
+    # knots where the plan is at rest (every axis below REST_SPEED of its v_max), e.g. the
+    # joins of TOPPRA pieces at sharp corners: the program stops there exactly, as planned
+    rest: NDArray[np.bool_] | None = None
 
     def convert(self, Q: FloatArray) -> FloatArray:
         """Model joint values (rad / m), (N, n) -> controller values in controller order."""
@@ -183,9 +192,13 @@ def controller_data(
 
     m = len(traj.t)
     segs = _cover(list(traj.segments), m)
+    qd = np.asarray(traj.qd, dtype=float)
+    # (a trajectory without velocities, all zeros, says nothing about rests)
+    rest = np.all(np.abs(qd) <= REST_SPEED * v_model, axis=1) if (
+        qd.shape == q.shape and np.any(qd != 0.0)) else np.zeros(len(q), dtype=bool)
     return ControllerData(robot, names, robot_axes, linear_m[perm], traj.t - traj.t[0], q,
                           qc[:, perm], v_max[perm], lo[perm], hi[perm], segs, report, perm,
-                          ctl)
+                          ctl, rest)
 
 
 def _cover(segs: list[TimedSegment], m: int) -> list[TimedSegment]:
@@ -388,6 +401,7 @@ class Move:
     point: int  # index into Program.points
     pct: float  # speed of the move INTO this point, percent of the machine's axis speeds
     t_plan: float  # planned duration of the move, s
+    stop: bool = False  # the plan is at rest at this point: written as an exact stop
 
 
 @dataclass
@@ -500,8 +514,14 @@ def _regrid(keep: NDArray[np.int64], qc: FloatArray, t: FloatArray, data: Contro
         a, b = s.start, s.stop
         ia, ib = pos[a], pos[b]
         if s.kind == "process" and b > a:
-            seg = rethin_for_speed_grid(qc, t, data.v_max, a, b, min_dt=min_move, step=step,
-                                        tol=tol)
+            # between the planned rests inside the segment (they stay points)
+            rests = np.flatnonzero(data.rest[a + 1:b]) + a + 1 if data.rest is not None \
+                else np.zeros(0, dtype=np.int64)
+            ends = [a, *rests.tolist(), b]
+            seg = [a]
+            for u, v in itertools.pairwise(ends):
+                seg += rethin_for_speed_grid(qc, t, data.v_max, u, v, min_dt=min_move,
+                                             step=step, tol=tol)[1:]
         else:
             seg = kl[ia:ib + 1]
         out.extend(seg[1:])
@@ -529,7 +549,10 @@ def build_program(
     """
     qc, t = data.qc, data.t
     m = len(t)
-    mandatory = sorted({b for s in data.segments for b in (s.start, s.stop)})
+    rest = data.rest if data.rest is not None else np.zeros(m, dtype=bool)
+    # planned rests inside a segment are kept as points (exact stops, see Move.stop)
+    mandatory = sorted({b for s in data.segments for b in (s.start, s.stop)}
+                       | {int(k) for k in np.flatnonzero(rest)})
     do_thin = bool(options.pop("thin", True))
     step = float(options.pop("max_joint_step", max_step_default))
     tol = float(options.pop("tolerance", tolerance_default))
@@ -537,7 +560,7 @@ def build_program(
     dwell_min = float(options.pop("dwell_min", 0.012))
     ipo = float(options.pop("ipo_s", 0.012))
     min_move = float(options.pop("min_move_s", 3 * ipo))
-    faster = float(options.pop("speed_tolerance", 0.0))
+    faster = float(options.pop("speed_tolerance", DEFAULT_SPEED_TOLERANCE))
     # KRL writes whole percent: choose the process points to lose little to that grid
     speed_grid = bool(options.pop("_speed_grid", False)) and bool(
         options.pop("grid_aware_thinning", True))
@@ -618,7 +641,8 @@ def build_program(
                     blk.items.append(Wait(round(float(t_plan[k]), 3)))
                     replay += round(float(t_plan[k]), 3)
                 continue
-            blk.items.append(Move(k + 1, float(pct[k]), float(t_plan[k]) - float(pad[k])))
+            blk.items.append(Move(k + 1, float(pct[k]), float(t_plan[k]) - float(pad[k]),
+                                  bool(rest[keep[k + 1]]) and k + 1 < b))
             replay += 100.0 * float(t_min[k]) / float(pct[k])
             if pad[k] > 0:
                 blk.items.append(Wait(float(pad[k])))
@@ -747,3 +771,24 @@ def provenance(traj: TimedTrajectory, cell: Cell, options: dict[str, Any]) -> di
 def safe_comment(s: str) -> str:
     """Text safe inside a one-line comment (no newlines, printable ASCII)."""
     return re.sub(r"[^ -~]", "?", str(s)).replace("\n", " ")
+
+
+
+def peak_speed_pct(data: ControllerData, knots: NDArray[np.int64], pct: FloatArray
+                   ) -> FloatArray:
+    """Per move (knots[k] -> knots[k+1]) the planned peak speed of its leading axis in whole
+    percent of v_max (rounded down), at least ``pct``: a start for the speed fit that lets a
+    move accelerate into the next one (a move written at its mean speed holds the next one
+    back where the plan accelerates)."""
+    qc, t = data.qc, data.t
+    kn = np.asarray(knots, dtype=np.int64)
+    if len(kn) < 2:
+        return np.asarray(pct, float).copy()
+    dt = np.diff(t)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vk = np.abs(np.diff(qc, axis=0)) / np.where(dt > 0, dt, np.inf)[:, None] / data.v_max
+    # per move and axis the peak over its knot intervals (reduceat over [kn[j], kn[j+1]))
+    peak = np.maximum.reduceat(np.vstack([vk, np.zeros((1, vk.shape[1]))]), kn, axis=0)[:-1]
+    lead = np.argmax(np.abs(qc[kn[1:]] - qc[kn[:-1]]) / data.v_max, axis=1)
+    p = np.floor(100.0 * peak[np.arange(len(lead)), lead] + 1e-9)
+    return np.minimum(100.0, np.maximum(np.asarray(pct, float), p))

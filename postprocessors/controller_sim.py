@@ -341,6 +341,10 @@ def figures(sim: SimResult, t_plan: FloatArray, chord_mm: FloatArray | None = No
         "min_process_move_s": round(float(t_plan[proc].min()), 4) if proc.any() else None,
         "min_move_s": round(float(t_plan.min()), 4) if len(t_plan) else None,
         "process_stops": len(stops),
+        # exact stops the program writes inside a process segment (where the plan rests)
+        "process_planned_stops": int(np.sum(sim.exact_stop[:-1] & proc[:-1]
+                                            & (kinds[1:] == "process"))) if len(kinds) > 1
+        else 0,
         "process_slowdowns": len(slow),
         "first_stops": [int(k) + 1 for k in stops[:5].tolist()],
         "first_slowdowns": [int(k) + 1 for k in slow[:5].tolist()],

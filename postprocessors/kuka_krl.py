@@ -39,6 +39,7 @@ from cellsvc.timing.trajectory import TimedTrajectory
 from cellsvc.units import m_to_mm, matrix_to_kuka_frame, rad_to_deg
 from postprocessors import krl_check
 from postprocessors._common import (
+    DEFAULT_SPEED_TOLERANCE,
     KRL_RESERVED,
     NON_PROCESS_FASTER,
     Move,
@@ -47,6 +48,7 @@ from postprocessors._common import (
     check_program_name,
     controller_data,
     fixed,
+    peak_speed_pct,
     provenance,
     safe_comment,
     sanitize_identifier,
@@ -320,7 +322,7 @@ def _render_once(traj: TimedTrajectory, cell: Cell, name: str, opts: dict[str, A
     ctrl = opts["controller"]  # set by render(); controller_data() pops it
     prov = provenance(traj, cell, opts)
     ipo = float(opts.get("ipo_s", KRC4_IPO_S))
-    faster = float(opts.get("speed_tolerance", 0.0))
+    faster = float(opts.get("speed_tolerance", DEFAULT_SPEED_TOLERANCE))
     fit = bool(opts.pop("fit_speeds", True))
 
     main, name_warnings = program_names(name)
@@ -373,6 +375,7 @@ def _render_once(traj: TimedTrajectory, cell: Cell, name: str, opts: dict[str, A
             prev = it
     if moves:
         exact.add(id(moves[-1]))
+    exact |= {id(m) for m in moves if m.stop}  # the plan is at rest there
     if not approximate:
         exact |= {id(m) for m in moves}
 
@@ -397,6 +400,7 @@ def _render_once(traj: TimedTrajectory, cell: Cell, name: str, opts: dict[str, A
     advance = need_advance(pct_arr)
     if moves and not cart and fit:
         t_plan_arr = np.array([m.t_plan for m in moves])
+        pct_arr = peak_speed_pct(data, prog.knots[np.concatenate([[0], move_pts])], pct_arr)
         for _ in range(2):  # speeds against the controller model, then $ADVANCE again
             pct_arr = fit_speeds(sim_pts, pct_arr, t_plan_arr, data.v_max, a_ctrl,
                                  exact_stop=stop_arr, advance=advance,

@@ -114,11 +114,23 @@ def test_pipeline_summary_carries_the_controller_figures():
 def test_dense_spraying_path_at_1_m_s():
     cell, traj = spraying_1ms()
     files, rep = render_with_report("kuka_krl", traj, cell=cell, name="SPRAY_1MS")
-    # no short process move, never faster than planned, no stop; the cycle time is NOT
-    # within 3 % here (about +6 %: the plan runs at the axis acceleration limits between
-    # near-stops, which moves of >= 36 ms with a speed limit each cannot follow)
-    _done_when(rep, cycle_tol=0.08)
+    # no short process move, at most 2 % faster than planned, no unplanned stop, the cycle
+    # within 3 % of the plan; where the plan rests (the joins of TOPPRA pieces at sharp
+    # corners) the program stops exactly, and nowhere else
+    _done_when(rep, cycle_tol=0.03)
     assert krl_check.check(files) == []
+    c = rep["controller"]
+    rest = np.flatnonzero(np.all(np.abs(traj.qd) <= 1e-6 * kr8().v_max, axis=1))
+    inner = [k for k in rest if all(k not in (s.start, s.stop) for s in traj.segments)]
+    assert inner and c["process_planned_stops"] == len(inner)
+    src = files["SPRAY_1MS.src"]
+    exact = [ln for ln in src.splitlines() if re.match(r"SPTP XP\d", ln) and "C_SPL" not in ln]
+    assert len(exact) == len(inner) + 1  # and the last point
+    # strict (never faster than planned): slower, as the README says
+    _, strict = render_with_report("kuka_krl", traj, cell=cell, name="SPRAY_STRICT",
+                                   speed_tolerance=0.0, controller_check="warn")
+    assert strict["controller"]["process_speed_ratio_max"] <= 1.0 + 1e-3
+    assert strict["controller"]["duration_ratio"] > c["duration_ratio"]
 
 
 def test_model_single_move_and_acceleration():

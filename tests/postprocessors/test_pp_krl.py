@@ -41,9 +41,10 @@ def _vdeg():
 @pytest.mark.parametrize("motion", ["sptp", "ptp"])
 def test_roundtrip_unthinned_points_speeds_duration(motion):
     tr = synthetic(n=300, duration=12.0, speed=0.3)
-    # the leading-joint rule alone (no fit against the controller model)
+    # the leading-joint rule alone (no fit against the controller model), strict: process
+    # moves never faster than planned (the default allows DEFAULT_SPEED_TOLERANCE)
     files, _rep = _render(tr, motion=motion, thin=False, fit_speeds=False,
-                          controller_check="warn")
+                          controller_check="warn", speed_tolerance=0.0)
     p = parse("kuka_krl", files)
     expect = rad_to_deg(tr.q)
     assert p.points.shape == expect.shape
