@@ -11,6 +11,8 @@ pulled towards feasibility. The outer optimiser is the surrogate optimiser of
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,6 +27,7 @@ from cellsvc.planning.result import PlanResult
 FloatArray = NDArray[np.float64]
 AXIS = {"x": 0, "y": 1, "z": 2}
 FAIL_PENALTY = 1e3
+CANDIDATE_BATCH = 2  # surrogate proposals per round (fixed: results independent of parallel)
 
 
 @dataclass
@@ -56,13 +59,17 @@ def optimize_base_optimal(
     budget: int = 16,
     grid: int = 3,
     seed: int = 0,
+    parallel: int = 1,
     **plan_options: Any,
 ) -> BasePlacementResult:
     """Optimise the base position p_W_B (coordinates ``dims`` of ``cell.base``) by (5.39).
 
     bounds: (p_min, p_max), each of len(dims) (m). ``plan_options`` go to
     :func:`plan_optimal` (e.g. ``max_starts``, ``workers``); ``chi`` selects the cost groups
-    of (5.37) used as the placement objective.
+    of (5.37) used as the placement objective. ``parallel``: candidates planned at once in
+    that many processes (their starts then in one process each); the surrogate proposes
+    CANDIDATE_BATCH candidates per round whatever ``parallel`` is, so the result does not
+    depend on it.
     """
     if not dims or any(d not in AXIS for d in dims) or len(set(dims)) != len(dims):
         raise InvalidInput(f"dims must be distinct axes from {tuple(AXIS)}", field="dims")
@@ -76,13 +83,17 @@ def optimize_base_optimal(
         raise InvalidInput("bounds need finite p_min < p_max", field="bounds")
     if method not in ("surrogate", "grid"):
         raise InvalidInput("method must be 'surrogate' or 'grid'", field="method")
+    if not (isinstance(parallel, int) and parallel >= 1):
+        raise InvalidInput("parallel must be an integer >= 1", field="parallel")
     N = len(path)
     evals: list[dict[str, Any]] = []
     cache: dict[bytes, PlanResult] = {}
+    if parallel > 1:
+        # candidates in processes, each planning its starts in one process (same result)
+        plan_options = {**plan_options, "workers": 1}
+    ev = _Candidates(cell, path, process, dims, chi, plan_options, parallel)
 
-    def objective(x: FloatArray) -> float:
-        x = np.asarray(x, dtype=float)
-        res = plan_optimal(_with_base(cell, dims, x), path, process, chi=chi, **plan_options)
+    def record(x: FloatArray, res: PlanResult) -> float:
         cache[x.tobytes()] = res
         if res.ok:
             val = float(res.report["cost"])
@@ -92,23 +103,69 @@ def optimize_base_optimal(
         evals.append({"position": x.tolist(), "ok": res.ok, "cost": val})
         return val
 
-    if method == "grid":
-        axes = [np.linspace(lo[i], hi[i], max(grid, 1)) for i in range(len(dims))]
-        pts = [np.array(p) for p in itertools.product(*axes)]
-        vals = [objective(p) for p in pts]
-        k = int(np.argmin(vals))                   # first minimum: deterministic ties
-        best_x, best_v = pts[k], vals[k]
-    else:
-        from cellsvc.placement.surrogate import surrogate_optimize
+    def evaluate(batch: list[FloatArray]) -> list[float]:
+        xs = [np.asarray(x, dtype=float) for x in batch]
+        return [record(x, r) for x, r in zip(xs, ev.plans(xs), strict=True)]
 
-        out = surrogate_optimize(objective, lo, hi, budget=budget, seed=seed,
-                                 batch_size=1)
-        best_x, best_v = np.asarray(out.x, dtype=float), float(out.fun)
-    res = cache.get(best_x.tobytes())
-    if res is None:
-        objective(best_x)
-        res = cache[best_x.tobytes()]
+    try:
+        if method == "grid":
+            axes = [np.linspace(lo[i], hi[i], max(grid, 1)) for i in range(len(dims))]
+            pts = [np.array(p) for p in itertools.product(*axes)]
+            vals = evaluate(pts)
+            k = int(np.argmin(vals))                   # first minimum: deterministic ties
+            best_x, best_v = pts[k], vals[k]
+        else:
+            from cellsvc.placement.surrogate import surrogate_optimize
+
+            out = surrogate_optimize(_BatchEvaluator(evaluate), lo, hi, budget=budget,
+                                     seed=seed, batch_size=CANDIDATE_BATCH)
+            best_x, best_v = np.asarray(out.x, dtype=float), float(out.fun)
+        if best_x.tobytes() not in cache:
+            evaluate([best_x])
+    finally:
+        ev.close()
+    res = cache[best_x.tobytes()]
     ok = res.ok
     return BasePlacementResult(
         base=np.asarray(_with_base(cell, dims, best_x).base), position=best_x,
         cost=best_v if ok else float("inf"), result=res, evaluations=evals, method=method)
+
+
+def _plan_candidate(args: tuple[Any, ...]) -> PlanResult:
+    cell, path, process, dims, chi, plan_options, x = args
+    return plan_optimal(_with_base(cell, dims, x), path, process, chi=chi, **plan_options)
+
+
+class _Candidates:
+    """Plans of candidate base positions, in order, serially or in a process pool kept for
+    the whole placement (setups are per candidate: the base differs)."""
+
+    def __init__(self, cell: Cell, path: ManufacturingPath, process: ProcessSpec | str,
+                 dims: tuple[str, ...], chi: tuple[str, ...] | None,
+                 plan_options: dict[str, Any], parallel: int) -> None:
+        self.common = (cell, path, process, dims, chi, plan_options)
+        self.parallel = parallel
+        self._pool: ProcessPoolExecutor | None = None
+
+    def plans(self, xs: list[FloatArray]) -> list[PlanResult]:
+        jobs = [(*self.common, x) for x in xs]
+        if self.parallel <= 1 or len(jobs) == 1:
+            return [_plan_candidate(j) for j in jobs]
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=self.parallel)
+        return list(self._pool.map(_plan_candidate, jobs))
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class _BatchEvaluator:
+    """The surrogate's Evaluator over a batch function."""
+
+    def __init__(self, fn: Callable[[list[FloatArray]], list[float]]) -> None:
+        self.fn = fn
+
+    def evaluate(self, batch: list[np.ndarray]) -> list[float]:
+        return self.fn(list(batch))

@@ -35,3 +35,17 @@ def test_bad_bounds_are_invalid_input() -> None:
         optimize_base_optimal(scn.cell, scn.path, scn.process, bounds=([0.1], [0.0]),
                               dims=("x",))
     assert e.value.field == "bounds"
+
+
+def test_candidates_in_processes_give_the_same_placement() -> None:
+    scn = spraying_scenario(n_poses=20)
+    kw = dict(bounds=([-0.08], [0.08]), dims=("x",), chi=("position",), budget=4,
+              max_starts=1, **scn.options)
+    one = optimize_base_optimal(scn.cell, scn.path, scn.process, parallel=1, **kw)
+    two = optimize_base_optimal(scn.cell, scn.path, scn.process, parallel=2, **kw)
+    assert [e["position"] for e in one.evaluations] == [e["position"] for e in two.evaluations]
+    assert [e["cost"] for e in one.evaluations] == [e["cost"] for e in two.evaluations]
+    assert np.array_equal(one.position, two.position) and one.cost == two.cost
+    with pytest.raises(InvalidInput) as e:
+        optimize_base_optimal(scn.cell, scn.path, scn.process, parallel=0, **kw)
+    assert e.value.field == "parallel"
