@@ -25,7 +25,7 @@ import numpy as np
 from cellsvc.errors import InvalidInput
 from cellsvc.model.cell import Cell
 from cellsvc.timing.trajectory import TimedTrajectory
-from cellsvc.units import deg_to_rad, matrix_to_kuka_frame
+from cellsvc.units import deg_to_rad, m_to_mm, matrix_to_kuka_frame
 from postprocessors._common import (
     JAVA_RESERVED,
     Move,
@@ -156,6 +156,8 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
         "import com.kuka.roboticsAPI.applicationModel.RoboticsAPIApplication;",
         "import com.kuka.roboticsAPI.deviceModel.JointPosition;",
         "import com.kuka.roboticsAPI.deviceModel.LBR;",
+        *(["import com.kuka.roboticsAPI.geometricModel.LoadData;"]
+          if access == "lookup" and attach_tool and cell.tool.load is not None else []),
         "import com.kuka.roboticsAPI.geometricModel.Tool;",
         *(["import com.kuka.roboticsAPI.geometricModel.math.Transformation;"]
           if access == "lookup" and attach_tool else []),
@@ -196,19 +198,36 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
         access == "lookup" else []
     if attach_tool and access == "lookup":
         x, y, z, a, b, c = matrix_to_kuka_frame(np.asarray(cell.tool.tcp, float))
-        init += [f"        tool = new Tool({_java_string(tool_name)});",
-                 "        // TCP of the cell's tool on the flange: mm, deg (A about Z, B about Y,"
+        ld = cell.tool.load
+        if ld is not None:
+            # the tool's root frame is the TCP (attached below): the centre of mass, given in
+            # the flange frame, is written in the TCP frame, mm
+            H_T_E = np.linalg.inv(np.asarray(cell.tool.tcp, float))
+            cx, cy, cz = (m_to_mm(H_T_E[:3, :3] @ np.asarray(ld.com, float) + H_T_E[:3, 3])
+                          .tolist())
+            init += ["        LoadData load = new LoadData();",
+                     f"        load.setMass({fixed(ld.mass, 4)});",
+                     f"        load.setCenterOfMass({fixed(cx, 3)}, {fixed(cy, 3)}, "
+                     f"{fixed(cz, 3)});",
+                     f"        tool = new Tool({_java_string(tool_name)}, load);"]
+            if any(v > 0 for v in ld.inertia):
+                data.report["warnings"].append(
+                    "Sunrise: the tool's inertia is not written (mass and centre of mass are; "
+                    "set the inertia in the tool's data on the controller)")
+        else:
+            init.append(f"        tool = new Tool({_java_string(tool_name)});")
+            data.report["warnings"].append(
+                "Sunrise: the cell's tool has no load data: the tool is created without a "
+                "payload (Tool.load: mass, centre of mass)")
+        init += ["        // TCP of the cell's tool on the flange: mm, deg (A about Z, B about Y,"
                  " C about X)",
                  f"        tool.attachTo(robot.getFlange(), Transformation.ofDeg({fixed(x, 4)}, "
                  f"{fixed(y, 4)}, {fixed(z, 4)}, {fixed(a, 5)}, {fixed(b, 5)}, {fixed(c, 5)}));"]
-        if cell.tool.load is not None:
-            ld = cell.tool.load
-            init.append(f"        // payload (set it in the tool data / template): mass "
-                        f"{ld.mass:g} kg, centre of mass {tuple(round(v, 5) for v in ld.com)} m")
-            data.report["warnings"].append(
-                "Sunrise: the tool load is not written into the application (set it in the "
-                "tool's data on the controller)")
     elif attach_tool:
+        if cell.tool.load is not None:
+            data.report["warnings"].append(
+                "Sunrise (robot_access='inject'): the tool and its load come from the "
+                "controller's tool template; the cell's Tool.load is not written")
         init.append("        tool.attachTo(robot.getFlange());")
     j += [
         "",

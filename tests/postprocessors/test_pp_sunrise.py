@@ -13,7 +13,9 @@ import pytest
 
 from cellsvc.errors import InvalidInput
 from cellsvc.kinematics import robot_model
+from cellsvc.model.cell import Tool, ToolLoad
 from cellsvc.timing.trajectory import TimedSegment, TimedTrajectory
+from cellsvc.transforms import make_transform
 from cellsvc.units import rad_to_deg
 from postprocessors import parse, render_with_report
 from tests.postprocessors.helpers import IIWA, KR8, cell_for, synthetic
@@ -29,9 +31,9 @@ def iiwa():
     return robot_model(IIWA)
 
 
-def _render(traj, **kw):
-    return render_with_report("kuka_sunrise", traj, cell=cell_for(IIWA), robot_model=iiwa(),
-                              **kw)
+def _render(traj, cell=None, **kw):
+    return render_with_report("kuka_sunrise", traj, cell=cell or cell_for(IIWA),
+                              robot_model=iiwa(), **kw)
 
 
 def _compile(files: dict[str, str], tmp: pathlib.Path) -> pathlib.Path:
@@ -137,6 +139,10 @@ VARIANTS = {
     "injected": dict(points="resource", robot_access="inject", package="application.inj",
                      name="P3"),
     "sanitised": dict(name="class", package="My-Pkg.2nd.int", tool_name='gri"pper'),
+    "loaded": dict(points="inline", package="application.lod", name="P4", cell=cell_for(
+        IIWA).model_copy(update={"tool": Tool(name="spindle", tcp=make_transform(
+            None, [0.0, 0.0, 0.15]), load=ToolLoad(mass=2.5, com=(0.01, 0.0, 0.08),
+                                                   inertia=(0.002, 0.003, 0.001)))})),
     "big": dict(),  # 100,000 knots, auto storage
 }
 
@@ -249,3 +255,19 @@ def test_needs_an_lbr():
     assert e.value.field == "cell.robot"
     with pytest.raises(InvalidInput):
         _render(synthetic(IIWA, n=10), spline_points=1)
+
+
+def test_tool_load_written_in_the_tcp_frame(compiled):
+    out, classes = compiled
+    files, rep, _ = out["loaded"]
+    java = next(v for k, v in files.items() if k.endswith(".java"))
+    # centre of mass (10, 0, 80) mm on the flange, TCP 150 mm along z: (10, 0, -70) in the TCP
+    assert "load.setMass(2.5000);" in java
+    assert "load.setCenterOfMass(10.000, 0.000, -70.000);" in java
+    assert 'tool = new Tool("spindle", load);' in java
+    assert java.index("new Tool(") < java.index("tool.attachTo(")
+    assert any("inertia is not written" in w for w in rep["warnings"])
+    assert (classes / (rep["class"].replace(".", "/") + ".class")).exists()
+    plain = next(v for k, v in out["inline"][0].items() if k.endswith(".java"))
+    assert "LoadData" not in plain
+    assert any("no load data" in w for w in out["inline"][1]["warnings"])

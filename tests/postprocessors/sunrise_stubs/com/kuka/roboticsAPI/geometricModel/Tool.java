@@ -6,6 +6,9 @@ public class Tool {
     public Tool(String name) {
     }
 
+    public Tool(String name, LoadData loadData) {
+    }
+
     public void attachTo(ObjectFrame parent) {
     }
 
