@@ -196,6 +196,10 @@ class OptimalOptions(_Options):
     graph_seed: bool = False  # run the graph planner first (its options: graph_options)
     graph_options: dict[str, Any] | None = None  # graph-planner options for graph_seed
     seed_path: Any = None  # or the seed joint path (N, dof) itself
+    # "compiled": per-pose evaluation and SQP helpers in numba kernels (issue 17);
+    # "reference": today's numpy implementation, kept to compare against (same results
+    # to rounding).
+    engine: Literal["compiled", "reference"] = "compiled"
 
     @model_validator(mode="after")
     def _check(self) -> Self:

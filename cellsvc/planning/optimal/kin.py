@@ -69,6 +69,13 @@ class TcpKinematics:
             self._H_P_B = np.ascontiguousarray(self.H_P_B)
             self._R_PB = np.ascontiguousarray(self.H_P_B[:3, :3])
             self._p_E_T = np.ascontiguousarray(self.H_E_T[:3, 3])
+        # The same constants for the compiled evaluation (kernel.tcp_in_p).
+        self.K_kernel = np.zeros((2, 4, 4))
+        if self.stationary:
+            self.K_kernel[0] = self.H_P_E
+            self.K_kernel[1] = self.H_B_T
+        else:
+            self.K_kernel[0] = self.H_P_B
         # Per-point kinematics of the last update(): flange mounting H_B_TCP / J_B_TCP (the
         # TCP frame, LOCAL_WORLD_ALIGNED); stationary tool J_E_loc (flange, LOCAL).
         self.J_E_loc = np.zeros((6, self.n))

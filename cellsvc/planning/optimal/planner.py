@@ -84,6 +84,9 @@ class Context:
                 self_collision=opts["self_collision"], allowed_pairs=opts["allowed_pairs"])
             if not self.checker.pairs:
                 use_col = False
+            elif hasattr(self.checker, "engine"):
+                # The collision checker's own compiled/reference switch (collision branch).
+                setattr(self.checker, "engine", opts["engine"])  # noqa: B010
         self.use_col = use_col
         self.segment = setup.segment_of
         self._terms: dict[int, TermSet] = {}
@@ -107,7 +110,7 @@ class Context:
             ub = np.minimum(ub, q_ref + step)
         target = PoseTarget(self.path.poses[k], q_ref, k)
         return PoseProblem(self.terms(int(self.segment[k])), target, self.kin, self.checker,
-                           lb, ub, self.opts["collision_margin"])
+                           lb, ub, self.opts["collision_margin"], engine=self.opts["engine"])
 
 
 def _failure_reason(label: str) -> str:

@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellsvc.model.process import AXES, AxisTolerance, ProcessSpec
+from cellsvc.planning.optimal.kernel import evaluate_affine
 from cellsvc.planning.optimal.solver import Evaluation
 from cellsvc.planning.optimal.terms import (
     CollisionHard,
@@ -165,6 +166,15 @@ class _Compiled:
             m = sum(len(r.idx) for r in rows)
             self.cost_slices.append((grp, a, a + m))
             a += m
+        # The three blocks concatenated for the compiled kernel (kernel.evaluate_affine).
+        b = self.costs, self.eqs, self.ineqs
+        self.k_fi = np.concatenate([x.fi for x in b]).astype(np.int64)
+        self.k_scale = np.concatenate([x.scale for x in b])
+        self.k_meta = np.array([self.need_d, self.need_quat, self.need_rpy, self.need_q,
+                                layout.get("d", 0), layout.get("eta", 0),
+                                layout.get("rpy", 0), layout.get("q", 0),
+                                self.costs.m, self.eqs.m, self.ineqs.m, k], dtype=np.int64)
+        self.has_general = bool(self.gen_costs or self.gen_eqs or self.gen_ineqs)
 
     def features_at(self, ev: PoseEval) -> tuple[FloatArray, FloatArray]:
         """(F, dF/dq) of the used features at ev, stacked in layout order.
@@ -275,11 +285,27 @@ def build_terms(
     return ts
 
 
+class _Point:
+    """Payload of a compiled evaluation without general terms: what cost_by_group needs."""
+
+    __slots__ = ("cost_residuals", "q")
+
+    def __init__(self, q: FloatArray, cost_residuals: tuple[list[Any], list[FloatArray]]
+                 ) -> None:
+        self.q = q
+        self.cost_residuals = cost_residuals
+
+
 class PoseProblem:
-    """The NLP (5.6) of one pose for :func:`~cellsvc.planning.optimal.solver.solve_sqp`."""
+    """The NLP (5.6) of one pose for :func:`~cellsvc.planning.optimal.solver.solve_sqp`.
+
+    ``engine``: "compiled" evaluates the affine terms in one numba kernel
+    (:func:`.kernel.evaluate_affine`), "reference" with numpy (:meth:`evaluate_reference`);
+    both give the same values to rounding."""
 
     def __init__(self, terms: TermSet, target: PoseTarget, kin: Any, collision: Any,
-                 lb: FloatArray, ub: FloatArray, collision_margin: float) -> None:
+                 lb: FloatArray, ub: FloatArray, collision_margin: float,
+                 engine: str = "compiled") -> None:
         self.terms = terms
         self.target = target
         self.kin = kin
@@ -293,11 +319,64 @@ class PoseProblem:
         self._off_c = c.costs.offsets(q_ref)
         self._off_e = c.eqs.offsets(q_ref)
         self._off_i = c.ineqs.offsets(q_ref)
+        if engine not in ("compiled", "reference"):
+            raise ValueError(f"engine must be 'compiled' or 'reference', not {engine!r}")
+        self.engine = engine
+        # Bound once per problem (no extra call level per evaluation, either engine).
+        if engine == "compiled":
+            self._k_off = np.concatenate((self._off_c, self._off_e, self._off_i))
+            self.evaluate = self.evaluate_compiled    # type: ignore[method-assign]
+        else:
+            self.evaluate = self.evaluate_reference   # type: ignore[method-assign]
 
     def pose_eval(self, x: FloatArray) -> PoseEval:
         return PoseEval(x, self.target, self.kin, self.collision, self.margin)
 
     def evaluate(self, x: FloatArray) -> Evaluation:
+        """f, g, Gauss-Newton H and the constraints at x (the engine's implementation)."""
+        return self.evaluate_reference(x)
+
+    def evaluate_compiled(self, x: FloatArray) -> Evaluation:
+        """As :meth:`evaluate_reference`: the affine rows from one compiled kernel on
+        pinocchio's outputs; general terms (collision) through their ``residual`` and
+        appended (costs: added to f, g, H; constraints: rows after the affine ones)."""
+        kin = self.kin
+        kin.update(x)
+        if kin.stationary:
+            mode, Hraw, Jraw = 1, kin.data.oMf[kin.fid].homogeneous, kin.J_E_loc
+        else:
+            mode, Hraw, Jraw = 0, kin.H_B_TCP, kin.J_B_TCP
+        c = self._c
+        t = self.target
+        f, g, H, Rc, ce, Je, ci, Ji = evaluate_affine(
+            mode, Hraw, Jraw, kin.K_kernel, t.R_MP, t.p_PM, x, c.k_meta, c.k_fi,
+            c.k_scale, self._k_off)
+        if not c.has_general:
+            return Evaluation(f, g, H, ce, Je, ci, Ji,
+                              payload=_Point(x, ([None], [Rc]) if Rc.size else ([], [])))
+        ev = self.pose_eval(x)
+        grps: list[Any] = [None] if Rc.size else []
+        rs: list[FloatArray] = [Rc] if Rc.size else []
+        for grp, term in c.gen_costs:
+            r, J = term.residual(ev)
+            if r.size:
+                rs.append(r)
+                grps.append(grp)
+                f += 0.5 * float(r @ r)
+                g = g + J.T @ r
+                H = H + J.T @ J
+        ev.cost_residuals = (grps, rs)
+        if c.gen_eqs:
+            c1, J1 = _stack(c.gen_eqs, ev, self.n)
+            if c1.size:
+                ce, Je = np.concatenate((ce, c1)), np.concatenate((Je, J1), axis=0)
+        if c.gen_ineqs:
+            c1, J1 = _stack(c.gen_ineqs, ev, self.n)
+            if c1.size:
+                ci, Ji = np.concatenate((ci, c1)), np.concatenate((Ji, J1), axis=0)
+        return Evaluation(f, g, H, ce, Je, ci, Ji, payload=ev)
+
+    def evaluate_reference(self, x: FloatArray) -> Evaluation:
         """f, g, Gauss-Newton H and the constraints at x: one kinematics pass, the affine
         rows of all terms by one gather per block, general terms one by one."""
         ev = self.pose_eval(x)

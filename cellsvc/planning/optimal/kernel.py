@@ -1,0 +1,317 @@
+"""Compiled per-point evaluation of the affine terms of (5.6) (engine ``"compiled"``).
+
+One numba kernel from pinocchio's outputs to f, g, Gauss-Newton H and the constraint rows
+of every affine term (:class:`~cellsvc.planning.optimal.terms.LinearRows`): the TCP pose
+and Jacobian in P (:meth:`TcpKinematics.tcp`), the deviation d, R_M^T and omega in M
+(:class:`PoseEval`), the features (d, quaternion, RPY, q) with their Jacobians
+(:meth:`_Compiled.features_at`) and the gathers / products of
+:meth:`PoseProblem.evaluate_reference`, fused, with the same formulas in the same order so
+both engines agree to rounding (tests/planning/test_optimal_engine.py). General terms
+(collision, user terms) stay in Python and are added by the caller.
+
+Small helpers of the SQP loop (Powell-damped BFGS with the positive-definiteness check)
+are compiled here too; their numpy references stay in :mod:`.solver`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cellsvc.jit import njit
+
+FloatArray = NDArray[np.float64]
+
+# meta layout (int64): need_d, need_quat, need_rpy, need_q, base_d, base_eta, base_rpy,
+# base_q, m_costs, m_eqs, m_ineqs, m_features
+META_SIZE = 12
+
+
+@njit
+def _quat(r00: float, r01: float, r02: float, r10: float, r11: float, r12: float,
+          r20: float, r21: float, r22: float) -> tuple[float, float, float, float]:
+    # transforms.matrix_to_quat_tuple (Shepperd), the same branches and operations.
+    tr = r00 + r11 + r22
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        w, x, y, z = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+    elif r11 > r22:
+        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        w, x, y, z = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+        w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+    if w < 0:
+        return -w, -x, -y, -z
+    return w, x, y, z
+
+
+@njit
+def tcp_in_p(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
+             ) -> tuple[FloatArray, FloatArray]:
+    """(H_P_T, J) as :meth:`TcpKinematics.tcp`: mode 0 (flange mounting) Hraw = H_B_TCP,
+    Jraw = J_B_TCP, K[0] = H_P_B; mode 1 (stationary tool) Hraw = H_B_E, Jraw = J_E (LOCAL),
+    K[0] = H_P_E, K[1] = H_B_T."""
+    n = Jraw.shape[1]
+    H = np.empty((4, 4))
+    J = np.empty((6, n))
+    A = K[0]
+    if mode == 0:
+        for i in range(4):
+            for j in range(4):
+                s = 0.0
+                for k in range(4):
+                    s += A[i, k] * Hraw[k, j]
+                H[i, j] = s
+        for b in range(2):
+            for i in range(3):
+                for j in range(n):
+                    s = 0.0
+                    for k in range(3):
+                        s += A[i, k] * Jraw[3 * b + k, j]
+                    J[3 * b + i, j] = s
+    else:
+        # H_E_T = inv(H_B_E) H_B_T (pinocchio's actInv: R^T R', R^T (p' - p)).
+        BT = K[1]
+        ET = np.zeros((4, 4))
+        ET[3, 3] = 1.0
+        for i in range(3):
+            for j in range(3):
+                s = 0.0
+                for k in range(3):
+                    s += Hraw[k, i] * BT[k, j]
+                ET[i, j] = s
+            s = 0.0
+            for k in range(3):
+                s += Hraw[k, i] * (BT[k, 3] - Hraw[k, 3])
+            ET[i, 3] = s
+        for i in range(4):
+            for j in range(4):
+                s = 0.0
+                for k in range(4):
+                    s += A[i, k] * ET[k, j]
+                H[i, j] = s
+        p0, p1, p2 = ET[0, 3], ET[1, 3], ET[2, 3]
+        V = np.empty((6, n))
+        for j in range(n):
+            w0, w1, w2 = Jraw[3, j], Jraw[4, j], Jraw[5, j]
+            # J_v - S(p_E_T) J_w, S(p) w = p x w
+            V[0, j] = Jraw[0, j] - (-p2 * w1 + p1 * w2)
+            V[1, j] = Jraw[1, j] - (p2 * w0 - p0 * w2)
+            V[2, j] = Jraw[2, j] - (-p1 * w0 + p0 * w1)
+            V[3, j] = w0
+            V[4, j] = w1
+            V[5, j] = w2
+        for b in range(2):
+            for i in range(3):
+                for j in range(n):
+                    s = 0.0
+                    for k in range(3):
+                        s += -A[i, k] * V[3 * b + k, j]
+                    J[3 * b + i, j] = s
+    return H, J
+
+
+@njit
+def evaluate_affine(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray,
+                    R_MP: FloatArray, p_PM: FloatArray, x: FloatArray,
+                    meta: NDArray[np.int64], fi: NDArray[np.int64], scale: FloatArray,
+                    off: FloatArray
+                    ) -> tuple[float, FloatArray, FloatArray, FloatArray, FloatArray,
+                               FloatArray, FloatArray, FloatArray]:
+    """(f, g, H, R_costs, c_eq, J_eq, c_in, J_in) of the affine rows at x.
+
+    ``fi``, ``scale``, ``off``: the cost, equality and inequality blocks concatenated
+    (sizes meta[8:11]); ``off`` with the pose's q_ref folded in."""
+    n = x.size
+    H_P_T, J = tcp_in_p(mode, Hraw, Jraw, K)
+    mf = meta[11]
+    F = np.empty(mf)
+    JF = np.empty((mf, n))
+    # R_MT = R_MP R_PT and J_w = R_MP J_w,P (the rotation rows of PoseEval).
+    R = np.empty((3, 3))
+    Jw = np.empty((3, n))
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for k in range(3):
+                s += R_MP[i, k] * H_P_T[k, j]
+            R[i, j] = s
+        for j in range(n):
+            s = 0.0
+            for k in range(3):
+                s += R_MP[i, k] * J[3 + k, j]
+            Jw[i, j] = s
+    if meta[0]:
+        b = meta[4]
+        for i in range(3):
+            s = 0.0
+            for k in range(3):
+                s += R_MP[i, k] * (H_P_T[k, 3] - p_PM[k])
+            F[b + i] = s
+            for j in range(n):
+                s = 0.0
+                for k in range(3):
+                    s += R_MP[i, k] * J[k, j]
+                JF[b + i, j] = s
+    if meta[1] or meta[2]:
+        G = np.empty((7, 3))
+        rows = 0
+        gb = meta[5] if meta[1] else meta[6]
+        if meta[1]:
+            eta, e0, e1, e2 = _quat(R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2],
+                                    R[2, 0], R[2, 1], R[2, 2])
+            b = meta[5]
+            F[b] = eta
+            F[b + 1] = e0
+            F[b + 2] = e1
+            F[b + 3] = e2
+            h = 0.5 * eta
+            G[0, 0], G[0, 1], G[0, 2] = -0.5 * e0, -0.5 * e1, -0.5 * e2
+            G[1, 0], G[1, 1], G[1, 2] = h, 0.5 * e2, -0.5 * e1
+            G[2, 0], G[2, 1], G[2, 2] = -0.5 * e2, h, 0.5 * e0
+            G[3, 0], G[3, 1], G[3, 2] = 0.5 * e1, -0.5 * e0, h
+            rows = 4
+        if meta[2]:
+            r00, r10, r20, r21, r22 = R[0, 0], R[1, 0], R[2, 0], R[2, 1], R[2, 2]
+            a_ = math.atan2(r21, r22)
+            b_ = math.atan2(-r20, math.hypot(r00, r10))
+            c_ = math.atan2(r10, r00)
+            b = meta[6]
+            F[b] = a_
+            F[b + 1] = b_
+            F[b + 2] = c_
+            cb, sb, cc, sc = math.cos(b_), math.sin(b_), math.cos(c_), math.sin(c_)
+            G[rows, 0], G[rows, 1], G[rows, 2] = cc / cb, sc / cb, 0.0
+            G[rows + 1, 0], G[rows + 1, 1], G[rows + 1, 2] = -sc, cc, 0.0
+            G[rows + 2, 0], G[rows + 2, 1], G[rows + 2, 2] = cc * sb / cb, sc * sb / cb, 1.0
+            rows += 3
+        for i in range(rows):
+            for j in range(n):
+                s = 0.0
+                for k in range(3):
+                    s += G[i, k] * Jw[k, j]
+                JF[gb + i, j] = s
+    if meta[3]:
+        b = meta[7]
+        for i in range(n):
+            F[b + i] = x[i]
+            for j in range(n):
+                JF[b + i, j] = 1.0 if i == j else 0.0
+    mc, me, mi = meta[8], meta[9], meta[10]
+    Rc = np.empty(mc)
+    Jc = np.empty((mc, n))
+    ce = np.empty(me)
+    Je = np.empty((me, n))
+    ci = np.empty(mi)
+    Ji = np.empty((mi, n))
+    for r in range(mc + me + mi):
+        k = fi[r]
+        sc_ = scale[r]
+        v = sc_ * F[k] + off[r]
+        if r < mc:
+            Rc[r] = v
+            for j in range(n):
+                Jc[r, j] = JF[k, j] * sc_
+        elif r < mc + me:
+            ce[r - mc] = v
+            for j in range(n):
+                Je[r - mc, j] = JF[k, j] * sc_
+        else:
+            ci[r - mc - me] = v
+            for j in range(n):
+                Ji[r - mc - me, j] = JF[k, j] * sc_
+    f = 0.0
+    for r in range(mc):
+        f += Rc[r] * Rc[r]
+    f *= 0.5
+    g = np.zeros(n)
+    Hgn = np.zeros((n, n))
+    for r in range(mc):
+        v = Rc[r]
+        for i in range(n):
+            a = Jc[r, i]
+            g[i] += a * v
+            for j in range(n):
+                Hgn[i, j] += a * Jc[r, j]
+    return f, g, Hgn, Rc, ce, Je, ci, Ji
+
+
+@njit
+def bfgs_pd(B: FloatArray, s: FloatArray, y: FloatArray, H_old: FloatArray,
+            H_new: FloatArray, reg: float) -> FloatArray:
+    """solver._bfgs (Powell-damped BFGS) then _pd_or_gn(H_new + (B' - H_old), H_new, reg I):
+    the new Lagrangian Hessian of one SQP step. Positive definiteness by a Cholesky
+    factorisation (pivots > 0, as LAPACK's dpotrf decides)."""
+    n = s.size
+    Bs = B @ s
+    sBs = 0.0
+    for i in range(n):
+        sBs += s[i] * Bs[i]
+    Bn = B.copy()
+    if sBs > 1e-14:
+        sy = 0.0
+        for i in range(n):
+            sy += s[i] * y[i]
+        if sy >= 0.2 * sBs:
+            r = y.copy()
+        else:
+            theta = 0.8 * sBs / (sBs - sy)
+            r = theta * y + (1.0 - theta) * Bs
+        sr = 0.0
+        for i in range(n):
+            sr += s[i] * r[i]
+        for i in range(n):
+            for j in range(n):
+                Bn[i, j] = B[i, j] - Bs[i] * Bs[j] / sBs + r[i] * r[j] / sr
+    M = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            M[i, j] = H_new[i, j] + (Bn[i, j] - H_old[i, j])
+        M[i, i] += reg
+    if _is_pd(M):
+        return M
+    out = H_new.copy()
+    for i in range(n):
+        out[i, i] += reg
+    return out
+
+
+@njit
+def pd_or_gn(B: FloatArray, H_gn: FloatArray, reg: float) -> FloatArray:
+    """solver._pd_or_gn with reg = reg * I."""
+    n = B.shape[0]
+    M = B.copy()
+    for i in range(n):
+        M[i, i] += reg
+    if _is_pd(M):
+        return M
+    out = H_gn.copy()
+    for i in range(n):
+        out[i, i] += reg
+    return out
+
+
+@njit
+def _is_pd(A: FloatArray) -> bool:
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:             # also NaN
+            return False
+        ljj = math.sqrt(d)
+        L[j, j] = ljj
+        for i in range(j + 1, n):
+            v = A[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / ljj
+    return True

@@ -1,0 +1,182 @@
+"""The optimal planner's two engines (issue 17): the compiled per-pose evaluation
+(numba kernel, ``engine="compiled"``) against today's numpy implementation
+(``engine="reference"``): same values to 1e-12, same paths, independent of ``workers``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from cellsvc.model.process import AxisTolerance
+from cellsvc.planning.optimal import kernel
+from cellsvc.planning.optimal.planner import Context, _options, run_start
+from cellsvc.planning.optimal.problem import PoseProblem, build_terms
+from cellsvc.planning.optimal.solver import _bfgs, _pd_or_gn, solve_sqp
+from cellsvc.planning.optimal.terms import PoseTarget
+from cellsvc.planning.setup import PlanningSetup
+from cellsvc.scenarios.drawing import drawing_scenario
+from cellsvc.scenarios.spraying import spraying_scenario
+
+W = AxisTolerance.window
+E = AxisTolerance.exact
+FREE = AxisTolerance.free
+
+# Tolerance configurations (axes x y z rx ry rz) and build_terms options.
+CONFIGS: dict[str, tuple[dict[str, AxisTolerance], dict[str, Any]]] = {
+    "exact": ({a: E() for a in ("x", "y", "z", "rx", "ry", "rz")}, {}),
+    "window": ({"x": W(-0.01, 0.01, 2.0), "y": E(), "z": W(-0.002, 0.003, 0.0),
+                "rx": W(-0.2, 0.1, 1.0), "ry": W(-0.3, 0.3, 0.0), "rz": FREE()}, {}),
+    "quaternion window": ({"x": E(), "y": W(-0.01, 0.02, 1.0), "z": E(),
+                           "rx": W(-0.2, 0.2, 3.0), "ry": W(-0.1, 0.3, 0.5), "rz": E()},
+                          {"orientation_window": "quaternion"}),
+    "tilt cone": ({"x": E(), "y": E(), "z": E(), "rx": FREE(), "ry": FREE(), "rz": FREE()},
+                  {"tilt_cone": 0.2}),
+    "eta weight": ({"x": E(), "y": E(), "z": W(-0.01, 0.01, 1.0), "rx": W(-0.3, 0.3, 1.0),
+                    "ry": W(-0.3, 0.3, 1.0), "rz": FREE()}, {"eta_weight": 80.0}),
+}
+
+
+def _scenario(name: str, n: int = 40) -> Any:
+    return (drawing_scenario if name == "drawing" else spraying_scenario)(n_poses=n)
+
+
+def _ctx(scn: Any, **opts: Any) -> Context:
+    o = _options({**scn.options, **opts})
+    return Context(PlanningSetup.build(scn.cell, scn.path, scn.process), o)
+
+
+def _assert_same(a: Any, b: Any) -> None:
+    np.testing.assert_allclose(a.f, b.f, rtol=1e-12, atol=1e-14)
+    for x, y in ((a.g, b.g), (a.H, b.H), (a.c_eq, b.c_eq), (a.J_eq, b.J_eq),
+                 (a.c_in, b.c_in), (a.J_in, b.J_in)):
+        assert x.shape == y.shape
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("scenario", ["drawing", "spraying"])
+@pytest.mark.parametrize("config", list(CONFIGS))
+def test_engines_evaluate_the_same(scenario: str, config: str) -> None:
+    """f, g, H, constraints and Jacobians of both engines at random points (flange
+    mounting: drawing; stationary tool: spraying), collision terms off."""
+    scn = _scenario(scenario, 40)
+    ctx = _ctx(scn, collision=False)
+    tol, extra = CONFIGS[config]
+    spec = scn.process.model_copy(update={"tilt_cone": extra.get("tilt_cone")})
+    ts = build_terms(tol, spec, ctx.q_min, ctx.q_max, collision=False,
+                     eta_weight=extra.get("eta_weight", 0.0),
+                     orientation_window=extra.get("orientation_window", "rpy"),
+                     continuity_scale=np.linspace(1.0, 2.0, ctx.n))
+    rng = np.random.default_rng(5)
+    q0 = run_start(ctx, 0, _first_start(ctx)).q
+    assert len(q0) == 40
+    for k in range(1, 40, 8):
+        target = PoseTarget(ctx.path.poses[k], q0[k - 1], k)
+        probs = [PoseProblem(ts, target, ctx.kin, None, ctx.q_min, ctx.q_max, 0.06,
+                             engine=e) for e in ("reference", "compiled")]
+        for _ in range(4):
+            x = q0[k] + rng.uniform(-0.2, 0.2, ctx.n)
+            a, b = probs[0].evaluate(x), probs[1].evaluate(x)
+            _assert_same(a, b)
+            assert probs[0].cost_by_group(a.payload).keys() == \
+                probs[1].cost_by_group(b.payload).keys()
+            for g, v in probs[0].cost_by_group(a.payload).items():
+                np.testing.assert_allclose(probs[1].cost_by_group(b.payload)[g], v,
+                                           rtol=1e-12, atol=1e-15)
+
+
+def test_engines_evaluate_the_same_with_collision_terms() -> None:
+    """General terms (collision pairs) go through their residual code in both engines and
+    are appended to the kernel's rows: same values as the reference's stacking."""
+    scn = _scenario("drawing", 40)
+    ctx = _ctx(scn)
+    assert ctx.checker is not None
+    Q = run_start(ctx, 0, _first_start(ctx)).q
+    rng = np.random.default_rng(3)
+    seen = 0
+    for k in range(1, len(Q), 3):
+        pr = ctx.problem(k, Q[k - 1], None)
+        pc = PoseProblem(pr.terms, pr.target, ctx.kin, ctx.checker, pr.lb, pr.ub,
+                         pr.margin, engine="compiled")
+        pr = PoseProblem(pr.terms, pr.target, ctx.kin, ctx.checker, pr.lb, pr.ub,
+                         pr.margin, engine="reference")
+        x = Q[k] + rng.uniform(-0.3, 0.3, ctx.n)
+        a, b = pr.evaluate(x), pc.evaluate(x)
+        _assert_same(a, b)
+        seen += len(a.payload.pairs)
+        ra, rb = pr.cost_by_group(a.payload), pc.cost_by_group(b.payload)
+        assert ra.keys() == rb.keys()
+        for g in ra:
+            np.testing.assert_allclose(rb[g], ra[g], rtol=1e-12, atol=1e-15)
+    assert seen > 0  # some collision pairs were near, so the general path ran
+
+
+def _first_start(ctx: Context) -> np.ndarray:
+    from cellsvc.planning.optimal.planner import starting_configurations
+
+    st, _ = starting_configurations(ctx)
+    return st[0]
+
+
+@pytest.mark.parametrize("scenario", ["drawing", "spraying"])
+def test_engines_plan_the_same_series(scenario: str) -> None:
+    """40 poses from one start: the same path (1e-9) and cost with both engines."""
+    scn = _scenario(scenario, 40)
+    out = {}
+    for eng in ("reference", "compiled"):
+        ctx = _ctx(scn, collision=False, engine=eng)
+        out[eng] = run_start(ctx, 0, _first_start(ctx))
+    a, b = out["reference"], out["compiled"]
+    assert a.ok and b.ok and len(a.q) == len(b.q) == 40
+    np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(b.cost, a.cost, rtol=1e-9)
+    np.testing.assert_array_equal(b.iterations, a.iterations)
+
+
+def test_planning_is_independent_of_workers() -> None:
+    from cellsvc.planning import plan
+
+    scn = _scenario("drawing", 64)
+    res = [plan(scn.cell, scn.path, scn.process, planner="optimal", max_starts=3,
+                workers=w, **scn.options) for w in (1, 2)]
+    assert res[0].ok and res[1].ok
+    np.testing.assert_array_equal(res[0].q, res[1].q)
+    assert res[0].report["cost"] == res[1].report["cost"]
+    assert [s["cost"] for s in res[0].starts] == [s["cost"] for s in res[1].starts]
+
+
+def test_compiled_sqp_helpers_match_numpy() -> None:
+    """kernel.bfgs_pd / pd_or_gn against solver._bfgs + _pd_or_gn (the reference)."""
+    rng = np.random.default_rng(11)
+    n = 7
+    reg = 1e-9
+    for trial in range(200):
+        A = rng.normal(size=(n, n))
+        B = A @ A.T + 0.1 * np.eye(n)
+        Jo, Jn = rng.normal(size=(4, n)), rng.normal(size=(4, n))
+        Ho, Hn = Jo.T @ Jo, Jn.T @ Jn
+        if trial % 3 == 0:
+            Hn = Hn - 2.0 * np.eye(n)        # not PD: the Gauss-Newton fallback
+        s = rng.normal(size=n)
+        y = rng.normal(size=n) if trial % 2 else B @ s + 0.01 * rng.normal(size=n)
+        ref = _bfgs(B, s, y)
+        ref = _pd_or_gn(Hn + (ref - Ho), Hn, reg * np.eye(n))
+        got = kernel.bfgs_pd(B, s, y, Ho, Hn, reg)
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(kernel.pd_or_gn(Hn, Ho, reg),
+                                   _pd_or_gn(Hn, Ho, reg * np.eye(n)), rtol=0, atol=0)
+
+
+def test_sqp_result_engines_agree_on_one_problem() -> None:
+    scn = _scenario("spraying", 8)
+    ctx = _ctx(scn, collision=False)
+    q0 = _first_start(ctx)
+    pr = ctx.problem(0, q0, 1.0)
+    pc = PoseProblem(pr.terms, pr.target, ctx.kin, None, pr.lb, pr.ub, pr.margin,
+                     engine="compiled")
+    pr = PoseProblem(pr.terms, pr.target, ctx.kin, None, pr.lb, pr.ub, pr.margin,
+                     engine="reference")
+    a, b = solve_sqp(pr, q0, ctx.sqp), solve_sqp(pc, q0, ctx.sqp)
+    assert a.ok and b.ok and a.iterations == b.iterations
+    np.testing.assert_allclose(b.x, a.x, atol=1e-10)
