@@ -123,8 +123,9 @@ def evaluate_affine(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
                     meta: NDArray[np.int64], fi: NDArray[np.int64], scale: FloatArray,
                     off: FloatArray
                     ) -> tuple[float, FloatArray, FloatArray, FloatArray, FloatArray,
-                               FloatArray, FloatArray, FloatArray]:
-    """(f, g, H, R_costs, c_eq, J_eq, c_in, J_in) of the affine rows at x.
+                               FloatArray, FloatArray, FloatArray, float, float]:
+    """(f, g, H, R_costs, c_eq, J_eq, c_in, J_in, max violation, l1 violation) of the
+    affine rows at x.
 
     ``fi``, ``scale``, ``off``: the cost, equality and inequality blocks concatenated
     (sizes meta[8:11]); ``off`` with the pose's q_ref folded in."""
@@ -239,7 +240,50 @@ def evaluate_affine(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
             g[i] += a * v
             for j in range(n):
                 Hgn[i, j] += a * Jc[r, j]
-    return f, g, Hgn, Rc, ce, Je, ci, Ji
+    # Evaluation._violations: max and sum of |c_eq| and max(c_in, 0).
+    vmax = 0.0
+    v1 = 0.0
+    for r in range(me):
+        v = abs(ce[r])
+        vmax = max(vmax, v)
+        v1 += v
+    for r in range(mi):
+        v = max(ci[r], 0.0)
+        vmax = max(vmax, v)
+        v1 += v
+    return f, g, Hgn, Rc, ce, Je, ci, Ji, vmax, v1
+
+
+@njit
+def step_box(x: FloatArray, lb: FloatArray, ub: FloatArray, trust: float
+             ) -> tuple[FloatArray, FloatArray]:
+    """(max(lb - x, -trust), min(ub - x, trust)): the QP's simple bounds on the step."""
+    n = x.size
+    lo = np.empty(n)
+    hi = np.empty(n)
+    for i in range(n):
+        lo[i] = max(lb[i] - x[i], -trust)
+        hi[i] = min(ub[i] - x[i], trust)
+    return lo, hi
+
+
+@njit
+def qp_bounds(lo: FloatArray, hi: FloatArray, c_eq: FloatArray, c_in: FloatArray
+              ) -> tuple[FloatArray, FloatArray]:
+    """DAQP's (bu, bl): [hi; -c_eq; -c_in] and [lo; -c_eq; -1e30]."""
+    n, me, mi = lo.size, c_eq.size, c_in.size
+    bu = np.empty(n + me + mi)
+    bl = np.empty(n + me + mi)
+    for i in range(n):
+        bu[i] = hi[i]
+        bl[i] = lo[i]
+    for i in range(me):
+        bu[n + i] = -c_eq[i]
+        bl[n + i] = -c_eq[i]
+    for i in range(mi):
+        bu[n + me + i] = -c_in[i]
+        bl[n + me + i] = -1e30
+    return bu, bl
 
 
 @njit
@@ -315,3 +359,25 @@ def _is_pd(A: FloatArray) -> bool:
                 v -= L[i, k] * L[j, k]
             L[i, j] = v / ljj
     return True
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel of this module now: once in the
+    planning process, so worker processes forked from it inherit them instead of each
+    loading them again (~0.5 s CPU per process)."""
+    n = 2
+    z = np.zeros((6, n))
+    H = np.eye(4)
+    K = np.stack((H, H))
+    meta = np.array([1, 1, 1, 1, 0, 3, 7, 10, 1, 1, 1, 10 + n], dtype=np.int64)
+    fi = np.zeros(3, dtype=np.int64)
+    one = np.ones(3)
+    for mode in (0, 1):
+        evaluate_affine(mode, H, z, K, np.eye(3), np.zeros(3), np.zeros(n), meta, fi, one,
+                        one)
+    x = np.zeros(n)
+    lo, hi = step_box(x, x - 1.0, x + 1.0, 0.3)
+    qp_bounds(lo, hi, x, x)
+    E = np.eye(n)
+    bfgs_pd(E, x + 1.0, x + 1.0, E, E, 1e-9)
+    pd_or_gn(E, E, 1e-9)

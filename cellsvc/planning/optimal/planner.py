@@ -92,6 +92,10 @@ class Context:
         self._terms: dict[int, TermSet] = {}
         self.sqp = SQPOptions(max_iter=opts["max_iter"], constraint_tol=opts["constraint_tol"],
                               trust=opts["trust"])
+        if opts["engine"] == "compiled":
+            from cellsvc.planning.optimal.kernel import warm_up
+
+            warm_up()   # before any worker is forked: they inherit the loaded kernels
 
     def terms(self, seg: int) -> TermSet:
         if seg not in self._terms:

@@ -348,12 +348,13 @@ class PoseProblem:
             mode, Hraw, Jraw = 0, kin.H_B_TCP, kin.J_B_TCP
         c = self._c
         t = self.target
-        f, g, H, Rc, ce, Je, ci, Ji = evaluate_affine(
+        f, g, H, Rc, ce, Je, ci, Ji, vmax, v1 = evaluate_affine(
             mode, Hraw, Jraw, kin.K_kernel, t.R_MP, t.p_PM, x, c.k_meta, c.k_fi,
             c.k_scale, self._k_off)
         if not c.has_general:
             return Evaluation(f, g, H, ce, Je, ci, Ji,
-                              payload=_Point(x, ([None], [Rc]) if Rc.size else ([], [])))
+                              payload=_Point(x, ([None], [Rc]) if Rc.size else ([], [])),
+                              _viol=(vmax, v1))
         ev = self.pose_eval(x)
         grps: list[Any] = [None] if Rc.size else []
         rs: list[FloatArray] = [Rc] if Rc.size else []

@@ -31,6 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg.lapack import dpotrf as _dpotrf
 
+from cellsvc.planning.optimal import kernel as _k
+
 FloatArray = NDArray[np.float64]
 
 _EMPTY_ROWS = np.zeros((0, 0))
@@ -152,9 +154,11 @@ def _qp(
     b_in: FloatArray,
     qd: _QPData | None = None,
     A: FloatArray | None = None,
+    bounds: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray | None, FloatArray]:
     """Solve the dense QP with simple bounds; returns (p or None, multipliers of rows).
-    ``A``: [J_eq; J_in] if already stacked."""
+    ``A``: [J_eq; J_in] if already stacked; ``bounds``: DAQP's (bu, bl) if already built
+    (kernel.qp_bounds)."""
     n = g.size
     me, mi = b_eq.size, b_in.size
     sense, minus_inf = (qd or _QPData()).get(n, me, mi)
@@ -163,8 +167,11 @@ def _qp(
             A = np.concatenate((J_eq, J_in))
         else:
             A = J_eq if me else J_in
-    bu = np.concatenate((hi, b_eq, b_in))
-    bl = np.concatenate((lo, b_eq, minus_inf))
+    if bounds is None:
+        bu = np.concatenate((hi, b_eq, b_in))
+        bl = np.concatenate((lo, b_eq, minus_inf))
+    else:
+        bu, bl = bounds
     x, _, flag, info = daqp.solve(H, g, A, bu, bl, sense)
     if flag < 1:
         return None, np.zeros(me + mi)
@@ -220,8 +227,13 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
 
     ``B0``: initial Lagrangian Hessian, e.g. ``result.B`` of the previous pose of a series
     (consecutive problems are nearly the same, so the first step is close to Newton's).
+
+    With ``problem.engine == "compiled"`` the step box, QP bounds and the BFGS / positive
+    definiteness update run in compiled kernels (same arithmetic as the numpy helpers,
+    which the reference engine and any other problem use).
     """
     o = opts or SQPOptions()
+    compiled = getattr(problem, "engine", "reference") == "compiled"
     n = problem.n
     lb, ub = problem.lb, problem.ub
     x = np.minimum(np.maximum(np.asarray(x0, dtype=float), lb), ub)
@@ -241,15 +253,24 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
     # every point (a collision pair entering (5.28) changes it abruptly) and C, the BFGS
     # correction for the constraint curvature, carried from iteration to iteration and
     # from the previous pose (``B0`` is that C).
-    if B0 is not None and B0.shape == (n, n):
+    B0_ok = B0 is not None and B0.shape == (n, n)
+    if compiled:
+        B = _k.pd_or_gn(ev.H + B0 if B0_ok else ev.H, ev.H, o.hess_reg)
+    elif B0_ok:
         B = _pd_or_gn(ev.H + B0, ev.H, reg)
     else:
         B = _pd_or_gn(ev.H, ev.H, reg)
     for it in range(1, o.max_iter + 1):  # noqa: B007 - used after the loop
-        lo = np.maximum(lb - x, -trust)
-        hi = np.minimum(ub - x, trust)
+        if compiled:
+            lo, hi = _k.step_box(x, lb, ub, trust)
+            bounds = _k.qp_bounds(lo, hi, ev.c_eq, ev.c_in)
+        else:
+            lo = np.maximum(lb - x, -trust)
+            hi = np.minimum(ub - x, trust)
+            bounds = None
         H = B
-        p, lam = _qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in, qd, ev.A())
+        p, lam = _qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in, qd, ev.A(),
+                     bounds)
         elastic = p is None
         if elastic:
             p = _elastic_qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in,
@@ -310,9 +331,13 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
                 break
         x_old_f = ev.f
         x_new, ev_new = accepted
-        B = _bfgs(B, x_new - x, _lagrangian_grad_change(ev, ev_new, None if elastic else lam))
-        C = B - ev.H                                # correction beyond Gauss-Newton
-        B = _pd_or_gn(ev_new.H + C, ev_new.H, reg)
+        y = _lagrangian_grad_change(ev, ev_new, None if elastic else lam)
+        if compiled:
+            B = _k.bfgs_pd(B, x_new - x, y, ev.H, ev_new.H, o.hess_reg)
+        else:
+            B = _bfgs(B, x_new - x, y)
+            C = B - ev.H                            # correction beyond Gauss-Newton
+            B = _pd_or_gn(ev_new.H + C, ev_new.H, reg)
         x, ev = x_new, ev_new
         history.append(ev.f)
         if (
