@@ -10,7 +10,11 @@ Both validation scenarios (drawing: iiwa 14, Tab. 5.1; spraying: KR8 R1620, Tab.
   same point, timed interleaved (wall and CPU): SLSQP's ftol is the loosest of 1e-6..1e-12
   that reproduces its own ftol=1e-12 answer within 1e-8 in cost; accuracy of both is the
   cost gap to the best known optimum and the max constraint violation;
-- the ``graph`` planner of the fast-planner issue on the same scenarios.
+- the ``graph`` planner of the fast-planner issue on the same scenarios;
+- both engines of the planner (issue 17) in the same run, interleaved: ``compiled``
+  (numba kernels, the default; the figures without prefix) and ``reference`` (today's
+  numpy implementation; ``reference_*``), each with its (5.37) cost; CPU time includes
+  the worker processes (``resource.RUSAGE_CHILDREN``).
 Thesis (i7-8700K): drawing 70 ms/pose single core, 90 s total; spraying 36 ms/pose, 60 s.
 
 Usage: .venv/bin/python bench/optimal_planner.py [--poses 1024] [--starts 6] [--workers 2]
@@ -24,6 +28,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import sys
 import time
 from typing import Any
@@ -47,6 +52,13 @@ from cellsvc.scenarios.spraying import spraying_scenario
 SLSQP_FTOLS = (1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12)
 ACCURACY_COST = 1e-8        # cost gap to the best known optimum that counts as "equal"
 ACCURACY_VIOLATION = 1e-6   # hard constraints (m / rad)
+ENGINES = ("compiled", "reference")
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and of its finished children (the worker pools)."""
+    c = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + c.ru_utime + c.ru_stime
 
 
 def _slsqp(prob: Any, xs: np.ndarray, ftol: float) -> tuple[Any, float, float, int, int]:
@@ -92,14 +104,17 @@ def _slsqp_compare(scn: Any, Q: np.ndarray, n_probs: int, n_calib: int = 25
     ours and of SLSQP at ftol=1e-12, among points within the constraint tolerance). SLSQP's
     ftol is the loosest of SLSQP_FTOLS that gives its own ftol=1e-12 answer (within 1e-8
     in cost on the first ``n_calib`` problems), so it is not slowed by needless precision."""
-    o = _options({**scn.options, "collision": False})
+    # SLSQP calls the reference engine's evaluate (as before issue 17); ours runs on both.
+    o = _options({**scn.options, "collision": False, "engine": "reference"})
     ctx = Context(PlanningSetup.build(scn.cell, scn.path, scn.process), o)
-    probs = []
+    ctx_c = Context(ctx.setup, {**o, "engine": "compiled"})
+    probs, probs_c = [], []
     for k in range(1, min(n_probs + 1, len(Q))):
         xs = Q[k - 1] if k < 2 else (2 * Q[k - 1] - Q[k - 2] if k < 3
                                      else 3 * Q[k - 1] - 3 * Q[k - 2] + Q[k - 3])
         prob = ctx.problem(k, Q[k - 1], o["max_joint_step"])
         probs.append((prob, np.clip(xs, prob.lb, prob.ub)))
+        probs_c.append(ctx_c.problem(k, Q[k - 1], o["max_joint_step"]))
     def best(fs: list[tuple[float, float]]) -> float:
         ok = [f for f, v in fs if v <= ACCURACY_VIOLATION]
         return min(ok) if ok else float("nan")
@@ -120,13 +135,18 @@ def _slsqp_compare(scn: Any, Q: np.ndarray, n_probs: int, n_calib: int = 25
             break
     # Timed runs, interleaved per problem so a change of machine load hits both alike.
     # Ours as in the planner: the quasi-Newton correction B carried from pose k - 1.
-    ours, sl = [], []
-    B = None
-    for prob, xs in probs:
+    # ``ours``: the compiled engine (the default); ``ours_ref``: the reference engine.
+    ours, ours_ref, sl = [], [], []
+    B = B_ref = None
+    for (prob, xs), prob_c in zip(probs, probs_c, strict=True):
         w0, c0 = time.perf_counter(), time.process_time()
-        r = solve_sqp(prob, xs, ctx.sqp, B0=B)
+        r = solve_sqp(prob_c, xs, ctx.sqp, B0=B)
         ours.append((r, time.perf_counter() - w0, time.process_time() - c0))
         B = r.B
+        w0, c0 = time.perf_counter(), time.process_time()
+        r = solve_sqp(prob, xs, ctx.sqp, B0=B_ref)
+        ours_ref.append((r, time.perf_counter() - w0, time.process_time() - c0))
+        B_ref = r.B
         sl.append(_slsqp(prob, xs, ftol))
     tight_all = tight + [_slsqp(p, xs, 1e-12)[0] for p, xs in probs[n_calib:]]
     ref = [best([(ours[i][0].ev.f, ours[i][0].ev.violation()),
@@ -135,7 +155,12 @@ def _slsqp_compare(scn: Any, Q: np.ndarray, n_probs: int, n_calib: int = 25
     gap_s = np.array([sl[i][0].f - ref[i] for i in range(len(probs))])
     t_o, c_o = np.array([w for _, w, _ in ours]), np.array([c for _, _, c in ours])
     t_s, c_s = np.array([x[1] for x in sl]), np.array([x[2] for x in sl])
+    t_r, c_r = np.array([w for _, w, _ in ours_ref]), np.array([c for _, _, c in ours_ref])
     return {
+        "ours_reference_ms_median": float(np.median(t_r) * 1e3),
+        "ours_reference_cpu_ms_median": float(np.median(c_r) * 1e3),
+        "ours_engines_max_x_diff": float(max(np.max(np.abs(a[0].x - b[0].x))
+                                             for a, b in zip(ours, ours_ref, strict=True))),
         "ours_ms_median": float(np.median(t_o) * 1e3),
         "ours_cpu_ms_median": float(np.median(c_o) * 1e3),
         "slsqp_ms_median": float(np.median(t_s) * 1e3),
@@ -172,15 +197,39 @@ def _slsqp_compare(scn: Any, Q: np.ndarray, n_probs: int, n_calib: int = 25
 GRAPH_OPTIONS: dict[str, dict[str, Any]] = {"drawing": {}, "spraying": {}}
 
 
+def _plan_both(scn: Any, rounds: int, **opts: Any) -> dict[str, list[Any]]:
+    """plan() with each engine, ``rounds`` times, interleaved (alternating which goes
+    first); per engine a list of (result, wall s, cpu s)."""
+    out: dict[str, list[Any]] = {e: [] for e in ENGINES}
+    for i in range(rounds):
+        for eng in (ENGINES if i % 2 == 0 else ENGINES[::-1]):
+            w0, c0 = time.perf_counter(), _cpu()
+            r = plan(scn.cell, scn.path, scn.process, planner="optimal",
+                     **{**scn.options, **opts, "engine": eng})
+            out[eng].append((r, time.perf_counter() - w0, _cpu() - c0))
+    return out
+
+
 def _run(name: str, scn: Any, starts: int, workers: int, n_slsqp: int,
-         graph_poses: int) -> dict[str, Any]:
+         graph_poses: int, rounds: int = 1) -> dict[str, Any]:
     out: dict[str, Any] = {"poses": len(scn.path)}
-    t0 = time.perf_counter()
-    res = plan(scn.cell, scn.path, scn.process, planner="optimal", max_starts=starts,
-               workers=workers, **scn.options)
-    out["total_s"] = time.perf_counter() - t0
+    both = _plan_both(scn, rounds, max_starts=starts, workers=workers)
+    for eng in ENGINES:
+        pre = "" if eng == "compiled" else "reference_"
+        runs = both[eng]
+        r0 = runs[0][0]
+        out[pre + "total_s"] = float(np.median([w for _, w, _ in runs]))
+        out[pre + "total_cpu_s"] = float(np.median([c for _, _, c in runs]))
+        out[pre + "solve_ms_median"] = float(np.median(
+            [r.report.get("solve_ms_median") for r, _, _ in runs]))
+        out[pre + "cost"] = r0.report.get("cost") if r0.ok else None
+        out[pre + "ok"] = bool(r0.ok)
+    res = both["compiled"][0][0]
+    ref = both["reference"][0][0]
+    out["engines_max_path_diff"] = (float(np.max(np.abs(res.q - ref.q)))
+                                    if res.ok and ref.ok and res.q.shape == ref.q.shape
+                                    else None)
     out["ok"] = bool(res.ok)
-    out["solve_ms_median"] = res.report.get("solve_ms_median")
     out["solves"] = res.report.get("solves")
     out["starts_ok"] = sum(1 for s in res.starts if s["ok"])
     out["starts"] = len(res.starts)
@@ -192,12 +241,19 @@ def _run(name: str, scn: Any, starts: int, workers: int, n_slsqp: int,
         out["min_clearance_mm"] = float(res.report.get("min_clearance", np.nan) * 1e3)
     else:
         out["failure"] = res.failure.to_dict() if res.failure else None
-    t0 = time.perf_counter()
-    nc = plan(scn.cell, scn.path, scn.process, planner="optimal", max_starts=min(2, starts),
-              workers=workers, **{**scn.options, "collision": False})
-    out["nocollision_total_s"] = time.perf_counter() - t0
+    nb = _plan_both(scn, rounds, max_starts=min(2, starts), workers=workers,
+                    collision=False)
+    for eng in ENGINES:
+        pre = "" if eng == "compiled" else "reference_"
+        runs = nb[eng]
+        out[pre + "nocollision_total_s"] = float(np.median([w for _, w, _ in runs]))
+        out[pre + "nocollision_total_cpu_s"] = float(np.median([c for _, _, c in runs]))
+        out[pre + "nocollision_solve_ms_median"] = float(np.median(
+            [r.report.get("solve_ms_median") for r, _, _ in runs]))
+        out[pre + "nocollision_cost"] = (runs[0][0].report.get("cost") if runs[0][0].ok
+                                         else None)
+    nc = nb["compiled"][0][0]
     out["nocollision_ok"] = bool(nc.ok)
-    out["nocollision_solve_ms_median"] = nc.report.get("solve_ms_median")
     Q = res.q if res.ok and len(res.q) else (nc.q if nc.ok else None)
     if Q is not None and n_slsqp > 0:
         out["slsqp"] = _slsqp_compare(scn, Q, n_slsqp)
@@ -247,6 +303,8 @@ def main() -> None:
     ap.add_argument("--slsqp", type=int, default=100, help="per-pose problems compared")
     ap.add_argument("--graph-poses", type=int, default=1024,
                     help="poses of the graph-planner comparison (0: skip)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="plan() runs per engine (interleaved); medians reported")
     ap.add_argument("--quick", action="store_true",
                     help="256 poses, 2 starts, 100 SLSQP problems, 16 graph poses")
     a = ap.parse_args()
@@ -258,13 +316,18 @@ def main() -> None:
     figs: dict[str, Any] = {}
     for name, scn in (("drawing", drawing_scenario(n_poses=a.poses)),
                       ("spraying", spraying_scenario(n_poses=a.poses))):
-        r = _run(name, scn, a.starts, a.workers, a.slsqp, a.graph_poses)
+        r = _run(name, scn, a.starts, a.workers, a.slsqp, a.graph_poses, a.rounds)
         figs[name] = r
         print(f"\n== {name} ({r['poses']} poses) ==")
         print(f"  optimal: ok={r['ok']} starts ok {r['starts_ok']}/{r['starts']}  "
               f"total {r['total_s']:.1f} s  per-pose solve median "
               f"{r['solve_ms_median']:.2f} ms over {r['solves']} solves; timings "
               f"{r['timings']}")
+        print(f"  reference engine: ok={r['reference_ok']} total {r['reference_total_s']:.1f} s "
+              f"(CPU {r['reference_total_cpu_s']:.1f} s; compiled {r['total_cpu_s']:.1f} s), "
+              f"per-pose solve median {r['reference_solve_ms_median']:.2f} ms; (5.37) cost "
+              f"compiled {r['cost']} vs reference {r['reference_cost']}; max path difference "
+              f"{r['engines_max_path_diff']}")
         if r["ok"]:
             print(f"    used deviation: pos {r['max_dev_pos_mm']:.2e} mm, rpy "
                   f"{r['max_dev_rpy_deg']} deg, min clearance {r['min_clearance_mm']:.1f} mm")
@@ -272,7 +335,9 @@ def main() -> None:
             print(f"    failure: {r.get('failure')}")
         print(f"  optimal without collision terms: ok={r['nocollision_ok']} total "
               f"{r['nocollision_total_s']:.1f} s, per-pose median "
-              f"{r['nocollision_solve_ms_median']:.2f} ms")
+              f"{r['nocollision_solve_ms_median']:.2f} ms; reference engine total "
+              f"{r['reference_nocollision_total_s']:.1f} s, per-pose median "
+              f"{r['reference_nocollision_solve_ms_median']:.2f} ms")
         if "slsqp" in r:
             s = r["slsqp"]
             print(f"  per-pose problem, ours vs scipy SLSQP ({s['problems']} problems, no "
@@ -283,7 +348,8 @@ def main() -> None:
                   f"{s['max_violation_ours']:.1e}, SLSQP {s['max_violation_slsqp']:.1e}; "
                   f"problem evaluations per solve (median) ours "
                   f"{s['evaluations_ours_median']:.0f}, SLSQP fun+jac calls "
-                  f"{s['evaluations_slsqp_median']:.0f} ({s['slsqp_iterations_median']:.0f} it)")
+                  f"{s['evaluations_slsqp_median']:.0f} ({s['slsqp_iterations_median']:.0f} it)"
+                  f"; ours on the reference engine {s['ours_reference_ms_median']:.2f} ms")
         if "graph" in r:
             print(f"  graph planner, first {r['graph']['poses']} poses: {r['graph']}")
             print(f"  optimal, same poses: {r['optimal_prefix']}")
@@ -295,10 +361,25 @@ def main() -> None:
         flat[f"{name}_total_s"] = round(r["total_s"], 3)
         flat[f"{name}_solve_ms_median"] = r["solve_ms_median"]
         flat[f"{name}_nocollision_solve_ms_median"] = r["nocollision_solve_ms_median"]
+        flat[f"{name}_total_cpu_s"] = round(r["total_cpu_s"], 3)
+        flat[f"{name}_reference_total_s"] = round(r["reference_total_s"], 3)
+        flat[f"{name}_reference_total_cpu_s"] = round(r["reference_total_cpu_s"], 3)
+        flat[f"{name}_reference_solve_ms_median"] = r["reference_solve_ms_median"]
+        flat[f"{name}_reference_nocollision_solve_ms_median"] = \
+            r["reference_nocollision_solve_ms_median"]
+        flat[f"{name}_nocollision_total_s"] = round(r["nocollision_total_s"], 3)
+        flat[f"{name}_reference_nocollision_total_s"] = round(
+            r["reference_nocollision_total_s"], 3)
+        flat[f"{name}_cost"] = r["cost"]
+        flat[f"{name}_reference_cost"] = r["reference_cost"]
+        flat[f"{name}_nocollision_cost"] = r["nocollision_cost"]
+        flat[f"{name}_reference_nocollision_cost"] = r["reference_nocollision_cost"]
+        flat[f"{name}_engines_max_path_diff"] = r["engines_max_path_diff"]
         if "slsqp" in r:
             flat[f"{name}_slsqp_ms_median"] = round(r["slsqp"]["slsqp_ms_median"], 4)
             sq = r["slsqp"]
             flat[f"{name}_ours_ms_median"] = round(sq["ours_ms_median"], 4)
+            flat[f"{name}_ours_reference_ms_median"] = round(sq["ours_reference_ms_median"], 4)
             flat[f"{name}_ours_cpu_ms_median"] = round(sq["ours_cpu_ms_median"], 4)
             flat[f"{name}_slsqp_cpu_ms_median"] = round(sq["slsqp_cpu_ms_median"], 4)
             flat[f"{name}_ours_vs_slsqp_speedup"] = round(sq["speedup"], 2)
