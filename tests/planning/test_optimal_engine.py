@@ -147,7 +147,8 @@ def test_planning_is_independent_of_workers() -> None:
 
 
 def test_compiled_sqp_helpers_match_numpy() -> None:
-    """kernel.bfgs_pd / pd_or_gn against solver._bfgs + _pd_or_gn (the reference)."""
+    """kernel.bfgs_pd / pd_or_gn / qp_bounds against solver._bfgs + _pd_or_gn and the
+    bound vectors of solver._qp (the reference)."""
     rng = np.random.default_rng(11)
     n = 7
     reg = 1e-9
@@ -162,10 +163,18 @@ def test_compiled_sqp_helpers_match_numpy() -> None:
         y = rng.normal(size=n) if trial % 2 else B @ s + 0.01 * rng.normal(size=n)
         ref = _bfgs(B, s, y)
         ref = _pd_or_gn(Hn + (ref - Ho), Hn, reg * np.eye(n))
-        got = kernel.bfgs_pd(B, s, y, Ho, Hn, reg)
+        got = np.empty((n, n))
+        kernel.bfgs_pd(B, s, y, Ho, Hn, reg, got)
         np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(kernel.pd_or_gn(Hn, Ho, reg),
                                    _pd_or_gn(Hn, Ho, reg * np.eye(n)), rtol=0, atol=0)
+        x, ce, ci = rng.normal(size=n), rng.normal(size=trial % 3), rng.normal(size=4)
+        lb, ub = -np.abs(rng.normal(size=n)), np.abs(rng.normal(size=n))
+        bu, bl = np.empty(n + ce.size + 4), np.empty(n + ce.size + 4)
+        kernel.qp_bounds(x, lb, ub, 0.3, ce, ci, bu, bl)
+        lo, hi = np.maximum(lb - x, -0.3), np.minimum(ub - x, 0.3)
+        np.testing.assert_array_equal(bu, np.concatenate((hi, -ce, -ci)))
+        np.testing.assert_array_equal(bl, np.concatenate((lo, -ce, np.full(4, -1e30))))
 
 
 def test_sqp_result_engines_agree_on_one_problem() -> None:

@@ -121,14 +121,15 @@ def tcp_in_p(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
 def evaluate_affine(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray,
                     R_MP: FloatArray, p_PM: FloatArray, x: FloatArray,
                     meta: NDArray[np.int64], fi: NDArray[np.int64], scale: FloatArray,
-                    off: FloatArray
-                    ) -> tuple[float, FloatArray, FloatArray, FloatArray, FloatArray,
-                               FloatArray, FloatArray, FloatArray, float, float]:
-    """(f, g, H, R_costs, c_eq, J_eq, c_in, J_in, max violation, l1 violation) of the
-    affine rows at x.
+                    off: FloatArray, g: FloatArray, Hgn: FloatArray, Rc: FloatArray,
+                    c: FloatArray, A: FloatArray) -> tuple[float, float, float]:
+    """(f, max violation, l1 violation) of the affine rows at x; fills g (n,), the
+    Gauss-Newton Hessian Hgn (n, n), the cost residuals Rc, the constraint values
+    c = [c_eq; c_in] and their Jacobian rows A = [J_eq; J_in].
 
     ``fi``, ``scale``, ``off``: the cost, equality and inequality blocks concatenated
-    (sizes meta[8:11]); ``off`` with the pose's q_ref folded in."""
+    (sizes meta[8:11]); ``off`` with the pose's q_ref folded in. Outputs are passed in:
+    boxing eight returned arrays cost more than the arithmetic."""
     n = x.size
     H_P_T, J = tcp_in_p(mode, Hraw, Jraw, K)
     mf = meta[11]
@@ -205,12 +206,7 @@ def evaluate_affine(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
             for j in range(n):
                 JF[b + i, j] = 1.0 if i == j else 0.0
     mc, me, mi = meta[8], meta[9], meta[10]
-    Rc = np.empty(mc)
     Jc = np.empty((mc, n))
-    ce = np.empty(me)
-    Je = np.empty((me, n))
-    ci = np.empty(mi)
-    Ji = np.empty((mi, n))
     for r in range(mc + me + mi):
         k = fi[r]
         sc_ = scale[r]
@@ -219,20 +215,16 @@ def evaluate_affine(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
             Rc[r] = v
             for j in range(n):
                 Jc[r, j] = JF[k, j] * sc_
-        elif r < mc + me:
-            ce[r - mc] = v
-            for j in range(n):
-                Je[r - mc, j] = JF[k, j] * sc_
         else:
-            ci[r - mc - me] = v
+            c[r - mc] = v
             for j in range(n):
-                Ji[r - mc - me, j] = JF[k, j] * sc_
+                A[r - mc, j] = JF[k, j] * sc_
     f = 0.0
     for r in range(mc):
         f += Rc[r] * Rc[r]
     f *= 0.5
-    g = np.zeros(n)
-    Hgn = np.zeros((n, n))
+    g[:] = 0.0
+    Hgn[:, :] = 0.0
     for r in range(mc):
         v = Rc[r]
         for i in range(n):
@@ -244,54 +236,40 @@ def evaluate_affine(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
     vmax = 0.0
     v1 = 0.0
     for r in range(me):
-        v = abs(ce[r])
+        v = abs(c[r])
         vmax = max(vmax, v)
         v1 += v
-    for r in range(mi):
-        v = max(ci[r], 0.0)
+    for r in range(me, me + mi):
+        v = max(c[r], 0.0)
         vmax = max(vmax, v)
         v1 += v
-    return f, g, Hgn, Rc, ce, Je, ci, Ji, vmax, v1
+    return f, vmax, v1
 
 
 @njit
-def step_box(x: FloatArray, lb: FloatArray, ub: FloatArray, trust: float
-             ) -> tuple[FloatArray, FloatArray]:
-    """(max(lb - x, -trust), min(ub - x, trust)): the QP's simple bounds on the step."""
-    n = x.size
-    lo = np.empty(n)
-    hi = np.empty(n)
+def qp_bounds(x: FloatArray, lb: FloatArray, ub: FloatArray, trust: float,
+              c_eq: FloatArray, c_in: FloatArray, bu: FloatArray, bl: FloatArray) -> None:
+    """DAQP's bounds, filled in: bu = [hi; -c_eq; -c_in], bl = [lo; -c_eq; -1e30] with
+    the step box lo = max(lb - x, -trust), hi = min(ub - x, trust)."""
+    n, me, mi = x.size, c_eq.size, c_in.size
     for i in range(n):
-        lo[i] = max(lb[i] - x[i], -trust)
-        hi[i] = min(ub[i] - x[i], trust)
-    return lo, hi
-
-
-@njit
-def qp_bounds(lo: FloatArray, hi: FloatArray, c_eq: FloatArray, c_in: FloatArray
-              ) -> tuple[FloatArray, FloatArray]:
-    """DAQP's (bu, bl): [hi; -c_eq; -c_in] and [lo; -c_eq; -1e30]."""
-    n, me, mi = lo.size, c_eq.size, c_in.size
-    bu = np.empty(n + me + mi)
-    bl = np.empty(n + me + mi)
-    for i in range(n):
-        bu[i] = hi[i]
-        bl[i] = lo[i]
+        bl[i] = max(lb[i] - x[i], -trust)
+        bu[i] = min(ub[i] - x[i], trust)
     for i in range(me):
         bu[n + i] = -c_eq[i]
         bl[n + i] = -c_eq[i]
     for i in range(mi):
         bu[n + me + i] = -c_in[i]
         bl[n + me + i] = -1e30
-    return bu, bl
 
 
 @njit
 def bfgs_pd(B: FloatArray, s: FloatArray, y: FloatArray, H_old: FloatArray,
-            H_new: FloatArray, reg: float) -> FloatArray:
-    """solver._bfgs (Powell-damped BFGS) then _pd_or_gn(H_new + (B' - H_old), H_new, reg I):
-    the new Lagrangian Hessian of one SQP step. Positive definiteness by a Cholesky
-    factorisation (pivots > 0, as LAPACK's dpotrf decides)."""
+            H_new: FloatArray, reg: float, out: FloatArray) -> None:
+    """out = solver._bfgs (Powell-damped BFGS), then
+    _pd_or_gn(H_new + (B' - H_old), H_new, reg I): the new Lagrangian Hessian of one SQP
+    step. Positive definiteness by a Cholesky factorisation (pivots > 0, as LAPACK's
+    dpotrf decides)."""
     n = s.size
     Bs = B @ s
     sBs = 0.0
@@ -313,17 +291,16 @@ def bfgs_pd(B: FloatArray, s: FloatArray, y: FloatArray, H_old: FloatArray,
         for i in range(n):
             for j in range(n):
                 Bn[i, j] = B[i, j] - Bs[i] * Bs[j] / sBs + r[i] * r[j] / sr
-    M = np.empty((n, n))
     for i in range(n):
         for j in range(n):
-            M[i, j] = H_new[i, j] + (Bn[i, j] - H_old[i, j])
-        M[i, i] += reg
-    if _is_pd(M):
-        return M
-    out = H_new.copy()
-    for i in range(n):
+            out[i, j] = H_new[i, j] + (Bn[i, j] - H_old[i, j])
         out[i, i] += reg
-    return out
+    if _is_pd(out):
+        return
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = H_new[i, j]
+        out[i, i] += reg
 
 
 @njit
@@ -372,12 +349,12 @@ def warm_up() -> None:
     meta = np.array([1, 1, 1, 1, 0, 3, 7, 10, 1, 1, 1, 10 + n], dtype=np.int64)
     fi = np.zeros(3, dtype=np.int64)
     one = np.ones(3)
-    for mode in (0, 1):
-        evaluate_affine(mode, H, z, K, np.eye(3), np.zeros(3), np.zeros(n), meta, fi, one,
-                        one)
     x = np.zeros(n)
-    lo, hi = step_box(x, x - 1.0, x + 1.0, 0.3)
-    qp_bounds(lo, hi, x, x)
     E = np.eye(n)
-    bfgs_pd(E, x + 1.0, x + 1.0, E, E, 1e-9)
+    for mode in (0, 1):
+        evaluate_affine(mode, H, z, K, np.eye(3), np.zeros(3), x, meta, fi, one, one,
+                        np.empty(n), np.empty((n, n)), np.empty(1), np.empty(2),
+                        np.empty((2, n)))
+    qp_bounds(x, x - 1.0, x + 1.0, 0.3, x, x, np.empty(3 * n), np.empty(3 * n))
+    bfgs_pd(E, x + 1.0, x + 1.0, E, E, 1e-9, np.empty((n, n)))
     pd_or_gn(E, E, 1e-9)

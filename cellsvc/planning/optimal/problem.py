@@ -175,6 +175,7 @@ class _Compiled:
                                 layout.get("rpy", 0), layout.get("q", 0),
                                 self.costs.m, self.eqs.m, self.ineqs.m, k], dtype=np.int64)
         self.has_general = bool(self.gen_costs or self.gen_eqs or self.gen_ineqs)
+        self.k_m = self.eqs.m + self.ineqs.m
 
     def features_at(self, ev: PoseEval) -> tuple[FloatArray, FloatArray]:
         """(F, dF/dq) of the used features at ev, stacked in layout order.
@@ -348,13 +349,20 @@ class PoseProblem:
             mode, Hraw, Jraw = 0, kin.H_B_TCP, kin.J_B_TCP
         c = self._c
         t = self.target
-        f, g, H, Rc, ce, Je, ci, Ji, vmax, v1 = evaluate_affine(
+        me = c.eqs.m
+        g = np.empty(self.n)
+        H = np.empty((self.n, self.n))
+        Rc = np.empty(c.costs.m)
+        cc = np.empty(c.k_m)
+        A = np.empty((c.k_m, self.n))
+        f, vmax, v1 = evaluate_affine(
             mode, Hraw, Jraw, kin.K_kernel, t.R_MP, t.p_PM, x, c.k_meta, c.k_fi,
-            c.k_scale, self._k_off)
+            c.k_scale, self._k_off, g, H, Rc, cc, A)
+        ce, ci, Je, Ji = cc[:me], cc[me:], A[:me], A[me:]
         if not c.has_general:
             return Evaluation(f, g, H, ce, Je, ci, Ji,
                               payload=_Point(x, ([None], [Rc]) if Rc.size else ([], [])),
-                              _viol=(vmax, v1))
+                              _viol=(vmax, v1), _A=A)
         ev = self.pose_eval(x)
         grps: list[Any] = [None] if Rc.size else []
         rs: list[FloatArray] = [Rc] if Rc.size else []

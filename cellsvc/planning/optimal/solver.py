@@ -262,8 +262,10 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
         B = _pd_or_gn(ev.H, ev.H, reg)
     for it in range(1, o.max_iter + 1):  # noqa: B007 - used after the loop
         if compiled:
-            lo, hi = _k.step_box(x, lb, ub, trust)
-            bounds = _k.qp_bounds(lo, hi, ev.c_eq, ev.c_in)
+            m = n + ev.c_eq.size + ev.c_in.size
+            bounds = (np.empty(m), np.empty(m))
+            _k.qp_bounds(x, lb, ub, trust, ev.c_eq, ev.c_in, *bounds)
+            hi, lo = bounds[0][:n], bounds[1][:n]
         else:
             lo = np.maximum(lb - x, -trust)
             hi = np.minimum(ub - x, trust)
@@ -333,7 +335,9 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
         x_new, ev_new = accepted
         y = _lagrangian_grad_change(ev, ev_new, None if elastic else lam)
         if compiled:
-            B = _k.bfgs_pd(B, x_new - x, y, ev.H, ev_new.H, o.hess_reg)
+            Bn = np.empty((n, n))
+            _k.bfgs_pd(B, x_new - x, y, ev.H, ev_new.H, o.hess_reg, Bn)
+            B = Bn
         else:
             B = _bfgs(B, x_new - x, y)
             C = B - ev.H                            # correction beyond Gauss-Newton
