@@ -189,3 +189,21 @@ def test_sqp_result_engines_agree_on_one_problem() -> None:
     a, b = solve_sqp(pr, q0, ctx.sqp), solve_sqp(pc, q0, ctx.sqp)
     assert a.ok and b.ok and a.iterations == b.iterations
     np.testing.assert_allclose(b.x, a.x, atol=1e-10)
+
+
+def test_daqp_leaves_the_shared_sense_flags_unchanged() -> None:
+    """The compiled SQP shares one DAQP ``sense`` array per problem shape across solves
+    (solver._sense); DAQP must not write its active set into it."""
+    import daqp
+
+    from cellsvc.planning.optimal.solver import _sense
+
+    sense = _sense(2, 1, 1)
+    before = sense.copy()
+    H, f = np.eye(2), np.array([1.0, 1.0])
+    A = np.array([[1.0, 0.0], [1.0, 1.0]])
+    bu, bl = np.array([10.0, 10.0, 0.5, -2.0]), np.array([-10.0, -10.0, 0.5, -1e30])
+    x, _, flag, info = daqp.solve(H, f, A, bu, bl, sense)
+    assert flag == 1 and info["lam"][3] > 0          # the inequality row is active
+    np.testing.assert_allclose(x, [0.5, -2.5])
+    np.testing.assert_array_equal(sense, before)

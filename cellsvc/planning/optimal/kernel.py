@@ -264,6 +264,42 @@ def qp_bounds(x: FloatArray, lb: FloatArray, ub: FloatArray, trust: float,
 
 
 @njit
+def half_sq_sums(r: FloatArray, slices: NDArray[np.int64]) -> FloatArray:
+    """1/2 |r[a:b]|^2 for each row (a, b) of ``slices``: the cost of each affine term."""
+    out = np.empty(slices.shape[0])
+    for t in range(slices.shape[0]):
+        s = 0.0
+        for i in range(slices[t, 0], slices[t, 1]):
+            s += r[i] * r[i]
+        out[t] = 0.5 * s
+    return out
+
+
+@njit
+def post_qp(p: FloatArray, lam: FloatArray, g: FloatArray, H: FloatArray, x: FloatArray,
+            lb: FloatArray, ub: FloatArray, xn: FloatArray
+            ) -> tuple[float, float, float, float]:
+    """(max |lam|, max |p|, g'p, p'Hp) of a QP step; xn = min(max(x + p, lb), ub), the
+    full step's trial point."""
+    n = p.size
+    lam_max = 0.0
+    for i in range(lam.size):
+        lam_max = max(lam_max, abs(lam[i]))
+    step = 0.0
+    gp = 0.0
+    pHp = 0.0
+    for i in range(n):
+        step = max(step, abs(p[i]))
+        gp += g[i] * p[i]
+        Hp = 0.0
+        for j in range(n):
+            Hp += H[i, j] * p[j]
+        pHp += p[i] * Hp
+        xn[i] = min(max(x[i] + p[i], lb[i]), ub[i])
+    return lam_max, step, gp, pHp
+
+
+@njit
 def bfgs_pd(B: FloatArray, s: FloatArray, y: FloatArray, H_old: FloatArray,
             H_new: FloatArray, reg: float, out: FloatArray) -> None:
     """out = solver._bfgs (Powell-damped BFGS), then
@@ -356,5 +392,7 @@ def warm_up() -> None:
                         np.empty(n), np.empty((n, n)), np.empty(1), np.empty(2),
                         np.empty((2, n)))
     qp_bounds(x, x - 1.0, x + 1.0, 0.3, x, x, np.empty(3 * n), np.empty(3 * n))
+    post_qp(x, x, x, E, x, x - 1.0, x + 1.0, np.empty(n))
+    half_sq_sums(x, np.zeros((1, 2), dtype=np.int64))
     bfgs_pd(E, x + 1.0, x + 1.0, E, E, 1e-9, np.empty((n, n)))
     pd_or_gn(E, E, 1e-9)

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellsvc.model.process import AXES, AxisTolerance, ProcessSpec
-from cellsvc.planning.optimal.kernel import evaluate_affine
+from cellsvc.planning.optimal.kernel import evaluate_affine, half_sq_sums
 from cellsvc.planning.optimal.solver import Evaluation
 from cellsvc.planning.optimal.terms import (
     CollisionHard,
@@ -176,6 +176,23 @@ class _Compiled:
                                 self.costs.m, self.eqs.m, self.ineqs.m, k], dtype=np.int64)
         self.has_general = bool(self.gen_costs or self.gen_eqs or self.gen_ineqs)
         self.k_m = self.eqs.m + self.ineqs.m
+        self.k_offset = np.concatenate([x.offset for x in b])
+        self.k_ref_rows = np.concatenate(
+            [x.ref_rows + a for x, a in zip(b, (0, self.costs.m, self.costs.m + self.eqs.m),
+                                            strict=True)]).astype(np.intp)
+        self.k_ref_q = np.concatenate([x.ref_q for x in b]).astype(np.intp)
+        self.k_ref_scale = self.k_scale[self.k_ref_rows]
+        self.k_slices = np.array([(a, b_) for _, a, b_ in self.cost_slices],
+                                 dtype=np.int64).reshape(-1, 2)
+        self.k_slice_groups = [g for g, _, _ in self.cost_slices]
+
+    def k_offsets(self, q_ref: FloatArray) -> FloatArray:
+        """The offsets of all three blocks at q_ref, concatenated (as _Block.offsets)."""
+        if not self.k_ref_rows.size:
+            return self.k_offset
+        o = self.k_offset.copy()
+        o[self.k_ref_rows] -= self.k_ref_scale * q_ref[self.k_ref_q]
+        return o
 
     def features_at(self, ev: PoseEval) -> tuple[FloatArray, FloatArray]:
         """(F, dF/dq) of the used features at ev, stacked in layout order.
@@ -317,17 +334,17 @@ class PoseProblem:
         self.margin = collision_margin
         c = self._c = terms.compiled(self.n)
         q_ref = np.asarray(target.q_ref, dtype=float)
-        self._off_c = c.costs.offsets(q_ref)
-        self._off_e = c.eqs.offsets(q_ref)
-        self._off_i = c.ineqs.offsets(q_ref)
         if engine not in ("compiled", "reference"):
             raise ValueError(f"engine must be 'compiled' or 'reference', not {engine!r}")
         self.engine = engine
         # Bound once per problem (no extra call level per evaluation, either engine).
         if engine == "compiled":
-            self._k_off = np.concatenate((self._off_c, self._off_e, self._off_i))
+            self._k_off = c.k_offsets(q_ref)
             self.evaluate = self.evaluate_compiled    # type: ignore[method-assign]
         else:
+            self._off_c = c.costs.offsets(q_ref)
+            self._off_e = c.eqs.offsets(q_ref)
+            self._off_i = c.ineqs.offsets(q_ref)
             self.evaluate = self.evaluate_reference   # type: ignore[method-assign]
 
     def pose_eval(self, x: FloatArray) -> PoseEval:
@@ -430,6 +447,16 @@ class PoseProblem:
     def cost_by_group(self, ev: PoseEval) -> dict[str, float]:
         out: dict[str, float] = {}
         cached = getattr(ev, "cost_residuals", None)
+        if cached is not None and self.engine == "compiled":
+            c = self._c
+            for grp, r in zip(*cached, strict=True):
+                if grp is None:         # the affine block: per term, in one kernel
+                    for g, v in zip(c.k_slice_groups, half_sq_sums(r, c.k_slices).tolist(),
+                                    strict=True):
+                        out[g] = out.get(g, 0.0) + v
+                else:
+                    out[grp] = out.get(grp, 0.0) + 0.5 * float(r @ r)
+            return out
         if cached is not None:
             for grp, r in zip(*cached, strict=True):
                 if grp is None:         # the affine block: split by term

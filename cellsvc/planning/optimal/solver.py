@@ -154,11 +154,9 @@ def _qp(
     b_in: FloatArray,
     qd: _QPData | None = None,
     A: FloatArray | None = None,
-    bounds: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray | None, FloatArray]:
     """Solve the dense QP with simple bounds; returns (p or None, multipliers of rows).
-    ``A``: [J_eq; J_in] if already stacked; ``bounds``: DAQP's (bu, bl) if already built
-    (kernel.qp_bounds)."""
+    ``A``: [J_eq; J_in] if already stacked."""
     n = g.size
     me, mi = b_eq.size, b_in.size
     sense, minus_inf = (qd or _QPData()).get(n, me, mi)
@@ -167,11 +165,8 @@ def _qp(
             A = np.concatenate((J_eq, J_in))
         else:
             A = J_eq if me else J_in
-    if bounds is None:
-        bu = np.concatenate((hi, b_eq, b_in))
-        bl = np.concatenate((lo, b_eq, minus_inf))
-    else:
-        bu, bl = bounds
+    bu = np.concatenate((hi, b_eq, b_in))
+    bl = np.concatenate((lo, b_eq, minus_inf))
     x, _, flag, info = daqp.solve(H, g, A, bu, bl, sense)
     if flag < 1:
         return None, np.zeros(me + mi)
@@ -261,33 +256,55 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
     else:
         B = _pd_or_gn(ev.H, ev.H, reg)
     for it in range(1, o.max_iter + 1):  # noqa: B007 - used after the loop
+        H = B
+        xn_full = None                      # x + p clipped to the bounds, if computed
         if compiled:
-            m = n + ev.c_eq.size + ev.c_in.size
-            bounds = (np.empty(m), np.empty(m))
-            _k.qp_bounds(x, lb, ub, trust, ev.c_eq, ev.c_in, *bounds)
-            hi, lo = bounds[0][:n], bounds[1][:n]
+            # DAQP called directly with the bounds from one kernel, and the scalars of the
+            # step (|lam|_max, |p|_max, g'p, p'Hp, the clipped full step) from another.
+            me, mi = ev.c_eq.size, ev.c_in.size
+            m = n + me + mi
+            bu, bl = np.empty(m), np.empty(m)
+            _k.qp_bounds(x, lb, ub, trust, ev.c_eq, ev.c_in, bu, bl)
+            xq, _, flag, info = daqp.solve(H, ev.g, ev.A(), bu, bl, _sense(n, me, mi))
+            elastic = flag < 1
+            if elastic:
+                lo, hi = bl[:n], bu[:n]
+                p = _elastic_qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in,
+                                o.elastic_weight)
+                step = float(np.abs(p).max()) if n else 0.0
+                gp = float(ev.g @ p)
+            else:
+                p = xq
+                lam = info["lam"][n:]
+                xn_full = np.empty(n)
+                lam_max, step, gp, pHp = _k.post_qp(p, lam, ev.g, H, x, lb, ub, xn_full)
+                if lam.size:
+                    mu = max(mu, 1.5 * lam_max)
+            viol_max, viol1 = ev._violations()
+            if viol_max <= o.constraint_tol and not elastic and (
+                    step <= o.step_tol
+                    or -(gp + 0.5 * pHp) <= o.cost_tol * (1.0 + abs(ev.f))):
+                status = "converged"
+                break
         else:
             lo = np.maximum(lb - x, -trust)
             hi = np.minimum(ub - x, trust)
-            bounds = None
-        H = B
-        p, lam = _qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in, qd, ev.A(),
-                     bounds)
-        elastic = p is None
-        if elastic:
-            p = _elastic_qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in,
-                            o.elastic_weight)
-        elif lam.size:
-            mu = max(mu, 1.5 * float(np.abs(lam).max()))
-        viol_max, viol1 = ev._violations()
-        step = float(np.abs(p).max()) if n else 0.0
-        gp = float(ev.g @ p)
-        if viol_max <= o.constraint_tol and not elastic and (
-                step <= o.step_tol
-                or -(gp + 0.5 * float(p @ (H @ p))) <= o.cost_tol * (1.0 + abs(ev.f))):
-            # Feasible and the QP model predicts (almost) nothing more to gain.
-            status = "converged"
-            break
+            p, lam = _qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in, qd, ev.A())
+            elastic = p is None
+            if elastic:
+                p = _elastic_qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in,
+                                o.elastic_weight)
+            elif lam.size:
+                mu = max(mu, 1.5 * float(np.abs(lam).max()))
+            viol_max, viol1 = ev._violations()
+            step = float(np.abs(p).max()) if n else 0.0
+            gp = float(ev.g @ p)
+            if viol_max <= o.constraint_tol and not elastic and (
+                    step <= o.step_tol
+                    or -(gp + 0.5 * float(p @ (H @ p))) <= o.cost_tol * (1.0 + abs(ev.f))):
+                # Feasible and the QP model predicts (almost) nothing more to gain.
+                status = "converged"
+                break
         # Directional derivative of the l1 merit along p (the QP step removes the linear
         # violation, or reduces it in the elastic case).
         merit0 = ev.f + mu * viol1
@@ -305,7 +322,11 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
         alpha = 1.0
         accepted = None
         for bt in range(o.max_backtracks):
-            xn = np.minimum(np.maximum(x + p if alpha == 1.0 else x + alpha * p, lb), ub)
+            if bt == 0 and xn_full is not None:
+                xn = xn_full
+            else:
+                xn = np.minimum(np.maximum(x + p if alpha == 1.0 else x + alpha * p, lb),
+                                ub)
             evn = problem.evaluate(xn)
             n_ev += 1
             l1n = evn.l1_violation()
@@ -438,6 +459,19 @@ def _pd_or_gn(B: FloatArray, H_gn: FloatArray, reg: FloatArray) -> FloatArray:
 
 
 _EYES: dict[int, FloatArray] = {}
+_SENSE: dict[tuple[int, int, int], NDArray[np.int32]] = {}
+
+
+def _sense(n: int, me: int, mi: int) -> NDArray[np.int32]:
+    """DAQP's constraint flags (5 on the equality rows), one array per shape: daqp.solve
+    copies them (its wrapper needs a writable buffer but leaves it unchanged; the engine
+    test checks that)."""
+    s = _SENSE.get((n, me, mi))
+    if s is None:
+        s = np.zeros(n + me + mi, dtype=np.int32)
+        s[n:n + me] = 5
+        _SENSE[(n, me, mi)] = s
+    return s
 
 
 def _eye(n: int) -> FloatArray:
