@@ -191,6 +191,30 @@ def test_sqp_result_engines_agree_on_one_problem() -> None:
     np.testing.assert_allclose(b.x, a.x, atol=1e-10)
 
 
+@pytest.mark.parametrize("scenario", ["drawing", "spraying"])
+def test_engines_rank_and_filter_the_same_starts(scenario: str) -> None:
+    """starting_configurations: batched margins + compiled (3.64) filter give the same
+    starts (bit for bit) and counts as the reference loop."""
+    from cellsvc.kinematics import min_distance_filter
+    from cellsvc.planning.optimal.planner import starting_configurations
+
+    scn = _scenario(scenario, 8)
+    out = {}
+    for eng in ("reference", "compiled"):
+        for collision in (False, None):
+            out[eng, collision] = starting_configurations(
+                _ctx(scn, engine=eng, collision=collision, max_starts=40))
+    for collision in (False, None):
+        a, b = out["reference", collision], out["compiled", collision]
+        assert a[1] == b[1] and a[1]["filtered"] > 5
+        np.testing.assert_array_equal(a[0], b[0])
+    rng = np.random.default_rng(2)
+    Q = rng.uniform(-1, 1, (300, 7))
+    for d in (0.0, 0.3, 0.9, 2.5):
+        np.testing.assert_array_equal(Q[kernel.min_distance_keep(Q, d)],
+                                      min_distance_filter(Q, d))
+
+
 def test_daqp_leaves_the_shared_sense_flags_unchanged() -> None:
     """The compiled SQP shares one DAQP ``sense`` array per problem shape across solves
     (solver._sense); DAQP must not write its active set into it."""

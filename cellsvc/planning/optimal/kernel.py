@@ -374,6 +374,30 @@ def _is_pd(A: FloatArray) -> bool:
     return True
 
 
+@njit
+def min_distance_keep(Q: FloatArray, q_dist: float) -> NDArray[np.int64]:
+    """Indices kept by the greedy (3.64) filter in the given order, as
+    kinematics.filters.min_distance_indices (q_ref=None): a row is kept if it is farther
+    than q_dist (max norm) from every row kept before it."""
+    k, n = Q.shape
+    alive = np.ones(k, dtype=np.bool_)
+    kept = np.empty(k, dtype=np.int64)
+    m = 0
+    for i in range(k):
+        if not alive[i]:
+            continue
+        kept[m] = i
+        m += 1
+        for j in range(i + 1, k):
+            if alive[j]:
+                d = 0.0
+                for h in range(n):
+                    d = max(d, abs(Q[j, h] - Q[i, h]))
+                if not d > q_dist:
+                    alive[j] = False
+    return kept[:m]
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel of this module now: once in the
     planning process, so worker processes forked from it inherit them instead of each
@@ -394,5 +418,6 @@ def warm_up() -> None:
     qp_bounds(x, x - 1.0, x + 1.0, 0.3, x, x, np.empty(3 * n), np.empty(3 * n))
     post_qp(x, x, x, E, x, x - 1.0, x + 1.0, np.empty(n))
     half_sq_sums(x, np.zeros((1, 2), dtype=np.int64))
+    min_distance_keep(E, 0.1)
     bfgs_pd(E, x + 1.0, x + 1.0, E, E, 1e-9, np.empty((n, n)))
     pd_or_gn(E, E, 1e-9)

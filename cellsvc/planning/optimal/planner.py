@@ -221,22 +221,28 @@ def starting_configurations(ctx: Context) -> tuple[FloatArray, dict[str, Any]]:
     frames_a = np.asarray(frames)
     targets = ctx.ck.flange_targets(frames_a)
     sols = ctx.robot.ik_batch(targets, o["psi_step"])                  # (5.5)
-    cand, score = [], []
-    for f, s in enumerate(sols):
-        for q in np.asarray(s).reshape(-1, ctx.n):
-            cand.append(q)
-            margin = float(ctx.robot.joint_margin(q))
-            score.append((dev[f] + (1.0 - margin), len(cand)))
-    n_ik = len(cand)
-    info: dict[str, Any] = {"grid_frames": len(frames), "ik_solutions": n_ik}
-    if not cand:
-        return np.zeros((0, ctx.n)), info
-    order = sorted(range(len(cand)), key=lambda i: score[i])
-    Q = np.asarray(cand)[order]
-    from cellsvc.kinematics import min_distance_filter
+    info: dict[str, Any]
+    if o["engine"] == "compiled":
+        Qf, info = _ranked_filtered(ctx, sols, dev, len(frames))
+        if Qf is None:
+            return np.zeros((0, ctx.n)), info
+    else:
+        cand, score = [], []
+        for f, s in enumerate(sols):
+            for q in np.asarray(s).reshape(-1, ctx.n):
+                cand.append(q)
+                margin = float(ctx.robot.joint_margin(q))
+                score.append((dev[f] + (1.0 - margin), len(cand)))
+        n_ik = len(cand)
+        info = {"grid_frames": len(frames), "ik_solutions": n_ik}
+        if not cand:
+            return np.zeros((0, ctx.n)), info
+        order = sorted(range(len(cand)), key=lambda i: score[i])
+        Q = np.asarray(cand)[order]
+        from cellsvc.kinematics import min_distance_filter
 
-    Qf = min_distance_filter(Q, o["q_dist"]) if len(Q) else Q           # (3.64)
-    info["filtered"] = len(Qf)
+        Qf = min_distance_filter(Q, o["q_dist"]) if len(Q) else Q           # (3.64)
+        info["filtered"] = len(Qf)
     if ctx.checker is not None:
         # Collision-free starts only, checked lazily in rank order.
         keep = []
@@ -247,6 +253,30 @@ def starting_configurations(ctx: Context) -> tuple[FloatArray, dict[str, Any]]:
                     break
         Qf = Qf[keep]
     return Qf[: o["max_starts"]], info
+
+
+def _ranked_filtered(ctx: Context, sols: Any, dev: list[float], n_frames: int
+                     ) -> tuple[FloatArray | None, dict[str, Any]]:
+    """The compiled engine's ranking and (3.64) filter of the start candidates: the same
+    order and result as the reference loop in :func:`starting_configurations` (score =
+    sample deviation + 1 - joint margin, ties by candidate order; greedy filter), with the
+    joint margins in one batch and the filter in a kernel."""
+    from cellsvc.planning.optimal.kernel import min_distance_keep
+
+    blocks = [np.asarray(s, dtype=float).reshape(-1, ctx.n) for s in sols]
+    counts = [len(b) for b in blocks]
+    info: dict[str, Any] = {"grid_frames": n_frames, "ik_solutions": int(sum(counts))}
+    if not info["ik_solutions"]:
+        return None, info
+    Q = np.concatenate(blocks)
+    margin = np.asarray(ctx.robot.joint_margin(Q), dtype=float)
+    score = np.repeat(np.asarray(dev, dtype=float), counts) + (1.0 - margin)
+    Q = Q[np.argsort(score, kind="stable")]
+    if not np.all(np.isfinite(Q)):
+        raise InvalidInput("IK returned NaN or infinity for a start frame", field="starts")
+    Qf = Q[min_distance_keep(Q, float(ctx.opts["q_dist"]))]                 # (3.64)
+    info["filtered"] = len(Qf)
+    return Qf, info
 
 
 # -------------------------------------------------------------------------- processes
