@@ -380,7 +380,7 @@ class PoseProblem:
             return Evaluation(f, g, H, ce, Je, ci, Ji,
                               payload=_Point(x, ([None], [Rc]) if Rc.size else ([], [])),
                               _viol=(vmax, v1), _A=A)
-        ev = self.pose_eval(x)
+        ev = PoseEval(x, self.target, self.kin, self.collision, self.margin, lazy=True)
         grps: list[Any] = [None] if Rc.size else []
         rs: list[FloatArray] = [Rc] if Rc.size else []
         for grp, term in c.gen_costs:

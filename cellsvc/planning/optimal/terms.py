@@ -63,23 +63,31 @@ class PoseEval:
     """Quantities at one point q for one pose target, each computed once.
 
     The kinematics (one forward pass) and the deviation d, R_M^T with their Jacobians are
-    computed eagerly (every configuration needs them); the rest (quaternion, RPY, their
-    Jacobians, collision pairs) lazily on first access through ``__getattr__`` and then
-    stored as plain attributes (``functools.cached_property`` takes a lock per access in
-    Python 3.11, which was a measurable share of an evaluation).
+    computed eagerly (every configuration needs them; ``lazy=True`` defers them too); the
+    rest (quaternion, RPY, their Jacobians, collision pairs) lazily on first access through
+    ``__getattr__`` and then stored as plain attributes (``functools.cached_property``
+    takes a lock per access in Python 3.11, which was a measurable share of an evaluation).
     """
 
     _LAZY = ("quat", "J_eta", "J_eps", "rpy", "J_rpy", "pairs")
+    _KIN = ("H_P_T", "J", "R_PM", "d", "J_d", "R_MT", "J_w")
 
     def __init__(self, q: FloatArray, target: PoseTarget, kin: TcpKinematics,
                  collision: CollisionChecker | None = None,
-                 collision_margin: float = 0.1) -> None:
+                 collision_margin: float = 0.1, *, lazy: bool = False) -> None:
+        """``lazy``: the kinematic quantities too on first access (the compiled engine
+        has its own; general terms such as collision may not need them)."""
         self.q = q
         self.target = target
         self.kin = kin
         self.collision = collision
         self.collision_margin = collision_margin
-        self.H_P_T, self.J = H, J = kin.tcp(q)
+        if not lazy:
+            self._kinematics()
+
+    def _kinematics(self) -> None:
+        target = self.target
+        self.H_P_T, self.J = H, J = self.kin.tcp(self.q)
         self.R_PM = target.H_P_M[:3, :3]
         R_MP = target.R_MP
         self.d = R_MP @ (H[:3, 3] - target.p_PM)        # TCP position in M (2.26)
@@ -93,6 +101,9 @@ class PoseEval:
             v = getattr(self, "_c_" + name)()
             setattr(self, name, v)
             return v
+        if name in PoseEval._KIN:
+            self._kinematics()
+            return self.__dict__[name]
         raise AttributeError(name)
 
     def _c_quat(self) -> tuple[float, FloatArray]:
