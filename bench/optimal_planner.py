@@ -313,6 +313,14 @@ def main() -> None:
     print(f"machine: {platform.platform()}, {platform.processor() or '?'}, "
           f"cpu_count={os.cpu_count()}, python {platform.python_version()}")
     print(f"poses={a.poses} starts={a.starts} workers={a.workers}")
+    # The compiled engine's kernels are loaded (from numba's cache) once per process: pay
+    # that before timing, and report it.
+    w0, c0 = time.perf_counter(), time.process_time()
+    from cellsvc.planning.optimal.kernel import warm_up
+
+    warm_up()
+    load = (time.perf_counter() - w0, time.process_time() - c0)
+    print(f"compiled kernels loaded in {load[0]:.2f} s (CPU {load[1]:.2f} s), once per process")
     figs: dict[str, Any] = {}
     for name, scn in (("drawing", drawing_scenario(n_poses=a.poses)),
                       ("spraying", spraying_scenario(n_poses=a.poses))):
@@ -355,7 +363,8 @@ def main() -> None:
             print(f"  optimal, same poses: {r['optimal_prefix']}")
     print("\nthesis (i7-8700K): drawing 70 ms/pose, 90 s total; spraying 36 ms/pose, 60 s")
     flat = {"cpu_count": os.cpu_count(), "poses": a.poses, "starts": a.starts,
-            "workers": a.workers}
+            "workers": a.workers, "kernel_load_s": round(load[0], 3),
+            "load_average_1min": round(os.getloadavg()[0], 2)}
     for name, r in figs.items():
         flat[f"{name}_ok"] = r["ok"]
         flat[f"{name}_total_s"] = round(r["total_s"], 3)

@@ -13,7 +13,13 @@ from cellsvc.model.process import AxisTolerance
 from cellsvc.planning.optimal import kernel
 from cellsvc.planning.optimal.planner import Context, _options, run_start
 from cellsvc.planning.optimal.problem import PoseProblem, build_terms
-from cellsvc.planning.optimal.solver import _bfgs, _pd_or_gn, solve_sqp
+from cellsvc.planning.optimal.solver import (
+    Evaluation,
+    _bfgs,
+    _lagrangian_grad_change,
+    _pd_or_gn,
+    solve_sqp,
+)
 from cellsvc.planning.optimal.terms import PoseTarget
 from cellsvc.planning.setup import PlanningSetup
 from cellsvc.scenarios.drawing import drawing_scenario
@@ -168,6 +174,15 @@ def test_compiled_sqp_helpers_match_numpy() -> None:
         np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(kernel.pd_or_gn(Hn, Ho, reg),
                                    _pd_or_gn(Hn, Ho, reg * np.eye(n)), rtol=0, atol=0)
+        ev_o = Evaluation(0.0, rng.normal(size=n), Ho, np.zeros(2), Jo[:2], np.zeros(2),
+                          Jo[2:])
+        ev_n = Evaluation(0.0, rng.normal(size=n), Hn, np.zeros(2), Jn[:2], np.zeros(2),
+                          Jn[2:])
+        lam = rng.normal(size=4)
+        y_k = np.empty(n)
+        kernel.grad_change(ev_o.g, ev_n.g, ev_o.A(), ev_n.A(), lam, y_k)
+        np.testing.assert_allclose(y_k, _lagrangian_grad_change(ev_o, ev_n, lam),
+                                   rtol=1e-12, atol=1e-12)
         x, ce, ci = rng.normal(size=n), rng.normal(size=trial % 3), rng.normal(size=4)
         lb, ub = -np.abs(rng.normal(size=n)), np.abs(rng.normal(size=n))
         bu, bl = np.empty(n + ce.size + 4), np.empty(n + ce.size + 4)

@@ -300,6 +300,20 @@ def post_qp(p: FloatArray, lam: FloatArray, g: FloatArray, H: FloatArray, x: Flo
 
 
 @njit
+def grad_change(g_old: FloatArray, g_new: FloatArray, A_old: FloatArray, A_new: FloatArray,
+                lam: FloatArray, y: FloatArray) -> None:
+    """y = (g_new - g_old) + (A_new - A_old)^T lam: solver._lagrangian_grad_change when
+    both points have the same constraint rows."""
+    n = y.size
+    for i in range(n):
+        y[i] = g_new[i] - g_old[i]
+    for r in range(lam.size):
+        lr = lam[r]
+        for i in range(n):
+            y[i] += (A_new[r, i] - A_old[r, i]) * lr
+
+
+@njit
 def bfgs_pd(B: FloatArray, s: FloatArray, y: FloatArray, H_old: FloatArray,
             H_new: FloatArray, reg: float, out: FloatArray) -> None:
     """out = solver._bfgs (Powell-damped BFGS), then
@@ -420,4 +434,5 @@ def warm_up() -> None:
     half_sq_sums(x, np.zeros((1, 2), dtype=np.int64))
     min_distance_keep(E, 0.1)
     bfgs_pd(E, x + 1.0, x + 1.0, E, E, 1e-9, np.empty((n, n)))
+    grad_change(x, x, E, E, x, np.empty(n))
     pd_or_gn(E, E, 1e-9)

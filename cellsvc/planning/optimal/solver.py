@@ -223,9 +223,10 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
     ``B0``: initial Lagrangian Hessian, e.g. ``result.B`` of the previous pose of a series
     (consecutive problems are nearly the same, so the first step is close to Newton's).
 
-    With ``problem.engine == "compiled"`` the step box, QP bounds and the BFGS / positive
-    definiteness update run in compiled kernels (same arithmetic as the numpy helpers,
-    which the reference engine and any other problem use).
+    With ``problem.engine == "compiled"`` the step box and DAQP bounds, the step's scalars
+    and the BFGS / positive-definiteness update run in compiled kernels (:mod:`.kernel`,
+    same arithmetic as the numpy helpers here) and DAQP is called directly; the reference
+    engine and any other problem take today's numpy path.
     """
     o = opts or SQPOptions()
     compiled = getattr(problem, "engine", "reference") == "compiled"
@@ -354,12 +355,18 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
                 break
         x_old_f = ev.f
         x_new, ev_new = accepted
-        y = _lagrangian_grad_change(ev, ev_new, None if elastic else lam)
         if compiled:
+            if not elastic and lam.size and ev_new.c_eq.size == ev.c_eq.size and \
+                    ev_new.c_in.size == ev.c_in.size:
+                y = np.empty(n)
+                _k.grad_change(ev.g, ev_new.g, ev.A(), ev_new.A(), lam, y)
+            else:
+                y = _lagrangian_grad_change(ev, ev_new, None if elastic else lam)
             Bn = np.empty((n, n))
             _k.bfgs_pd(B, x_new - x, y, ev.H, ev_new.H, o.hess_reg, Bn)
             B = Bn
         else:
+            y = _lagrangian_grad_change(ev, ev_new, None if elastic else lam)
             B = _bfgs(B, x_new - x, y)
             C = B - ev.H                            # correction beyond Gauss-Newton
             B = _pd_or_gn(ev_new.H + C, ev_new.H, reg)
