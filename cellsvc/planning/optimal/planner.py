@@ -17,6 +17,7 @@ result does not depend on the number of processes.
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -446,8 +447,19 @@ def _run_series(ctx: Context, starts: FloatArray, o: dict[str, Any],
             for i, q in enumerate(starts)]
     if o["workers"] == 1 or len(jobs) == 1:
         return [run_start(ctx, i, q, sd) for i, q, sd in jobs]
+    workers = min(o["workers"], len(jobs))
+    if o["engine"] == "compiled" and multiprocessing.get_start_method() == "fork":
+        # Forked workers inherit this process's context (setup, collision world, loaded
+        # kernels) instead of building their own (~0.1 s CPU each for spraying).
+        global _WORKER_CTX
+        _WORKER_CTX = ctx
+        try:
+            with ProcessPoolExecutor(max_workers=workers) as ex:
+                return list(ex.map(_work, jobs))
+        finally:
+            _WORKER_CTX = None
     payload = (ctx.cell, ctx.path, ctx.process, o)
-    with ProcessPoolExecutor(max_workers=min(o["workers"], len(jobs)),
+    with ProcessPoolExecutor(max_workers=workers,
                              initializer=_init_worker, initargs=(payload,)) as ex:
         return list(ex.map(_work, jobs))
 
