@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellsvc.model.process import AXES, AxisTolerance, ProcessSpec
+from cellsvc.planning.optimal.kernel import evaluate_affine, half_sq_sums
 from cellsvc.planning.optimal.solver import Evaluation
 from cellsvc.planning.optimal.terms import (
     CollisionHard,
@@ -165,6 +166,33 @@ class _Compiled:
             m = sum(len(r.idx) for r in rows)
             self.cost_slices.append((grp, a, a + m))
             a += m
+        # The three blocks concatenated for the compiled kernel (kernel.evaluate_affine).
+        b = self.costs, self.eqs, self.ineqs
+        self.k_fi = np.concatenate([x.fi for x in b]).astype(np.int64)
+        self.k_scale = np.concatenate([x.scale for x in b])
+        self.k_meta = np.array([self.need_d, self.need_quat, self.need_rpy, self.need_q,
+                                layout.get("d", 0), layout.get("eta", 0),
+                                layout.get("rpy", 0), layout.get("q", 0),
+                                self.costs.m, self.eqs.m, self.ineqs.m, k], dtype=np.int64)
+        self.has_general = bool(self.gen_costs or self.gen_eqs or self.gen_ineqs)
+        self.k_m = self.eqs.m + self.ineqs.m
+        self.k_offset = np.concatenate([x.offset for x in b])
+        self.k_ref_rows = np.concatenate(
+            [x.ref_rows + a for x, a in zip(b, (0, self.costs.m, self.costs.m + self.eqs.m),
+                                            strict=True)]).astype(np.intp)
+        self.k_ref_q = np.concatenate([x.ref_q for x in b]).astype(np.intp)
+        self.k_ref_scale = self.k_scale[self.k_ref_rows]
+        self.k_slices = np.array([(a, b_) for _, a, b_ in self.cost_slices],
+                                 dtype=np.int64).reshape(-1, 2)
+        self.k_slice_groups = [g for g, _, _ in self.cost_slices]
+
+    def k_offsets(self, q_ref: FloatArray) -> FloatArray:
+        """The offsets of all three blocks at q_ref, concatenated (as _Block.offsets)."""
+        if not self.k_ref_rows.size:
+            return self.k_offset
+        o = self.k_offset.copy()
+        o[self.k_ref_rows] -= self.k_ref_scale * q_ref[self.k_ref_q]
+        return o
 
     def features_at(self, ev: PoseEval) -> tuple[FloatArray, FloatArray]:
         """(F, dF/dq) of the used features at ev, stacked in layout order.
@@ -275,11 +303,27 @@ def build_terms(
     return ts
 
 
+class _Point:
+    """Payload of a compiled evaluation without general terms: what cost_by_group needs."""
+
+    __slots__ = ("cost_residuals", "q")
+
+    def __init__(self, q: FloatArray, cost_residuals: tuple[list[Any], list[FloatArray]]
+                 ) -> None:
+        self.q = q
+        self.cost_residuals = cost_residuals
+
+
 class PoseProblem:
-    """The NLP (5.6) of one pose for :func:`~cellsvc.planning.optimal.solver.solve_sqp`."""
+    """The NLP (5.6) of one pose for :func:`~cellsvc.planning.optimal.solver.solve_sqp`.
+
+    ``engine``: "compiled" evaluates the affine terms in one numba kernel
+    (:func:`.kernel.evaluate_affine`), "reference" with numpy (:meth:`evaluate_reference`);
+    both give the same values to rounding."""
 
     def __init__(self, terms: TermSet, target: PoseTarget, kin: Any, collision: Any,
-                 lb: FloatArray, ub: FloatArray, collision_margin: float) -> None:
+                 lb: FloatArray, ub: FloatArray, collision_margin: float,
+                 engine: str = "compiled") -> None:
         self.terms = terms
         self.target = target
         self.kin = kin
@@ -290,14 +334,75 @@ class PoseProblem:
         self.margin = collision_margin
         c = self._c = terms.compiled(self.n)
         q_ref = np.asarray(target.q_ref, dtype=float)
-        self._off_c = c.costs.offsets(q_ref)
-        self._off_e = c.eqs.offsets(q_ref)
-        self._off_i = c.ineqs.offsets(q_ref)
+        if engine not in ("compiled", "reference"):
+            raise ValueError(f"engine must be 'compiled' or 'reference', not {engine!r}")
+        self.engine = engine
+        # Bound once per problem (no extra call level per evaluation, either engine).
+        if engine == "compiled":
+            self._k_off = c.k_offsets(q_ref)
+            self.evaluate = self.evaluate_compiled    # type: ignore[method-assign]
+        else:
+            self._off_c = c.costs.offsets(q_ref)
+            self._off_e = c.eqs.offsets(q_ref)
+            self._off_i = c.ineqs.offsets(q_ref)
+            self.evaluate = self.evaluate_reference   # type: ignore[method-assign]
 
     def pose_eval(self, x: FloatArray) -> PoseEval:
         return PoseEval(x, self.target, self.kin, self.collision, self.margin)
 
     def evaluate(self, x: FloatArray) -> Evaluation:
+        """f, g, Gauss-Newton H and the constraints at x (the engine's implementation)."""
+        return self.evaluate_reference(x)
+
+    def evaluate_compiled(self, x: FloatArray) -> Evaluation:
+        """As :meth:`evaluate_reference`: the affine rows from one compiled kernel on
+        pinocchio's outputs; general terms (collision) through their ``residual`` and
+        appended (costs: added to f, g, H; constraints: rows after the affine ones)."""
+        kin = self.kin
+        kin.update(x)
+        if kin.stationary:
+            mode, Hraw, Jraw = 1, kin.data.oMf[kin.fid].homogeneous, kin.J_E_loc
+        else:
+            mode, Hraw, Jraw = 0, kin.H_B_TCP, kin.J_B_TCP
+        c = self._c
+        t = self.target
+        me = c.eqs.m
+        g = np.empty(self.n)
+        H = np.empty((self.n, self.n))
+        Rc = np.empty(c.costs.m)
+        cc = np.empty(c.k_m)
+        A = np.empty((c.k_m, self.n))
+        f, vmax, v1 = evaluate_affine(
+            mode, Hraw, Jraw, kin.K_kernel, t.R_MP, t.p_PM, x, c.k_meta, c.k_fi,
+            c.k_scale, self._k_off, g, H, Rc, cc, A)
+        ce, ci, Je, Ji = cc[:me], cc[me:], A[:me], A[me:]
+        if not c.has_general:
+            return Evaluation(f, g, H, ce, Je, ci, Ji,
+                              payload=_Point(x, ([None], [Rc]) if Rc.size else ([], [])),
+                              _viol=(vmax, v1), _A=A)
+        ev = PoseEval(x, self.target, self.kin, self.collision, self.margin, lazy=True)
+        grps: list[Any] = [None] if Rc.size else []
+        rs: list[FloatArray] = [Rc] if Rc.size else []
+        for grp, term in c.gen_costs:
+            r, J = term.residual(ev)
+            if r.size:
+                rs.append(r)
+                grps.append(grp)
+                f += 0.5 * float(r @ r)
+                g = g + J.T @ r
+                H = H + J.T @ J
+        ev.cost_residuals = (grps, rs)
+        if c.gen_eqs:
+            c1, J1 = _stack(c.gen_eqs, ev, self.n)
+            if c1.size:
+                ce, Je = np.concatenate((ce, c1)), np.concatenate((Je, J1), axis=0)
+        if c.gen_ineqs:
+            c1, J1 = _stack(c.gen_ineqs, ev, self.n)
+            if c1.size:
+                ci, Ji = np.concatenate((ci, c1)), np.concatenate((Ji, J1), axis=0)
+        return Evaluation(f, g, H, ce, Je, ci, Ji, payload=ev)
+
+    def evaluate_reference(self, x: FloatArray) -> Evaluation:
         """f, g, Gauss-Newton H and the constraints at x: one kinematics pass, the affine
         rows of all terms by one gather per block, general terms one by one."""
         ev = self.pose_eval(x)
@@ -342,6 +447,16 @@ class PoseProblem:
     def cost_by_group(self, ev: PoseEval) -> dict[str, float]:
         out: dict[str, float] = {}
         cached = getattr(ev, "cost_residuals", None)
+        if cached is not None and self.engine == "compiled":
+            c = self._c
+            for grp, r in zip(*cached, strict=True):
+                if grp is None:         # the affine block: per term, in one kernel
+                    for g, v in zip(c.k_slice_groups, half_sq_sums(r, c.k_slices).tolist(),
+                                    strict=True):
+                        out[g] = out.get(g, 0.0) + v
+                else:
+                    out[grp] = out.get(grp, 0.0) + 0.5 * float(r @ r)
+            return out
         if cached is not None:
             for grp, r in zip(*cached, strict=True):
                 if grp is None:         # the affine block: split by term

@@ -31,6 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg.lapack import dpotrf as _dpotrf
 
+from cellsvc.planning.optimal import kernel as _k
+
 FloatArray = NDArray[np.float64]
 
 _EMPTY_ROWS = np.zeros((0, 0))
@@ -220,8 +222,14 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
 
     ``B0``: initial Lagrangian Hessian, e.g. ``result.B`` of the previous pose of a series
     (consecutive problems are nearly the same, so the first step is close to Newton's).
+
+    With ``problem.engine == "compiled"`` the step box and DAQP bounds, the step's scalars
+    and the BFGS / positive-definiteness update run in compiled kernels (:mod:`.kernel`,
+    same arithmetic as the numpy helpers here) and DAQP is called directly; the reference
+    engine and any other problem take today's numpy path.
     """
     o = opts or SQPOptions()
+    compiled = getattr(problem, "engine", "reference") == "compiled"
     n = problem.n
     lb, ub = problem.lb, problem.ub
     x = np.minimum(np.maximum(np.asarray(x0, dtype=float), lb), ub)
@@ -241,30 +249,63 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
     # every point (a collision pair entering (5.28) changes it abruptly) and C, the BFGS
     # correction for the constraint curvature, carried from iteration to iteration and
     # from the previous pose (``B0`` is that C).
-    if B0 is not None and B0.shape == (n, n):
+    B0_ok = B0 is not None and B0.shape == (n, n)
+    if compiled:
+        B = _k.pd_or_gn(ev.H + B0 if B0_ok else ev.H, ev.H, o.hess_reg)
+    elif B0_ok:
         B = _pd_or_gn(ev.H + B0, ev.H, reg)
     else:
         B = _pd_or_gn(ev.H, ev.H, reg)
     for it in range(1, o.max_iter + 1):  # noqa: B007 - used after the loop
-        lo = np.maximum(lb - x, -trust)
-        hi = np.minimum(ub - x, trust)
         H = B
-        p, lam = _qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in, qd, ev.A())
-        elastic = p is None
-        if elastic:
-            p = _elastic_qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in,
-                            o.elastic_weight)
-        elif lam.size:
-            mu = max(mu, 1.5 * float(np.abs(lam).max()))
-        viol_max, viol1 = ev._violations()
-        step = float(np.abs(p).max()) if n else 0.0
-        gp = float(ev.g @ p)
-        if viol_max <= o.constraint_tol and not elastic and (
-                step <= o.step_tol
-                or -(gp + 0.5 * float(p @ (H @ p))) <= o.cost_tol * (1.0 + abs(ev.f))):
-            # Feasible and the QP model predicts (almost) nothing more to gain.
-            status = "converged"
-            break
+        xn_full = None                      # x + p clipped to the bounds, if computed
+        if compiled:
+            # DAQP called directly with the bounds from one kernel, and the scalars of the
+            # step (|lam|_max, |p|_max, g'p, p'Hp, the clipped full step) from another.
+            me, mi = ev.c_eq.size, ev.c_in.size
+            m = n + me + mi
+            bu, bl = np.empty(m), np.empty(m)
+            _k.qp_bounds(x, lb, ub, trust, ev.c_eq, ev.c_in, bu, bl)
+            xq, _, flag, info = daqp.solve(H, ev.g, ev.A(), bu, bl, _sense(n, me, mi))
+            elastic = flag < 1
+            if elastic:
+                lo, hi = bl[:n], bu[:n]
+                p = _elastic_qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in,
+                                o.elastic_weight)
+                step = float(np.abs(p).max()) if n else 0.0
+                gp = float(ev.g @ p)
+            else:
+                p = xq
+                lam = info["lam"][n:]
+                xn_full = np.empty(n)
+                lam_max, step, gp, pHp = _k.post_qp(p, lam, ev.g, H, x, lb, ub, xn_full)
+                if lam.size:
+                    mu = max(mu, 1.5 * lam_max)
+            viol_max, viol1 = ev._violations()
+            if viol_max <= o.constraint_tol and not elastic and (
+                    step <= o.step_tol
+                    or -(gp + 0.5 * pHp) <= o.cost_tol * (1.0 + abs(ev.f))):
+                status = "converged"
+                break
+        else:
+            lo = np.maximum(lb - x, -trust)
+            hi = np.minimum(ub - x, trust)
+            p, lam = _qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in, qd, ev.A())
+            elastic = p is None
+            if elastic:
+                p = _elastic_qp(H, ev.g, lo, hi, ev.J_eq, -ev.c_eq, ev.J_in, -ev.c_in,
+                                o.elastic_weight)
+            elif lam.size:
+                mu = max(mu, 1.5 * float(np.abs(lam).max()))
+            viol_max, viol1 = ev._violations()
+            step = float(np.abs(p).max()) if n else 0.0
+            gp = float(ev.g @ p)
+            if viol_max <= o.constraint_tol and not elastic and (
+                    step <= o.step_tol
+                    or -(gp + 0.5 * float(p @ (H @ p))) <= o.cost_tol * (1.0 + abs(ev.f))):
+                # Feasible and the QP model predicts (almost) nothing more to gain.
+                status = "converged"
+                break
         # Directional derivative of the l1 merit along p (the QP step removes the linear
         # violation, or reduces it in the elastic case).
         merit0 = ev.f + mu * viol1
@@ -282,7 +323,11 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
         alpha = 1.0
         accepted = None
         for bt in range(o.max_backtracks):
-            xn = np.minimum(np.maximum(x + p if alpha == 1.0 else x + alpha * p, lb), ub)
+            if bt == 0 and xn_full is not None:
+                xn = xn_full
+            else:
+                xn = np.minimum(np.maximum(x + p if alpha == 1.0 else x + alpha * p, lb),
+                                ub)
             evn = problem.evaluate(xn)
             n_ev += 1
             l1n = evn.l1_violation()
@@ -310,9 +355,21 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
                 break
         x_old_f = ev.f
         x_new, ev_new = accepted
-        B = _bfgs(B, x_new - x, _lagrangian_grad_change(ev, ev_new, None if elastic else lam))
-        C = B - ev.H                                # correction beyond Gauss-Newton
-        B = _pd_or_gn(ev_new.H + C, ev_new.H, reg)
+        if compiled:
+            if not elastic and lam.size and ev_new.c_eq.size == ev.c_eq.size and \
+                    ev_new.c_in.size == ev.c_in.size:
+                y = np.empty(n)
+                _k.grad_change(ev.g, ev_new.g, ev.A(), ev_new.A(), lam, y)
+            else:
+                y = _lagrangian_grad_change(ev, ev_new, None if elastic else lam)
+            Bn = np.empty((n, n))
+            _k.bfgs_pd(B, x_new - x, y, ev.H, ev_new.H, o.hess_reg, Bn)
+            B = Bn
+        else:
+            y = _lagrangian_grad_change(ev, ev_new, None if elastic else lam)
+            B = _bfgs(B, x_new - x, y)
+            C = B - ev.H                            # correction beyond Gauss-Newton
+            B = _pd_or_gn(ev_new.H + C, ev_new.H, reg)
         x, ev = x_new, ev_new
         history.append(ev.f)
         if (
@@ -409,6 +466,19 @@ def _pd_or_gn(B: FloatArray, H_gn: FloatArray, reg: FloatArray) -> FloatArray:
 
 
 _EYES: dict[int, FloatArray] = {}
+_SENSE: dict[tuple[int, int, int], NDArray[np.int32]] = {}
+
+
+def _sense(n: int, me: int, mi: int) -> NDArray[np.int32]:
+    """DAQP's constraint flags (5 on the equality rows), one array per shape: daqp.solve
+    copies them (its wrapper needs a writable buffer but leaves it unchanged; the engine
+    test checks that)."""
+    s = _SENSE.get((n, me, mi))
+    if s is None:
+        s = np.zeros(n + me + mi, dtype=np.int32)
+        s[n:n + me] = 5
+        _SENSE[(n, me, mi)] = s
+    return s
 
 
 def _eye(n: int) -> FloatArray:
