@@ -45,6 +45,7 @@ from numpy.typing import NDArray
 from cellsvc.errors import InvalidInput
 from cellsvc.kinematics.cell import tool_on_flange
 from cellsvc.model.cell import Box, Cell, CollisionObject, Cylinder, MeshShape, Sphere
+from cellsvc.planning import _collision_kernels as _ck
 from cellsvc.transforms import inv, skew
 
 if TYPE_CHECKING:
@@ -244,8 +245,18 @@ def _bodies(cell: Cell, robot: Any, flange_link: int, H_link_E: FloatArray,
     return bodies
 
 
+ENGINES = ("compiled", "reference")
+
+
 class CollisionChecker:
-    """Signed distances for a cell; one pinocchio Data per instance (do not share)."""
+    """Signed distances for a cell; one pinocchio Data per instance (do not share).
+
+    ``engine``: "compiled" (numba kernels of ``_collision_kernels``: poses, capsule pairs,
+    lower bounds and gradients in one call each) or "reference" (the numpy code below, which
+    the kernels are tested against). Same pairs, distances and gradients to rounding.
+    """
+
+    engine: str = "compiled"
 
     def __init__(
         self,
@@ -383,6 +394,54 @@ class CollisionChecker:
                     np.array(bx_R).reshape(-1, 3, 3), np.array(bx_t).reshape(-1, 3),
                     np.array(bx_h).reshape(-1, 3))
         self._bx_rad = np.array([bodies[k].radius for k in bx_mov])
+        self._compiled_tables()
+
+    def _compiled_tables(self) -> None:
+        """Packed tables of the compiled engine (layouts in ``_collision_kernels``)."""
+        bodies, keep = self.bodies, self.pairs
+        B, P = len(bodies), len(keep)
+        bf = np.zeros((B, 26))
+        for k, b in enumerate(bodies):
+            bf[k, :16] = b.H_local.reshape(16)
+            bf[k, 16:19] = b.center
+            if b.seg is not None:
+                bf[k, 19:22], bf[k, 22:25], bf[k, 25] = b.seg
+        self._k_bodyf = bf
+        self._k_bodyi = np.array([b.link for b in bodies], dtype=np.int64)
+        pi = np.zeros((P, 3), dtype=np.int64)
+        if P:
+            pi[:, 0], pi[:, 1] = self._I, self._J
+            pi[self._cc, 2] = 1
+        self._k_pairi = pi
+        self._k_pairf = np.ascontiguousarray(self._rsum, dtype=float)
+        bm, bmov, bR, bt, bh = self._bx
+        X = len(bm)
+        self._k_boxi = np.zeros((X, 2), dtype=np.int64)
+        self._k_boxf = np.zeros((X, 16))
+        if X:
+            self._k_boxi[:, 0], self._k_boxi[:, 1] = self._gen[bm], bmov
+            self._k_boxf[:, :9] = bR.reshape(X, 9)
+            self._k_boxf[:, 9:12], self._k_boxf[:, 12:15] = bt, bh
+            self._k_boxf[:, 15] = self._bx_rad
+        self._k_plink = np.array([[bodies[i].link, bodies[j].link] for i, j in keep],
+                                 dtype=np.int64).reshape(P, 2)
+        self._k_col = np.array(self._pair_col, dtype=np.int64)
+        nj = self.model.njoints
+        self._k_L = np.zeros((nj, 4, 4))
+        self._k_L[0] = np.eye(4)
+        self._k_H = np.zeros((B, 4, 4))
+        self._k_status = np.zeros(P, dtype=np.int8)
+        # Columns of each joint's support (the columns getJointJacobian fills).
+        sup = np.zeros((nj, self.model.nv), dtype=np.bool_)
+        for jid in range(1, nj):
+            for s in self.model.supports[jid]:
+                if s > 0:
+                    jm = self.model.joints[s]
+                    sup[jid, jm.idx_v:jm.idx_v + jm.nv] = True
+        self._k_support = sup
+        self._k_names = [(bodies[i].name, bodies[j].name, self._pair_owner[k],
+                          bodies[i].link >= 0 and bodies[j].link >= 0)
+                         for k, (i, j) in enumerate(keep)]
 
     @staticmethod
     def _skip_reason(a: Body, b: Body, flange_link: int, self_collision: bool) -> str | None:
@@ -445,7 +504,8 @@ class CollisionChecker:
         d = coal.distance(a.geom, Ta, b.geom, Tb, self._req, res)
         return float(d), res.getNearestPoint1(), res.getNearestPoint2(), res.normal
 
-    def _compute(self, margin: float) -> tuple[FloatArray, dict[int, tuple[Any, ...]]]:
+    def _compute_reference(self, margin: float
+                           ) -> tuple[FloatArray, dict[int, tuple[Any, ...]]]:
         """Signed distance of every pair (exact below ``margin``, else a lower bound) and
         witness data {pair: (p_a, p_b, normal)} of the pairs below ``margin``.
 
@@ -505,6 +565,80 @@ class CollisionChecker:
                               np.array(res.getNearestPoint2()), np.array(res.normal))
         return d, wit
 
+    # ------------------------------------------------------------------ compiled engine
+    def _narrow(self, margin: float, witness: bool = True
+                ) -> tuple[FloatArray, NDArray[np.int8], FloatArray]:
+        """``_compute`` with the kernels: (d, status, wit); status 1 marks the pairs below
+        ``margin`` (witness p_a, p_b, normal in wit[k]), as the keys of ``_compute``'s dict."""
+        L = self._k_L
+        oMi = self._oMi
+        for j in range(1, L.shape[0]):
+            L[j] = oMi[j].homogeneous
+        P = len(self.pairs)
+        d = np.empty(P)
+        wit = np.empty((P, 9))
+        st = self._k_status
+        H = self._k_H
+        n_coal = _ck.narrow_phase(L, self._k_bodyf, self._k_bodyi, self._k_pairi,
+                                  self._k_pairf, self._k_boxi, self._k_boxf, float(margin),
+                                  H, d, wit, st)
+        if n_coal:
+            res, req, bodies, stf = self._res, self._req, self.bodies, self._static_tf
+            tf: dict[int, Any] = {}
+            for k in np.flatnonzero(st == 2).tolist():
+                i, j = self.pairs[k]
+                for t in (i, j):
+                    if t not in tf:
+                        tf[t] = stf[t] if t in stf else \
+                            coal.Transform3s(H[t, :3, :3], H[t, :3, 3])
+                res.clear()
+                dk = float(coal.distance(bodies[i].geom, tf[i], bodies[j].geom, tf[j],
+                                         req, res))
+                d[k] = dk
+                if dk < margin:
+                    st[k] = 1
+                    if witness:
+                        wit[k, 0:3] = res.getNearestPoint1()
+                        wit[k, 3:6] = res.getNearestPoint2()
+                        wit[k, 6:9] = res.normal
+                else:
+                    st[k] = 0
+        return d, st, wit
+
+    def _pairs_compiled(self, margin: float) -> list[PairDistance]:
+        d, st, wit = self._narrow(margin)
+        near = np.flatnonzero(st == 1)
+        if not near.size:
+            return []
+        data = self._kin.data if self._kin is not None else self.data
+        G = np.empty((near.size, self.n))
+        _ck.gradients(data.J, self._k_support, self._k_plink, near, wit, G)
+        names = self._k_names
+        out = []
+        for m, k in enumerate(near.tolist()):
+            a, b, own, sp = names[k]
+            w = wit[k]
+            out.append(PairDistance(a, b, own, float(d[k]), w[0:3], w[3:6], w[6:9], G[m],
+                                    sp))
+        return out
+
+    def _compute(self, margin: float) -> tuple[FloatArray, dict[int, tuple[Any, ...]]]:
+        """Signed distances and witness data below ``margin`` (see ``_compute_reference``),
+        by the selected engine."""
+        if self._compiled():
+            d, st, wit = self._narrow(margin)
+            return d, {k: (wit[k, 0:3], wit[k, 3:6], wit[k, 6:9])
+                       for k in np.flatnonzero(st == 1).tolist()}
+        return self._compute_reference(margin)
+
+    def _compiled(self) -> bool:
+        if self.engine == "compiled":
+            return True
+        if self.engine == "reference":
+            return False
+        raise InvalidInput(f"collision engine: expected one of {ENGINES}, got "
+                           f"{self.engine!r}", field="engine")
+
     def _pair_result(self, k: int, d: float, w: tuple[Any, ...]) -> PairDistance:
         i, j = self.pairs[k]
         a, b = self.bodies[i], self.bodies[j]
@@ -520,6 +654,8 @@ class CollisionChecker:
         """Pairs with signed distance below ``margin``: distance, witness points and
         gradient (5.31)."""
         self._update(np.asarray(q, float), kin)
+        if self._compiled():
+            return self._pairs_compiled(margin)
         d, wit = self._compute(margin)
         return [self._pair_result(k, float(d[k]), wit[k]) for k in sorted(wit)]
 
@@ -527,13 +663,24 @@ class CollisionChecker:
         """Every checked pair: signed distance, witness points (B), normal a -> b,
         gradient (5.31)."""
         self._update(np.asarray(q, float))
+        if self._compiled():
+            return self._pairs_compiled(np.inf)
         d, wit = self._compute(np.inf)
         return [self._pair_result(k, float(d[k]), wit[k]) for k in range(len(self.pairs))]
 
     def _min_by_obstacle(self, q: FloatArray) -> tuple[FloatArray, float, int]:
         self._update(np.asarray(q, float))
-        d, _ = self._compute(np.inf)
         out = np.full(len(self.obstacle_names), np.inf)
+        if self._compiled():
+            d = self._narrow(np.inf, witness=False)[0]
+            if not len(d):
+                return out, np.inf, -1
+            c = self._k_col
+            m = c >= 0
+            np.minimum.at(out, c[m], d[m])
+            arg = int(np.argmin(d))
+            return out, float(d[arg]), arg
+        d, _ = self._compute(np.inf)
         for k, dk in enumerate(d):
             c = self._pair_col[k]
             if c >= 0 and dk < out[c]:
@@ -589,7 +736,8 @@ class CollisionChecker:
                     q = Q[k] + dq * (s / m)
                     samples += 1
                     self._update(q)
-                    dsub, _ = self._compute(min_distance)
+                    dsub = self._narrow(min_distance, witness=False)[0] \
+                        if self._compiled() else self._compute(min_distance)[0]
                     hit = np.flatnonzero(dsub < min_distance)
                     if hit.size:
                         first_tr = k
