@@ -38,34 +38,53 @@ def _clip01(x: float) -> float:
 
 
 @njit
-def narrow_phase(L: FloatArray, bodyf: FloatArray, bodyi: IntArray, pairi: IntArray,
-                 pairf: FloatArray, boxi: IntArray, boxf: FloatArray, margin: float,
-                 H: FloatArray, d: FloatArray, wit: FloatArray, status: NDArray[np.int8]
+def narrow_phase(Rs: tuple[FloatArray, ...], ts: tuple[FloatArray, ...], bodyf: FloatArray,
+                 bodyi: IntArray, pairi: IntArray, pairf: FloatArray, boxi: IntArray,
+                 boxf: FloatArray, margin: float, HR: FloatArray, Ht: FloatArray,
+                 d: FloatArray, wit: FloatArray, status: NDArray[np.int8], cidx: IntArray
                  ) -> int:
-    """Fill H (B, 4, 4) body poses, d (P,) distances (exact for capsule pairs, a lower bound
-    for the rest), wit (P, 9) witness p_a, p_b, normal of the near capsule pairs and status
-    (P,): 1 near capsule pair (witness set), 2 bound below the margin (coal decides), 0 far.
-    L (J, 4, 4): joint placements, L[0] = identity for the bodies fixed in B. Returns the
-    number of pairs with status 2."""
+    """Fill HR, Ht (B, 3, 3), (B, 3) body poses, d (P,) distances (exact for capsule pairs,
+    a lower bound for the rest), wit (P, 9) witness p_a, p_b, normal of the near capsule
+    pairs and status (P,): 1 near capsule pair (witness set), 2 bound below the margin (coal
+    decides), 0 far; cidx[:n] the pairs of status 2, n returned.
+    Rs, ts: rotation and translation of the joint placements 1..J-1 (pinocchio's data.oMi
+    views); bodies with link -1 are fixed in B."""
     B = bodyf.shape[0]
     P = pairi.shape[0]
     A0 = np.empty((B, 3))
     A1 = np.empty((B, 3))
     C = np.empty((B, 3))
+    Lb = np.empty((3, 4))
     for b in range(B):
-        Lb = L[bodyi[b] + 1]
-        for i in range(4):
+        link = bodyi[b]
+        if link < 0:
+            for i in range(3):
+                for j in range(4):
+                    Lb[i, j] = 1.0 if i == j else 0.0
+        else:
+            R = Rs[link]
+            t = ts[link]
+            for i in range(3):
+                for j in range(3):
+                    Lb[i, j] = R[i, j]
+                Lb[i, 3] = t[i]
+        # H = L H_local (the bottom row of both is 0 0 0 1)
+        for i in range(3):
             for j in range(4):
-                H[b, i, j] = (Lb[i, 0] * bodyf[b, j] + Lb[i, 1] * bodyf[b, 4 + j]
-                              + Lb[i, 2] * bodyf[b, 8 + j] + Lb[i, 3] * bodyf[b, 12 + j])
+                v = (Lb[i, 0] * bodyf[b, j] + Lb[i, 1] * bodyf[b, 4 + j]
+                     + Lb[i, 2] * bodyf[b, 8 + j])
+                if j < 3:
+                    HR[b, i, j] = v
+                else:
+                    Ht[b, i] = v + Lb[i, 3]
         for i in range(3):
             # capsule ends from the link placement, sphere centre from the body pose
             A0[b, i] = (Lb[i, 0] * bodyf[b, 19] + Lb[i, 1] * bodyf[b, 20]
                         + Lb[i, 2] * bodyf[b, 21]) + Lb[i, 3]
             A1[b, i] = (Lb[i, 0] * bodyf[b, 22] + Lb[i, 1] * bodyf[b, 23]
                         + Lb[i, 2] * bodyf[b, 24]) + Lb[i, 3]
-            C[b, i] = (H[b, i, 0] * bodyf[b, 16] + H[b, i, 1] * bodyf[b, 17]
-                       + H[b, i, 2] * bodyf[b, 18]) + H[b, i, 3]
+            C[b, i] = (HR[b, i, 0] * bodyf[b, 16] + HR[b, i, 1] * bodyf[b, 17]
+                       + HR[b, i, 2] * bodyf[b, 18]) + Ht[b, i]
     for k in range(P):
         ia = pairi[k, 0]
         ib = pairi[k, 1]
@@ -146,19 +165,25 @@ def narrow_phase(L: FloatArray, bodyf: FloatArray, bodyi: IntArray, pairi: IntAr
     for k in range(P):
         if pairi[k, 2] != 1 and d[k] < margin:
             status[k] = 2
+            cidx[n_coal] = k
             n_coal += 1
     return n_coal
 
 
 @njit
 def gradients(Jw: FloatArray, support: NDArray[np.bool_], plink: IntArray,
-              near: IntArray, wit: FloatArray, out: FloatArray) -> None:
-    """out[m] = dl/dq (5.31) of pair near[m]: n^T (J_b(p_b) - J_a(p_a)), the point Jacobian
-    of p on link l being the columns of l's support of J_v - S(p) J_w (Jw: pinocchio's world
-    joint Jacobians, (6, n)); bodies fixed in B (link -1) contribute nothing."""
+              status: NDArray[np.int8], wit: FloatArray, near: IntArray, out: FloatArray
+              ) -> int:
+    """For the pairs of status 1 (near[:m], ascending; m returned): out[r] = dl/dq (5.31)
+    of pair near[r], n^T (J_b(p_b) - J_a(p_a)); the point Jacobian of p on link l is
+    J_v - S(p) J_w over the columns of l's support (Jw: pinocchio's world joint Jacobians
+    data.J, (6, n)); bodies fixed in B (link -1) contribute nothing."""
     n = Jw.shape[1]
-    for m in range(near.shape[0]):
-        k = near[m]
+    m = 0
+    for k in range(status.shape[0]):
+        if status[k] != 1:
+            continue
+        near[m] = k
         nx = wit[k, 6]
         ny = wit[k, 7]
         nz = wit[k, 8]
@@ -182,3 +207,5 @@ def gradients(Jw: FloatArray, support: NDArray[np.bool_], plink: IntArray,
                 jy = Jw[1, c] - (pz * wx - px * wz)
                 jz = Jw[2, c] - (px * wy - py * wx)
                 out[m, c] += sg * (nx * jx + ny * jy + nz * jz)
+        m += 1
+    return m

@@ -427,10 +427,15 @@ class CollisionChecker:
                                  dtype=np.int64).reshape(P, 2)
         self._k_col = np.array(self._pair_col, dtype=np.int64)
         nj = self.model.njoints
-        self._k_L = np.zeros((nj, 4, 4))
-        self._k_L[0] = np.eye(4)
-        self._k_H = np.zeros((B, 4, 4))
+        self._k_HR = np.zeros((B, 3, 3))
+        self._k_Ht = np.zeros((B, 3))
         self._k_status = np.zeros(P, dtype=np.int8)
+        self._k_cidx = np.zeros(P, dtype=np.int64)
+        self._k_near = np.zeros(P, dtype=np.int64)
+        # One coal transform per body, re-posed in place (static bodies keep theirs).
+        self._k_tf = [self._static_tf[k] if b.link < 0 else coal.Transform3s()
+                      for k, b in enumerate(bodies)]
+        self._k_views: dict[int, Any] = {}
         # Columns of each joint's support (the columns getJointJacobian fills).
         sup = np.zeros((nj, self.model.nv), dtype=np.bool_)
         for jid in range(1, nj):
@@ -566,33 +571,52 @@ class CollisionChecker:
         return d, wit
 
     # ------------------------------------------------------------------ compiled engine
+    def _joint_views(self) -> tuple[tuple[FloatArray, ...], tuple[FloatArray, ...]]:
+        """Rotation/translation of data.oMi[1:] as numpy views of pinocchio's own memory
+        (eigenpy maps them, no copy), made once per Data: the kernel reads the placements
+        directly instead of ~2 us of Python per joint and evaluation. The views do not keep
+        the Data alive, so the cache holds it."""
+        data = self._kin.data if self._kin is not None else self.data
+        got = self._k_views.get(id(data))
+        if got is None or got[0] is not data:
+            oMi = data.oMi
+            nj = self.model.njoints
+            got = (data, tuple(oMi[j].rotation for j in range(1, nj)),
+                   tuple(oMi[j].translation for j in range(1, nj)))
+            self._k_views[id(data)] = got
+        return got[1], got[2]
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The joint views point into this process's pinocchio Data: never copy them.
+        state = self.__dict__.copy()
+        state["_k_views"] = {}
+        return state
+
     def _narrow(self, margin: float, witness: bool = True
                 ) -> tuple[FloatArray, NDArray[np.int8], FloatArray]:
-        """``_compute`` with the kernels: (d, status, wit); status 1 marks the pairs below
+        """``_compute`` with the kernel: (d, status, wit); status 1 marks the pairs below
         ``margin`` (witness p_a, p_b, normal in wit[k]), as the keys of ``_compute``'s dict."""
-        L = self._k_L
-        oMi = self._oMi
-        for j in range(1, L.shape[0]):
-            L[j] = oMi[j].homogeneous
+        Rs, ts = self._joint_views()
         P = len(self.pairs)
         d = np.empty(P)
         wit = np.empty((P, 9))
-        st = self._k_status
-        H = self._k_H
-        n_coal = _ck.narrow_phase(L, self._k_bodyf, self._k_bodyi, self._k_pairi,
+        st, cidx, HR, Ht = self._k_status, self._k_cidx, self._k_HR, self._k_Ht
+        n_coal = _ck.narrow_phase(Rs, ts, self._k_bodyf, self._k_bodyi, self._k_pairi,
                                   self._k_pairf, self._k_boxi, self._k_boxf, float(margin),
-                                  H, d, wit, st)
+                                  HR, Ht, d, wit, st, cidx)
         if n_coal:
-            res, req, bodies, stf = self._res, self._req, self.bodies, self._static_tf
-            tf: dict[int, Any] = {}
-            for k in np.flatnonzero(st == 2).tolist():
-                i, j = self.pairs[k]
+            res, req, bodies, tfs = self._res, self._req, self.bodies, self._k_tf
+            I, J = self._I, self._J
+            posed = set()
+            for k in cidx[:n_coal].tolist():
+                i, j = int(I[k]), int(J[k])
                 for t in (i, j):
-                    if t not in tf:
-                        tf[t] = stf[t] if t in stf else \
-                            coal.Transform3s(H[t, :3, :3], H[t, :3, 3])
+                    if t not in posed and bodies[t].link >= 0:
+                        tfs[t].setRotation(HR[t])
+                        tfs[t].setTranslation(Ht[t])
+                        posed.add(t)
                 res.clear()
-                dk = float(coal.distance(bodies[i].geom, tf[i], bodies[j].geom, tf[j],
+                dk = float(coal.distance(bodies[i].geom, tfs[i], bodies[j].geom, tfs[j],
                                          req, res))
                 d[k] = dk
                 if dk < margin:
@@ -607,18 +631,17 @@ class CollisionChecker:
 
     def _pairs_compiled(self, margin: float) -> list[PairDistance]:
         d, st, wit = self._narrow(margin)
-        near = np.flatnonzero(st == 1)
-        if not near.size:
-            return []
         data = self._kin.data if self._kin is not None else self.data
-        G = np.empty((near.size, self.n))
-        _ck.gradients(data.J, self._k_support, self._k_plink, near, wit, G)
+        P = len(self.pairs)
+        G = np.empty((P, self.n))
+        near = self._k_near
+        m = _ck.gradients(data.J, self._k_support, self._k_plink, st, wit, near, G)
         names = self._k_names
         out = []
-        for m, k in enumerate(near.tolist()):
+        for r, k in enumerate(near[:m].tolist()):
             a, b, own, sp = names[k]
             w = wit[k]
-            out.append(PairDistance(a, b, own, float(d[k]), w[0:3], w[3:6], w[6:9], G[m],
+            out.append(PairDistance(a, b, own, float(d[k]), w[0:3], w[3:6], w[6:9], G[r],
                                     sp))
         return out
 
