@@ -4,15 +4,21 @@
 One call per configuration does what ``CollisionChecker._compute`` does in numpy: body poses
 from the joint placements, capsule-capsule closest points (Ericson 5.1.9, same formulas and
 branch order as ``_segment_closest``) and the bounding-sphere / sphere-box lower bounds of the
-other pairs. Pairs whose bound is below the margin are flagged for coal (meshes, boxes, ...
-stay with coal). A second call gives the gradients (5.31) of the near pairs from the world
-joint Jacobians, so no point Jacobian is built per pair in Python.
+other pairs, as the reference; pairs still below the margin get tighter bounds (segment to
+bounding sphere, segment vs the other body's box along its axes, box vs box along the 6 face
+normals; boxes from coal's local AABB) and only those still below it are flagged for coal
+(meshes, boxes, ... stay with coal). Far pairs' values are bounds in both engines, so they
+may differ; every value below the margin is exact in both. A second call gives the gradients
+(5.31) of the near pairs from the world joint Jacobians, so no point Jacobian is built per
+pair in Python.
 
 Table layouts (built once per checker, see ``CollisionChecker._compiled_tables``):
-- ``bodyf`` (B, 26): local pose (16, row-major), bounding-sphere centre (3), capsule p0 (3),
-  p1 (3), capsule radius (1); ``bodyi`` (B,): link (-1 = fixed in B).
-- ``pairi`` (P, 3): body a, body b, 1 if both are capsules; ``pairf`` (P,): sum of the
-  bounding radii.
+- ``bodyf`` (B, 30): local pose (16, row-major), bounding-sphere centre (3), capsule p0 (3),
+  p1 (3), capsule radius (1), half sides of a box about the bounding-sphere centre that
+  holds the geometry (3, geometry axes), bounding radius (1); ``bodyi`` (B,): link
+  (-1 = fixed in B).
+- ``pairi`` (P, 4): body a, body b, 1 if both are capsules, 1 / 2 if only a / only b is a
+  capsule (else 0); ``pairf`` (P,): sum of the bounding radii.
 - ``boxi`` (X, 2): pair index, moving body; ``boxf`` (X, 16): R^T of the fixed box (9),
   its centre (3), half sides (3), bounding radius of the moving body (1).
 """
@@ -30,11 +36,69 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 _EPS = 1e-12
+_SLACK = 1e-6      # m, taken off the tight lower bounds
 
 
 @njit
 def _clip01(x: float) -> float:
     return min(max(x, 0.0), 1.0)
+
+
+@njit
+def _segment_point_gap(A0: FloatArray, A1: FloatArray, cap: int, C: FloatArray, b: int
+                       ) -> float:
+    """Distance from body b's bounding-sphere centre to capsule cap's segment."""
+    dx = A1[cap, 0] - A0[cap, 0]
+    dy = A1[cap, 1] - A0[cap, 1]
+    dz = A1[cap, 2] - A0[cap, 2]
+    wx = C[b, 0] - A0[cap, 0]
+    wy = C[b, 1] - A0[cap, 1]
+    wz = C[b, 2] - A0[cap, 2]
+    dd = dx * dx + dy * dy + dz * dz
+    t = _clip01((wx * dx + wy * dy + wz * dz) / dd) if dd > _EPS else 0.0
+    ex = wx - t * dx
+    ey = wy - t * dy
+    ez = wz - t * dz
+    return math.sqrt(ex * ex + ey * ey + ez * ez)
+
+
+@njit
+def _segment_box_gap(A0: FloatArray, A1: FloatArray, cap: int, C: FloatArray,
+                     HR: FloatArray, bodyf: FloatArray, b: int) -> float:
+    """Largest separation of capsule cap's segment from body b's box (centre C[b], axes
+    the columns of HR[b], half sides bodyf[b, 26:29]) along one of the box axes."""
+    g = -np.inf
+    for i in range(3):
+        p0 = 0.0
+        p1 = 0.0
+        for j in range(3):
+            p0 += HR[b, j, i] * (A0[cap, j] - C[b, j])
+            p1 += HR[b, j, i] * (A1[cap, j] - C[b, j])
+        h = bodyf[b, 26 + i]
+        g = max(g, min(p0, p1) - h, -h - max(p0, p1))
+    return g
+
+
+@njit
+def _box_box_gap(C: FloatArray, HR: FloatArray, bodyf: FloatArray, a: int, b: int
+                 ) -> float:
+    """Largest separation of the boxes of bodies a and b along their 6 face normals."""
+    g = -np.inf
+    for side in range(2):
+        o = a if side == 0 else b
+        for i in range(3):
+            ux = HR[o, 0, i]
+            uy = HR[o, 1, i]
+            uz = HR[o, 2, i]
+            gap = abs(ux * (C[b, 0] - C[a, 0]) + uy * (C[b, 1] - C[a, 1])
+                      + uz * (C[b, 2] - C[a, 2]))
+            for j in range(3):
+                gap -= bodyf[a, 26 + j] * abs(ux * HR[a, 0, j] + uy * HR[a, 1, j]
+                                              + uz * HR[a, 2, j])
+                gap -= bodyf[b, 26 + j] * abs(ux * HR[b, 0, j] + uy * HR[b, 1, j]
+                                              + uz * HR[b, 2, j])
+            g = max(g, gap)
+    return g
 
 
 @njit
@@ -161,6 +225,21 @@ def narrow_phase(Rs: tuple[FloatArray, ...], ts: tuple[FloatArray, ...], bodyf: 
             o = max(abs(u) - boxf[x, 12 + i], 0.0)
             s2 += o * o
         d[k] = max(d[k], math.sqrt(s2) - boxf[x, 15])
+    for k in range(P):
+        if pairi[k, 2] == 1 or d[k] >= margin:
+            continue
+        # Tighter bounds before coal (valid lower bounds, minus a slack so that rounding
+        # never lifts a bound over an exact distance below the margin).
+        ia = pairi[k, 0]
+        ib = pairi[k, 1]
+        if pairi[k, 3] != 0:
+            cap, oth = (ia, ib) if pairi[k, 3] == 1 else (ib, ia)
+            lb = max(_segment_point_gap(A0, A1, cap, C, oth) - bodyf[oth, 29],
+                     _segment_box_gap(A0, A1, cap, C, HR, bodyf, oth))
+            lb -= bodyf[cap, 25]
+        else:
+            lb = _box_box_gap(C, HR, bodyf, ia, ib)
+        d[k] = max(d[k], lb - _SLACK)
     n_coal = 0
     for k in range(P):
         if pairi[k, 2] != 1 and d[k] < margin:

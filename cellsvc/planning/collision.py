@@ -400,18 +400,24 @@ class CollisionChecker:
         """Packed tables of the compiled engine (layouts in ``_collision_kernels``)."""
         bodies, keep = self.bodies, self.pairs
         B, P = len(bodies), len(keep)
-        bf = np.zeros((B, 26))
+        bf = np.zeros((B, 30))
         for k, b in enumerate(bodies):
             bf[k, :16] = b.H_local.reshape(16)
             bf[k, 16:19] = b.center
             if b.seg is not None:
                 bf[k, 19:22], bf[k, 22:25], bf[k, 25] = b.seg
+            # coal's local AABB, widened to a box centred on the bounding-sphere centre
+            b.geom.computeLocalAABB()
+            lo = np.asarray(b.geom.aabb_local.min_, float)
+            hi = np.asarray(b.geom.aabb_local.max_, float)
+            bf[k, 26:29] = np.maximum(hi - b.center, b.center - lo)
+            bf[k, 29] = b.radius
         self._k_bodyf = bf
         self._k_bodyi = np.array([b.link for b in bodies], dtype=np.int64)
-        pi = np.zeros((P, 3), dtype=np.int64)
-        if P:
-            pi[:, 0], pi[:, 1] = self._I, self._J
-            pi[self._cc, 2] = 1
+        pi = np.zeros((P, 4), dtype=np.int64)
+        for k, (i, j) in enumerate(keep):
+            ca, cb = bodies[i].seg is not None, bodies[j].seg is not None
+            pi[k] = (i, j, int(ca and cb), 1 if ca and not cb else 2 if cb and not ca else 0)
         self._k_pairi = pi
         self._k_pairf = np.ascontiguousarray(self._rsum, dtype=float)
         bm, bmov, bR, bt, bh = self._bx

@@ -16,6 +16,7 @@ from cellsvc.errors import InvalidInput
 from cellsvc.kinematics import robot_model
 from cellsvc.model import Cell
 from cellsvc.model.cell import Box, CollisionObject, Cylinder, Sphere
+from cellsvc.planning import _collision_kernels as _ck
 from cellsvc.planning.collision import CollisionChecker, PairDistance
 from cellsvc.planning.optimal.kin import TcpKinematics
 from cellsvc.planning.setup import PlanningSetup
@@ -145,3 +146,29 @@ def test_unknown_engine_is_rejected() -> None:
     chk.engine = "fast"
     with pytest.raises(InvalidInput):
         chk.near_pairs(np.zeros(chk.n), 0.1)
+
+
+def test_compiled_lower_bounds_never_exceed_the_exact_distance(
+        cell: tuple[str, CollisionChecker, Any]) -> None:
+    """The kernel's distances before coal (margin 1e9: every bound is tightened, none
+    resolved): lower bounds (sphere, sphere-box, segment-sphere, segment-box, box-box) of
+    the separation, so no pair nearer than a margin can be skipped; exact for capsules."""
+    _, chk, _ = cell
+    rng = np.random.default_rng(11)
+    cc = chk._cc
+    gen = np.setdiff1d(np.arange(len(chk.pairs)), cc)
+    tight = 0
+    for q in _random_q(chk, rng, 40):
+        chk._update(q)
+        Rs, ts = chk._joint_views()
+        lb = np.empty(len(chk.pairs))
+        _ck.narrow_phase(Rs, ts, chk._k_bodyf, chk._k_bodyi, chk._k_pairi, chk._k_pairf,
+                         chk._k_boxi, chk._k_boxf, 1e9, chk._k_HR, chk._k_Ht, lb,
+                         np.empty((len(lb), 9)), chk._k_status, chk._k_cidx)
+        chk.engine = "reference"
+        exact = np.array([p.distance for p in chk.distance_and_witness(q)])
+        chk.engine = "compiled"
+        assert np.all(lb[gen] <= np.maximum(exact[gen], 0.0) + 1e-12)
+        assert np.max(np.abs(lb[cc] - exact[cc]), initial=0.0) <= TOL
+        tight += int(np.sum((exact[gen] > 0) & (exact[gen] - lb[gen] < 0.01)))
+    assert tight > 0      # and not trivially loose
