@@ -228,8 +228,10 @@ def narrow_phase(Rs: tuple[FloatArray, ...], ts: tuple[FloatArray, ...], bodyf: 
     for k in range(P):
         if pairi[k, 2] == 1 or d[k] >= margin:
             continue
-        # Tighter bounds before coal (valid lower bounds, minus a slack so that rounding
-        # never lifts a bound over an exact distance below the margin).
+        # Tighter bounds before coal: separating-axis gaps bound the distance of separated
+        # bodies only (not the signed distance of penetrating ones), so only a positive
+        # bound is used; minus a slack so that rounding never lifts a bound over an exact
+        # distance below the margin.
         ia = pairi[k, 0]
         ib = pairi[k, 1]
         if pairi[k, 3] != 0:
@@ -239,7 +241,8 @@ def narrow_phase(Rs: tuple[FloatArray, ...], ts: tuple[FloatArray, ...], bodyf: 
             lb -= bodyf[cap, 25]
         else:
             lb = _box_box_gap(C, HR, bodyf, ia, ib)
-        d[k] = max(d[k], lb - _SLACK)
+        if lb - _SLACK > 0.0:
+            d[k] = max(d[k], lb - _SLACK)
     n_coal = 0
     for k in range(P):
         if pairi[k, 2] != 1 and d[k] < margin:

@@ -438,6 +438,7 @@ class CollisionChecker:
         self._k_status = np.zeros(P, dtype=np.int8)
         self._k_cidx = np.zeros(P, dtype=np.int64)
         self._k_near = np.zeros(P, dtype=np.int64)
+        self._k_wit_scratch = np.zeros((P, 9))
         # One coal transform per body, re-posed in place (static bodies keep theirs).
         self._k_tf = [self._static_tf[k] if b.link < 0 else coal.Transform3s()
                       for k, b in enumerate(bodies)]
@@ -635,6 +636,54 @@ class CollisionChecker:
                     st[k] = 0
         return d, st, wit
 
+    def _min_compiled(self, out: FloatArray) -> tuple[FloatArray, float, int]:
+        """``_min_by_obstacle`` by branch and bound: pairs in ascending order of their
+        kernel distance (exact for capsule pairs, else a lower bound); coal only for a pair
+        whose bound could still lower the overall minimum or its column's. Bounds are only
+        trusted when positive (they bound the separation, not a penetration depth), so the
+        result is the reference's: every minimum exact, ties to the lowest pair index."""
+        P = len(self.pairs)
+        if not P:
+            return out, np.inf, -1
+        Rs, ts = self._joint_views()
+        d = np.empty(P)
+        st, cidx, HR, Ht = self._k_status, self._k_cidx, self._k_HR, self._k_Ht
+        _ck.narrow_phase(Rs, ts, self._k_bodyf, self._k_bodyi, self._k_pairi, self._k_pairf,
+                         self._k_boxi, self._k_boxf, np.inf, HR, Ht, d, self._k_wit_scratch,
+                         st, cidx)
+        res, req, bodies, tfs = self._res, self._req, self.bodies, self._k_tf
+        cols = self._pair_col
+        I, J = self._I, self._J
+        posed: set[int] = set()
+        best = np.inf
+        best_arg = -1
+        open_cols = len(out)          # columns without an exact value yet
+        for k in np.argsort(d, kind="stable").tolist():
+            lb = d[k]
+            c = cols[k]
+            if lb > 0.0 and lb > best and (c < 0 or lb > out[c]):
+                if open_cols == 0 and lb > out.max(initial=-np.inf):
+                    break             # sorted: no later pair can lower any minimum
+                continue
+            if st[k] == 2:
+                i, j = int(I[k]), int(J[k])
+                for t in (i, j):
+                    if t not in posed and bodies[t].link >= 0:
+                        tfs[t].setRotation(HR[t])
+                        tfs[t].setTranslation(Ht[t])
+                        posed.add(t)
+                res.clear()
+                lb = float(coal.distance(bodies[i].geom, tfs[i], bodies[j].geom, tfs[j],
+                                         req, res))
+            if lb < best or (lb == best and k < best_arg):
+                best, best_arg = lb, k
+            if c >= 0:
+                if out[c] == np.inf:
+                    open_cols -= 1
+                if lb < out[c]:
+                    out[c] = lb
+        return out, float(best), best_arg
+
     def _pairs_compiled(self, margin: float) -> list[PairDistance]:
         d, st, wit = self._narrow(margin)
         data = self._kin.data if self._kin is not None else self.data
@@ -701,14 +750,7 @@ class CollisionChecker:
         self._update(np.asarray(q, float))
         out = np.full(len(self.obstacle_names), np.inf)
         if self._compiled():
-            d = self._narrow(np.inf, witness=False)[0]
-            if not len(d):
-                return out, np.inf, -1
-            c = self._k_col
-            m = c >= 0
-            np.minimum.at(out, c[m], d[m])
-            arg = int(np.argmin(d))
-            return out, float(d[arg]), arg
+            return self._min_compiled(out)
         d, _ = self._compute(np.inf)
         for k, dk in enumerate(d):
             c = self._pair_col[k]

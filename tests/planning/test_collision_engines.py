@@ -127,7 +127,7 @@ def test_engines_give_the_same_check_path_report(cell: tuple[str, CollisionCheck
     _, chk, _ = cell
     rng = np.random.default_rng(3)
     Q = _random_q(chk, rng, 5)
-    for dmin in (0.0, 0.05):
+    for dmin in (0.0, 0.05, -0.01):
         ref, new = _both(chk, lambda d=dmin: chk.check_path(Q, step=0.05, min_distance=d))
         for f in ("ok", "first_collision_pose", "first_collision_transition", "pair",
                   "samples"):
