@@ -164,6 +164,17 @@ class PairDistance:
     self_pair: bool = False       # both bodies move with the robot (self collision)
 
 
+class PairList(list[PairDistance]):
+    """``near_pairs``' list (compiled engine) carrying the same figures as arrays, so
+    CollisionHard (5.29) stacks its rows without a Python loop: ``distances`` (m,),
+    ``gradients`` (m, n), ``self_pairs`` (m,) bool. (CollisionSoft keeps its loop: it
+    rarely has a row, and the loop is cheaper than the array operations then.)"""
+
+    distances: FloatArray
+    gradients: FloatArray
+    self_pairs: NDArray[np.bool_]
+
+
 @dataclass
 class PathCollisionReport:
     ok: bool
@@ -451,6 +462,8 @@ class CollisionChecker:
                     jm = self.model.joints[s]
                     sup[jid, jm.idx_v:jm.idx_v + jm.nv] = True
         self._k_support = sup
+        self._k_self = np.array([bodies[i].link >= 0 and bodies[j].link >= 0
+                                 for i, j in keep], dtype=np.bool_).reshape(P)
         self._k_names = [(bodies[i].name, bodies[j].name, self._pair_owner[k],
                           bodies[i].link >= 0 and bodies[j].link >= 0)
                          for k, (i, j) in enumerate(keep)]
@@ -692,12 +705,16 @@ class CollisionChecker:
         near = self._k_near
         m = _ck.gradients(data.J, self._k_support, self._k_plink, st, wit, near, G)
         names = self._k_names
-        out = []
-        for r, k in enumerate(near[:m].tolist()):
+        out = PairList()
+        ks = near[:m]
+        for r, k in enumerate(ks.tolist()):
             a, b, own, sp = names[k]
             w = wit[k]
             out.append(PairDistance(a, b, own, float(d[k]), w[0:3], w[3:6], w[6:9], G[r],
                                     sp))
+        out.distances = d[ks]
+        out.gradients = G[:m]
+        out.self_pairs = self._k_self[ks]
         return out
 
     def _compute(self, margin: float) -> tuple[FloatArray, dict[int, tuple[Any, ...]]]:

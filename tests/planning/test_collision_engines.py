@@ -1,12 +1,13 @@
 """CollisionChecker engines: the compiled kernels (engine "compiled") against the numpy
 reference (engine "reference"): same near pairs, distances, witness points, normals and
 gradients (1e-12) at random configurations, same clearance columns, same check_path
-report; on the drawing cell (obstacles, flange tool, robot self collision), the spraying
-cell (stationary tool, convex workpiece pieces on the flange) and a bare robot with
-self collision and primitive obstacles."""
+report, same collision term rows; on the drawing cell (obstacles, flange tool, robot self
+collision), the spraying cell (stationary tool, convex workpiece pieces on the flange) and
+a bare robot with self collision and primitive obstacles."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -19,6 +20,7 @@ from cellsvc.model.cell import Box, CollisionObject, Cylinder, Sphere
 from cellsvc.planning import _collision_kernels as _ck
 from cellsvc.planning.collision import CollisionChecker, PairDistance
 from cellsvc.planning.optimal.kin import TcpKinematics
+from cellsvc.planning.optimal.terms import CollisionHard, CollisionSoft
 from cellsvc.planning.setup import PlanningSetup
 from cellsvc.scenarios.drawing import drawing_scenario
 from cellsvc.scenarios.spraying import spraying_scenario
@@ -172,3 +174,28 @@ def test_compiled_lower_bounds_never_exceed_the_exact_distance(
         assert np.max(np.abs(lb[cc] - exact[cc]), initial=0.0) <= TOL
         tight += int(np.sum((exact[gen] > 0) & (exact[gen] - lb[gen] < 0.01)))
     assert tight > 0      # and not trivially loose
+
+
+def test_collision_terms_are_the_same_with_both_engines(
+        cell: tuple[str, CollisionChecker, Any]) -> None:
+    """CollisionSoft (5.28) / CollisionHard (5.29) stack the compiled engine's arrays
+    (PairList) instead of looping over the pairs: same rows and Jacobians."""
+    _, chk, kin = cell
+    names = chk.obstacle_names
+    soft = CollisionSoft(activation=0.25, weight=3.0,
+                         pair_weights={names[0]: 4.0} if names else {})
+    hard = CollisionHard(min_distance=0.01)
+    rng = np.random.default_rng(8)
+    rows = 0
+    for q in _random_q(chk, rng, 30):
+        for margin in (0.06, 0.3):
+            ref, new = _both(chk, lambda q=q, m=margin: chk.near_pairs(q, m, kin=kin))
+            assert not hasattr(ref, "distances") and hasattr(new, "distances")
+            for term in (soft, hard):
+                ra, rb = (term.residual(SimpleNamespace(q=q, pairs=p))  # type: ignore[arg-type]
+                          for p in (ref, new))
+                assert ra[0].shape == rb[0].shape and ra[1].shape == rb[1].shape
+                assert np.max(np.abs(ra[0] - rb[0]), initial=0.0) <= TOL
+                assert np.max(np.abs(ra[1] - rb[1]), initial=0.0) <= TOL
+                rows += ra[0].size
+    assert rows > 0

@@ -454,6 +454,10 @@ class CollisionHard(Term):
         n = ev.q.size
         if not ev.pairs:
             return np.zeros(0), np.zeros((0, n))
+        d = getattr(ev.pairs, "distances", None)
+        if d is not None:       # the compiled checker's arrays (same values)
+            return (np.where(ev.pairs.self_pairs, 0.0, self.min_distance) - d,
+                    -ev.pairs.gradients)
         c = np.array([(0.0 if p.self_pair else self.min_distance) - p.distance
                       for p in ev.pairs])
         J = np.array([-p.gradient for p in ev.pairs])
