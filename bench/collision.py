@@ -7,7 +7,8 @@ engine of :class:`~cellsvc.planning.collision.CollisionChecker`.
   CollisionSoft (5.28) and CollisionHard (5.29) residuals. Engines interleaved per round,
   CPU (process_time) and wall medians over the rounds; drawing and spraying.
 - Whole start: one start, ``--poses`` poses, drawing, with each engine (interleaved); the
-  costs and the plans must be the same.
+  costs and the plans must be the same. Then the fine check between poses
+  (``check_path``) of that plan with each engine: same report.
 
 Usage: .venv/bin/python bench/collision.py [--poses 1024] [--rounds 5] [--quick]
 Ends with one JSON line of the figures.
@@ -145,6 +146,31 @@ def whole_start(poses: int, rounds: int) -> dict[str, Any]:
     out["cost_diff"] = abs(float(a.cost) - float(b.cost))
     out["max_q_diff_rad"] = float(np.max(np.abs(a.q - b.q))) if a.q.shape == b.q.shape \
         else float("inf")
+    # The fine check between poses the planner runs on its chosen plan (_choose).
+    proc = ctx.process
+    step = ctx.opts["check_step"] or proc.collision.interpolation_step
+    dmin = min(0.0, proc.collision.hard_min_distance)
+    ccpu: dict[str, list[float]] = {e: [] for e in ENGINES}
+    cwall: dict[str, list[float]] = {e: [] for e in ENGINES}
+    reps: dict[str, Any] = {}
+    for _ in range(rounds):
+        for e in ENGINES:
+            ctx.checker.engine = e
+            c0, w0 = time.process_time(), time.perf_counter()
+            reps[e] = ctx.checker.check_path(b.q, step=step, min_distance=dmin)
+            ccpu[e].append(time.process_time() - c0)
+            cwall[e].append(time.perf_counter() - w0)
+    ctx.checker.engine = "compiled"
+    ra, rb = reps["reference"], reps["compiled"]
+    out["check_path_samples"] = rb.samples
+    out["check_path_same_report"] = bool(
+        (ra.ok, ra.first_collision, ra.pair, ra.samples) ==
+        (rb.ok, rb.first_collision, rb.pair, rb.samples)
+        and np.allclose(ra.min_distance, rb.min_distance, rtol=0, atol=1e-12)
+        and np.allclose(ra.clearance, rb.clearance, rtol=0, atol=1e-12))
+    for e in ENGINES:
+        out[f"check_path_{e}_cpu_s"] = statistics.median(ccpu[e])
+        out[f"check_path_{e}_wall_s"] = statistics.median(cwall[e])
     return out
 
 
@@ -176,6 +202,11 @@ def main() -> None:
           f"compiled {w['compiled_cpu_s']:.2f} s CPU / {w['compiled_wall_s']:.2f} s wall "
           f"({w['compiled_pose_ms']:.2f} ms/pose); cost {w['reference_cost']:.9g} vs "
           f"{w['compiled_cost']:.9g}, max |dq| {w['max_q_diff_rad']:.1e} rad")
+    print(f"check_path of that plan ({w['check_path_samples']} samples): reference "
+          f"{w['check_path_reference_cpu_s']:.3f} s CPU / {w['check_path_reference_wall_s']:.3f}"
+          f" s wall, compiled {w['check_path_compiled_cpu_s']:.3f} s CPU / "
+          f"{w['check_path_compiled_wall_s']:.3f} s wall, same report: "
+          f"{w['check_path_same_report']}")
     for k, v in w.items():
         figures[f"drawing_start_{k}"] = v
     print(json.dumps(figures))
