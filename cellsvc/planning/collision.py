@@ -668,17 +668,22 @@ class CollisionChecker:
         cols = self._pair_col
         I, J = self._I, self._J
         posed: set[int] = set()
-        best = np.inf
+        # Plain Python floats in the loop: numpy scalars cost more than the coal calls.
+        dl = d.tolist()
+        stl = st.tolist()
+        outl = out.tolist()
+        inf = float("inf")
+        best = inf
         best_arg = -1
-        open_cols = len(out)          # columns without an exact value yet
+        col_max = max(outl) if outl else -inf   # max of the columns' minima (inf: one open)
         for k in np.argsort(d, kind="stable").tolist():
-            lb = d[k]
+            lb = dl[k]
             c = cols[k]
-            if lb > 0.0 and lb > best and (c < 0 or lb > out[c]):
-                if open_cols == 0 and lb > out.max(initial=-np.inf):
+            if lb > 0.0 and lb > best and (c < 0 or lb > outl[c]):
+                if lb > col_max:
                     break             # sorted: no later pair can lower any minimum
                 continue
-            if st[k] == 2:
+            if stl[k] == 2:
                 i, j = int(I[k]), int(J[k])
                 for t in (i, j):
                     if t not in posed and bodies[t].link >= 0:
@@ -690,11 +695,10 @@ class CollisionChecker:
                                          req, res))
             if lb < best or (lb == best and k < best_arg):
                 best, best_arg = lb, k
-            if c >= 0:
-                if out[c] == np.inf:
-                    open_cols -= 1
-                if lb < out[c]:
-                    out[c] = lb
+            if c >= 0 and lb < outl[c]:
+                outl[c] = lb
+                col_max = max(outl)
+        out[:] = outl
         return out, float(best), best_arg
 
     def _pairs_compiled(self, margin: float) -> list[PairDistance]:
