@@ -701,6 +701,55 @@ class CollisionChecker:
         out[:] = outl
         return out, float(best), best_arg
 
+    def _check_path_compiled(self, Q: FloatArray, step: float, min_distance: float
+                             ) -> PathCollisionReport:
+        """``check_path`` (same report) with the compiled engine: the poses by branch and
+        bound (``_min_compiled``), the samples between them by one kernel call each and
+        coal only for pairs whose bound is below ``min_distance``; the sample counts per
+        transition computed at once (same arithmetic as the reference's loop)."""
+        N = len(Q)
+        ncol = len(self.obstacle_names)
+        mind = np.full(N, np.inf)
+        clear = np.full((N, ncol), np.inf)
+        first_pose: int | None = None
+        first_tr: int | None = None
+        pair: tuple[str, str] | None = None
+        dist: float | None = None
+        samples = 0
+        dQ = Q[1:] - Q[:-1]
+        M = np.ceil(np.max(np.abs(dQ), axis=1, initial=0.0) / step).astype(int).tolist() \
+            if N > 1 else []
+        names = self._k_names
+        for k in range(N):
+            self._update(Q[k])
+            col, best, arg = self._min_compiled(np.full(ncol, np.inf))
+            samples += 1
+            mind[k] = best
+            clear[k] = col
+            if best < min_distance and first_pose is None:
+                first_pose = k
+                if first_tr is None:
+                    pair, dist = names[arg][:2], best
+            if k + 1 < N and first_tr is None:
+                m = M[k]
+                Qk, dq = Q[k], dQ[k]
+                for s in range(1, m):
+                    samples += 1
+                    self._update(Qk + dq * (s / m))
+                    d, st, _ = self._narrow(min_distance, witness=False)
+                    if not st.any():
+                        continue
+                    hit = np.flatnonzero(d < min_distance)
+                    if hit.size:
+                        first_tr = k
+                        p = int(hit[np.argmin(d[hit])])
+                        if first_pose is None or first_pose > k:
+                            pair = names[p][:2]
+                            dist = float(d[p])
+                        break
+        ok = first_pose is None and first_tr is None
+        return PathCollisionReport(ok, first_pose, first_tr, pair, dist, mind, clear, samples)
+
     def _pairs_compiled(self, margin: float) -> list[PairDistance]:
         d, st, wit = self._narrow(margin)
         data = self._kin.data if self._kin is not None else self.data
@@ -805,6 +854,8 @@ class CollisionChecker:
             raise InvalidInput(f"Q: expected (N, {self.n})", field="Q")
         if not step > 0:
             raise InvalidInput("step must be > 0", field="step")
+        if self._compiled():
+            return self._check_path_compiled(Q, float(step), float(min_distance))
         N = len(Q)
         mind = np.full(N, np.inf)
         clear = np.full((N, len(self.obstacle_names)), np.inf)
@@ -828,8 +879,7 @@ class CollisionChecker:
                     q = Q[k] + dq * (s / m)
                     samples += 1
                     self._update(q)
-                    dsub = self._narrow(min_distance, witness=False)[0] \
-                        if self._compiled() else self._compute(min_distance)[0]
+                    dsub, _ = self._compute(min_distance)
                     hit = np.flatnonzero(dsub < min_distance)
                     if hit.size:
                         first_tr = k
