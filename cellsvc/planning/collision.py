@@ -442,7 +442,6 @@ class CollisionChecker:
             self._k_boxf[:, 15] = self._bx_rad
         self._k_plink = np.array([[bodies[i].link, bodies[j].link] for i, j in keep],
                                  dtype=np.int64).reshape(P, 2)
-        self._k_col = np.array(self._pair_col, dtype=np.int64)
         nj = self.model.njoints
         self._k_HR = np.zeros((B, 3, 3))
         self._k_Ht = np.zeros((B, 3))
