@@ -113,7 +113,16 @@ def per_evaluation(name: str, poses: int, rounds: int, limit: int) -> dict[str, 
             cpu[e].append((time.process_time() - c0) / len(Q))
             wall[e].append((time.perf_counter() - w0) / len(Q))
     chk.engine = "compiled"
-    out: dict[str, Any] = {"evaluations": len(Q), "rows_per_eval": rows["compiled"] / len(Q)}
+    # near_pairs updates the kinematics at each new q (in the planner PoseEval already
+    # did): the same in both engines, reported so it can be taken off.
+    kin_cpu = []
+    for _ in range(rounds):
+        c0 = time.process_time()
+        for q in Q:
+            kin.update(q)
+        kin_cpu.append((time.process_time() - c0) / len(Q))
+    out: dict[str, Any] = {"evaluations": len(Q), "rows_per_eval": rows["compiled"] / len(Q),
+                           "kin_update_cpu_us": 1e6 * statistics.median(kin_cpu)}
     for e in ENGINES:
         out[f"{e}_cpu_us"] = 1e6 * statistics.median(cpu[e])
         out[f"{e}_wall_us"] = 1e6 * statistics.median(wall[e])
@@ -193,7 +202,8 @@ def main() -> None:
         print(f"{name}: collision terms per evaluation ({r['evaluations']} recorded, "
               f"{r['rows_per_eval']:.1f} rows): reference {r['reference_cpu_us']:.0f} us CPU "
               f"/ {r['reference_wall_us']:.0f} us wall, compiled {r['compiled_cpu_us']:.0f} "
-              f"us CPU / {r['compiled_wall_us']:.0f} us wall ({r['speedup_cpu']:.1f}x)")
+              f"us CPU / {r['compiled_wall_us']:.0f} us wall ({r['speedup_cpu']:.1f}x); both "
+              f"include the kinematics update, {r['kin_update_cpu_us']:.0f} us CPU")
         for k, v in r.items():
             figures[f"{name}_eval_{k}"] = v
     w = whole_start(a.poses, max(1, min(a.rounds, 2)))
