@@ -29,6 +29,12 @@ Checked pairs (skip rules, i.e. the allowed-collision pairs):
   (q = 0 clipped to the limits; overlap of the capsule approximation, not a collision)
   as well as link-0 pairs penetrating there (link 0 only turns about the base axis, so
   the overlap is structural). Skipped pairs are listed in ``checker.allowed``.
+
+Engines (``checker.engine``): "compiled" (default; numba kernels in ``_collision_kernels``
+for the poses, capsule pairs, broad-phase bounds and gradients, coal for the rest;
+branch and bound for the minimum distances) and "reference" (the numpy code of
+``_compute_reference``). Both give the same pairs, distances, witnesses and gradients to
+rounding (tests/planning/test_collision_engines.py).
 """
 
 from __future__ import annotations
