@@ -29,6 +29,12 @@ Checked pairs (skip rules, i.e. the allowed-collision pairs):
   (q = 0 clipped to the limits; overlap of the capsule approximation, not a collision)
   as well as link-0 pairs penetrating there (link 0 only turns about the base axis, so
   the overlap is structural). Skipped pairs are listed in ``checker.allowed``.
+
+Engines (``checker.engine``): "compiled" (default; numba kernels in ``_collision_kernels``
+for the poses, capsule pairs, broad-phase bounds and gradients, coal for the rest;
+branch and bound for the minimum distances) and "reference" (the numpy code of
+``_compute_reference``). Both give the same pairs, distances, witnesses and gradients to
+rounding (tests/planning/test_collision_engines.py).
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ from numpy.typing import NDArray
 from cellsvc.errors import InvalidInput
 from cellsvc.kinematics.cell import tool_on_flange
 from cellsvc.model.cell import Box, Cell, CollisionObject, Cylinder, MeshShape, Sphere
+from cellsvc.planning import _collision_kernels as _ck
 from cellsvc.transforms import inv, skew
 
 if TYPE_CHECKING:
@@ -163,6 +170,17 @@ class PairDistance:
     self_pair: bool = False       # both bodies move with the robot (self collision)
 
 
+class PairList(list[PairDistance]):
+    """``near_pairs``' list (compiled engine) carrying the same figures as arrays, so
+    CollisionHard (5.29) stacks its rows without a Python loop: ``distances`` (m,),
+    ``gradients`` (m, n), ``self_pairs`` (m,) bool. (CollisionSoft keeps its loop: it
+    rarely has a row, and the loop is cheaper than the array operations then.)"""
+
+    distances: FloatArray
+    gradients: FloatArray
+    self_pairs: NDArray[np.bool_]
+
+
 @dataclass
 class PathCollisionReport:
     ok: bool
@@ -244,8 +262,18 @@ def _bodies(cell: Cell, robot: Any, flange_link: int, H_link_E: FloatArray,
     return bodies
 
 
+ENGINES = ("compiled", "reference")
+
+
 class CollisionChecker:
-    """Signed distances for a cell; one pinocchio Data per instance (do not share)."""
+    """Signed distances for a cell; one pinocchio Data per instance (do not share).
+
+    ``engine``: "compiled" (numba kernels of ``_collision_kernels``: poses, capsule pairs,
+    lower bounds and gradients in one call each) or "reference" (the numpy code below, which
+    the kernels are tested against). Same pairs, distances and gradients to rounding.
+    """
+
+    engine: str = "compiled"
 
     def __init__(
         self,
@@ -383,6 +411,67 @@ class CollisionChecker:
                     np.array(bx_R).reshape(-1, 3, 3), np.array(bx_t).reshape(-1, 3),
                     np.array(bx_h).reshape(-1, 3))
         self._bx_rad = np.array([bodies[k].radius for k in bx_mov])
+        self._compiled_tables()
+
+    def _compiled_tables(self) -> None:
+        """Packed tables of the compiled engine (layouts in ``_collision_kernels``)."""
+        bodies, keep = self.bodies, self.pairs
+        B, P = len(bodies), len(keep)
+        bf = np.zeros((B, 30))
+        for k, b in enumerate(bodies):
+            bf[k, :16] = b.H_local.reshape(16)
+            bf[k, 16:19] = b.center
+            if b.seg is not None:
+                bf[k, 19:22], bf[k, 22:25], bf[k, 25] = b.seg
+            # coal's local AABB, widened to a box centred on the bounding-sphere centre
+            b.geom.computeLocalAABB()
+            lo = np.asarray(b.geom.aabb_local.min_, float)
+            hi = np.asarray(b.geom.aabb_local.max_, float)
+            bf[k, 26:29] = np.maximum(hi - b.center, b.center - lo)
+            bf[k, 29] = b.radius
+        self._k_bodyf = bf
+        self._k_bodyi = np.array([b.link for b in bodies], dtype=np.int64)
+        pi = np.zeros((P, 4), dtype=np.int64)
+        for k, (i, j) in enumerate(keep):
+            ca, cb = bodies[i].seg is not None, bodies[j].seg is not None
+            pi[k] = (i, j, int(ca and cb), 1 if ca and not cb else 2 if cb and not ca else 0)
+        self._k_pairi = pi
+        self._k_pairf = np.ascontiguousarray(self._rsum, dtype=float)
+        bm, bmov, bR, bt, bh = self._bx
+        X = len(bm)
+        self._k_boxi = np.zeros((X, 2), dtype=np.int64)
+        self._k_boxf = np.zeros((X, 16))
+        if X:
+            self._k_boxi[:, 0], self._k_boxi[:, 1] = self._gen[bm], bmov
+            self._k_boxf[:, :9] = bR.reshape(X, 9)
+            self._k_boxf[:, 9:12], self._k_boxf[:, 12:15] = bt, bh
+            self._k_boxf[:, 15] = self._bx_rad
+        self._k_plink = np.array([[bodies[i].link, bodies[j].link] for i, j in keep],
+                                 dtype=np.int64).reshape(P, 2)
+        nj = self.model.njoints
+        self._k_HR = np.zeros((B, 3, 3))
+        self._k_Ht = np.zeros((B, 3))
+        self._k_status = np.zeros(P, dtype=np.int8)
+        self._k_cidx = np.zeros(P, dtype=np.int64)
+        self._k_near = np.zeros(P, dtype=np.int64)
+        self._k_wit_scratch = np.zeros((P, 9))
+        # One coal transform per body, re-posed in place (static bodies keep theirs).
+        self._k_tf = [self._static_tf[k] if b.link < 0 else coal.Transform3s()
+                      for k, b in enumerate(bodies)]
+        self._k_views: dict[int, Any] = {}
+        # Columns of each joint's support (the columns getJointJacobian fills).
+        sup = np.zeros((nj, self.model.nv), dtype=np.bool_)
+        for jid in range(1, nj):
+            for s in self.model.supports[jid]:
+                if s > 0:
+                    jm = self.model.joints[s]
+                    sup[jid, jm.idx_v:jm.idx_v + jm.nv] = True
+        self._k_support = sup
+        self._k_self = np.array([bodies[i].link >= 0 and bodies[j].link >= 0
+                                 for i, j in keep], dtype=np.bool_).reshape(P)
+        self._k_names = [(bodies[i].name, bodies[j].name, self._pair_owner[k],
+                          bodies[i].link >= 0 and bodies[j].link >= 0)
+                         for k, (i, j) in enumerate(keep)]
 
     @staticmethod
     def _skip_reason(a: Body, b: Body, flange_link: int, self_collision: bool) -> str | None:
@@ -445,7 +534,8 @@ class CollisionChecker:
         d = coal.distance(a.geom, Ta, b.geom, Tb, self._req, res)
         return float(d), res.getNearestPoint1(), res.getNearestPoint2(), res.normal
 
-    def _compute(self, margin: float) -> tuple[FloatArray, dict[int, tuple[Any, ...]]]:
+    def _compute_reference(self, margin: float
+                           ) -> tuple[FloatArray, dict[int, tuple[Any, ...]]]:
         """Signed distance of every pair (exact below ``margin``, else a lower bound) and
         witness data {pair: (p_a, p_b, normal)} of the pairs below ``margin``.
 
@@ -505,6 +595,203 @@ class CollisionChecker:
                               np.array(res.getNearestPoint2()), np.array(res.normal))
         return d, wit
 
+    # ------------------------------------------------------------------ compiled engine
+    def _joint_views(self) -> tuple[tuple[FloatArray, ...], tuple[FloatArray, ...]]:
+        """Rotation/translation of data.oMi[1:] as numpy views of pinocchio's own memory
+        (eigenpy maps them, no copy), made once per Data: the kernel reads the placements
+        directly instead of ~2 us of Python per joint and evaluation. The views do not keep
+        the Data alive, so the cache holds it."""
+        data = self._kin.data if self._kin is not None else self.data
+        got = self._k_views.get(id(data))
+        if got is None or got[0] is not data:
+            oMi = data.oMi
+            nj = self.model.njoints
+            got = (data, tuple(oMi[j].rotation for j in range(1, nj)),
+                   tuple(oMi[j].translation for j in range(1, nj)))
+            self._k_views[id(data)] = got
+        return got[1], got[2]
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The joint views point into this process's pinocchio Data: never copy them.
+        state = self.__dict__.copy()
+        state["_k_views"] = {}
+        return state
+
+    def _narrow(self, margin: float, witness: bool = True
+                ) -> tuple[FloatArray, NDArray[np.int8], FloatArray]:
+        """``_compute`` with the kernel: (d, status, wit); status 1 marks the pairs below
+        ``margin`` (witness p_a, p_b, normal in wit[k]), as the keys of ``_compute``'s dict."""
+        Rs, ts = self._joint_views()
+        P = len(self.pairs)
+        d = np.empty(P)
+        wit = np.empty((P, 9))
+        st, cidx, HR, Ht = self._k_status, self._k_cidx, self._k_HR, self._k_Ht
+        n_coal = _ck.narrow_phase(Rs, ts, self._k_bodyf, self._k_bodyi, self._k_pairi,
+                                  self._k_pairf, self._k_boxi, self._k_boxf, float(margin),
+                                  HR, Ht, d, wit, st, cidx)
+        if n_coal:
+            res, req, bodies, tfs = self._res, self._req, self.bodies, self._k_tf
+            I, J = self._I, self._J
+            posed = set()
+            for k in cidx[:n_coal].tolist():
+                i, j = int(I[k]), int(J[k])
+                for t in (i, j):
+                    if t not in posed and bodies[t].link >= 0:
+                        tfs[t].setRotation(HR[t])
+                        tfs[t].setTranslation(Ht[t])
+                        posed.add(t)
+                res.clear()
+                dk = float(coal.distance(bodies[i].geom, tfs[i], bodies[j].geom, tfs[j],
+                                         req, res))
+                d[k] = dk
+                if dk < margin:
+                    st[k] = 1
+                    if witness:
+                        wit[k, 0:3] = res.getNearestPoint1()
+                        wit[k, 3:6] = res.getNearestPoint2()
+                        wit[k, 6:9] = res.normal
+                else:
+                    st[k] = 0
+        return d, st, wit
+
+    def _min_compiled(self, out: FloatArray) -> tuple[FloatArray, float, int]:
+        """``_min_by_obstacle`` by branch and bound: pairs in ascending order of their
+        kernel distance (exact for capsule pairs, else a lower bound); coal only for a pair
+        whose bound could still lower the overall minimum or its column's. Bounds are only
+        trusted when positive (they bound the separation, not a penetration depth), so the
+        result is the reference's: every minimum exact, ties to the lowest pair index."""
+        P = len(self.pairs)
+        if not P:
+            return out, np.inf, -1
+        Rs, ts = self._joint_views()
+        d = np.empty(P)
+        st, cidx, HR, Ht = self._k_status, self._k_cidx, self._k_HR, self._k_Ht
+        _ck.narrow_phase(Rs, ts, self._k_bodyf, self._k_bodyi, self._k_pairi, self._k_pairf,
+                         self._k_boxi, self._k_boxf, np.inf, HR, Ht, d, self._k_wit_scratch,
+                         st, cidx)
+        res, req, bodies, tfs = self._res, self._req, self.bodies, self._k_tf
+        cols = self._pair_col
+        I, J = self._I, self._J
+        posed: set[int] = set()
+        # Plain Python floats in the loop: numpy scalars cost more than the coal calls.
+        dl = d.tolist()
+        stl = st.tolist()
+        outl = out.tolist()
+        inf = float("inf")
+        best = inf
+        best_arg = -1
+        col_max = max(outl) if outl else -inf   # max of the columns' minima (inf: one open)
+        for k in np.argsort(d, kind="stable").tolist():
+            lb = dl[k]
+            c = cols[k]
+            if lb > 0.0 and lb > best and (c < 0 or lb > outl[c]):
+                if lb > col_max:
+                    break             # sorted: no later pair can lower any minimum
+                continue
+            if stl[k] == 2:
+                i, j = int(I[k]), int(J[k])
+                for t in (i, j):
+                    if t not in posed and bodies[t].link >= 0:
+                        tfs[t].setRotation(HR[t])
+                        tfs[t].setTranslation(Ht[t])
+                        posed.add(t)
+                res.clear()
+                lb = float(coal.distance(bodies[i].geom, tfs[i], bodies[j].geom, tfs[j],
+                                         req, res))
+            if lb < best or (lb == best and k < best_arg):
+                best, best_arg = lb, k
+            if c >= 0 and lb < outl[c]:
+                outl[c] = lb
+                col_max = max(outl)
+        out[:] = outl
+        return out, float(best), best_arg
+
+    def _check_path_compiled(self, Q: FloatArray, step: float, min_distance: float
+                             ) -> PathCollisionReport:
+        """``check_path`` (same report) with the compiled engine: the poses by branch and
+        bound (``_min_compiled``), the samples between them by one kernel call each and
+        coal only for pairs whose bound is below ``min_distance``; the sample counts per
+        transition computed at once (same arithmetic as the reference's loop)."""
+        N = len(Q)
+        ncol = len(self.obstacle_names)
+        mind = np.full(N, np.inf)
+        clear = np.full((N, ncol), np.inf)
+        first_pose: int | None = None
+        first_tr: int | None = None
+        pair: tuple[str, str] | None = None
+        dist: float | None = None
+        samples = 0
+        dQ = Q[1:] - Q[:-1]
+        M = np.ceil(np.max(np.abs(dQ), axis=1, initial=0.0) / step).astype(int).tolist() \
+            if N > 1 else []
+        names = self._k_names
+        for k in range(N):
+            self._update(Q[k])
+            col, best, arg = self._min_compiled(np.full(ncol, np.inf))
+            samples += 1
+            mind[k] = best
+            clear[k] = col
+            if best < min_distance and first_pose is None:
+                first_pose = k
+                if first_tr is None:
+                    pair, dist = names[arg][:2], best
+            if k + 1 < N and first_tr is None:
+                m = M[k]
+                Qk, dq = Q[k], dQ[k]
+                for s in range(1, m):
+                    samples += 1
+                    self._update(Qk + dq * (s / m))
+                    d, st, _ = self._narrow(min_distance, witness=False)
+                    if not st.any():
+                        continue
+                    hit = np.flatnonzero(d < min_distance)
+                    if hit.size:
+                        first_tr = k
+                        p = int(hit[np.argmin(d[hit])])
+                        if first_pose is None or first_pose > k:
+                            pair = names[p][:2]
+                            dist = float(d[p])
+                        break
+        ok = first_pose is None and first_tr is None
+        return PathCollisionReport(ok, first_pose, first_tr, pair, dist, mind, clear, samples)
+
+    def _pairs_compiled(self, margin: float) -> list[PairDistance]:
+        d, st, wit = self._narrow(margin)
+        data = self._kin.data if self._kin is not None else self.data
+        P = len(self.pairs)
+        G = np.empty((P, self.n))
+        near = self._k_near
+        m = _ck.gradients(data.J, self._k_support, self._k_plink, st, wit, near, G)
+        names = self._k_names
+        out = PairList()
+        ks = near[:m]
+        for r, k in enumerate(ks.tolist()):
+            a, b, own, sp = names[k]
+            w = wit[k]
+            out.append(PairDistance(a, b, own, float(d[k]), w[0:3], w[3:6], w[6:9], G[r],
+                                    sp))
+        out.distances = d[ks]
+        out.gradients = G[:m]
+        out.self_pairs = self._k_self[ks]
+        return out
+
+    def _compute(self, margin: float) -> tuple[FloatArray, dict[int, tuple[Any, ...]]]:
+        """Signed distances and witness data below ``margin`` (see ``_compute_reference``),
+        by the selected engine."""
+        if self._compiled():
+            d, st, wit = self._narrow(margin)
+            return d, {k: (wit[k, 0:3], wit[k, 3:6], wit[k, 6:9])
+                       for k in np.flatnonzero(st == 1).tolist()}
+        return self._compute_reference(margin)
+
+    def _compiled(self) -> bool:
+        if self.engine == "compiled":
+            return True
+        if self.engine == "reference":
+            return False
+        raise InvalidInput(f"collision engine: expected one of {ENGINES}, got "
+                           f"{self.engine!r}", field="engine")
+
     def _pair_result(self, k: int, d: float, w: tuple[Any, ...]) -> PairDistance:
         i, j = self.pairs[k]
         a, b = self.bodies[i], self.bodies[j]
@@ -520,6 +807,8 @@ class CollisionChecker:
         """Pairs with signed distance below ``margin``: distance, witness points and
         gradient (5.31)."""
         self._update(np.asarray(q, float), kin)
+        if self._compiled():
+            return self._pairs_compiled(margin)
         d, wit = self._compute(margin)
         return [self._pair_result(k, float(d[k]), wit[k]) for k in sorted(wit)]
 
@@ -527,13 +816,17 @@ class CollisionChecker:
         """Every checked pair: signed distance, witness points (B), normal a -> b,
         gradient (5.31)."""
         self._update(np.asarray(q, float))
+        if self._compiled():
+            return self._pairs_compiled(np.inf)
         d, wit = self._compute(np.inf)
         return [self._pair_result(k, float(d[k]), wit[k]) for k in range(len(self.pairs))]
 
     def _min_by_obstacle(self, q: FloatArray) -> tuple[FloatArray, float, int]:
         self._update(np.asarray(q, float))
-        d, _ = self._compute(np.inf)
         out = np.full(len(self.obstacle_names), np.inf)
+        if self._compiled():
+            return self._min_compiled(out)
+        d, _ = self._compute(np.inf)
         for k, dk in enumerate(d):
             c = self._pair_col[k]
             if c >= 0 and dk < out[c]:
@@ -566,6 +859,8 @@ class CollisionChecker:
             raise InvalidInput(f"Q: expected (N, {self.n})", field="Q")
         if not step > 0:
             raise InvalidInput("step must be > 0", field="step")
+        if self._compiled():
+            return self._check_path_compiled(Q, float(step), float(min_distance))
         N = len(Q)
         mind = np.full(N, np.inf)
         clear = np.full((N, len(self.obstacle_names)), np.inf)
