@@ -378,7 +378,8 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
                               "nodes_pruned": nodes["n_raw"] - len(Qn),
                               "nodes_pruned_collision": len(nodes["q"]) - len(Qn),
                               "nodes_exact_collision_checks": n_exact,
-                              "psi_step": opts["psi_step"], "filter_dist": opts["filter_dist"]}
+                              "psi_step": opts["psi_step"], "filter_dist": opts["filter_dist"],
+                              "engine": opts["engine"]}
     failure: PlanFailure | None = None
     empty = np.nonzero(counts == 0)[0]
     idx: np.ndarray | None = None
@@ -394,7 +395,8 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
     else:
         td = time.perf_counter()
         offsets = np.concatenate([[0], np.cumsum(counts)])
-        idx, dead_at, gap, _ = ladder_dp(
+        dp = ladder_dp_compiled if opts["engine"] == "compiled" else ladder_dp
+        idx, dead_at, gap, _ = dp(
             Qn, pen, offsets, opts["q_dist"], float(opts["motion_weight"]),
             edge_cost=deviation_rate_cost(nodes["dev_all"][samp], st.poses, opts))
         t_dp = time.perf_counter() - td
@@ -446,10 +448,33 @@ def _prune_colliding(nodes: dict[str, Any], checker: Any, robot: Any, process: P
 
 
 # --------------------------------------------------------------------------- dynamic programme
+class DeviationRateCost:
+    """Edge cost/filter on the deviation change between adjacent poses (see GraphOptions):
+    ``f(k, i, j) -> (extra cost, keep)`` for edges from global node i (pose k - 1) to j.
+    Its parameters (``scaled``, ``ds``, ``w``, ``cap``) are what the compiled DP fuses."""
+
+    def __init__(self, scaled: np.ndarray, ds: np.ndarray, w: float, cap: float | None
+                 ) -> None:
+        self.scaled = scaled
+        self.ds = ds
+        self.w = w
+        self.cap = cap
+
+    def __call__(self, k: int, i: np.ndarray, j: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+        d = self.scaled[j] - self.scaled[i]
+        d[:, 3:] = (d[:, 3:] + np.pi) % (2 * np.pi) - np.pi  # free spins wrap
+        step2 = np.einsum("ij,ij->i", d, d)
+        keep = None
+        if self.cap is not None:
+            keep = np.sqrt(step2) <= float(self.cap) * self.ds[k - 1] + 1e-12
+        return self.w * step2 / self.ds[k - 1], keep
+
+
 def deviation_rate_cost(dev: np.ndarray, poses: np.ndarray, opts: dict[str, Any]
-                        ) -> Any:
-    """Edge cost/filter on the deviation change between adjacent poses (see GRAPH_DEFAULTS):
-    ``f(k, i, j) -> (extra cost, keep)`` for edges from global node i (pose k - 1) to j."""
+                        ) -> DeviationRateCost | None:
+    """The deviation-rate edge cost of the options (None when off): pays
+    ``w * |d dev|^2 / ds`` per edge (translations scaled by 10 / m, rotations wrapped)."""
     w = float(opts.get("deviation_rate_weight") or 0.0)
     cap = opts.get("max_deviation_rate")
     if w <= 0 and cap is None:
@@ -460,17 +485,49 @@ def deviation_rate_cost(dev: np.ndarray, poses: np.ndarray, opts: dict[str, Any]
     c = np.einsum("nij,nij->n", P[:-1, :3, :3], P[1:, :3, :3])
     ds = np.maximum(ds + 0.1 * np.arccos(np.clip((c - 1.0) / 2.0, -1.0, 1.0)), 1e-4)
     scaled = np.asarray(dev, float) * np.array([10.0, 10.0, 10.0, 1.0, 1.0, 1.0])
+    return DeviationRateCost(scaled, ds, w, None if cap is None else float(cap))
 
-    def f(k: int, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        d = scaled[j] - scaled[i]
-        d[:, 3:] = (d[:, 3:] + np.pi) % (2 * np.pi) - np.pi  # free spins wrap
-        step2 = np.einsum("ij,ij->i", d, d)
-        keep = None
-        if cap is not None:
-            keep = np.sqrt(step2) <= float(cap) * ds[k - 1] + 1e-12
-        return w * step2 / ds[k - 1], keep
 
-    return f
+def ladder_dp_compiled(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
+                       motion_weight: float = 1.0, *, edge_cost: DeviationRateCost | None = None
+                       ) -> tuple[np.ndarray | None, int, float, float]:
+    """:func:`ladder_dp` (same arguments and result) as one compiled pass
+    (:mod:`cellsvc.planning.graph_kernel`); the edge cost can only be a
+    :class:`DeviationRateCost` (or None)."""
+    from cellsvc.planning.graph_kernel import ladder_dp_kernel
+
+    Q = np.ascontiguousarray(Q, dtype=float)
+    pen = np.ascontiguousarray(pen, dtype=float)
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    K = len(offsets) - 1
+    rate = edge_cost is not None
+    if rate:
+        scaled = np.ascontiguousarray(edge_cost.scaled, dtype=float)
+        ds = np.ascontiguousarray(edge_cost.ds, dtype=float)
+        w, cap = float(edge_cost.w), edge_cost.cap
+    else:
+        scaled, ds, w, cap = np.zeros((0, 6)), np.ones(1), 0.0, None
+    back = np.empty(len(Q), dtype=np.int64)
+    nmax = int(np.diff(offsets).max()) if K else 0
+    last = np.empty(max(nmax, 1))
+    status, k_last, vmin, jbest = ladder_dp_kernel(
+        Q, pen, offsets, float(q_dist), float(motion_weight), scaled, ds, w,
+        0.0 if cap is None else float(cap), rate, cap is not None, back, last)
+    if status == 1:
+        from scipy.spatial import cKDTree
+
+        a0, b0, b1 = offsets[k_last], offsets[k_last + 1], offsets[k_last + 2]
+        alive = np.flatnonzero(np.isfinite(last[:b0 - a0]))
+        gap = (float(cKDTree(Q[b0:b1]).query(Q[a0 + alive], k=1)[0].min()) if len(alive)
+               else np.inf)
+        return None, int(k_last), gap, np.inf
+    if status == 2:
+        return None, int(k_last), float(vmin), np.inf
+    idx = np.empty(K, dtype=np.int64)
+    idx[-1] = offsets[K - 1] + jbest
+    for k in range(K - 1, 0, -1):
+        idx[k - 1] = back[idx[k]]
+    return idx, K - 1, 0.0, float(last[jbest])
 
 
 def ladder_dp(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,

@@ -105,7 +105,12 @@ class FastOptions(_Options):
 
 
 class GraphOptions(_Options):
-    """Options of the ladder-graph planner over sampled tolerances / redundant DoF."""
+    """Options of the ladder-graph planner over sampled tolerances / redundant DoF.
+
+    ``engine`` selects the DP implementation: ``"compiled"`` (default) runs the whole
+    min-plus pass in one numba kernel; ``"reference"`` the numpy / KD-tree implementation
+    it is tested against. Both give the same optimum (cost within 1e-9, same path).
+    """
 
     stage: ClassVar[str] = "graph"
     q_dist: Num | None = None  # rad, max ||dq||_2 of an edge; None: setup
@@ -131,6 +136,10 @@ class GraphOptions(_Options):
     # edges faster than max_deviation_rate (rad per m of path; None: no cap) are dropped.
     deviation_rate_weight: Num = 1e-2
     max_deviation_rate: Num | None = None
+    # The DP: "compiled" is one numba pass (grid radius join, costs and group minimum fused,
+    # cellsvc.planning.graph_kernel); "reference" the numpy / KD-tree ladder_dp it is
+    # tested against. Same path and cost (within rounding, 1e-9).
+    engine: Literal["compiled", "reference"] = "compiled"
 
     @model_validator(mode="after")
     def _check(self) -> Self:

@@ -1,0 +1,244 @@
+"""Compiled ladder DP (``GraphOptions.engine="compiled"``): the whole min-plus pass in one
+numba call, the numpy :func:`cellsvc.planning.graph.ladder_dp` kept as the reference.
+
+Per rung pair the edges (||dq||_2 < q_dist) come from a uniform grid over the three joint
+coordinates of largest spread in the successor rung (cells >= q_dist wide, so an edge joins
+only neighbouring cells: 27 cells per predecessor); each candidate is tested, costed (motion,
+deviation rate, optional cap) and folded into the group minimum of its successor at once, so
+no edge array is ever built. The arithmetic is the reference's, term by term (distances as
+sqrt of the sequential sum of squares, as the KD-tree computes them; the cost terms in the
+reference's order), and the group minimum keeps its tie-break (smallest predecessor index),
+so both engines return the same path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cellsvc.jit import njit
+
+# Grid cells per axis at most (cells are widened beyond q_dist when a rung spans more).
+_MAX_CELLS_PER_AXIS = 64
+_GRID_AXES = 3
+
+
+_TWO_PI = 2 * np.pi
+
+
+@njit
+def _wrap(x: float) -> float:
+    """``x % (2 pi)`` with numpy's bits (fmod, then + 2 pi if negative), without fmod on
+    [-2 pi, 4 pi): fmod is exact, and so is x - 2 pi there (Sterbenz)."""
+    if x >= 0.0:
+        if x < _TWO_PI:
+            return x
+        if x < 2 * _TWO_PI:
+            return x - _TWO_PI
+    elif x >= -_TWO_PI:
+        return x + _TWO_PI
+    return x % _TWO_PI
+
+
+@njit
+def _rung_pair(Q: np.ndarray, a0: int, a1: int, b0: int, b1: int, cost: np.ndarray,
+               pen: np.ndarray, q_dist: float, mw: float, scaled: np.ndarray, ds_k: float,
+               w: float, cap: float, rate: bool, use_cap: bool, new: np.ndarray,
+               best_i: np.ndarray, order: np.ndarray, cell_start: np.ndarray,
+               cell_of: np.ndarray, bq: np.ndarray, bs: np.ndarray
+               ) -> tuple[int, int, float]:
+    """One DP step a-rung -> b-rung: fills new[:nb] (group minimum, inf if unreached) and
+    best_i[:nb] (local predecessor, -1); returns (edges, kept edges, smallest edge length)."""
+    dof = Q.shape[1]
+    nb = b1 - b0
+    ga = min(_GRID_AXES, dof)
+    # The grid axes: largest spread of the b rung (the order of equal spreads is fixed).
+    lo = np.empty(dof)
+    hi = np.empty(dof)
+    for c in range(dof):
+        lo[c] = np.inf
+        hi[c] = -np.inf
+    for b in range(b0, b1):
+        for c in range(dof):
+            x = Q[b, c]
+            if x < lo[c]:
+                lo[c] = x
+            if x > hi[c]:
+                hi[c] = x
+    axes = np.empty(ga, dtype=np.int64)
+    used = np.zeros(dof, dtype=np.bool_)
+    for g in range(ga):
+        best_c = -1
+        best_sp = -1.0
+        for c in range(dof):
+            if not used[c] and hi[c] - lo[c] > best_sp:
+                best_sp = hi[c] - lo[c]
+                best_c = c
+        used[best_c] = True
+        axes[g] = best_c
+    h = np.empty(ga)
+    n = np.empty(ga, dtype=np.int64)
+    ncell = 1
+    for g in range(ga):
+        sp = hi[axes[g]] - lo[axes[g]]
+        # A hair wider than q_dist: an edge's coordinates then never land two cells apart
+        # by rounding of the cell index.
+        h[g] = max(q_dist * (1.0 + 1e-9), sp / (_MAX_CELLS_PER_AXIS - 1))
+        n[g] = math.floor(sp / h[g]) + 1
+        ncell *= n[g]
+    # Counting sort of the b rung by cell.
+    for c in range(ncell + 1):
+        cell_start[c] = 0
+    for b in range(nb):
+        cid = 0
+        for g in range(ga):
+            ic = math.floor((Q[b0 + b, axes[g]] - lo[axes[g]]) / h[g])
+            ic = min(max(ic, 0), n[g] - 1)
+            cid = cid * n[g] + ic
+        cell_of[b] = cid
+        cell_start[cid + 1] += 1
+    for c in range(ncell):
+        cell_start[c + 1] += cell_start[c]
+    for b in range(nb):
+        cid = cell_of[b]
+        order[cell_start[cid]] = b
+        cell_start[cid] += 1
+    for c in range(ncell, 0, -1):
+        cell_start[c] = cell_start[c - 1]
+    cell_start[0] = 0
+    # The b rung copied in cell order: the candidate loop streams through memory.
+    for p in range(nb):
+        b = b0 + order[p]
+        for c in range(dof):
+            bq[p, c] = Q[b, c]
+        if rate:
+            for c in range(6):
+                bs[p, c] = scaled[b, c]
+    qa = np.empty(dof)
+    sa = np.empty(6)
+    r2 = q_dist * q_dist * (1.0 + 1e-12)  # sqrt(s) < q_dist implies s < r2
+
+    for b in range(nb):
+        new[b] = np.inf
+        best_i[b] = -1
+    n_edges = 0
+    n_kept = 0
+    vmin = np.inf
+    ca = np.empty(ga, dtype=np.int64)
+    clo = np.empty(3, dtype=np.int64)
+    chi = np.empty(3, dtype=np.int64)
+    for ia in range(a1 - a0):
+        ci = cost[ia]
+        if not math.isfinite(ci):
+            continue
+        a = a0 + ia
+        empty = False
+        for g in range(ga):
+            x = (Q[a, axes[g]] - lo[axes[g]]) / h[g]
+            if x < -1.0 or x >= n[g] + 1.0:
+                empty = True  # farther than one cell from every b node on this axis
+                break
+            ca[g] = math.floor(x)
+        if empty:
+            continue
+        for c in range(dof):
+            qa[c] = Q[a, c]
+        if rate:
+            for c in range(6):
+                sa[c] = scaled[a, c]
+        for g in range(3):
+            if g < ga:
+                clo[g] = max(ca[g] - 1, 0)
+                chi[g] = min(ca[g] + 1, n[g] - 1)
+            else:
+                clo[g] = 0
+                chi[g] = 0
+        n1 = n[1] if ga > 1 else 1
+        n2 = n[2] if ga > 2 else 1
+        for c0 in range(clo[0], chi[0] + 1):
+            for c1 in range(clo[1], chi[1] + 1):
+                base = (c0 * n1 + c1) * n2
+                s0 = cell_start[base + clo[2]]
+                s1 = cell_start[base + chi[2] + 1]
+                for p in range(s0, s1):
+                    s = 0.0
+                    for c in range(dof):
+                        t = qa[c] - bq[p, c]
+                        s += t * t
+                    if s >= r2:
+                        continue
+                    v = math.sqrt(s)
+                    if not v < q_dist:
+                        continue
+                    jb = order[p]
+                    n_edges += 1
+                    if v < vmin:
+                        vmin = v
+                    tot = ci + mw * v
+                    if rate:
+                        step2 = 0.0
+                        for c in range(3):
+                            d = bs[p, c] - sa[c]
+                            step2 += d * d
+                        for c in range(3, 6):
+                            d = _wrap((bs[p, c] - sa[c]) + np.pi) - np.pi
+                            step2 += d * d
+                        if use_cap and not math.sqrt(step2) <= cap * ds_k + 1e-12:
+                            continue
+                        tot = tot + w * step2 / ds_k
+                    n_kept += 1
+                    # Group minimum; ties -> smallest predecessor index (as the reference).
+                    if tot < new[jb] or (tot == new[jb] and ia < best_i[jb]):
+                        new[jb] = tot
+                        best_i[jb] = ia
+    return n_edges, n_kept, vmin
+
+
+@njit
+def ladder_dp_kernel(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
+                     mw: float, scaled: np.ndarray, ds: np.ndarray, w: float, cap: float,
+                     rate: bool, use_cap: bool, back: np.ndarray, last_cost: np.ndarray
+                     ) -> tuple[int, int, float, int]:
+    """The DP over all rungs. Fills back (global predecessor, -1) and last_cost (cost of
+    the last rung processed). Returns (status, last pose reached, smallest edge length,
+    arg-min of the last rung): status 0 done, 1 no edge into rung k (the caller measures
+    the gap), 2 every edge dropped by the cap."""
+    K = offsets.shape[0] - 1
+    nmax = 0
+    for k in range(K):
+        nmax = max(nmax, offsets[k + 1] - offsets[k])
+    cost = np.empty(nmax)
+    new = np.empty(nmax)
+    best_i = np.empty(nmax, dtype=np.int64)
+    order = np.empty(nmax, dtype=np.int64)
+    cell_of = np.empty(nmax, dtype=np.int64)
+    cell_start = np.empty(_MAX_CELLS_PER_AXIS ** _GRID_AXES + 1, dtype=np.int64)
+    bq = np.empty((nmax, Q.shape[1]))
+    bs = np.empty((nmax, 6))
+    for m in range(back.shape[0]):
+        back[m] = -1
+    n0 = offsets[1] - offsets[0]
+    for b in range(n0):
+        cost[b] = float(pen[offsets[0] + b])
+    for k in range(1, K):
+        a0, b0, b1 = offsets[k - 1], offsets[k], offsets[k + 1]
+        ds_k = ds[k - 1] if rate else 1.0
+        ne, nk, vmin = _rung_pair(Q, a0, b0, b0, b1, cost, pen, q_dist, mw, scaled, ds_k, w,
+                                  cap, rate, use_cap, new, best_i, order, cell_start, cell_of,
+                                  bq, bs)
+        if ne == 0 or nk == 0:
+            for a in range(b0 - a0):
+                last_cost[a] = cost[a]
+            return (1 if ne == 0 else 2), k - 1, vmin, -1
+        for b in range(b1 - b0):
+            if best_i[b] >= 0:
+                back[b0 + b] = a0 + best_i[b]
+            cost[b] = new[b] + pen[b0 + b]
+    nl = offsets[K] - offsets[K - 1]
+    jbest = 0
+    for b in range(nl):
+        last_cost[b] = cost[b]
+        if cost[b] < cost[jbest]:
+            jbest = b
+    return 0, K - 1, 0.0, jbest

@@ -1,0 +1,137 @@
+"""Compiled ladder DP (GraphOptions.engine="compiled") against the numpy / KD-tree reference
+and the dense oracle: same path indices, costs within 1e-9, same failure reports."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cellsvc.errors import InvalidInput
+from cellsvc.model import ManufacturingPath
+from cellsvc.planning import plan
+from cellsvc.planning.graph import (
+    DeviationRateCost,
+    ladder_dp,
+    ladder_dp_compiled,
+    ladder_dp_dense,
+)
+from cellsvc.planning.options import GraphOptions
+from cellsvc.scenarios.drawing import drawing_scenario
+from cellsvc.scenarios.spraying import spraying_scenario
+
+
+def _ladder(rng: np.random.Generator, dof: int, n_rungs: int, quantised: bool
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A drifting cloud per rung; quantised coordinates / penalties make exact cost ties
+    (the tie-break is part of what must agree)."""
+    layers, pens = [], []
+    centre = np.zeros(dof)
+    for _ in range(n_rungs):
+        centre = centre + rng.normal(0, 0.05, dof)
+        n = int(rng.integers(1, 90))
+        x = centre + rng.normal(0, 0.35, (n, dof))
+        p = rng.uniform(0, 0.3, n)
+        if quantised:
+            x = np.round(x * 8) / 8
+            p = np.round(p * 4) / 4
+        # a few joint values far out: empty grid neighbourhoods, wide spreads
+        x[rng.random(n) < 0.05, 0] += rng.choice([-7.0, 7.0])
+        layers.append(x)
+        pens.append(p)
+    offsets = np.concatenate([[0], np.cumsum([len(x) for x in layers])])
+    return np.concatenate(layers), np.concatenate(pens), offsets
+
+
+def _rate(rng: np.random.Generator, M: int, K: int, cap: float | None) -> DeviationRateCost:
+    dev = np.zeros((M, 6))
+    dev[:, :3] = rng.choice([-0.01, 0.0, 0.01], (M, 3))
+    dev[:, 3:] = rng.uniform(-np.pi, np.pi, (M, 3))  # free spins: differences wrap
+    dev[rng.random(M) < 0.3] = 0.0
+    ds = rng.uniform(1e-3, 2e-2, K - 1)
+    scaled = dev * np.array([10.0, 10.0, 10.0, 1.0, 1.0, 1.0])
+    return DeviationRateCost(scaled, ds, float(rng.uniform(1e-3, 1e-1)), cap)
+
+
+def _same(ref: tuple, got: tuple) -> None:  # type: ignore[type-arg]
+    idx_r, dead_r, gap_r, cost_r = ref
+    idx_c, dead_c, gap_c, cost_c = got
+    assert (idx_r is None) == (idx_c is None)
+    assert dead_c == dead_r
+    if idx_r is None:
+        assert gap_c == pytest.approx(gap_r, rel=1e-12, abs=1e-12)
+        assert cost_c == cost_r == np.inf
+    else:
+        assert np.array_equal(idx_c, idx_r)
+        assert cost_c == pytest.approx(cost_r, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(16))
+@pytest.mark.parametrize("rate", ["off", "weight", "cap"])
+def test_compiled_dp_equals_reference_on_random_ladders(seed: int, rate: str) -> None:
+    rng = np.random.default_rng(seed)
+    dof = int(rng.choice([1, 2, 3, 6, 7]))
+    K = int(rng.integers(2, 30))
+    Q, P, off = _ladder(rng, dof, K, quantised=bool(seed % 2))
+    q_dist = float(rng.choice([0.3, 0.5, 0.8]))
+    wm = float(rng.choice([1.0, 0.7]))
+    ec = None
+    if rate != "off":
+        ec = _rate(rng, len(Q), K, float(rng.uniform(5.0, 60.0)) if rate == "cap" else None)
+    ref = ladder_dp(Q, P, off, q_dist, wm, edge_cost=ec)
+    got = ladder_dp_compiled(Q, P, off, q_dist, wm, edge_cost=ec)
+    _same(ref, got)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_dp_equals_dense_oracle(seed: int) -> None:
+    rng = np.random.default_rng(200 + seed)
+    Q, P, off = _ladder(rng, 6, 40, quantised=False)
+    layers = [Q[off[k]:off[k + 1]] for k in range(len(off) - 1)]
+    pens = [P[off[k]:off[k + 1]] for k in range(len(off) - 1)]
+    ref, ref_cost = ladder_dp_dense(layers, pens, 0.9, 1.3)
+    idx, _, _, cost = ladder_dp_compiled(Q, P, off, 0.9, 1.3)
+    assert (ref is None) == (idx is None)
+    if ref is not None:
+        assert idx is not None
+        assert [int(g - off[k]) for k, g in enumerate(idx)] == ref
+        assert cost == pytest.approx(ref_cost, rel=1e-12)
+
+
+def test_compiled_dp_failures_match_reference() -> None:
+    # a gap: no edge at all into rung 2 (nearest 1.5 rad)
+    Q = np.array([[0.0], [0.2], [0.4], [1.9], [2.2]])
+    P = np.zeros(5)
+    off = np.array([0, 2, 3, 5])
+    _same(ladder_dp(Q, P, off, 0.5), got := ladder_dp_compiled(Q, P, off, 0.5))
+    assert got[1] == 1 and got[2] == pytest.approx(1.5)
+    # every edge into rung 1 is faster than the cap
+    dev = np.zeros((5, 6))
+    dev[2:, 5] = 1.0
+    ec = DeviationRateCost(dev, np.full(2, 0.01), 1e-2, 1.0)
+    Q2 = np.array([[0.0], [0.1], [0.2], [0.3], [0.4]])
+    _same(ladder_dp(Q2, P, off, 0.5, edge_cost=ec),
+          got := ladder_dp_compiled(Q2, P, off, 0.5, edge_cost=ec))
+    assert got[0] is None and got[1] == 0 and got[2] == pytest.approx(0.1)
+    # one rung only: the best penalty
+    idx, dead, _, cost = ladder_dp_compiled(Q[:2], np.array([0.3, 0.1]), np.array([0, 2]), 0.5)
+    assert idx is not None and idx.tolist() == [1] and dead == 0 and cost == 0.1
+
+
+@pytest.mark.parametrize("scenario", ["spraying", "drawing"])
+def test_engines_give_the_same_plan_on_scenario_prefixes(scenario: str) -> None:
+    sc = (spraying_scenario if scenario == "spraying" else drawing_scenario)(n_poses=1024)
+    n = 16 if scenario == "spraying" else 24
+    path = ManufacturingPath.from_poses(sc.path.poses[:n])
+    res = {e: plan(sc.cell, path, sc.process, planner="graph", engine=e)
+           for e in ("reference", "compiled")}
+    assert res["compiled"].ok and res["reference"].ok
+    assert res["compiled"].report["engine"] == "compiled"
+    assert np.array_equal(res["compiled"].q, res["reference"].q)
+    assert np.array_equal(res["compiled"].deviations, res["reference"].deviations)
+
+
+def test_engine_option_is_validated() -> None:
+    assert GraphOptions().engine == "compiled"
+    with pytest.raises(InvalidInput) as e:
+        GraphOptions.parse({"engine": "gpu"})
+    assert e.value.field == "engine"
