@@ -258,9 +258,10 @@ class NodeCollisionFilter:
     ``CollisionChecker.min_distances`` reports), batched: vectorised lower bounds decide
     most nodes; the rest go to the exact checker."""
 
-    def __init__(self, checker: Any, robot: Any) -> None:
+    def __init__(self, checker: Any, robot: Any, compiled: bool = True) -> None:
         self.checker = checker
         self.model = robot.model
+        self.compiled = compiled  # segment-box bounds by the numba kernel (else numpy)
         bodies = checker.bodies
         pairs: list[tuple[int, int]] = []
         for i, j in checker.pairs:
@@ -318,7 +319,18 @@ class NodeCollisionFilter:
                         Rl, tl = R[m.link + 1, u], t[m.link + 1, u]
                         P0 = Rl @ m.seg[0] + tl
                         P1 = Rl @ m.seg[1] + tl
-                        lo_d, up_d = _segment_box_distance(P0, P1, Rb, tb, h)
+                        if self.compiled:
+                            from cellsvc.planning.graph_kernel import (
+                                segment_box_distance_kernel,
+                            )
+
+                            lo_d, up_d = segment_box_distance_kernel(
+                                np.ascontiguousarray(P0), np.ascontiguousarray(P1),
+                                np.ascontiguousarray(Rb, dtype=float),
+                                np.ascontiguousarray(tb, dtype=float),
+                                np.ascontiguousarray(h, dtype=float), 28)
+                        else:
+                            lo_d, up_d = _segment_box_distance(P0, P1, Rb, tb, h)
                         d[u] = np.maximum(d[u], lo_d - m.seg[2])
                         np.minimum.at(ub, u, up_d - m.seg[2])
             else:
@@ -370,7 +382,8 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
     nodes = _ladder_nodes(ck, st.path, process, opts, lo, hi,
                           samples=lambda seg: st.deviation_samples(seg, opts, sample_deviations))
     t_ik = time.perf_counter() - t0
-    Qn, pose_n, samp, pen, n_exact = _prune_colliding(nodes, checker, robot, process)
+    Qn, pose_n, samp, pen, n_exact = _prune_colliding(nodes, checker, robot, process,
+                                                      opts["engine"] == "compiled")
     t_nodes = time.perf_counter() - t0
     counts = np.bincount(pose_n, minlength=N)
     report: dict[str, Any] = {"q_dist": opts["q_dist"], "samples_per_segment": nodes["n_samples"],
@@ -436,13 +449,14 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
                       clearance=clearance, obstacle_names=names, report=report, failure=failure)
 
 
-def _prune_colliding(nodes: dict[str, Any], checker: Any, robot: Any, process: ProcessSpec
+def _prune_colliding(nodes: dict[str, Any], checker: Any, robot: Any, process: ProcessSpec,
+                     compiled: bool = True
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """Ladder nodes (q, pose, sample, penalty) without the colliding ones; exact checks."""
     Qn, pose_n = nodes["q"], nodes["pose"]
     if checker is None or not len(Qn):
         return Qn, pose_n, nodes["sample"], nodes["pen"], 0
-    keep, n_exact = NodeCollisionFilter(checker, robot).free(
+    keep, n_exact = NodeCollisionFilter(checker, robot, compiled).free(
         Qn, process.collision.hard_min_distance)
     return Qn[keep], pose_n[keep], nodes["sample"][keep], nodes["pen"][keep], n_exact
 

@@ -135,3 +135,22 @@ def test_engine_option_is_validated() -> None:
     with pytest.raises(InvalidInput) as e:
         GraphOptions.parse({"engine": "gpu"})
     assert e.value.field == "engine"
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_segment_box_kernel_equals_numpy(seed: int) -> None:
+    from scipy.spatial.transform import Rotation
+
+    from cellsvc.planning.graph import _segment_box_distance
+    from cellsvc.planning.graph_kernel import segment_box_distance_kernel
+
+    rng = np.random.default_rng(seed)
+    P0 = rng.normal(0, 0.5, (4000, 3))
+    P1 = P0 + rng.normal(0, 0.3, (4000, 3))
+    P1[:10] = P0[:10]  # degenerate segments (points)
+    R = Rotation.random(random_state=seed).as_matrix()
+    t, h = rng.normal(0, 0.2, 3), rng.uniform(0.05, 0.4, 3)
+    lo_r, up_r = _segment_box_distance(P0, P1, R, t, h)
+    lo_c, up_c = segment_box_distance_kernel(P0, P1, R, t, h, 28)
+    assert np.abs(lo_c - lo_r).max() < 1e-12 and np.abs(up_c - up_r).max() < 1e-12
+    assert np.any(up_r == 0.0) and np.any(up_r > 0.1)  # some segments cross the box
