@@ -13,10 +13,13 @@
    (KR8 R1620, stationary tool, Tab. 5.2) and the drawing scenario (iiwa, Tab. 5.1): wall
    time, success, max deviations per axis, and the pose error of the result by independent FK
    (pinocchio) against H_P_M * deviation. Before the rewrite: spraying 205 s, drawing 48 poses
-   37 s (and its defaults refused).
+   37 s (and its defaults refused). Both DP engines (GraphOptions.engine: "compiled", the
+   default, and "reference", the numpy one) run interleaved in the same run: wall and CPU
+   medians, the DP cost difference (graph_cost_diff_max) and whether the paths are equal.
 Optional: --map writes the full base map (Fig. 4.3 analogue) as PNG + JSON.
 
-Run: .venv/bin/python bench/fast_planner.py [--quick] [--map] [--no-graph] [--out DIR]
+Run: .venv/bin/python bench/fast_planner.py [--quick] [--map] [--no-graph] [--only-graph]
+     [--graph-repeats N] [--out DIR]
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ import json
 import platform
 import statistics
 import time
+from typing import Any
 
 import numpy as np
 from scipy.optimize import differential_evolution
@@ -83,15 +87,18 @@ def evals_to(values: list[float], level: float) -> int | None:
     return None
 
 
-def graph_run(scn_fn, n_poses: int) -> dict[str, float | bool | None]:  # type: ignore[no-untyped-def]
-    """One plan(..., planner="graph") with defaults; quality checked by independent FK."""
+def graph_run(scn_fn, n_poses: int, engine: str = "compiled"  # type: ignore[no-untyped-def]
+              ) -> dict[str, Any]:
+    """One plan(..., planner="graph") with defaults and the given DP ``engine``; wall and
+    CPU time of the call; quality checked by independent FK."""
     from cellsvc.transforms import make_transform, rpy_to_matrix
 
     scn = scn_fn(n_poses=n_poses)
-    t = time.perf_counter()
-    res = plan(scn.cell, scn.path, scn.process, planner="graph")
-    wall = time.perf_counter() - t
-    out: dict[str, float | bool | None] = {"s": wall, "ok": bool(res.ok)}
+    t, c = time.perf_counter(), time.process_time()
+    res = plan(scn.cell, scn.path, scn.process, planner="graph", engine=engine)
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    out: dict[str, Any] = {"s": wall, "cpu_s": cpu, "ok": bool(res.ok),
+                           "cost": res.report.get("cost"), "q": res.q}
     tm = res.report.get("timings", {})
     out.update({f"{k}": float(v) for k, v in tm.items()})
     nodes = res.report.get("nodes_per_pose", [])
@@ -130,11 +137,20 @@ def main() -> None:
     ap.add_argument("--map", action="store_true", help="also the full base map (slow)")
     ap.add_argument("--no-graph", action="store_true", help="skip the 1024-pose graph runs")
     ap.add_argument("--graph-poses", type=int, default=1024)
+    ap.add_argument("--graph-repeats", type=int, default=None,
+                    help="runs per engine in section 4 (default 3, --quick 1)")
+    ap.add_argument("--only-graph", action="store_true", help="section 4 only")
     ap.add_argument("--out", default="bench_out")
     args = ap.parse_args()
     reps = 5 if args.quick else 21
     seeds = [0] if args.quick else [0, 1, 2]
     budget = 40 if args.quick else 60
+    reps_graph = args.graph_repeats or (1 if args.quick else 3)
+    if args.only_graph:
+        out_g: dict[str, Any] = {"cpu_count": os.cpu_count()}
+        _graph_section(args, reps_graph, out_g)
+        print(json.dumps(out_g))
+        return
 
     r = robot_model("kuka_kr8_r1620")
     q_min, q_max = trim_joint_limits(r)
@@ -230,7 +246,7 @@ def main() -> None:
             xs = "" if x is None else f"  x* = ({x[0]:.3f}, {x[1]:.3f}) m"
             print(f"   {name:22s} {seed:4d} best f {f:7.4f}  evals->best {eb:3d}{xs}")
 
-    out: dict[str, float | int | bool | None] = {
+    out: dict[str, Any] = {
         "ik_638_ms_median": 1e3 * t_ik,
         "all_continuous_paths_638_ms_median": 1e3 * t_alg1,
         "alg1_plus_graph_638_ms_median": 1e3 * t_both,
@@ -253,20 +269,7 @@ def main() -> None:
         "cpu_count": os.cpu_count(),
     }
     if not args.no_graph:
-        n = args.graph_poses
-        print(f"\n4) graph (ladder) planner, defaults, {n} poses (one run each)")
-        for name, fn in (("spraying", spraying_scenario), ("drawing", drawing_scenario)):
-            g = graph_run(fn, n)
-            print(f"   {name:9s} {g['s']:7.1f} s  ok={g['ok']}  " + ", ".join(
-                f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
-                for k, v in g.items() if k not in ("s", "ok")))
-            out[f"graph_{name}_{n}_s"] = g["s"]
-            out[f"graph_{name}_ok"] = g["ok"]
-            for k in ("max_dev_pos_mm", "max_dev_rx_deg", "max_dev_ry_deg", "max_dev_rz_deg",
-                      "deviations_within_bands", "fk_pose_error_max", "nodes_per_pose_mean",
-                      "min_clearance_mm"):
-                if k in g:
-                    out[f"graph_{name}_{k}"] = g[k]
+        _graph_section(args, reps_graph, out)
     if args.map:
         os.makedirs(args.out, exist_ok=True)
         t = time.perf_counter()
@@ -279,6 +282,53 @@ def main() -> None:
         print(f"\nbase map 31x21: {time.perf_counter() - t:.1f} s, plateaus {m.plateaus()}")
         out["base_map_s"] = time.perf_counter() - t
     print(json.dumps(out))
+
+
+def _graph_section(args: argparse.Namespace, reps: int, out: dict[str, Any]) -> None:
+    """Section 4: both DP engines on each scenario, interleaved (compiled, reference, ...),
+    ``reps`` runs each; medians of wall and CPU time, and the DP cost difference."""
+    from cellsvc.planning.graph_kernel import warm_up
+
+    n = args.graph_poses
+    t = time.perf_counter()
+    warm_up()  # numba: compiled once (then from its on-disk cache), not timed below
+    print(f"\n   (graph kernels compiled / loaded in {time.perf_counter() - t:.1f} s)")
+    print(f"\n4) graph (ladder) planner, defaults, {n} poses, engines compiled vs reference "
+          f"(interleaved, median of {reps}; load average {os.getloadavg()[0]:.1f})")
+    diffs: list[float] = []
+    for name, fn in (("spraying", spraying_scenario), ("drawing", drawing_scenario)):
+        runs: dict[str, list[dict[str, Any]]] = {"compiled": [], "reference": []}
+        for _ in range(reps):
+            for engine in runs:
+                runs[engine].append(graph_run(fn, n, engine))
+        for engine, rs in runs.items():
+            g = rs[-1]
+            wall = statistics.median(r["s"] for r in rs)
+            cpu = statistics.median(r["cpu_s"] for r in rs)
+            print(f"   {name:9s} {engine:9s} wall {wall:6.2f} s  cpu {cpu:6.2f} s  "
+                  f"ok={g['ok']}  " + ", ".join(
+                      f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
+                      for k, v in g.items() if k not in ("s", "cpu_s", "ok", "q")))
+            sfx = "" if engine == "compiled" else "_reference"
+            out[f"graph_{name}{sfx}_s"] = wall
+            out[f"graph_{name}{sfx}_cpu_s"] = cpu
+        g, ref = runs["compiled"][-1], runs["reference"][-1]
+        # the earlier key (one run of the default engine) stays
+        out[f"graph_{name}_{n}_s"] = out[f"graph_{name}_s"]
+        out[f"graph_{name}_ok"] = g["ok"]
+        costs = [r["cost"] for r in runs["compiled"] + runs["reference"]]
+        if all(c is not None for c in costs):
+            diffs.append(max(costs) - min(costs))
+        same = all(np.array_equal(r["q"], ref["q"]) for r in runs["compiled"] + runs["reference"])
+        out[f"graph_{name}_same_path"] = same
+        print(f"   {name:9s} DP cost compiled {g['cost']!r} reference {ref['cost']!r}, "
+              f"same path: {same}")
+        for k in ("max_dev_pos_mm", "max_dev_rx_deg", "max_dev_ry_deg", "max_dev_rz_deg",
+                  "deviations_within_bands", "fk_pose_error_max", "nodes_per_pose_mean",
+                  "min_clearance_mm"):
+            if k in g:
+                out[f"graph_{name}_{k}"] = g[k]
+    out["graph_cost_diff_max"] = max(diffs) if len(diffs) == 2 else None
 
 
 def _med(v: list[int | None]) -> float | None:

@@ -409,10 +409,12 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
         td = time.perf_counter()
         offsets = np.concatenate([[0], np.cumsum(counts)])
         dp = ladder_dp_compiled if opts["engine"] == "compiled" else ladder_dp
-        idx, dead_at, gap, _ = dp(
+        idx, dead_at, gap, best = dp(
             Qn, pen, offsets, opts["q_dist"], float(opts["motion_weight"]),
             edge_cost=deviation_rate_cost(nodes["dev_all"][samp], st.poses, opts))
         t_dp = time.perf_counter() - td
+        if idx is not None:
+            report["cost"] = best  # the DP optimum (penalties + motion + deviation rate)
         if idx is None:
             failure = PlanFailure(dead_at + 1, "continuity",
                                   f"no sampled joint path crosses pose {dead_at} -> "

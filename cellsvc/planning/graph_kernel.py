@@ -297,3 +297,16 @@ def segment_box_distance_kernel(P0: np.ndarray, P1: np.ndarray, R: np.ndarray, t
         lower[r] = best - L * (hi - lo)
         upper[r] = best
     return lower, upper
+
+
+def warm_up() -> None:
+    """Compile (or load from the on-disk cache) the kernels on a tiny problem, so a timed
+    or latency-bound first plan does not pay the compilation."""
+    from cellsvc.planning.graph import DeviationRateCost, ladder_dp_compiled
+
+    Q = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.1, 0.0]])
+    off = np.array([0, 1, 3])
+    ec = DeviationRateCost(np.zeros((3, 6)), np.ones(1), 1e-2, None)
+    ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec)
+    P = np.zeros((1, 3))
+    segment_box_distance_kernel(P, P + 1.0, np.eye(3), np.zeros(3), np.ones(3), 2)
