@@ -279,6 +279,76 @@ class NodeCollisionFilter:
             else:
                 pairs.append((j, i) if a.link < 0 else (i, j))  # (moving, fixed)
         self.pairs = pairs
+        self._tables: tuple[np.ndarray, ...] | None = None
+        if compiled:
+            self._tables = self._kernel_tables()
+
+    def _kernel_tables(self) -> tuple[np.ndarray, ...] | None:
+        """The joint chain and the pairs as flat arrays for
+        :func:`cellsvc.planning.graph_kernel.node_bounds_kernel` (None: a joint type or a
+        pair it does not cover; :meth:`bounds` then runs the numpy code)."""
+        import coal
+
+        from cellsvc.kinematics.batch import _PRISMATIC, _REVOLUTE
+        from cellsvc.planning import graph_kernel as gk
+
+        model = self.model
+        nj = int(model.njoints)
+        idx_q = np.zeros(nj, dtype=np.int64)
+        parent = np.zeros(nj, dtype=np.int64)
+        kind = np.zeros(nj, dtype=np.int64)
+        MR = np.tile(np.eye(3), (nj, 1, 1))
+        Mt = np.zeros((nj, 3))
+        axis = np.zeros((nj, 3))
+        for j in range(1, nj):
+            jm = model.joints[j]
+            name = jm.shortname()
+            idx_q[j], parent[j] = int(jm.idx_q), int(model.parents[j])
+            MR[j] = np.asarray(model.jointPlacements[j].rotation)
+            Mt[j] = np.asarray(model.jointPlacements[j].translation)
+            if name in _REVOLUTE and _REVOLUTE[name] >= 0:
+                kind[j] = _REVOLUTE[name]
+            elif name in _REVOLUTE:
+                kind[j] = gk.JOINT_R_AXIS
+                a = np.asarray(jm.extract().axis, dtype=float)
+                axis[j] = a / np.linalg.norm(a)
+            elif name in _PRISMATIC:
+                kind[j] = gk.JOINT_P_AXIS
+                ax = _PRISMATIC[name]
+                axis[j] = (np.asarray(jm.extract().axis, dtype=float) if ax < 0
+                           else np.eye(3)[ax])
+            else:
+                return None
+        bodies = self.checker.bodies
+        P = len(self.pairs)
+        m_link = np.zeros(P, dtype=np.int64)
+        m_c, m_seg0, m_seg1 = np.zeros((P, 3)), np.zeros((P, 3)), np.zeros((P, 3))
+        m_r, m_segr = np.zeros(P), np.zeros(P)
+        m_seg = np.zeros(P, dtype=np.bool_)
+        f_box = np.zeros(P, dtype=np.bool_)
+        f_link = np.zeros(P, dtype=np.int64)
+        f_c, f_t, f_h = np.zeros((P, 3)), np.zeros((P, 3)), np.zeros((P, 3))
+        f_R = np.tile(np.eye(3), (P, 1, 1))
+        f_r = np.zeros(P)
+
+        def c_loc(b: Any) -> np.ndarray:
+            return b.H_local[:3, :3] @ np.asarray(b.center, float) + b.H_local[:3, 3]
+
+        for p, (i, j) in enumerate(self.pairs):
+            m, f = bodies[i], bodies[j]
+            if m.link < 0:
+                return None
+            m_link[p], m_c[p], m_r[p] = m.link, c_loc(m), m.radius
+            if m.seg is not None:
+                m_seg[p] = True
+                m_seg0[p], m_seg1[p], m_segr[p] = m.seg[0], m.seg[1], m.seg[2]
+            f_link[p], f_c[p], f_r[p] = f.link, c_loc(f), f.radius
+            if f.link < 0 and isinstance(f.geom, coal.Box):
+                f_box[p] = True
+                f_R[p], f_t[p] = f.H_local[:3, :3], f.H_local[:3, 3]
+                f_h[p] = np.asarray(f.geom.halfSide, float)
+        return (idx_q, parent, kind, MR, Mt, axis, m_link, m_c, m_r, m_seg, m_seg0, m_seg1,
+                m_segr, f_box, f_link, f_c, f_r, f_R, f_t, f_h)
 
     @staticmethod
     def _center(R: np.ndarray, t: np.ndarray, b: Any) -> np.ndarray:
@@ -295,6 +365,11 @@ class NodeCollisionFilter:
         m); pairs without an upper bound leave it at inf (-> exact checker)."""
         import coal
 
+        if self._tables is not None:
+            from cellsvc.planning.graph_kernel import node_bounds_kernel
+
+            return node_bounds_kernel(np.ascontiguousarray(Q, dtype=float), *self._tables,
+                                      float(margin), 28)
         fk = _fk_stack(self.model, Q)
         if fk is None:
             return None

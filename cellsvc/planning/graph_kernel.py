@@ -310,3 +310,161 @@ def warm_up() -> None:
     ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec)
     P = np.zeros((1, 3))
     segment_box_distance_kernel(P, P + 1.0, np.eye(3), np.zeros(3), np.ones(3), 2)
+    i1, f1, b1 = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1, dtype=np.bool_)
+    i2, f3, f33 = np.zeros(2, dtype=np.int64), np.zeros((1, 3)), np.tile(np.eye(3), (1, 1, 1))
+    node_bounds_kernel(np.zeros((1, 1)), i2, i2, i2, np.tile(np.eye(3), (2, 1, 1)),
+                       np.zeros((2, 3)), np.zeros((2, 3)), i1, f3, f1, b1, f3, f3, f1, b1, i1,
+                       f3, f1, f33, f3, f3, 0.0, 2)
+
+
+# Joint kinds of :func:`node_bounds_kernel` (cellsvc.kinematics.batch.fk_stack's set).
+JOINT_RX, JOINT_RY, JOINT_RZ, JOINT_R_AXIS, JOINT_P_AXIS = 0, 1, 2, 3, 4
+
+
+@njit
+def _seg_box_one(P0: np.ndarray, P1: np.ndarray, R: np.ndarray, t: np.ndarray, h: np.ndarray,
+                 iters: int, a0: np.ndarray, d: np.ndarray) -> tuple[float, float]:
+    """One row of :func:`segment_box_distance_kernel` (a0, d: scratch (3,))."""
+    for c in range(3):
+        a0[c] = ((P0[0] - t[0]) * R[0, c] + (P0[1] - t[1]) * R[1, c]
+                 + (P0[2] - t[2]) * R[2, c])
+        d[c] = ((P1[0] - P0[0]) * R[0, c] + (P1[1] - P0[1]) * R[1, c]
+                + (P1[2] - P0[2]) * R[2, c])
+    L = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    lo = 0.0
+    hi = 1.0
+    x1 = hi - g * (hi - lo)
+    x2 = lo + g * (hi - lo)
+    f1 = _point_box(a0, d, h, x1)
+    f2 = _point_box(a0, d, h, x2)
+    for _ in range(iters):
+        if f1 <= f2:
+            hi = x2
+            x2 = x1
+            x1 = hi - g * (hi - lo)
+            f2 = f1
+            f1 = _point_box(a0, d, h, x1)
+        else:
+            lo = x1
+            x1 = x2
+            x2 = lo + g * (hi - lo)
+            f1 = f2
+            f2 = _point_box(a0, d, h, x2)
+    best = min(f1, f2, _point_box(a0, d, h, 0.0), _point_box(a0, d, h, 1.0))
+    return best - L * (hi - lo), best
+
+
+@njit
+def node_bounds_kernel(Q: np.ndarray, idx_q: np.ndarray, parent: np.ndarray,
+                       kind: np.ndarray, MR: np.ndarray, Mt: np.ndarray, axis: np.ndarray,
+                       m_link: np.ndarray, m_c: np.ndarray, m_r: np.ndarray,
+                       m_seg: np.ndarray, m_seg0: np.ndarray, m_seg1: np.ndarray,
+                       m_segr: np.ndarray, f_box: np.ndarray, f_link: np.ndarray,
+                       f_c: np.ndarray, f_r: np.ndarray, f_R: np.ndarray, f_t: np.ndarray,
+                       f_h: np.ndarray, margin: float, iters: int
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`cellsvc.planning.graph.NodeCollisionFilter.bounds` node by node: forward
+    kinematics of the joint chain (fk_stack's), then per (moving, fixed) pair the bounding
+    sphere bound and, for a capsule near a box, the segment-box bounds. Returns (lb, ub)."""
+    n = Q.shape[0]
+    nj = parent.shape[0]
+    lb = np.empty(n)
+    ub = np.empty(n)
+    R = np.empty((nj, 3, 3))
+    t = np.empty((nj, 3))
+    RpM = np.empty((3, 3))
+    K = np.empty((3, 3))
+    Ra = np.empty((3, 3))
+    cm = np.empty(3)
+    cf = np.empty(3)
+    P0 = np.empty(3)
+    P1 = np.empty(3)
+    a0 = np.empty(3)
+    dd = np.empty(3)
+    for r in range(n):
+        for i in range(3):
+            t[0, i] = 0.0
+            for j in range(3):
+                R[0, i, j] = 1.0 if i == j else 0.0
+        for jn in range(1, nj):
+            p = parent[jn]
+            for i in range(3):
+                t[jn, i] = t[p, i] + (R[p, i, 0] * Mt[jn, 0] + R[p, i, 1] * Mt[jn, 1]
+                                      + R[p, i, 2] * Mt[jn, 2])
+                for j in range(3):
+                    RpM[i, j] = (R[p, i, 0] * MR[jn, 0, j] + R[p, i, 1] * MR[jn, 1, j]
+                                 + R[p, i, 2] * MR[jn, 2, j])
+            k = kind[jn]
+            qi = Q[r, idx_q[jn]]
+            if k <= JOINT_RZ:
+                c, s = math.cos(qi), math.sin(qi)
+                i1, i2 = (k + 1) % 3, (k + 2) % 3
+                for i in range(3):
+                    R[jn, i, k] = RpM[i, k]
+                    R[jn, i, i1] = c * RpM[i, i1] + s * RpM[i, i2]
+                    R[jn, i, i2] = c * RpM[i, i2] - s * RpM[i, i1]
+            elif k == JOINT_R_AXIS:
+                # Rodrigues: I + s K + (1 - c) K K, K = skew(axis)
+                ax, ay, az = axis[jn, 0], axis[jn, 1], axis[jn, 2]
+                K[0, 0], K[0, 1], K[0, 2] = 0.0, -az, ay
+                K[1, 0], K[1, 1], K[1, 2] = az, 0.0, -ax
+                K[2, 0], K[2, 1], K[2, 2] = -ay, ax, 0.0
+                c, s = math.cos(qi), math.sin(qi)
+                for i in range(3):
+                    for j in range(3):
+                        kk = K[i, 0] * K[0, j] + K[i, 1] * K[1, j] + K[i, 2] * K[2, j]
+                        Ra[i, j] = (1.0 if i == j else 0.0) + s * K[i, j] + (1.0 - c) * kk
+                for i in range(3):
+                    for j in range(3):
+                        R[jn, i, j] = (RpM[i, 0] * Ra[0, j] + RpM[i, 1] * Ra[1, j]
+                                       + RpM[i, 2] * Ra[2, j])
+            else:  # prismatic along axis
+                for i in range(3):
+                    for j in range(3):
+                        R[jn, i, j] = RpM[i, j]
+                    t[jn, i] += (RpM[i, 0] * axis[jn, 0] + RpM[i, 1] * axis[jn, 1]
+                                 + RpM[i, 2] * axis[jn, 2]) * qi
+        lo_r = np.inf
+        up_r = np.inf
+        for pi in range(m_link.shape[0]):
+            lm = m_link[pi] + 1
+            for i in range(3):
+                cm[i] = (R[lm, i, 0] * m_c[pi, 0] + R[lm, i, 1] * m_c[pi, 1]
+                         + R[lm, i, 2] * m_c[pi, 2] + t[lm, i])
+            if f_box[pi]:
+                acc = 0.0
+                for c3 in range(3):
+                    e = abs((cm[0] - f_t[pi, 0]) * f_R[pi, 0, c3]
+                            + (cm[1] - f_t[pi, 1]) * f_R[pi, 1, c3]
+                            + (cm[2] - f_t[pi, 2]) * f_R[pi, 2, c3]) - f_h[pi, c3]
+                    if e > 0.0:
+                        acc += e * e
+                d = math.sqrt(acc) - m_r[pi]
+                if m_seg[pi] and d <= margin:
+                    for i in range(3):
+                        P0[i] = (R[lm, i, 0] * m_seg0[pi, 0] + R[lm, i, 1] * m_seg0[pi, 1]
+                                 + R[lm, i, 2] * m_seg0[pi, 2] + t[lm, i])
+                        P1[i] = (R[lm, i, 0] * m_seg1[pi, 0] + R[lm, i, 1] * m_seg1[pi, 1]
+                                 + R[lm, i, 2] * m_seg1[pi, 2] + t[lm, i])
+                    lo_d, up_d = _seg_box_one(P0, P1, f_R[pi], f_t[pi], f_h[pi], iters,
+                                              a0, dd)
+                    d = max(d, lo_d - m_segr[pi])
+                    up_r = min(up_r, up_d - m_segr[pi])
+            else:
+                lf = f_link[pi]
+                for i in range(3):
+                    if lf < 0:
+                        cf[i] = f_c[pi, i]
+                    else:
+                        cf[i] = (R[lf + 1, i, 0] * f_c[pi, 0] + R[lf + 1, i, 1] * f_c[pi, 1]
+                                 + R[lf + 1, i, 2] * f_c[pi, 2] + t[lf + 1, i])
+                acc = 0.0
+                for i in range(3):
+                    e = cm[i] - cf[i]
+                    acc += e * e
+                d = math.sqrt(acc) - m_r[pi] - f_r[pi]
+            lo_r = min(lo_r, d)
+        lb[r] = lo_r
+        ub[r] = up_r
+    return lb, ub

@@ -154,3 +154,26 @@ def test_segment_box_kernel_equals_numpy(seed: int) -> None:
     lo_c, up_c = segment_box_distance_kernel(P0, P1, R, t, h, 28)
     assert np.abs(lo_c - lo_r).max() < 1e-12 and np.abs(up_c - up_r).max() < 1e-12
     assert np.any(up_r == 0.0) and np.any(up_r > 0.1)  # some segments cross the box
+
+
+def test_node_bounds_kernel_equals_numpy_bounds() -> None:
+    from cellsvc.planning.fast import cell_kinematics
+    from cellsvc.planning.feasibility import collision_checker
+    from cellsvc.planning.graph import NodeCollisionFilter
+
+    sc = drawing_scenario(n_poses=16)  # the iiwa's capsules near the table and box
+    ck, lo, hi = cell_kinematics(sc.cell)
+    checker = collision_checker(sc.cell, ck.robot, sc.process, None)
+    assert checker is not None
+    Q = np.random.default_rng(3).uniform(lo, hi, (3000, ck.robot.dof))
+    fast = NodeCollisionFilter(checker, ck.robot, compiled=True)
+    ref = NodeCollisionFilter(checker, ck.robot, compiled=False)
+    assert fast._tables is not None and len(fast.pairs) > 0
+    for margin in (0.002, 0.05):
+        bc, br = fast.bounds(Q, margin), ref.bounds(Q, margin)
+        assert bc is not None and br is not None
+        assert np.abs(bc[0] - br[0]).max() < 1e-12
+        fin = np.isfinite(br[1])
+        assert np.array_equal(fin, np.isfinite(bc[1])) and fin.any()
+        assert np.abs(bc[1][fin] - br[1][fin]).max() < 1e-12
+    assert np.array_equal(fast.free(Q, 0.002)[0], ref.free(Q, 0.002)[0])
