@@ -65,11 +65,14 @@ class CellKinematics:
         self.H_B_fixed = self._left
 
     # ------------------------------------------------------------------ targets
-    def flange_targets(self, H_P_M: ArrayLike) -> FloatArray:
-        """H_B_E for each path pose (N, 4, 4) such that H_P_T = H_P_M."""
+    def flange_targets(self, H_P_M: ArrayLike, *, check: bool = True) -> FloatArray:
+        """H_B_E for each path pose (N, 4, 4) such that H_P_T = H_P_M (``check=False``: the
+        caller built valid transforms, e.g. products of validated ones)."""
         M = np.asarray(H_P_M, dtype=float)
         single = M.ndim == 2
-        M = check_transforms(M[None] if single else M, field="H_P_M")
+        M = M[None] if single else M
+        if check:
+            M = check_transforms(M, field="H_P_M")
         if self.tool_on_flange:
             out = self._left @ M @ self._right
         else:

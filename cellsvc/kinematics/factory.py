@@ -53,6 +53,10 @@ class _SphericalSolve:
     def __call__(self, H: FloatArray, psi_step: float | None) -> list[FloatArray]:
         return self.solver.solve(H)
 
+    def flat(self, H: FloatArray, psi_step: float | None) -> tuple[FloatArray, np.ndarray]:
+        """All solutions as one array and the counts per pose (RobotModel.ik_batch_flat)."""
+        return self.solver.solve_flat(H)
+
 
 def _spherical_ik_factory(chain: DHChain) -> IKFactory:
     def factory(q_min: FloatArray, q_max: FloatArray) -> IKBatchFn:

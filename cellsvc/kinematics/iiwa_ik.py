@@ -287,6 +287,38 @@ def iiwa_ik(H_B_E: ArrayLike, psis: ArrayLike, *, d_bs: float = D_BS, d_se: floa
     8 m solutions each, empty arrays for unreachable poses. Vectorised over poses x psis x
     branches.
     """
+    Hs, psi, lo, hi = _validated(H_B_E, psis, d_bs, d_se, d_ew, d_wf, q_min, q_max)
+    out: list[IiwaIKResult] = []
+    # Chunks keep the (poses x psis) work arrays cache-sized.
+    step = max(1, _CHUNK_ELEMS // max(1, psi.shape[0]))
+    for i in range(0, Hs.shape[0], step):
+        out.extend(_ik_chunk(Hs[i:i + step], psi, d_bs, d_se, d_ew, d_wf, lo, hi))
+    return out
+
+
+def iiwa_ik_flat(H_B_E: ArrayLike, psis: ArrayLike, *, d_bs: float = D_BS, d_se: float = D_SE,
+                 d_ew: float = D_EW, d_wf: float = D_WF_STANDARD,
+                 q_min: ArrayLike = IIWA14_Q_MIN, q_max: ArrayLike = IIWA14_Q_MAX,
+                 ) -> tuple[FloatArray, np.ndarray]:
+    """:func:`iiwa_ik` as one (sum k_i, 7) array (pose-major, same rows and order) and the
+    counts k_i per pose: no result object per pose (ladder graphs solve 10^5 poses)."""
+    Hs, psi, lo, hi = _validated(H_B_E, psis, d_bs, d_se, d_ew, d_wf, q_min, q_max)
+    qs: list[FloatArray] = []
+    counts: list[np.ndarray] = []
+    step = max(1, _CHUNK_ELEMS // max(1, psi.shape[0]))
+    for i in range(0, Hs.shape[0], step):
+        Q, _, _, c = _ik_chunk_flat(Hs[i:i + step], psi, d_bs, d_se, d_ew, d_wf, lo, hi)
+        qs.append(Q)
+        counts.append(c)
+    if not qs:
+        return np.zeros((0, 7)), np.zeros(0, dtype=np.intp)
+    return np.concatenate(qs), np.concatenate(counts)
+
+
+def _validated(H_B_E: ArrayLike, psis: ArrayLike, d_bs: float, d_se: float, d_ew: float,
+               d_wf: float, q_min: ArrayLike, q_max: ArrayLike
+               ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The checked inputs of :func:`iiwa_ik`: poses (N, 4, 4), psis, q_min, q_max."""
     _check_lengths(d_bs, d_se, d_ew, d_wf)
     try:
         H = np.asarray(H_B_E, dtype=float)
@@ -309,18 +341,23 @@ def iiwa_ik(H_B_E: ArrayLike, psis: ArrayLike, *, d_bs: float = D_BS, d_se: floa
         raise InvalidInput("q_min/q_max: expected 7 finite values each", field="q_min")
     if np.any(lo > hi):
         raise InvalidInput("q_min must not exceed q_max", field="q_min")
-
-    out: list[IiwaIKResult] = []
-    # Chunks keep the (poses x psis) work arrays cache-sized.
-    step = max(1, _CHUNK_ELEMS // max(1, psi.shape[0]))
-    for i in range(0, Hs.shape[0], step):
-        out.extend(_ik_chunk(Hs[i:i + step], psi, d_bs, d_se, d_ew, d_wf, lo, hi))
-    return out
+    return Hs, psi, lo, hi
 
 
 def _ik_chunk(Hs: FloatArray, psi: FloatArray, d_bs: float, d_se: float, d_ew: float,
               d_wf: float, lo: FloatArray, hi: FloatArray) -> list[IiwaIKResult]:
-    """Core of :func:`iiwa_ik` on validated input. Vectors are kept as separate x/y/z
+    """:func:`_ik_chunk_flat` as one result per pose."""
+    Qs, psi_s, br_s, counts = _ik_chunk_flat(Hs, psi, d_bs, d_se, d_ew, d_wf, lo, hi)
+    offs = np.concatenate([[0], np.cumsum(counts)]).tolist()
+    return [IiwaIKResult(q=Qs[o0:o1], psi=psi_s[o0:o1], branch=br_s[o0:o1])
+            for o0, o1 in pairwise(offs)]
+
+
+def _ik_chunk_flat(Hs: FloatArray, psi: FloatArray, d_bs: float, d_se: float, d_ew: float,
+                   d_wf: float, lo: FloatArray, hi: FloatArray
+                   ) -> tuple[FloatArray, FloatArray, np.ndarray, np.ndarray]:
+    """Core of :func:`iiwa_ik` on validated input: solutions (pose-major), their psi and
+    branch, counts per pose. Vectors are kept as separate x/y/z
     component arrays of shape (N, m) (or (N, 1) before the psi broadcast): contiguous,
     no small-axis reductions."""
     N, m = Hs.shape[0], psi.shape[0]
@@ -426,12 +463,10 @@ def _ik_chunk(Hs: FloatArray, psi: FloatArray, d_bs: float, d_se: float, d_ew: f
     Wv = np.stack(vals[0] + vals[1], axis=-1).reshape(N * m, 14)
     okf = ok.reshape(N, m * 8)
     Qs = np.take(Wv, _B_COLS, axis=1).reshape(N, m * 8, 7)[okf]  # ordered pose, psi, branch
-    offs = np.concatenate([[0], np.cumsum(okf.sum(axis=1))]).tolist()
     flat = np.flatnonzero(okf) % (m * 8)
     psi_s = psi[flat // 8]
     br_s = (flat % 8).astype(np.int64)
-    return [IiwaIKResult(q=Qs[o0:o1], psi=psi_s[o0:o1], branch=br_s[o0:o1])
-            for o0, o1 in pairwise(offs)]
+    return Qs, psi_s, br_s, okf.sum(axis=1)
 
 
 def min_distance_filter(solutions: ArrayLike, q_ref: ArrayLike | None = None,

@@ -252,6 +252,24 @@ class RobotModel:
         HH = _check_poses(H)
         return self._solve(HH, psi_step, q_dist)
 
+    def ik_batch_flat(self, H: ArrayLike, psi_step: float | None = None,
+                      q_dist: float | None = None, *, check: bool = True
+                      ) -> tuple[FloatArray, np.ndarray]:
+        """:meth:`ik_batch` as one (sum k_i, dof) array (pose-major, same rows and order)
+        and the counts k_i; solvers with a ``flat`` method skip the per-pose arrays.
+        ``check=False`` skips the pose validation (callers that built valid transforms)."""
+        HH = _check_poses(H) if check else np.asarray(H, dtype=float)
+        flat = getattr(self.ik_solver, "flat", None)
+        if flat is not None and not q_dist:
+            if psi_step is not None and not (np.isfinite(psi_step) and 0 < psi_step <= np.pi):
+                raise InvalidInput("psi_step must be in (0, pi] rad", field="psi_step")
+            Q, counts = flat(HH, psi_step)
+            return np.asarray(Q, dtype=float).reshape(-1, self.dof), np.asarray(counts)
+        sols = self._solve(HH, psi_step, q_dist)
+        counts = np.fromiter((len(x) for x in sols), dtype=np.intp, count=len(sols))
+        parts = [np.asarray(x, dtype=float).reshape(-1, self.dof) for x in sols if len(x)]
+        return (np.concatenate(parts) if parts else np.zeros((0, self.dof))), counts
+
     def _solve(self, H: FloatArray, psi_step: float | None,
                q_dist: float | None = None) -> list[FloatArray]:
         if psi_step is not None and not (np.isfinite(psi_step) and 0 < psi_step <= np.pi):

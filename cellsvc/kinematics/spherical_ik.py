@@ -245,10 +245,17 @@ class SphericalWristIK:
 
     def solve(self, H: FloatArray) -> list[FloatArray]:
         """All solutions within limits incl. 2*pi turn variants; one (k, 6) array per pose."""
+        out, counts = self.solve_flat(H)
+        ends = np.cumsum(counts)
+        return [out[b - k:b] for b, k in zip(ends.tolist(), counts.tolist(), strict=True)]
+
+    def solve_flat(self, H: FloatArray) -> tuple[FloatArray, np.ndarray]:
+        """:meth:`solve` as one (sum k, 6) array, pose-major, and the counts k per pose (no
+        array per pose: ladder graphs solve 10^5+ targets at once)."""
         H = np.asarray(H, dtype=float)
         N = H.shape[0]
         if N == 0:
-            return []
+            return np.zeros((0, 6)), np.zeros(0, dtype=np.intp)
         # Unwrapped values: the turn-variant enumeration below finds every 2*pi shift
         # inside the limits from any representative.
         q, valid = self.solve_branches(H, wrap=False)
@@ -280,6 +287,4 @@ class SphericalWristIK:
         if added:
             order = np.argsort(owner, kind="stable")
             out, owner = out[order], owner[order]
-        counts = np.bincount(owner, minlength=N)
-        ends = np.cumsum(counts)
-        return [out[b - k:b] for b, k in zip(ends.tolist(), counts.tolist(), strict=True)]
+        return out, np.bincount(owner, minlength=N)

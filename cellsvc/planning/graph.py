@@ -172,15 +172,15 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
         for c0 in range(0, len(ks), chunk_poses):
             kc = ks[c0:c0 + chunk_poses]
             targets = (poses[kc][:, None] @ Hd[None]).reshape(-1, 4, 4)
-            sols = robot.ik_batch(ck.flange_targets(targets), psi_step=opts["psi_step"],
-                                  q_dist=fd)
-            lens = np.fromiter((len(x) for x in sols), dtype=np.int64, count=len(sols))
+            # Products of validated poses and rotations: no re-validation of 10^5 targets;
+            # one flat solution array (no array per target).
+            flat, lens = robot.ik_batch_flat(ck.flange_targets(targets, check=False),
+                                             psi_step=opts["psi_step"], q_dist=fd,
+                                             check=False)
             n_raw += int(lens.sum())
             if not lens.sum():
                 continue
-            flat = np.concatenate([np.asarray(x, dtype=float).reshape(-1, dof)
-                                   for x in sols if len(x)])
-            tid = np.repeat(np.arange(len(sols)), lens)
+            tid = np.repeat(np.arange(len(lens)), lens)
             ok = np.all((flat >= lo - 1e-9) & (flat <= hi + 1e-9), axis=1)
             flat, tid = flat[ok], tid[ok]
             pk = kc[tid // S]

@@ -31,14 +31,11 @@ _TWO_PI = 2 * np.pi
 def _wrap(x: float) -> float:
     """``x % (2 pi)`` with numpy's bits (fmod, then + 2 pi if negative), without fmod on
     [-2 pi, 4 pi): fmod is exact, and so is x - 2 pi there (Sterbenz)."""
-    if x >= 0.0:
-        if x < _TWO_PI:
-            return x
-        if x < 2 * _TWO_PI:
-            return x - _TWO_PI
-    elif x >= -_TWO_PI:
-        return x + _TWO_PI
-    return x % _TWO_PI
+    if x < -_TWO_PI or x >= 2 * _TWO_PI:  # rare: deviations beyond +-pi
+        return x % _TWO_PI
+    # selects, no unpredictable branches (free spins land in all three ranges)
+    y = x - _TWO_PI if x >= _TWO_PI else x
+    return y + _TWO_PI if y < 0.0 else y
 
 
 @njit

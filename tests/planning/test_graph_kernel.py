@@ -177,3 +177,24 @@ def test_node_bounds_kernel_equals_numpy_bounds() -> None:
         assert np.array_equal(fin, np.isfinite(bc[1])) and fin.any()
         assert np.abs(bc[1][fin] - br[1][fin]).max() < 1e-12
     assert np.array_equal(fast.free(Q, 0.002)[0], ref.free(Q, 0.002)[0])
+
+
+@pytest.mark.parametrize("name", ["kuka_kr8_r1620", "kuka_lbr_iiwa14_r820"])
+def test_ik_batch_flat_equals_ik_batch(name: str) -> None:
+    from cellsvc.kinematics import robot_model
+
+    r = robot_model(name)
+    rng = np.random.default_rng(5)
+    Q0 = rng.uniform(r.q_min, r.q_max, (200, r.dof))
+    Q0[:20, 1] = 0.0  # degenerate poses: the iiwa's duplicate removal runs
+    Q0[20:30, 3] = 0.0
+    H = np.array([r.fk(q) for q in Q0])
+    for robot in (r, r.with_limits(q_min=0.8 * r.q_min, q_max=0.8 * r.q_max)):
+        assert hasattr(robot.ik_solver, "flat")
+        for psi in (None, np.deg2rad(30.0)):
+            sols = robot.ik_batch(H, psi_step=psi)
+            Q, counts = robot.ik_batch_flat(H, psi_step=psi)
+            assert counts.tolist() == [len(x) for x in sols]
+            assert np.array_equal(Q, np.concatenate([np.reshape(x, (-1, r.dof))
+                                                     for x in sols]))
+            assert len(Q) > 200
