@@ -593,16 +593,21 @@ def ladder_dp_compiled(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_di
     K = len(offsets) - 1
     rate = edge_cost is not None
     if rate:
-        scaled = np.ascontiguousarray(edge_cost.scaled, dtype=float)
+        full = np.asarray(edge_cost.scaled, dtype=float)
+        # Deviation columns that are zero on every node add exact zeros to the rate sum:
+        # leave them out (translations first, then the wrapped rotations).
+        act = np.flatnonzero(np.any(full != 0.0, axis=0))
+        scaled = np.ascontiguousarray(full[:, act])
+        n_trans = int(np.sum(act < 3))
         ds = np.ascontiguousarray(edge_cost.ds, dtype=float)
         w, cap = float(edge_cost.w), edge_cost.cap
     else:
-        scaled, ds, w, cap = np.zeros((0, 6)), np.ones(1), 0.0, None
+        scaled, n_trans, ds, w, cap = np.zeros((0, 6)), 0, np.ones(1), 0.0, None
     back = np.empty(len(Q), dtype=np.int64)
     nmax = int(np.diff(offsets).max()) if K else 0
     last = np.empty(max(nmax, 1))
     status, k_last, vmin, jbest = ladder_dp_kernel(
-        Q, pen, offsets, float(q_dist), float(motion_weight), scaled, ds, w,
+        Q, pen, offsets, float(q_dist), float(motion_weight), scaled, n_trans, ds, w,
         0.0 if cap is None else float(cap), rate, cap is not None, back, last)
     if status == 1:
         from scipy.spatial import cKDTree

@@ -40,7 +40,8 @@ def _wrap(x: float) -> float:
 
 @njit
 def _rung_pair(Q: np.ndarray, a0: int, a1: int, b0: int, b1: int, cost: np.ndarray,
-               pen: np.ndarray, q_dist: float, mw: float, scaled: np.ndarray, ds_k: float,
+               pen: np.ndarray, q_dist: float, mw: float, scaled: np.ndarray, n_trans: int,
+               ds_k: float,
                w: float, cap: float, rate: bool, use_cap: bool, new: np.ndarray,
                best_i: np.ndarray, order: np.ndarray, cell_start: np.ndarray,
                cell_of: np.ndarray, bq: np.ndarray, bs: np.ndarray
@@ -105,12 +106,13 @@ def _rung_pair(Q: np.ndarray, a0: int, a1: int, b0: int, b1: int, cost: np.ndarr
         cell_start[c] = cell_start[c - 1]
     cell_start[0] = 0
     # The b rung copied in cell order: the candidate loop streams through memory.
+    n_dev = scaled.shape[1]
     for p in range(nb):
         b = b0 + order[p]
         for c in range(dof):
             bq[p, c] = Q[b, c]
         if rate:
-            for c in range(6):
+            for c in range(n_dev):
                 bs[p, c] = scaled[b, c]
     qa = np.empty(dof)
     sa = np.empty(6)
@@ -142,7 +144,7 @@ def _rung_pair(Q: np.ndarray, a0: int, a1: int, b0: int, b1: int, cost: np.ndarr
         for c in range(dof):
             qa[c] = Q[a, c]
         if rate:
-            for c in range(6):
+            for c in range(n_dev):
                 sa[c] = scaled[a, c]
         for g in range(3):
             if g < ga:
@@ -175,10 +177,10 @@ def _rung_pair(Q: np.ndarray, a0: int, a1: int, b0: int, b1: int, cost: np.ndarr
                     tot = ci + mw * v
                     if rate:
                         step2 = 0.0
-                        for c in range(3):
+                        for c in range(n_trans):
                             d = bs[p, c] - sa[c]
                             step2 += d * d
-                        for c in range(3, 6):
+                        for c in range(n_trans, n_dev):
                             d = _wrap((bs[p, c] - sa[c]) + np.pi) - np.pi
                             step2 += d * d
                         if use_cap and not math.sqrt(step2) <= cap * ds_k + 1e-12:
@@ -194,7 +196,8 @@ def _rung_pair(Q: np.ndarray, a0: int, a1: int, b0: int, b1: int, cost: np.ndarr
 
 @njit
 def ladder_dp_kernel(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
-                     mw: float, scaled: np.ndarray, ds: np.ndarray, w: float, cap: float,
+                     mw: float, scaled: np.ndarray, n_trans: int, ds: np.ndarray, w: float,
+                     cap: float,
                      rate: bool, use_cap: bool, back: np.ndarray, last_cost: np.ndarray
                      ) -> tuple[int, int, float, int]:
     """The DP over all rungs. Fills back (global predecessor, -1) and last_cost (cost of
@@ -221,7 +224,8 @@ def ladder_dp_kernel(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist
     for k in range(1, K):
         a0, b0, b1 = offsets[k - 1], offsets[k], offsets[k + 1]
         ds_k = ds[k - 1] if rate else 1.0
-        ne, nk, vmin = _rung_pair(Q, a0, b0, b0, b1, cost, pen, q_dist, mw, scaled, ds_k, w,
+        ne, nk, vmin = _rung_pair(Q, a0, b0, b0, b1, cost, pen, q_dist, mw, scaled, n_trans,
+                                  ds_k, w,
                                   cap, rate, use_cap, new, best_i, order, cell_start, cell_of,
                                   bq, bs)
         if ne == 0 or nk == 0:
@@ -304,6 +308,8 @@ def warm_up() -> None:
     Q = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.1, 0.0]])
     off = np.array([0, 1, 3])
     ec = DeviationRateCost(np.zeros((3, 6)), np.ones(1), 1e-2, None)
+    ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec)
+    ec.scaled[1, 5] = 0.1  # a deviation column in use
     ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec)
     P = np.zeros((1, 3))
     segment_box_distance_kernel(P, P + 1.0, np.eye(3), np.zeros(3), np.ones(3), 2)
