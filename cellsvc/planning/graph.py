@@ -204,8 +204,10 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
         q = np.concatenate(qs)
         pose = np.concatenate(pose_l)
         samp = np.concatenate(samp_l)
-        order = np.argsort(pose, kind="stable")  # pose-major; stable keeps sample order
-        q, pose, samp = q[order], pose[order], samp[order]
+        # Pose-major (stable: keeps the sample order); segments in path order already are.
+        if not np.all(pose[:-1] <= pose[1:]):
+            order = np.argsort(pose, kind="stable")
+            q, pose, samp = q[order], pose[order], samp[order]
     else:
         q = np.zeros((0, dof))
         pose = np.zeros(0, dtype=np.int64)
