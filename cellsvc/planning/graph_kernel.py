@@ -5,7 +5,10 @@ Per rung pair the edges (||dq||_2 < q_dist) come from a uniform grid over the th
 coordinates of largest spread in the successor rung (cells >= q_dist wide, so an edge joins
 only neighbouring cells: 27 cells per predecessor); each candidate is tested, costed (motion,
 deviation rate, optional cap) and folded into the group minimum of its successor at once, so
-no edge array is ever built. The arithmetic is the reference's, term by term (distances as
+no edge array is ever built. Predecessors are visited cheapest first, and a successor (or
+a whole cell) already holding a value below the predecessor's cost is skipped: with
+non-negative edge costs such an edge can neither win nor tie, so the pruning is exact. The
+arithmetic is the reference's, term by term (distances as
 sqrt of the sequential sum of squares, as the KD-tree computes them; the cost terms in the
 reference's order), and the group minimum keeps its tie-break (smallest predecessor index),
 so both engines return the same path.
@@ -44,8 +47,8 @@ def _rung_pair(Q: np.ndarray, a0: int, a1: int, b0: int, b1: int, cost: np.ndarr
                ds_k: float,
                w: float, cap: float, rate: bool, use_cap: bool, new: np.ndarray,
                best_i: np.ndarray, order: np.ndarray, cell_start: np.ndarray,
-               cell_of: np.ndarray, bq: np.ndarray, bs: np.ndarray
-               ) -> tuple[int, int, float]:
+               cell_of: np.ndarray, bq: np.ndarray, bs: np.ndarray, cell_max: np.ndarray,
+               prune: bool) -> tuple[int, int, float]:
     """One DP step a-rung -> b-rung: fills new[:nb] (group minimum, inf if unreached) and
     best_i[:nb] (local predecessor, -1); returns (edges, kept edges, smallest edge length)."""
     dof = Q.shape[1]
@@ -121,16 +124,28 @@ def _rung_pair(Q: np.ndarray, a0: int, a1: int, b0: int, b1: int, cost: np.ndarr
     for b in range(nb):
         new[b] = np.inf
         best_i[b] = -1
+    # Exact pruning: with non-negative edge costs, an edge from a costs at least cost[a],
+    # so a cell whose members all hold a value below cost[a] cannot change (not even by a
+    # tie). cell_max: the largest value held in a cell (-inf empty, inf while any member
+    # is unreached); predecessors visited cheapest first make the test bite early. The
+    # result does not depend on the visiting order (strict minimum, index tie-break).
+    for c in range(ncell):
+        cell_max[c] = np.inf if cell_start[c + 1] > cell_start[c] else -np.inf
+    na = a1 - a0
+    a_order = np.argsort(cost[:na])
     n_edges = 0
     n_kept = 0
     vmin = np.inf
     ca = np.empty(ga, dtype=np.int64)
     clo = np.empty(3, dtype=np.int64)
     chi = np.empty(3, dtype=np.int64)
-    for ia in range(a1 - a0):
+    n1 = n[1] if ga > 1 else 1
+    n2 = n[2] if ga > 2 else 1
+    for oa in range(na):
+        ia = a_order[oa]
         ci = cost[ia]
         if not math.isfinite(ci):
-            continue
+            break  # sorted: the rest is unreached too
         a = a0 + ia
         empty = False
         for g in range(ga):
@@ -153,44 +168,57 @@ def _rung_pair(Q: np.ndarray, a0: int, a1: int, b0: int, b1: int, cost: np.ndarr
             else:
                 clo[g] = 0
                 chi[g] = 0
-        n1 = n[1] if ga > 1 else 1
-        n2 = n[2] if ga > 2 else 1
         for c0 in range(clo[0], chi[0] + 1):
             for c1 in range(clo[1], chi[1] + 1):
-                base = (c0 * n1 + c1) * n2
-                s0 = cell_start[base + clo[2]]
-                s1 = cell_start[base + chi[2] + 1]
-                for p in range(s0, s1):
-                    s = 0.0
-                    for c in range(dof):
-                        t = qa[c] - bq[p, c]
-                        s += t * t
-                    if s >= r2:
+                for c2 in range(clo[2], chi[2] + 1):
+                    cid = (c0 * n1 + c1) * n2 + c2
+                    if prune and ci > cell_max[cid]:
                         continue
-                    v = math.sqrt(s)
-                    if not v < q_dist:
-                        continue
-                    jb = order[p]
-                    n_edges += 1
-                    if v < vmin:
-                        vmin = v
-                    tot = ci + mw * v
-                    if rate:
-                        step2 = 0.0
-                        for c in range(n_trans):
-                            d = bs[p, c] - sa[c]
-                            step2 += d * d
-                        for c in range(n_trans, n_dev):
-                            d = _wrap((bs[p, c] - sa[c]) + np.pi) - np.pi
-                            step2 += d * d
-                        if use_cap and not math.sqrt(step2) <= cap * ds_k + 1e-12:
+                    grow = False
+                    for p in range(cell_start[cid], cell_start[cid + 1]):
+                        jb = order[p]
+                        if prune and ci > new[jb]:
+                            continue  # the same test for one successor
+                        s = 0.0
+                        for c in range(dof):
+                            t = qa[c] - bq[p, c]
+                            s += t * t
+                        if s >= r2:
                             continue
-                        tot = tot + w * step2 / ds_k
-                    n_kept += 1
-                    # Group minimum; ties -> smallest predecessor index (as the reference).
-                    if tot < new[jb] or (tot == new[jb] and ia < best_i[jb]):
-                        new[jb] = tot
-                        best_i[jb] = ia
+                        v = math.sqrt(s)
+                        if not v < q_dist:
+                            continue
+                        n_edges += 1
+                        if v < vmin:
+                            vmin = v
+                        tot = ci + mw * v
+                        if rate:
+                            if prune and tot > new[jb]:
+                                continue  # loses whatever its rate cost (new[jb] is finite)
+                            step2 = 0.0
+                            for c in range(n_trans):
+                                d = bs[p, c] - sa[c]
+                                step2 += d * d
+                            for c in range(n_trans, n_dev):
+                                d = _wrap((bs[p, c] - sa[c]) + np.pi) - np.pi
+                                step2 += d * d
+                            if use_cap and not math.sqrt(step2) <= cap * ds_k + 1e-12:
+                                continue
+                            tot = tot + w * step2 / ds_k
+                        n_kept += 1
+                        # Group minimum; ties -> smallest predecessor index (the reference's).
+                        if tot < new[jb]:
+                            if new[jb] == cell_max[cid]:
+                                grow = True  # the cell's largest value fell: recompute
+                            new[jb] = tot
+                            best_i[jb] = ia
+                        elif tot == new[jb] and ia < best_i[jb]:
+                            best_i[jb] = ia
+                    if grow:
+                        m = -np.inf
+                        for p in range(cell_start[cid], cell_start[cid + 1]):
+                            m = max(m, new[order[p]])
+                        cell_max[cid] = m
     return n_edges, n_kept, vmin
 
 
@@ -216,6 +244,8 @@ def ladder_dp_kernel(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist
     cell_start = np.empty(_MAX_CELLS_PER_AXIS ** _GRID_AXES + 1, dtype=np.int64)
     bq = np.empty((nmax, Q.shape[1]))
     bs = np.empty((nmax, 6))
+    cell_max = np.empty(_MAX_CELLS_PER_AXIS ** _GRID_AXES)
+    prune = mw >= 0.0 and w >= 0.0  # edge costs >= 0: the cell test is exact
     for m in range(back.shape[0]):
         back[m] = -1
     n0 = offsets[1] - offsets[0]
@@ -227,7 +257,7 @@ def ladder_dp_kernel(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist
         ne, nk, vmin = _rung_pair(Q, a0, b0, b0, b1, cost, pen, q_dist, mw, scaled, n_trans,
                                   ds_k, w,
                                   cap, rate, use_cap, new, best_i, order, cell_start, cell_of,
-                                  bq, bs)
+                                  bq, bs, cell_max, prune)
         if ne == 0 or nk == 0:
             for a in range(b0 - a0):
                 last_cost[a] = cost[a]

@@ -73,7 +73,7 @@ def test_compiled_dp_equals_reference_on_random_ladders(seed: int, rate: str) ->
     K = int(rng.integers(2, 30))
     Q, P, off = _ladder(rng, dof, K, quantised=bool(seed % 2))
     q_dist = float(rng.choice([0.3, 0.5, 0.8]))
-    wm = float(rng.choice([1.0, 0.7]))
+    wm = float(rng.choice([1.0, 0.7, -0.2]))  # negative: the kernel's pruning is off
     ec = None
     if rate != "off":
         ec = _rate(rng, len(Q), K, float(rng.uniform(5.0, 60.0)) if rate == "cap" else None)
