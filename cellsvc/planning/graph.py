@@ -28,6 +28,7 @@ planner. ``PlanResult.deviations`` holds the deviation (x, y, z, rx, ry, rz) use
 from __future__ import annotations
 
 import itertools
+import os
 import time
 from typing import Any
 
@@ -64,6 +65,17 @@ class LadderLimit(InvalidInput):
 
 _TARGET_CHUNK = 16384  # IK targets per ik_batch call (bounds the transient solution lists)
 _LB_CHUNK = 8192  # nodes per vectorised collision lower-bound block
+_MAX_BOUND_THREADS = 2  # threads of the compiled node bounds (the product's 2-core boxes)
+
+
+def _bound_threads() -> int:
+    """Threads for the compiled node bounds: the CPUs this process may use, at most
+    _MAX_BOUND_THREADS."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        n = os.cpu_count() or 1
+    return max(1, min(_MAX_BOUND_THREADS, n))
 
 
 def axis_samples(tol: Any, rot: bool, opts: dict[str, Any]) -> np.ndarray:
@@ -136,9 +148,28 @@ def _options(options: dict[str, Any] | GraphOptions, redundant: bool,
 
 
 # --------------------------------------------------------------------------- ladder nodes
+def _ordered_map(fn: Any, items: list[Any], threads: int) -> Any:
+    """fn over items, results in order; with threads > 1 at most that many in flight (the
+    numpy IK releases the GIL in its large array operations)."""
+    if threads <= 1 or len(items) <= 1:
+        yield from (fn(x) for x in items)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(threads) as ex:
+        pending = [ex.submit(fn, x) for x in items[:threads]]
+        for i in range(len(items)):
+            res = pending.pop(0).result()
+            if i + threads < len(items):
+                pending.append(ex.submit(fn, items[i + threads]))
+            yield res
+
+
 def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any],
-                  lo: np.ndarray, hi: np.ndarray, samples: Any = None) -> dict[str, Any]:
-    """Flat node arrays of all rungs, within the joint limits, sorted by pose.
+                  lo: np.ndarray, hi: np.ndarray, samples: Any = None,
+                  threads: int = 1) -> dict[str, Any]:
+    """Flat node arrays of all rungs, within the joint limits, sorted by pose (``threads``:
+    IK chunks solved concurrently, the same arrays).
 
     Returns q (M, dof), pose (M,), sample (M,) (global sample id), pen (M,), the global
     deviation table dev_all (S_tot, 6), samples per segment and the raw node count.
@@ -169,14 +200,16 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
         n_samples[seg] = S
         Hd = deviation_transforms(dev)
         chunk_poses = max(1, _TARGET_CHUNK // S)
-        for c0 in range(0, len(ks), chunk_poses):
-            kc = ks[c0:c0 + chunk_poses]
+
+        def solve(kc: np.ndarray, Hd: np.ndarray = Hd) -> tuple[np.ndarray, np.ndarray]:
             targets = (poses[kc][:, None] @ Hd[None]).reshape(-1, 4, 4)
             # Products of validated poses and rotations: no re-validation of 10^5 targets;
             # one flat solution array (no array per target).
-            flat, lens = robot.ik_batch_flat(ck.flange_targets(targets, check=False),
-                                             psi_step=opts["psi_step"], q_dist=fd,
-                                             check=False)
+            return robot.ik_batch_flat(ck.flange_targets(targets, check=False),
+                                       psi_step=opts["psi_step"], q_dist=fd, check=False)
+
+        chunks = [ks[c0:c0 + chunk_poses] for c0 in range(0, len(ks), chunk_poses)]
+        for kc, (flat, lens) in zip(chunks, _ordered_map(solve, chunks, threads), strict=True):
             n_raw += int(lens.sum())
             if not lens.sum():
                 continue
@@ -420,9 +453,22 @@ class NodeCollisionFilter:
         number of nodes that needed the exact checker (bounds undecided)."""
         ok = np.ones(len(Q), dtype=bool)
         unsure_all: list[np.ndarray] = []
-        for c0 in range(0, len(Q), _LB_CHUNK):
+        starts = range(0, len(Q), _LB_CHUNK)
+
+        def chunk(c0: int) -> tuple[np.ndarray, np.ndarray] | None:
+            return self.bounds(Q[c0:min(c0 + _LB_CHUNK, len(Q))], min_distance)
+
+        threads = _bound_threads() if self._tables is not None and len(starts) > 1 else 1
+        if threads > 1:
+            # The compiled bounds release the GIL: chunks on the cores; results in order.
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(threads) as ex:
+                bds = list(ex.map(chunk, starts))
+        else:
+            bds = [chunk(c0) for c0 in starts]
+        for c0, bd in zip(starts, bds, strict=True):
             c1 = min(c0 + _LB_CHUNK, len(Q))
-            bd = self.bounds(Q[c0:c1], min_distance)
             if bd is None:
                 unsure_all.append(np.arange(c0, c1))
                 continue
@@ -456,11 +502,13 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
     N = len(st.poses)
     checker = st.collision_checker(opts["collision"])
 
+    compiled = opts["engine"] == "compiled"
     nodes = _ladder_nodes(ck, st.path, process, opts, lo, hi,
-                          samples=lambda seg: st.deviation_samples(seg, opts, sample_deviations))
+                          samples=lambda seg: st.deviation_samples(seg, opts, sample_deviations),
+                          threads=_bound_threads() if compiled else 1)
     t_ik = time.perf_counter() - t0
     Qn, pose_n, samp, pen, n_exact = _prune_colliding(nodes, checker, robot, process,
-                                                      opts["engine"] == "compiled")
+                                                      compiled)
     t_nodes = time.perf_counter() - t0
     counts = np.bincount(pose_n, minlength=N)
     report: dict[str, Any] = {"q_dist": opts["q_dist"], "samples_per_segment": nodes["n_samples"],
