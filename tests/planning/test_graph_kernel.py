@@ -198,3 +198,28 @@ def test_ik_batch_flat_equals_ik_batch(name: str) -> None:
             assert np.array_equal(Q, np.concatenate([np.reshape(x, (-1, r.dof))
                                                      for x in sols]))
             assert len(Q) > 200
+
+
+def test_threaded_node_build_and_pruning_equal_sequential() -> None:
+    from cellsvc.planning.fast import cell_kinematics
+    from cellsvc.planning.feasibility import collision_checker
+    from cellsvc.planning.graph import NodeCollisionFilter, _ladder_nodes, _options
+
+    # spraying: 120 poses x 216 samples = 2 IK chunks
+    sc = spraying_scenario(n_poses=1024)
+    path = ManufacturingPath.from_poses(sc.path.poses[:120])
+    ck, lo, hi = cell_kinematics(sc.cell)
+    opts = _options({}, False)
+    one = _ladder_nodes(ck, path, sc.process, opts, lo, hi, threads=1)
+    two = _ladder_nodes(ck, path, sc.process, opts, lo, hi, threads=2)
+    assert len(one["q"]) > 100_000
+    for key in ("q", "pose", "sample", "pen"):
+        assert np.array_equal(one[key], two[key])
+    # drawing: 3 chunks of node bounds on 2 threads against the numpy filter
+    sc = drawing_scenario(n_poses=16)
+    ck, lo, hi = cell_kinematics(sc.cell)
+    checker = collision_checker(sc.cell, ck.robot, sc.process, None)
+    Q = np.random.default_rng(11).uniform(lo, hi, (20000, 7))
+    ok_c, n_c = NodeCollisionFilter(checker, ck.robot, compiled=True).free(Q, 0.002)
+    ok_r, n_r = NodeCollisionFilter(checker, ck.robot, compiled=False).free(Q, 0.002)
+    assert np.array_equal(ok_c, ok_r) and n_c == n_r and 0.05 < ok_c.mean() < 0.95
