@@ -68,9 +68,11 @@ _LB_CHUNK = 8192  # nodes per vectorised collision lower-bound block
 _MAX_BOUND_THREADS = 2  # threads of the compiled node bounds (the product's 2-core boxes)
 
 
-def _bound_threads() -> int:
-    """Threads for the compiled node bounds: the CPUs this process may use, at most
-    _MAX_BOUND_THREADS."""
+def _bound_threads(asked: int | None = None) -> int:
+    """Threads of the compiled engine: ``asked``, else the CPUs this process may use, at
+    most _MAX_BOUND_THREADS."""
+    if asked is not None:
+        return max(1, int(asked))
     try:
         n = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
@@ -293,10 +295,12 @@ class NodeCollisionFilter:
     ``CollisionChecker.min_distances`` reports), batched: vectorised lower bounds decide
     most nodes; the rest go to the exact checker."""
 
-    def __init__(self, checker: Any, robot: Any, compiled: bool = True) -> None:
+    def __init__(self, checker: Any, robot: Any, compiled: bool = True,
+                 threads: int | None = None) -> None:
         self.checker = checker
         self.model = robot.model
-        self.compiled = compiled  # segment-box bounds by the numba kernel (else numpy)
+        self.compiled = compiled  # bounds by the numba kernels (else numpy)
+        self.threads = _bound_threads(threads)  # compiled bounds: chunks on threads
         bodies = checker.bodies
         pairs: list[tuple[int, int]] = []
         for i, j in checker.pairs:
@@ -458,7 +462,7 @@ class NodeCollisionFilter:
         def chunk(c0: int) -> tuple[np.ndarray, np.ndarray] | None:
             return self.bounds(Q[c0:min(c0 + _LB_CHUNK, len(Q))], min_distance)
 
-        threads = _bound_threads() if self._tables is not None and len(starts) > 1 else 1
+        threads = self.threads if self._tables is not None and len(starts) > 1 else 1
         if threads > 1:
             # The compiled bounds release the GIL: chunks on the cores; results in order.
             from concurrent.futures import ThreadPoolExecutor
@@ -505,10 +509,11 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
     compiled = opts["engine"] == "compiled"
     nodes = _ladder_nodes(ck, st.path, process, opts, lo, hi,
                           samples=lambda seg: st.deviation_samples(seg, opts, sample_deviations),
-                          threads=_bound_threads() if compiled else 1)
+                          threads=_bound_threads(opts["threads"]) if compiled else 1)
     t_ik = time.perf_counter() - t0
-    Qn, pose_n, samp, pen, n_exact = _prune_colliding(nodes, checker, robot, process,
-                                                      compiled)
+    Qn, pose_n, samp, pen, n_exact = _prune_colliding(
+        nodes, checker, robot, process, compiled,
+        _bound_threads(opts["threads"]) if compiled else 1)
     t_nodes = time.perf_counter() - t0
     counts = np.bincount(pose_n, minlength=N)
     report: dict[str, Any] = {"q_dist": opts["q_dist"], "samples_per_segment": nodes["n_samples"],
@@ -533,10 +538,14 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
     else:
         td = time.perf_counter()
         offsets = np.concatenate([[0], np.cumsum(counts)])
-        dp = ladder_dp_compiled if opts["engine"] == "compiled" else ladder_dp
-        idx, dead_at, gap, best = dp(
-            Qn, pen, offsets, opts["q_dist"], float(opts["motion_weight"]),
-            edge_cost=deviation_rate_cost(nodes["dev_all"][samp], st.poses, opts))
+        ec = deviation_rate_cost(nodes["dev_all"][samp], st.poses, opts)
+        if compiled:
+            idx, dead_at, gap, best = ladder_dp_compiled(
+                Qn, pen, offsets, opts["q_dist"], float(opts["motion_weight"]), edge_cost=ec,
+                threads=_bound_threads(opts["threads"]))
+        else:
+            idx, dead_at, gap, best = ladder_dp(
+                Qn, pen, offsets, opts["q_dist"], float(opts["motion_weight"]), edge_cost=ec)
         t_dp = time.perf_counter() - td
         if idx is not None:
             report["cost"] = best  # the DP optimum (penalties + motion + deviation rate)
@@ -577,13 +586,13 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
 
 
 def _prune_colliding(nodes: dict[str, Any], checker: Any, robot: Any, process: ProcessSpec,
-                     compiled: bool = True
+                     compiled: bool = True, threads: int = 1
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """Ladder nodes (q, pose, sample, penalty) without the colliding ones; exact checks."""
     Qn, pose_n = nodes["q"], nodes["pose"]
     if checker is None or not len(Qn):
         return Qn, pose_n, nodes["sample"], nodes["pen"], 0
-    keep, n_exact = NodeCollisionFilter(checker, robot, compiled).free(
+    keep, n_exact = NodeCollisionFilter(checker, robot, compiled, threads).free(
         Qn, process.collision.hard_min_distance)
     return Qn[keep], pose_n[keep], nodes["sample"][keep], nodes["pen"][keep], n_exact
 
@@ -629,11 +638,65 @@ def deviation_rate_cost(dev: np.ndarray, poses: np.ndarray, opts: dict[str, Any]
     return DeviationRateCost(scaled, ds, w, None if cap is None else float(cap))
 
 
+def _dp_threaded(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
+                 mw: float, scaled: np.ndarray, n_trans: int, ds: np.ndarray, w: float,
+                 cap: float, rate: bool, use_cap: bool, back: np.ndarray, last: np.ndarray,
+                 threads: int) -> tuple[int, int, float, int]:
+    """:func:`cellsvc.planning.graph_kernel.ladder_dp_kernel` (same outputs) with every
+    rung's successors split over ``threads`` (the pull kernel, nogil): each successor's
+    minimum is its own, so the split changes nothing in the result."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from cellsvc.planning.graph_kernel import _GRID_AXES, _MAX_CELLS_PER_AXIS, rung_pair_pull
+
+    K = len(offsets) - 1
+    nmax = int(np.diff(offsets).max())
+    dof = Q.shape[1]
+    bufs = [(np.empty(nmax, dtype=np.int64),
+             np.empty(_MAX_CELLS_PER_AXIS ** _GRID_AXES + 1, dtype=np.int64),
+             np.empty(nmax, dtype=np.int64), np.empty((nmax, dof)), np.empty((nmax, 6)))
+            for _ in range(threads)]
+    new = np.empty(nmax)
+    best_i = np.empty(nmax, dtype=np.int64)
+    prune = mw >= 0.0 and w >= 0.0
+    back[:] = -1
+    cost = np.ascontiguousarray(pen[offsets[0]:offsets[1]], dtype=float)
+    with ThreadPoolExecutor(threads - 1) as ex:
+        for k in range(1, K):
+            a0, b0, b1 = int(offsets[k - 1]), int(offsets[k]), int(offsets[k + 1])
+            cuts = np.linspace(0, b1 - b0, threads + 1).astype(np.int64)
+            ds_k = float(ds[k - 1]) if rate else 1.0
+
+            def part(t: int, a0: int = a0, b0: int = b0, b1: int = b1, ds_k: float = ds_k,
+                     cost: np.ndarray = cost, cuts: np.ndarray = cuts
+                     ) -> tuple[int, int, float]:
+                return rung_pair_pull(Q, a0, b0, b0, int(cuts[t]), int(cuts[t + 1]), cost,
+                                      q_dist, mw, scaled, n_trans, ds_k, w, cap, rate,
+                                      use_cap, new, best_i, *bufs[t], prune)
+
+            futs = [ex.submit(part, t) for t in range(1, threads)]
+            res = [part(0)] + [f.result() for f in futs]
+            ne = sum(r[0] for r in res)
+            nk = sum(r[1] for r in res)
+            if ne == 0 or nk == 0:
+                last[:b0 - a0] = cost
+                return (1 if ne == 0 else 2), k - 1, min(r[2] for r in res), -1
+            nb = b1 - b0
+            bi = best_i[:nb]
+            reached = bi >= 0
+            back[b0:b1][reached] = a0 + bi[reached]
+            cost = new[:nb] + pen[b0:b1]
+    nl = len(cost)
+    last[:nl] = cost
+    return 0, K - 1, 0.0, int(np.argmin(cost))
+
+
 def ladder_dp_compiled(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
-                       motion_weight: float = 1.0, *, edge_cost: DeviationRateCost | None = None
-                       ) -> tuple[np.ndarray | None, int, float, float]:
-    """:func:`ladder_dp` (same arguments and result) as one compiled pass
-    (:mod:`cellsvc.planning.graph_kernel`); the edge cost can only be a
+                       motion_weight: float = 1.0, *, edge_cost: DeviationRateCost | None = None,
+                       threads: int = 1) -> tuple[np.ndarray | None, int, float, float]:
+    """:func:`ladder_dp` (same arguments and result) as compiled passes
+    (:mod:`cellsvc.planning.graph_kernel`): one kernel call, or with ``threads`` > 1 each
+    rung split over threads (the same result); the edge cost can only be a
     :class:`DeviationRateCost` (or None)."""
     from cellsvc.planning.graph_kernel import ladder_dp_kernel
 
@@ -656,9 +719,12 @@ def ladder_dp_compiled(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_di
     back = np.empty(len(Q), dtype=np.int64)
     nmax = int(np.diff(offsets).max()) if K else 0
     last = np.empty(max(nmax, 1))
-    status, k_last, vmin, jbest = ladder_dp_kernel(
-        Q, pen, offsets, float(q_dist), float(motion_weight), scaled, n_trans, ds, w,
-        0.0 if cap is None else float(cap), rate, cap is not None, back, last)
+    args = (float(q_dist), float(motion_weight), scaled, n_trans, ds, w,
+            0.0 if cap is None else float(cap), rate, cap is not None)
+    if threads > 1 and K > 1:
+        status, k_last, vmin, jbest = _dp_threaded(Q, pen, offsets, *args, back, last, threads)
+    else:
+        status, k_last, vmin, jbest = ladder_dp_kernel(Q, pen, offsets, *args, back, last)
     if status == 1:
         from scipy.spatial import cKDTree
 

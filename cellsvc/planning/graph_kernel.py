@@ -223,6 +223,165 @@ def _rung_pair(Q: np.ndarray, a0: int, a1: int, b0: int, b1: int, cost: np.ndarr
 
 
 @njit
+def rung_pair_pull(Q: np.ndarray, a0: int, a1: int, b0: int, jlo: int, jhi: int,
+                   cost: np.ndarray, q_dist: float, mw: float, scaled: np.ndarray,
+                   n_trans: int, ds_k: float, w: float, cap: float, rate: bool, use_cap: bool,
+                   new: np.ndarray, best_i: np.ndarray, order: np.ndarray,
+                   cell_start: np.ndarray, cell_of: np.ndarray, aq: np.ndarray,
+                   as_: np.ndarray, prune: bool) -> tuple[int, int, float]:
+    """One DP step for the successors b0 + [jlo, jhi) (a thread's share; buffers its own):
+    the reached predecessors in a grid (cells >= q_dist on the three axes of largest
+    spread), cheapest first in every cell, so a cell's scan stops at the first predecessor
+    dearer than b's best so far (edge costs >= 0: it can neither win nor tie). Writes
+    new[jlo:jhi], best_i[jlo:jhi]; returns (edges, kept edges, smallest edge length)."""
+    dof = Q.shape[1]
+    na = a1 - a0
+    ga = min(_GRID_AXES, dof)
+    a_order = np.argsort(cost[:na])  # unreached (inf) last
+    n_alive = 0
+    while n_alive < na and math.isfinite(cost[a_order[n_alive]]):
+        n_alive += 1
+    if n_alive == 0:
+        for jb in range(jlo, jhi):
+            new[jb] = np.inf
+            best_i[jb] = -1
+        return 0, 0, np.inf
+    lo = np.empty(dof)
+    hi = np.empty(dof)
+    for c in range(dof):
+        lo[c] = np.inf
+        hi[c] = -np.inf
+    for o in range(n_alive):
+        a = a0 + a_order[o]
+        for c in range(dof):
+            x = Q[a, c]
+            if x < lo[c]:
+                lo[c] = x
+            if x > hi[c]:
+                hi[c] = x
+    axes = np.zeros(3, dtype=np.int64)
+    used = np.zeros(dof, dtype=np.bool_)
+    for g in range(ga):
+        best_c = -1
+        best_sp = -1.0
+        for c in range(dof):
+            if not used[c] and hi[c] - lo[c] > best_sp:
+                best_sp = hi[c] - lo[c]
+                best_c = c
+        used[best_c] = True
+        axes[g] = best_c
+    h = np.ones(3)
+    n = np.ones(3, dtype=np.int64)
+    ncell = 1
+    for g in range(ga):
+        sp = hi[axes[g]] - lo[axes[g]]
+        h[g] = max(q_dist * (1.0 + 1e-9), sp / (_MAX_CELLS_PER_AXIS - 1))
+        n[g] = math.floor(sp / h[g]) + 1
+        ncell *= n[g]
+    # Stable counting sort of the cost-sorted predecessors by cell: cheapest first per cell.
+    for c in range(ncell + 1):
+        cell_start[c] = 0
+    for o in range(n_alive):
+        a = a0 + a_order[o]
+        cid = 0
+        for g in range(ga):
+            ic = math.floor((Q[a, axes[g]] - lo[axes[g]]) / h[g])
+            ic = min(max(ic, 0), n[g] - 1)
+            cid = cid * n[g] + ic
+        cell_of[o] = cid
+        cell_start[cid + 1] += 1
+    for c in range(ncell):
+        cell_start[c + 1] += cell_start[c]
+    for o in range(n_alive):
+        cid = cell_of[o]
+        order[cell_start[cid]] = a_order[o]
+        cell_start[cid] += 1
+    for c in range(ncell, 0, -1):
+        cell_start[c] = cell_start[c - 1]
+    cell_start[0] = 0
+    n_dev = scaled.shape[1]
+    for p in range(n_alive):
+        a = a0 + order[p]
+        for c in range(dof):
+            aq[p, c] = Q[a, c]
+        if rate:
+            for c in range(n_dev):
+                as_[p, c] = scaled[a, c]
+    qb = np.empty(dof)
+    sb = np.empty(6)
+    r2 = q_dist * q_dist * (1.0 + 1e-12)  # sqrt(s) < q_dist implies s < r2
+    n_edges = 0
+    n_kept = 0
+    vmin = np.inf
+    ca = np.zeros(3, dtype=np.int64)
+    clo = np.zeros(3, dtype=np.int64)
+    chi = np.zeros(3, dtype=np.int64)
+    for jb in range(jlo, jhi):
+        b = b0 + jb
+        best = np.inf
+        bi = -1
+        empty = n_alive == 0
+        for g in range(ga):
+            x = (Q[b, axes[g]] - lo[axes[g]]) / h[g]
+            if x < -1.0 or x >= n[g] + 1.0:
+                empty = True  # farther than one cell from every predecessor on this axis
+                break
+            ca[g] = math.floor(x)
+        if not empty:
+            for c in range(dof):
+                qb[c] = Q[b, c]
+            if rate:
+                for c in range(n_dev):
+                    sb[c] = scaled[b, c]
+            for g in range(ga):
+                clo[g] = max(ca[g] - 1, 0)
+                chi[g] = min(ca[g] + 1, n[g] - 1)
+            for c0 in range(clo[0], chi[0] + 1):
+                for c1 in range(clo[1], chi[1] + 1):
+                    for c2 in range(clo[2], chi[2] + 1):
+                        cid = (c0 * n[1] + c1) * n[2] + c2
+                        for p in range(cell_start[cid], cell_start[cid + 1]):
+                            ia = order[p]
+                            ci = cost[ia]
+                            if prune and ci > best:
+                                break  # the rest of the cell is dearer still
+                            s = 0.0
+                            for c in range(dof):
+                                t = aq[p, c] - qb[c]
+                                s += t * t
+                            if s >= r2:
+                                continue
+                            v = math.sqrt(s)
+                            if not v < q_dist:
+                                continue
+                            n_edges += 1
+                            if v < vmin:
+                                vmin = v
+                            tot = ci + mw * v
+                            if rate:
+                                if prune and tot > best:
+                                    continue  # loses whatever its rate cost
+                                step2 = 0.0
+                                for c in range(n_trans):
+                                    d = sb[c] - as_[p, c]
+                                    step2 += d * d
+                                for c in range(n_trans, n_dev):
+                                    d = _wrap((sb[c] - as_[p, c]) + np.pi) - np.pi
+                                    step2 += d * d
+                                if use_cap and not math.sqrt(step2) <= cap * ds_k + 1e-12:
+                                    continue
+                                tot = tot + w * step2 / ds_k
+                            n_kept += 1
+                            # Minimum; ties -> smallest predecessor index (the reference's).
+                            if tot < best or (tot == best and ia < bi):
+                                best = tot
+                                bi = ia
+        new[jb] = best
+        best_i[jb] = bi
+    return n_edges, n_kept, vmin
+
+
+@njit
 def ladder_dp_kernel(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
                      mw: float, scaled: np.ndarray, n_trans: int, ds: np.ndarray, w: float,
                      cap: float,

@@ -110,6 +110,7 @@ class GraphOptions(_Options):
     ``engine`` selects the DP implementation: ``"compiled"`` (default) runs the whole
     min-plus pass in one numba kernel; ``"reference"`` the numpy / KD-tree implementation
     it is tested against. Both give the same optimum (cost within 1e-9, same path).
+    ``threads`` (compiled engine only; None: up to 2) never changes the result.
     """
 
     stage: ClassVar[str] = "graph"
@@ -140,6 +141,10 @@ class GraphOptions(_Options):
     # cellsvc.planning.graph_kernel); "reference" the numpy / KD-tree ladder_dp it is
     # tested against. Same path and cost (within rounding, 1e-9).
     engine: Literal["compiled", "reference"] = "compiled"
+    # Threads of the compiled engine (IK chunks, node collision bounds, DP rungs split by
+    # successor; same result for any number). None: the CPUs of this process, at most 2;
+    # 1 where processes already fill the cores (e.g. parallel placement workers).
+    threads: int | None = None
 
     @model_validator(mode="after")
     def _check(self) -> Self:
@@ -159,6 +164,8 @@ class GraphOptions(_Options):
         if self.max_window_axes is not None and self.max_window_axes < 0:
             raise InvalidInput("max_window_axes must be a non-negative integer or None",
                                field="max_window_axes")
+        if self.threads is not None and self.threads < 1:
+            raise InvalidInput("threads must be a positive integer or None", field="threads")
         if self.max_nodes_per_pose <= 0:
             raise InvalidInput("max_nodes_per_pose must be a positive integer",
                                field="max_nodes_per_pose")

@@ -78,8 +78,10 @@ def test_compiled_dp_equals_reference_on_random_ladders(seed: int, rate: str) ->
     if rate != "off":
         ec = _rate(rng, len(Q), K, float(rng.uniform(5.0, 60.0)) if rate == "cap" else None)
     ref = ladder_dp(Q, P, off, q_dist, wm, edge_cost=ec)
-    got = ladder_dp_compiled(Q, P, off, q_dist, wm, edge_cost=ec)
-    _same(ref, got)
+    _same(ref, ladder_dp_compiled(Q, P, off, q_dist, wm, edge_cost=ec))
+    # rungs split over threads (the pull kernel): the same result
+    _same(ref, ladder_dp_compiled(Q, P, off, q_dist, wm, edge_cost=ec, threads=2))
+    _same(ref, ladder_dp_compiled(Q, P, off, q_dist, wm, edge_cost=ec, threads=3))
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -104,6 +106,7 @@ def test_compiled_dp_failures_match_reference() -> None:
     off = np.array([0, 2, 3, 5])
     _same(ladder_dp(Q, P, off, 0.5), got := ladder_dp_compiled(Q, P, off, 0.5))
     assert got[1] == 1 and got[2] == pytest.approx(1.5)
+    _same(ladder_dp(Q, P, off, 0.5), ladder_dp_compiled(Q, P, off, 0.5, threads=2))
     # every edge into rung 1 is faster than the cap
     dev = np.zeros((5, 6))
     dev[2:, 5] = 1.0
@@ -112,6 +115,7 @@ def test_compiled_dp_failures_match_reference() -> None:
     _same(ladder_dp(Q2, P, off, 0.5, edge_cost=ec),
           got := ladder_dp_compiled(Q2, P, off, 0.5, edge_cost=ec))
     assert got[0] is None and got[1] == 0 and got[2] == pytest.approx(0.1)
+    _same(got, ladder_dp_compiled(Q2, P, off, 0.5, edge_cost=ec, threads=2))
     # one rung only: the best penalty
     idx, dead, _, cost = ladder_dp_compiled(Q[:2], np.array([0.3, 0.1]), np.array([0, 2]), 0.5)
     assert idx is not None and idx.tolist() == [1] and dead == 0 and cost == 0.1
@@ -124,10 +128,14 @@ def test_engines_give_the_same_plan_on_scenario_prefixes(scenario: str) -> None:
     path = ManufacturingPath.from_poses(sc.path.poses[:n])
     res = {e: plan(sc.cell, path, sc.process, planner="graph", engine=e)
            for e in ("reference", "compiled")}
+    res["one_thread"] = plan(sc.cell, path, sc.process, planner="graph", threads=1)
     assert res["compiled"].ok and res["reference"].ok
     assert res["compiled"].report["engine"] == "compiled"
-    assert np.array_equal(res["compiled"].q, res["reference"].q)
-    assert np.array_equal(res["compiled"].deviations, res["reference"].deviations)
+    for e in ("compiled", "one_thread"):
+        assert np.array_equal(res[e].q, res["reference"].q)
+        assert np.array_equal(res[e].deviations, res["reference"].deviations)
+        assert res[e].report["cost"] == pytest.approx(res["reference"].report["cost"],
+                                                      rel=1e-9)
 
 
 def test_engine_option_is_validated() -> None:
@@ -135,6 +143,9 @@ def test_engine_option_is_validated() -> None:
     with pytest.raises(InvalidInput) as e:
         GraphOptions.parse({"engine": "gpu"})
     assert e.value.field == "engine"
+    with pytest.raises(InvalidInput) as e:
+        GraphOptions.parse({"threads": 0})
+    assert e.value.field == "threads"
 
 
 @pytest.mark.parametrize("seed", range(3))
