@@ -500,6 +500,7 @@ def warm_up() -> None:
     ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec)
     ec.scaled[1, 5] = 0.1  # a deviation column in use
     ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec)
+    ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec, threads=2)
     P = np.zeros((1, 3))
     segment_box_distance_kernel(P, P + 1.0, np.eye(3), np.zeros(3), np.ones(3), 2)
     i1, f1, b1 = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1, dtype=np.bool_)
