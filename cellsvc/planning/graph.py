@@ -28,6 +28,7 @@ planner. ``PlanResult.deviations`` holds the deviation (x, y, z, rx, ry, rz) use
 from __future__ import annotations
 
 import itertools
+import os
 import time
 from typing import Any
 
@@ -64,6 +65,19 @@ class LadderLimit(InvalidInput):
 
 _TARGET_CHUNK = 16384  # IK targets per ik_batch call (bounds the transient solution lists)
 _LB_CHUNK = 8192  # nodes per vectorised collision lower-bound block
+_MAX_BOUND_THREADS = 2  # threads of the compiled node bounds (the product's 2-core boxes)
+
+
+def _bound_threads(asked: int | None = None) -> int:
+    """Threads of the compiled engine: ``asked``, else the CPUs this process may use, at
+    most _MAX_BOUND_THREADS."""
+    if asked is not None:
+        return max(1, int(asked))
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        n = os.cpu_count() or 1
+    return max(1, min(_MAX_BOUND_THREADS, n))
 
 
 def axis_samples(tol: Any, rot: bool, opts: dict[str, Any]) -> np.ndarray:
@@ -136,9 +150,28 @@ def _options(options: dict[str, Any] | GraphOptions, redundant: bool,
 
 
 # --------------------------------------------------------------------------- ladder nodes
+def _ordered_map(fn: Any, items: list[Any], threads: int) -> Any:
+    """fn over items, results in order; with threads > 1 at most that many in flight (the
+    numpy IK releases the GIL in its large array operations)."""
+    if threads <= 1 or len(items) <= 1:
+        yield from (fn(x) for x in items)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(threads) as ex:
+        pending = [ex.submit(fn, x) for x in items[:threads]]
+        for i in range(len(items)):
+            res = pending.pop(0).result()
+            if i + threads < len(items):
+                pending.append(ex.submit(fn, items[i + threads]))
+            yield res
+
+
 def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any],
-                  lo: np.ndarray, hi: np.ndarray, samples: Any = None) -> dict[str, Any]:
-    """Flat node arrays of all rungs, within the joint limits, sorted by pose.
+                  lo: np.ndarray, hi: np.ndarray, samples: Any = None,
+                  threads: int = 1) -> dict[str, Any]:
+    """Flat node arrays of all rungs, within the joint limits, sorted by pose (``threads``:
+    IK chunks solved concurrently, the same arrays).
 
     Returns q (M, dof), pose (M,), sample (M,) (global sample id), pen (M,), the global
     deviation table dev_all (S_tot, 6), samples per segment and the raw node count.
@@ -169,18 +202,20 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
         n_samples[seg] = S
         Hd = deviation_transforms(dev)
         chunk_poses = max(1, _TARGET_CHUNK // S)
-        for c0 in range(0, len(ks), chunk_poses):
-            kc = ks[c0:c0 + chunk_poses]
+
+        def solve(kc: np.ndarray, Hd: np.ndarray = Hd) -> tuple[np.ndarray, np.ndarray]:
             targets = (poses[kc][:, None] @ Hd[None]).reshape(-1, 4, 4)
-            sols = robot.ik_batch(ck.flange_targets(targets), psi_step=opts["psi_step"],
-                                  q_dist=fd)
-            lens = np.fromiter((len(x) for x in sols), dtype=np.int64, count=len(sols))
+            # Products of validated poses and rotations: no re-validation of 10^5 targets;
+            # one flat solution array (no array per target).
+            return robot.ik_batch_flat(ck.flange_targets(targets, check=False),
+                                       psi_step=opts["psi_step"], q_dist=fd, check=False)
+
+        chunks = [ks[c0:c0 + chunk_poses] for c0 in range(0, len(ks), chunk_poses)]
+        for kc, (flat, lens) in zip(chunks, _ordered_map(solve, chunks, threads), strict=True):
             n_raw += int(lens.sum())
             if not lens.sum():
                 continue
-            flat = np.concatenate([np.asarray(x, dtype=float).reshape(-1, dof)
-                                   for x in sols if len(x)])
-            tid = np.repeat(np.arange(len(sols)), lens)
+            tid = np.repeat(np.arange(len(lens)), lens)
             ok = np.all((flat >= lo - 1e-9) & (flat <= hi + 1e-9), axis=1)
             flat, tid = flat[ok], tid[ok]
             pk = kc[tid // S]
@@ -204,8 +239,10 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
         q = np.concatenate(qs)
         pose = np.concatenate(pose_l)
         samp = np.concatenate(samp_l)
-        order = np.argsort(pose, kind="stable")  # pose-major; stable keeps sample order
-        q, pose, samp = q[order], pose[order], samp[order]
+        # Pose-major (stable: keeps the sample order); segments in path order already are.
+        if not np.all(pose[:-1] <= pose[1:]):
+            order = np.argsort(pose, kind="stable")
+            q, pose, samp = q[order], pose[order], samp[order]
     else:
         q = np.zeros((0, dof))
         pose = np.zeros(0, dtype=np.int64)
@@ -258,9 +295,12 @@ class NodeCollisionFilter:
     ``CollisionChecker.min_distances`` reports), batched: vectorised lower bounds decide
     most nodes; the rest go to the exact checker."""
 
-    def __init__(self, checker: Any, robot: Any) -> None:
+    def __init__(self, checker: Any, robot: Any, compiled: bool = True,
+                 threads: int | None = None) -> None:
         self.checker = checker
         self.model = robot.model
+        self.compiled = compiled  # bounds by the numba kernels (else numpy)
+        self.threads = _bound_threads(threads)  # compiled bounds: chunks on threads
         bodies = checker.bodies
         pairs: list[tuple[int, int]] = []
         for i, j in checker.pairs:
@@ -278,6 +318,76 @@ class NodeCollisionFilter:
             else:
                 pairs.append((j, i) if a.link < 0 else (i, j))  # (moving, fixed)
         self.pairs = pairs
+        self._tables: tuple[np.ndarray, ...] | None = None
+        if compiled:
+            self._tables = self._kernel_tables()
+
+    def _kernel_tables(self) -> tuple[np.ndarray, ...] | None:
+        """The joint chain and the pairs as flat arrays for
+        :func:`cellsvc.planning.graph_kernel.node_bounds_kernel` (None: a joint type or a
+        pair it does not cover; :meth:`bounds` then runs the numpy code)."""
+        import coal
+
+        from cellsvc.kinematics.batch import _PRISMATIC, _REVOLUTE
+        from cellsvc.planning import graph_kernel as gk
+
+        model = self.model
+        nj = int(model.njoints)
+        idx_q = np.zeros(nj, dtype=np.int64)
+        parent = np.zeros(nj, dtype=np.int64)
+        kind = np.zeros(nj, dtype=np.int64)
+        MR = np.tile(np.eye(3), (nj, 1, 1))
+        Mt = np.zeros((nj, 3))
+        axis = np.zeros((nj, 3))
+        for j in range(1, nj):
+            jm = model.joints[j]
+            name = jm.shortname()
+            idx_q[j], parent[j] = int(jm.idx_q), int(model.parents[j])
+            MR[j] = np.asarray(model.jointPlacements[j].rotation)
+            Mt[j] = np.asarray(model.jointPlacements[j].translation)
+            if name in _REVOLUTE and _REVOLUTE[name] >= 0:
+                kind[j] = _REVOLUTE[name]
+            elif name in _REVOLUTE:
+                kind[j] = gk.JOINT_R_AXIS
+                a = np.asarray(jm.extract().axis, dtype=float)
+                axis[j] = a / np.linalg.norm(a)
+            elif name in _PRISMATIC:
+                kind[j] = gk.JOINT_P_AXIS
+                ax = _PRISMATIC[name]
+                axis[j] = (np.asarray(jm.extract().axis, dtype=float) if ax < 0
+                           else np.eye(3)[ax])
+            else:
+                return None
+        bodies = self.checker.bodies
+        P = len(self.pairs)
+        m_link = np.zeros(P, dtype=np.int64)
+        m_c, m_seg0, m_seg1 = np.zeros((P, 3)), np.zeros((P, 3)), np.zeros((P, 3))
+        m_r, m_segr = np.zeros(P), np.zeros(P)
+        m_seg = np.zeros(P, dtype=np.bool_)
+        f_box = np.zeros(P, dtype=np.bool_)
+        f_link = np.zeros(P, dtype=np.int64)
+        f_c, f_t, f_h = np.zeros((P, 3)), np.zeros((P, 3)), np.zeros((P, 3))
+        f_R = np.tile(np.eye(3), (P, 1, 1))
+        f_r = np.zeros(P)
+
+        def c_loc(b: Any) -> np.ndarray:
+            return b.H_local[:3, :3] @ np.asarray(b.center, float) + b.H_local[:3, 3]
+
+        for p, (i, j) in enumerate(self.pairs):
+            m, f = bodies[i], bodies[j]
+            if m.link < 0:
+                return None
+            m_link[p], m_c[p], m_r[p] = m.link, c_loc(m), m.radius
+            if m.seg is not None:
+                m_seg[p] = True
+                m_seg0[p], m_seg1[p], m_segr[p] = m.seg[0], m.seg[1], m.seg[2]
+            f_link[p], f_c[p], f_r[p] = f.link, c_loc(f), f.radius
+            if f.link < 0 and isinstance(f.geom, coal.Box):
+                f_box[p] = True
+                f_R[p], f_t[p] = f.H_local[:3, :3], f.H_local[:3, 3]
+                f_h[p] = np.asarray(f.geom.halfSide, float)
+        return (idx_q, parent, kind, MR, Mt, axis, m_link, m_c, m_r, m_seg, m_seg0, m_seg1,
+                m_segr, f_box, f_link, f_c, f_r, f_R, f_t, f_h)
 
     @staticmethod
     def _center(R: np.ndarray, t: np.ndarray, b: Any) -> np.ndarray:
@@ -294,6 +404,11 @@ class NodeCollisionFilter:
         m); pairs without an upper bound leave it at inf (-> exact checker)."""
         import coal
 
+        if self._tables is not None:
+            from cellsvc.planning.graph_kernel import node_bounds_kernel
+
+            return node_bounds_kernel(np.ascontiguousarray(Q, dtype=float), *self._tables,
+                                      float(margin), 28)
         fk = _fk_stack(self.model, Q)
         if fk is None:
             return None
@@ -318,7 +433,18 @@ class NodeCollisionFilter:
                         Rl, tl = R[m.link + 1, u], t[m.link + 1, u]
                         P0 = Rl @ m.seg[0] + tl
                         P1 = Rl @ m.seg[1] + tl
-                        lo_d, up_d = _segment_box_distance(P0, P1, Rb, tb, h)
+                        if self.compiled:
+                            from cellsvc.planning.graph_kernel import (
+                                segment_box_distance_kernel,
+                            )
+
+                            lo_d, up_d = segment_box_distance_kernel(
+                                np.ascontiguousarray(P0), np.ascontiguousarray(P1),
+                                np.ascontiguousarray(Rb, dtype=float),
+                                np.ascontiguousarray(tb, dtype=float),
+                                np.ascontiguousarray(h, dtype=float), 28)
+                        else:
+                            lo_d, up_d = _segment_box_distance(P0, P1, Rb, tb, h)
                         d[u] = np.maximum(d[u], lo_d - m.seg[2])
                         np.minimum.at(ub, u, up_d - m.seg[2])
             else:
@@ -331,9 +457,22 @@ class NodeCollisionFilter:
         number of nodes that needed the exact checker (bounds undecided)."""
         ok = np.ones(len(Q), dtype=bool)
         unsure_all: list[np.ndarray] = []
-        for c0 in range(0, len(Q), _LB_CHUNK):
+        starts = range(0, len(Q), _LB_CHUNK)
+
+        def chunk(c0: int) -> tuple[np.ndarray, np.ndarray] | None:
+            return self.bounds(Q[c0:min(c0 + _LB_CHUNK, len(Q))], min_distance)
+
+        threads = self.threads if self._tables is not None and len(starts) > 1 else 1
+        if threads > 1:
+            # The compiled bounds release the GIL: chunks on the cores; results in order.
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(threads) as ex:
+                bds = list(ex.map(chunk, starts))
+        else:
+            bds = [chunk(c0) for c0 in starts]
+        for c0, bd in zip(starts, bds, strict=True):
             c1 = min(c0 + _LB_CHUNK, len(Q))
-            bd = self.bounds(Q[c0:c1], min_distance)
             if bd is None:
                 unsure_all.append(np.arange(c0, c1))
                 continue
@@ -367,10 +506,14 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
     N = len(st.poses)
     checker = st.collision_checker(opts["collision"])
 
+    compiled = opts["engine"] == "compiled"
     nodes = _ladder_nodes(ck, st.path, process, opts, lo, hi,
-                          samples=lambda seg: st.deviation_samples(seg, opts, sample_deviations))
+                          samples=lambda seg: st.deviation_samples(seg, opts, sample_deviations),
+                          threads=_bound_threads(opts["threads"]) if compiled else 1)
     t_ik = time.perf_counter() - t0
-    Qn, pose_n, samp, pen, n_exact = _prune_colliding(nodes, checker, robot, process)
+    Qn, pose_n, samp, pen, n_exact = _prune_colliding(
+        nodes, checker, robot, process, compiled,
+        _bound_threads(opts["threads"]) if compiled else 1)
     t_nodes = time.perf_counter() - t0
     counts = np.bincount(pose_n, minlength=N)
     report: dict[str, Any] = {"q_dist": opts["q_dist"], "samples_per_segment": nodes["n_samples"],
@@ -378,7 +521,8 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
                               "nodes_pruned": nodes["n_raw"] - len(Qn),
                               "nodes_pruned_collision": len(nodes["q"]) - len(Qn),
                               "nodes_exact_collision_checks": n_exact,
-                              "psi_step": opts["psi_step"], "filter_dist": opts["filter_dist"]}
+                              "psi_step": opts["psi_step"], "filter_dist": opts["filter_dist"],
+                              "engine": opts["engine"]}
     failure: PlanFailure | None = None
     empty = np.nonzero(counts == 0)[0]
     idx: np.ndarray | None = None
@@ -394,10 +538,17 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
     else:
         td = time.perf_counter()
         offsets = np.concatenate([[0], np.cumsum(counts)])
-        idx, dead_at, gap, _ = ladder_dp(
-            Qn, pen, offsets, opts["q_dist"], float(opts["motion_weight"]),
-            edge_cost=deviation_rate_cost(nodes["dev_all"][samp], st.poses, opts))
+        ec = deviation_rate_cost(nodes["dev_all"][samp], st.poses, opts)
+        if compiled:
+            idx, dead_at, gap, best = ladder_dp_compiled(
+                Qn, pen, offsets, opts["q_dist"], float(opts["motion_weight"]), edge_cost=ec,
+                threads=_bound_threads(opts["threads"]))
+        else:
+            idx, dead_at, gap, best = ladder_dp(
+                Qn, pen, offsets, opts["q_dist"], float(opts["motion_weight"]), edge_cost=ec)
         t_dp = time.perf_counter() - td
+        if idx is not None:
+            report["cost"] = best  # the DP optimum (penalties + motion + deviation rate)
         if idx is None:
             failure = PlanFailure(dead_at + 1, "continuity",
                                   f"no sampled joint path crosses pose {dead_at} -> "
@@ -434,22 +585,46 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
                       clearance=clearance, obstacle_names=names, report=report, failure=failure)
 
 
-def _prune_colliding(nodes: dict[str, Any], checker: Any, robot: Any, process: ProcessSpec
+def _prune_colliding(nodes: dict[str, Any], checker: Any, robot: Any, process: ProcessSpec,
+                     compiled: bool = True, threads: int = 1
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """Ladder nodes (q, pose, sample, penalty) without the colliding ones; exact checks."""
     Qn, pose_n = nodes["q"], nodes["pose"]
     if checker is None or not len(Qn):
         return Qn, pose_n, nodes["sample"], nodes["pen"], 0
-    keep, n_exact = NodeCollisionFilter(checker, robot).free(
+    keep, n_exact = NodeCollisionFilter(checker, robot, compiled, threads).free(
         Qn, process.collision.hard_min_distance)
     return Qn[keep], pose_n[keep], nodes["sample"][keep], nodes["pen"][keep], n_exact
 
 
 # --------------------------------------------------------------------------- dynamic programme
+class DeviationRateCost:
+    """Edge cost/filter on the deviation change between adjacent poses (see GraphOptions):
+    ``f(k, i, j) -> (extra cost, keep)`` for edges from global node i (pose k - 1) to j.
+    Its parameters (``scaled``, ``ds``, ``w``, ``cap``) are what the compiled DP fuses."""
+
+    def __init__(self, scaled: np.ndarray, ds: np.ndarray, w: float, cap: float | None
+                 ) -> None:
+        self.scaled = scaled
+        self.ds = ds
+        self.w = w
+        self.cap = cap
+
+    def __call__(self, k: int, i: np.ndarray, j: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+        d = self.scaled[j] - self.scaled[i]
+        d[:, 3:] = (d[:, 3:] + np.pi) % (2 * np.pi) - np.pi  # free spins wrap
+        step2 = np.einsum("ij,ij->i", d, d)
+        keep = None
+        if self.cap is not None:
+            keep = np.sqrt(step2) <= float(self.cap) * self.ds[k - 1] + 1e-12
+        return self.w * step2 / self.ds[k - 1], keep
+
+
 def deviation_rate_cost(dev: np.ndarray, poses: np.ndarray, opts: dict[str, Any]
-                        ) -> Any:
-    """Edge cost/filter on the deviation change between adjacent poses (see GRAPH_DEFAULTS):
-    ``f(k, i, j) -> (extra cost, keep)`` for edges from global node i (pose k - 1) to j."""
+                        ) -> DeviationRateCost | None:
+    """The deviation-rate edge cost of the options (None when off): pays
+    ``w * |d dev|^2 / ds`` per edge (translations scaled by 10 / m, rotations wrapped)."""
     w = float(opts.get("deviation_rate_weight") or 0.0)
     cap = opts.get("max_deviation_rate")
     if w <= 0 and cap is None:
@@ -460,17 +635,111 @@ def deviation_rate_cost(dev: np.ndarray, poses: np.ndarray, opts: dict[str, Any]
     c = np.einsum("nij,nij->n", P[:-1, :3, :3], P[1:, :3, :3])
     ds = np.maximum(ds + 0.1 * np.arccos(np.clip((c - 1.0) / 2.0, -1.0, 1.0)), 1e-4)
     scaled = np.asarray(dev, float) * np.array([10.0, 10.0, 10.0, 1.0, 1.0, 1.0])
+    return DeviationRateCost(scaled, ds, w, None if cap is None else float(cap))
 
-    def f(k: int, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        d = scaled[j] - scaled[i]
-        d[:, 3:] = (d[:, 3:] + np.pi) % (2 * np.pi) - np.pi  # free spins wrap
-        step2 = np.einsum("ij,ij->i", d, d)
-        keep = None
-        if cap is not None:
-            keep = np.sqrt(step2) <= float(cap) * ds[k - 1] + 1e-12
-        return w * step2 / ds[k - 1], keep
 
-    return f
+def _dp_threaded(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
+                 mw: float, scaled: np.ndarray, n_trans: int, ds: np.ndarray, w: float,
+                 cap: float, rate: bool, use_cap: bool, back: np.ndarray, last: np.ndarray,
+                 threads: int) -> tuple[int, int, float, int]:
+    """:func:`cellsvc.planning.graph_kernel.ladder_dp_kernel` (same outputs) with every
+    rung's successors split over ``threads`` (the pull kernel, nogil): each successor's
+    minimum is its own, so the split changes nothing in the result."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from cellsvc.planning.graph_kernel import _GRID_AXES, _MAX_CELLS_PER_AXIS, rung_pair_pull
+
+    K = len(offsets) - 1
+    nmax = int(np.diff(offsets).max())
+    dof = Q.shape[1]
+    bufs = [(np.empty(nmax, dtype=np.int64),
+             np.empty(_MAX_CELLS_PER_AXIS ** _GRID_AXES + 1, dtype=np.int64),
+             np.empty(nmax, dtype=np.int64), np.empty((nmax, dof)), np.empty((nmax, 6)))
+            for _ in range(threads)]
+    new = np.empty(nmax)
+    best_i = np.empty(nmax, dtype=np.int64)
+    prune = mw >= 0.0 and w >= 0.0
+    back[:] = -1
+    cost = np.ascontiguousarray(pen[offsets[0]:offsets[1]], dtype=float)
+    with ThreadPoolExecutor(threads - 1) as ex:
+        for k in range(1, K):
+            a0, b0, b1 = int(offsets[k - 1]), int(offsets[k]), int(offsets[k + 1])
+            cuts = np.linspace(0, b1 - b0, threads + 1).astype(np.int64)
+            ds_k = float(ds[k - 1]) if rate else 1.0
+
+            def part(t: int, a0: int = a0, b0: int = b0, b1: int = b1, ds_k: float = ds_k,
+                     cost: np.ndarray = cost, cuts: np.ndarray = cuts
+                     ) -> tuple[int, int, float]:
+                return rung_pair_pull(Q, a0, b0, b0, int(cuts[t]), int(cuts[t + 1]), cost,
+                                      q_dist, mw, scaled, n_trans, ds_k, w, cap, rate,
+                                      use_cap, new, best_i, *bufs[t], prune)
+
+            futs = [ex.submit(part, t) for t in range(1, threads)]
+            res = [part(0)] + [f.result() for f in futs]
+            ne = sum(r[0] for r in res)
+            nk = sum(r[1] for r in res)
+            if ne == 0 or nk == 0:
+                last[:b0 - a0] = cost
+                return (1 if ne == 0 else 2), k - 1, min(r[2] for r in res), -1
+            nb = b1 - b0
+            bi = best_i[:nb]
+            reached = bi >= 0
+            back[b0:b1][reached] = a0 + bi[reached]
+            cost = new[:nb] + pen[b0:b1]
+    nl = len(cost)
+    last[:nl] = cost
+    return 0, K - 1, 0.0, int(np.argmin(cost))
+
+
+def ladder_dp_compiled(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
+                       motion_weight: float = 1.0, *, edge_cost: DeviationRateCost | None = None,
+                       threads: int = 1) -> tuple[np.ndarray | None, int, float, float]:
+    """:func:`ladder_dp` (same arguments and result) as compiled passes
+    (:mod:`cellsvc.planning.graph_kernel`): one kernel call, or with ``threads`` > 1 each
+    rung split over threads (the same result); the edge cost can only be a
+    :class:`DeviationRateCost` (or None)."""
+    from cellsvc.planning.graph_kernel import ladder_dp_kernel
+
+    Q = np.ascontiguousarray(Q, dtype=float)
+    pen = np.ascontiguousarray(pen, dtype=float)
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    K = len(offsets) - 1
+    rate = edge_cost is not None
+    if rate:
+        full = np.asarray(edge_cost.scaled, dtype=float)
+        # Deviation columns that are zero on every node add exact zeros to the rate sum:
+        # leave them out (translations first, then the wrapped rotations).
+        act = np.flatnonzero(np.any(full != 0.0, axis=0))
+        scaled = np.ascontiguousarray(full[:, act])
+        n_trans = int(np.sum(act < 3))
+        ds = np.ascontiguousarray(edge_cost.ds, dtype=float)
+        w, cap = float(edge_cost.w), edge_cost.cap
+    else:
+        scaled, n_trans, ds, w, cap = np.zeros((0, 6)), 0, np.ones(1), 0.0, None
+    back = np.empty(len(Q), dtype=np.int64)
+    nmax = int(np.diff(offsets).max()) if K else 0
+    last = np.empty(max(nmax, 1))
+    args = (float(q_dist), float(motion_weight), scaled, n_trans, ds, w,
+            0.0 if cap is None else float(cap), rate, cap is not None)
+    if threads > 1 and K > 1:
+        status, k_last, vmin, jbest = _dp_threaded(Q, pen, offsets, *args, back, last, threads)
+    else:
+        status, k_last, vmin, jbest = ladder_dp_kernel(Q, pen, offsets, *args, back, last)
+    if status == 1:
+        from scipy.spatial import cKDTree
+
+        a0, b0, b1 = offsets[k_last], offsets[k_last + 1], offsets[k_last + 2]
+        alive = np.flatnonzero(np.isfinite(last[:b0 - a0]))
+        gap = (float(cKDTree(Q[b0:b1]).query(Q[a0 + alive], k=1)[0].min()) if len(alive)
+               else np.inf)
+        return None, int(k_last), gap, np.inf
+    if status == 2:
+        return None, int(k_last), float(vmin), np.inf
+    idx = np.empty(K, dtype=np.int64)
+    idx[-1] = offsets[K - 1] + jbest
+    for k in range(K - 1, 0, -1):
+        idx[k - 1] = back[idx[k]]
+    return idx, K - 1, 0.0, float(last[jbest])
 
 
 def ladder_dp(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
