@@ -287,7 +287,7 @@ def main() -> None:
 def _graph_section(args: argparse.Namespace, reps: int, out: dict[str, Any]) -> None:
     """Section 4: both DP engines on each scenario, interleaved (compiled, reference, ...),
     ``reps`` runs each; medians of wall and CPU time, and the DP cost difference."""
-    from cellsvc.planning.graph_kernel import warm_up
+    from cellsvc.planning.graph import warm_up_kernels as warm_up
 
     n = args.graph_poses
     t = time.perf_counter()

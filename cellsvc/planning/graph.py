@@ -837,3 +837,24 @@ def ladder_dp_dense(layers_q: list[np.ndarray], layers_pen: list[np.ndarray], q_
     for b in reversed(backs):
         idx.append(int(b[idx[-1]]))
     return idx[::-1], float(cost[j])
+
+
+def warm_up_kernels() -> None:
+    """Compile (or load from the on-disk cache) the kernels on a tiny problem, so a timed
+    or latency-bound first plan does not pay the compilation."""
+    from cellsvc.planning.graph_kernel import node_bounds_kernel, segment_box_distance_kernel
+
+    Q = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.1, 0.0]])
+    off = np.array([0, 1, 3])
+    ec = DeviationRateCost(np.zeros((3, 6)), np.ones(1), 1e-2, None)
+    ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec)
+    ec.scaled[1, 5] = 0.1  # a deviation column in use
+    ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec)
+    ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec, threads=2)
+    P = np.zeros((1, 3))
+    segment_box_distance_kernel(P, P + 1.0, np.eye(3), np.zeros(3), np.ones(3), 2)
+    i1, f1, b1 = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1, dtype=np.bool_)
+    i2, f3, f33 = np.zeros(2, dtype=np.int64), np.zeros((1, 3)), np.tile(np.eye(3), (1, 1, 1))
+    node_bounds_kernel(np.zeros((1, 1)), i2, i2, i2, np.tile(np.eye(3), (2, 1, 1)),
+                       np.zeros((2, 3)), np.zeros((2, 3)), i1, f3, f1, b1, f3, f3, f1, b1, i1,
+                       f3, f1, f33, f3, f3, 0.0, 2)

@@ -489,27 +489,6 @@ def segment_box_distance_kernel(P0: np.ndarray, P1: np.ndarray, R: np.ndarray, t
     return lower, upper
 
 
-def warm_up() -> None:
-    """Compile (or load from the on-disk cache) the kernels on a tiny problem, so a timed
-    or latency-bound first plan does not pay the compilation."""
-    from cellsvc.planning.graph import DeviationRateCost, ladder_dp_compiled
-
-    Q = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.1, 0.0]])
-    off = np.array([0, 1, 3])
-    ec = DeviationRateCost(np.zeros((3, 6)), np.ones(1), 1e-2, None)
-    ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec)
-    ec.scaled[1, 5] = 0.1  # a deviation column in use
-    ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec)
-    ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec, threads=2)
-    P = np.zeros((1, 3))
-    segment_box_distance_kernel(P, P + 1.0, np.eye(3), np.zeros(3), np.ones(3), 2)
-    i1, f1, b1 = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1, dtype=np.bool_)
-    i2, f3, f33 = np.zeros(2, dtype=np.int64), np.zeros((1, 3)), np.tile(np.eye(3), (1, 1, 1))
-    node_bounds_kernel(np.zeros((1, 1)), i2, i2, i2, np.tile(np.eye(3), (2, 1, 1)),
-                       np.zeros((2, 3)), np.zeros((2, 3)), i1, f3, f1, b1, f3, f3, f1, b1, i1,
-                       f3, f1, f33, f3, f3, 0.0, 2)
-
-
 # Joint kinds of :func:`node_bounds_kernel` (cellsvc.kinematics.batch.fk_stack's set).
 JOINT_RX, JOINT_RY, JOINT_RZ, JOINT_R_AXIS, JOINT_P_AXIS = 0, 1, 2, 3, 4
 

@@ -83,10 +83,10 @@ def test_pinocchio_data_is_per_thread() -> None:
     qs = [np.deg2rad([10.0 * i, -80, 95, 30, 20, 40]) for i in range(4)]
     expected = [r.fk(q) for q in qs]
     got: dict[int, list[np.ndarray]] = {}
-    datas: dict[int, int] = {}
+    datas: dict[int, object] = {}  # the Data objects themselves: a freed one's id is reused
 
     def work(i: int) -> None:
-        datas[i] = id(r.data)
+        datas[i] = r.data
         got[i] = [r.fk(qs[i]) for _ in range(300)]
 
     ts = [threading.Thread(target=work, args=(i,)) for i in range(4)]
@@ -94,7 +94,7 @@ def test_pinocchio_data_is_per_thread() -> None:
         t.start()
     for t in ts:
         t.join()
-    assert len(set(datas.values())) == 4
+    assert len({id(d) for d in datas.values()}) == 4
     for i in range(4):
         assert all(np.array_equal(h, expected[i]) for h in got[i])
 
