@@ -191,6 +191,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def cmd_warm_up(args: argparse.Namespace) -> int:
+    """Compile (first time) or load every planner kernel into numba's on-disk cache."""
+    import os
+
+    from cellsvc.planning.warmup import warm_up_all
+
+    times = warm_up_all()
+    where = os.environ.get("NUMBA_CACHE_DIR") or "next to the modules (NUMBA_CACHE_DIR unset)"
+    print("kernels ready: " + ", ".join(f"{k} {v:.1f} s" for k, v in times.items())
+          + f"; cache: {where}", flush=True)
+    return 0
+
+
 def cmd_maintenance(args: argparse.Namespace) -> int:
     """Retention: purge finished jobs (and their artifacts) older than the given age."""
     from cellsvc.queue.core import Queue
@@ -271,6 +284,10 @@ def build_parser() -> argparse.ArgumentParser:
     pg.add_argument("--older-than-days", type=float,
                     help="age of finished jobs to delete (default CELLSVC_RETENTION_DAYS)")
     sp.set_defaults(fn=cmd_maintenance)
+
+    sp = sub.add_parser("warm-up", help="compile/load the planners' kernels into the cache "
+                        "(once after install; NUMBA_CACHE_DIR)")
+    sp.set_defaults(fn=cmd_warm_up)
 
     sp = sub.add_parser("demo", help="run the main job end to end on embedded SQLite")
     sp.add_argument("--out", default="demo-out")

@@ -11,7 +11,13 @@ RUN useradd --system --uid 10001 --home-dir /nonexistent --shell /usr/sbin/nolog
 COPY --from=build /wheels /wheels
 # The wheel carries the Alembic scripts (cellsvc/_migrations): `cellsvc db upgrade` works.
 RUN pip install --no-cache-dir /wheels/cellsvc-*.whl && rm -rf /wheels
-ENV OPENBLAS_NUM_THREADS=1 PYTHONUNBUFFERED=1 CELLSVC_HOST=0.0.0.0
+ENV OPENBLAS_NUM_THREADS=1 PYTHONUNBUFFERED=1 CELLSVC_HOST=0.0.0.0 \
+    NUMBA_CACHE_DIR=/opt/cellsvc/numba-cache
+RUN mkdir -p /opt/cellsvc/numba-cache && chown 10001 /opt/cellsvc/numba-cache
 USER 10001
+# The planners' numba kernels compiled once into the image (~30 s here, not in the first
+# job of every container). numba only uses a cache directory it can write: k8s pods with a
+# read-only root copy it to an emptyDir first (deploy/k8s/worker.yaml).
+RUN cellsvc warm-up
 EXPOSE 8000
 CMD ["cellsvc", "serve"]

@@ -19,3 +19,6 @@ data:
   CELLSVC_MAX_BODY_BYTES: "10000000"
   CELLSVC_MAX_UPLOAD_BYTES: "100000000"
   OPENBLAS_NUM_THREADS: "1"
+  # writable (the root filesystem is read-only): the worker's init container copies the
+  # kernels the image baked (/opt/cellsvc/numba-cache) here
+  NUMBA_CACHE_DIR: /tmp/numba-cache

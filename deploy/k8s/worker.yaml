@@ -16,6 +16,15 @@ spec:
       # their leases are released. Give the pod more than that before SIGKILL.
       terminationGracePeriodSeconds: 90
       securityContext: {runAsNonRoot: true, runAsUser: 10001}
+      initContainers:
+        # numba only uses a writable cache directory: the compiled kernels baked into the
+        # image are copied onto the pod's emptyDir (no compilation in the first job)
+        - name: kernels
+          image: cellsvc:0.1.0
+          command: ["cp", "-a", "/opt/cellsvc/numba-cache/.", "/tmp/numba-cache/"]
+          securityContext: {allowPrivilegeEscalation: false, readOnlyRootFilesystem: true}
+          volumeMounts:
+            - {name: tmp, mountPath: /tmp}
       containers:
         - name: worker
           image: cellsvc:0.1.0

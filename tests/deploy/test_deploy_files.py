@@ -97,6 +97,7 @@ def test_kubernetes_wiring_probes_and_scaler() -> None:
 def test_queue_depth_series_the_scalers_use_is_exported(tmp_path: Path) -> None:
     from fastapi.testclient import TestClient
 
+    import tests.service.qhandlers  # noqa: F401 - registers the 'echo' job type used below
     from cellsvc.api.app import create_app
     from cellsvc.settings import Settings
     from cellsvc.store import repo
@@ -161,3 +162,32 @@ def test_systemd_units_run_the_installed_wheel() -> None:
     assert "pip install -e" not in readme
     for must in ("CREATE ROLE", "sslmode=verify-full", "useradd", ".whl"):
         assert must in readme, must
+
+
+def test_compiled_kernels_are_cached_where_the_service_can_write() -> None:
+    # numba skips a cache directory it cannot write: every deployment form names a writable
+    # NUMBA_CACHE_DIR and fills it with `cellsvc warm-up` (or a copy of the image's)
+    docker = (DEPLOY / "Dockerfile").read_text()
+    assert "NUMBA_CACHE_DIR=/opt/cellsvc/numba-cache" in docker
+    assert docker.index("USER 10001") < docker.index("RUN cellsvc warm-up")
+    worker = (DEPLOY / "cellsvc-worker.service").read_text()
+    assert "ExecStartPre=/opt/cellsvc/venv/bin/cellsvc warm-up" in worker
+    assert "NUMBA_CACHE_DIR=/var/lib/cellsvc/numba-cache" in (
+        DEPLOY / "cellsvc.env.example").read_text()
+    assert "StateDirectory=cellsvc" in worker
+    docs = list(yaml.safe_load_all((DEPLOY / "k8s" / "worker.yaml").read_text()))
+    pod = next(d for d in docs if d and d.get("kind") == "Deployment")["spec"]["template"][
+        "spec"]
+    init = pod["initContainers"][0]
+    assert init["command"][-2:] == ["/opt/cellsvc/numba-cache/.", "/tmp/numba-cache/"]
+    cfg = next(d for d in yaml.safe_load_all((DEPLOY / "k8s" / "config.yaml").read_text())
+               if d and d.get("kind") == "ConfigMap")
+    assert cfg["data"]["NUMBA_CACHE_DIR"] == "/tmp/numba-cache"
+
+
+def test_warm_up_command_loads_every_kernel_group(capsys) -> None:
+    from cellsvc.cli import main
+
+    assert main(["warm-up"]) == 0
+    out = capsys.readouterr().out
+    assert all(f"{k} " in out for k in ("optimal", "graph", "collision")), out

@@ -1,0 +1,45 @@
+"""Load (or compile, the first time) every numba kernel of the planners.
+
+Kernels are cached on disk by numba (``cellsvc.jit``): in ``NUMBA_CACHE_DIR`` when set, else
+next to the modules when that directory is writable. A cold compile takes ~30 s; loading a
+warm cache ~2 s per process. ``cellsvc warm-up`` runs this once after an install or upgrade
+(the deploy files do: the image bakes the cache, the systemd worker unit runs it before it
+starts), so no job pays the compilation."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def _collision() -> None:
+    """The collision kernels through a real checker (KR8 + a box): near pairs, minima, a
+    path check."""
+    from cellsvc.model import Cell, ManufacturingPath
+    from cellsvc.planning.setup import PlanningSetup
+    from cellsvc.transforms import make_transform
+
+    box = {"name": "box", "shape": {"type": "box", "size": [0.2, 0.2, 0.2]},
+           "pose": make_transform(None, [1.2, 0.0, 0.1])}
+    path = ManufacturingPath.from_poses(np.stack([make_transform(None, [1.0, 0.0, 0.5])] * 2))
+    checker = PlanningSetup.build(Cell(robot="kuka_kr8_r1620", obstacles=[box]), path,
+                                  "drawing").collision_checker(True)
+    q = np.zeros(6)
+    checker.near_pairs(q, 0.3)
+    checker.min_distance(q)
+    checker.check_path(np.stack([q, q + 0.05]))
+
+
+def warm_up_all() -> dict[str, float]:
+    """Seconds per kernel group (compiled or loaded from the cache)."""
+    from cellsvc.planning.graph import warm_up_kernels
+    from cellsvc.planning.optimal.kernel import warm_up
+
+    out: dict[str, float] = {}
+    for name, fn in (("optimal", warm_up), ("graph", warm_up_kernels),
+                     ("collision", _collision)):
+        t0 = time.perf_counter()
+        fn()
+        out[name] = time.perf_counter() - t0
+    return out
