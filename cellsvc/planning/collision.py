@@ -630,19 +630,10 @@ class CollisionChecker:
                                   self._k_pairf, self._k_boxi, self._k_boxf, float(margin),
                                   HR, Ht, d, wit, st, cidx)
         if n_coal:
-            res, req, bodies, tfs = self._res, self._req, self.bodies, self._k_tf
-            I, J = self._I, self._J
-            posed = set()
+            res = self._res
+            posed: set[int] = set()
             for k in cidx[:n_coal].tolist():
-                i, j = int(I[k]), int(J[k])
-                for t in (i, j):
-                    if t not in posed and bodies[t].link >= 0:
-                        tfs[t].setRotation(HR[t])
-                        tfs[t].setTranslation(Ht[t])
-                        posed.add(t)
-                res.clear()
-                dk = float(coal.distance(bodies[i].geom, tfs[i], bodies[j].geom, tfs[j],
-                                         req, res))
+                dk = self._coal_pair(k, posed)
                 d[k] = dk
                 if dk < margin:
                     st[k] = 1
@@ -653,6 +644,22 @@ class CollisionChecker:
                 else:
                     st[k] = 0
         return d, st, wit
+
+    def _coal_pair(self, k: int, posed: set[int]) -> float:
+        """coal's distance of pair k at the kernel's body poses (HR, Ht of the last
+        narrow_phase); moving bodies are posed once per configuration (``posed``); the
+        witness stays in ``self._res``."""
+        i, j = int(self._I[k]), int(self._J[k])
+        bodies, tfs = self.bodies, self._k_tf
+        for t in (i, j):
+            if t not in posed and bodies[t].link >= 0:
+                tfs[t].setRotation(self._k_HR[t])
+                tfs[t].setTranslation(self._k_Ht[t])
+                posed.add(t)
+        res = self._res
+        res.clear()
+        return float(coal.distance(bodies[i].geom, tfs[i], bodies[j].geom, tfs[j],
+                                   self._req, res))
 
     def _min_compiled(self, out: FloatArray) -> tuple[FloatArray, float, int]:
         """``_min_by_obstacle`` by branch and bound: pairs in ascending order of their
@@ -669,9 +676,7 @@ class CollisionChecker:
         _ck.narrow_phase(Rs, ts, self._k_bodyf, self._k_bodyi, self._k_pairi, self._k_pairf,
                          self._k_boxi, self._k_boxf, np.inf, HR, Ht, d, self._k_wit_scratch,
                          st, cidx)
-        res, req, bodies, tfs = self._res, self._req, self.bodies, self._k_tf
         cols = self._pair_col
-        I, J = self._I, self._J
         posed: set[int] = set()
         # Plain Python floats in the loop: numpy scalars cost more than the coal calls.
         dl = d.tolist()
@@ -689,15 +694,7 @@ class CollisionChecker:
                     break             # sorted: no later pair can lower any minimum
                 continue
             if stl[k] == 2:
-                i, j = int(I[k]), int(J[k])
-                for t in (i, j):
-                    if t not in posed and bodies[t].link >= 0:
-                        tfs[t].setRotation(HR[t])
-                        tfs[t].setTranslation(Ht[t])
-                        posed.add(t)
-                res.clear()
-                lb = float(coal.distance(bodies[i].geom, tfs[i], bodies[j].geom, tfs[j],
-                                         req, res))
+                lb = self._coal_pair(k, posed)
             if lb < best or (lb == best and k < best_arg):
                 best, best_arg = lb, k
             if c >= 0 and lb < outl[c]:

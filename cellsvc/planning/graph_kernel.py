@@ -453,39 +453,10 @@ def segment_box_distance_kernel(P0: np.ndarray, P1: np.ndarray, R: np.ndarray, t
     n = P0.shape[0]
     lower = np.empty(n)
     upper = np.empty(n)
-    g = (math.sqrt(5.0) - 1.0) / 2.0
     a0 = np.empty(3)
     d = np.empty(3)
     for r in range(n):
-        for c in range(3):  # box coordinates: (P - t) @ R
-            a0[c] = ((P0[r, 0] - t[0]) * R[0, c] + (P0[r, 1] - t[1]) * R[1, c]
-                     + (P0[r, 2] - t[2]) * R[2, c])
-            d[c] = ((P1[r, 0] - P0[r, 0]) * R[0, c] + (P1[r, 1] - P0[r, 1]) * R[1, c]
-                    + (P1[r, 2] - P0[r, 2]) * R[2, c])
-        L = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        lo = 0.0
-        hi = 1.0
-        x1 = hi - g * (hi - lo)
-        x2 = lo + g * (hi - lo)
-        f1 = _point_box(a0, d, h, x1)
-        f2 = _point_box(a0, d, h, x2)
-        for _ in range(iters):
-            # Convex f and f1 <= f2: a minimiser lies in [lo, x2] (else in [x1, hi]).
-            if f1 <= f2:
-                hi = x2
-                x2 = x1
-                x1 = hi - g * (hi - lo)
-                f2 = f1
-                f1 = _point_box(a0, d, h, x1)
-            else:
-                lo = x1
-                x1 = x2
-                x2 = lo + g * (hi - lo)
-                f1 = f2
-                f2 = _point_box(a0, d, h, x2)
-        best = min(f1, f2, _point_box(a0, d, h, 0.0), _point_box(a0, d, h, 1.0))
-        lower[r] = best - L * (hi - lo)
-        upper[r] = best
+        lower[r], upper[r] = _seg_box_one(P0[r], P1[r], R, t, h, iters, a0, d)
     return lower, upper
 
 
@@ -497,7 +468,7 @@ JOINT_RX, JOINT_RY, JOINT_RZ, JOINT_R_AXIS, JOINT_P_AXIS = 0, 1, 2, 3, 4
 def _seg_box_one(P0: np.ndarray, P1: np.ndarray, R: np.ndarray, t: np.ndarray, h: np.ndarray,
                  iters: int, a0: np.ndarray, d: np.ndarray) -> tuple[float, float]:
     """One row of :func:`segment_box_distance_kernel` (a0, d: scratch (3,))."""
-    for c in range(3):
+    for c in range(3):  # box coordinates: (P - t) @ R
         a0[c] = ((P0[0] - t[0]) * R[0, c] + (P0[1] - t[1]) * R[1, c]
                  + (P0[2] - t[2]) * R[2, c])
         d[c] = ((P1[0] - P0[0]) * R[0, c] + (P1[1] - P0[1]) * R[1, c]
@@ -511,6 +482,7 @@ def _seg_box_one(P0: np.ndarray, P1: np.ndarray, R: np.ndarray, t: np.ndarray, h
     f1 = _point_box(a0, d, h, x1)
     f2 = _point_box(a0, d, h, x2)
     for _ in range(iters):
+        # Convex f and f1 <= f2: a minimiser lies in [lo, x2] (else in [x1, hi]).
         if f1 <= f2:
             hi = x2
             x2 = x1

@@ -52,6 +52,17 @@ def _quat(r00: float, r01: float, r02: float, r10: float, r11: float, r12: float
 
 
 @njit
+def _mat4(A: FloatArray, B: FloatArray, out: FloatArray) -> None:
+    """out = A @ B for 4 x 4 matrices (plain loops: same rounding in both uses)."""
+    for i in range(4):
+        for j in range(4):
+            s = 0.0
+            for k in range(4):
+                s += A[i, k] * B[k, j]
+            out[i, j] = s
+
+
+@njit
 def tcp_in_p(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
              ) -> tuple[FloatArray, FloatArray]:
     """(H_P_T, J) as :meth:`TcpKinematics.tcp`: mode 0 (flange mounting) Hraw = H_B_TCP,
@@ -62,12 +73,7 @@ def tcp_in_p(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
     J = np.empty((6, n))
     A = K[0]
     if mode == 0:
-        for i in range(4):
-            for j in range(4):
-                s = 0.0
-                for k in range(4):
-                    s += A[i, k] * Hraw[k, j]
-                H[i, j] = s
+        _mat4(A, Hraw, H)
         for b in range(2):
             for i in range(3):
                 for j in range(n):
@@ -90,12 +96,7 @@ def tcp_in_p(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
             for k in range(3):
                 s += Hraw[k, i] * (BT[k, 3] - Hraw[k, 3])
             ET[i, 3] = s
-        for i in range(4):
-            for j in range(4):
-                s = 0.0
-                for k in range(4):
-                    s += A[i, k] * ET[k, j]
-                H[i, j] = s
+        _mat4(A, ET, H)
         p0, p1, p2 = ET[0, 3], ET[1, 3], ET[2, 3]
         V = np.empty((6, n))
         for j in range(n):
@@ -412,10 +413,17 @@ def min_distance_keep(Q: FloatArray, q_dist: float) -> NDArray[np.int64]:
     return kept[:m]
 
 
+_WARM = False  # this process has loaded every kernel
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel of this module now: once in the
     planning process, so worker processes forked from it inherit them instead of each
-    loading them again (~0.5 s CPU per process)."""
+    loading them again (~0.5 s CPU per process). Every planner context calls it: after the
+    first call it returns at once."""
+    global _WARM
+    if _WARM:
+        return
     n = 2
     z = np.zeros((6, n))
     H = np.eye(4)
@@ -436,3 +444,4 @@ def warm_up() -> None:
     bfgs_pd(E, x + 1.0, x + 1.0, E, E, 1e-9, np.empty((n, n)))
     grad_change(x, x, E, E, x, np.empty(n))
     pd_or_gn(E, E, 1e-9)
+    _WARM = True
