@@ -59,6 +59,9 @@ def test_ui_lists_an_api_job_and_opens_its_report_and_program(
     row = pg.locator(f"#jobs tr[data-id='{jid}']")
     row.wait_for()
     assert "succeeded" in row.inner_text() and "UI_KR8" in row.inner_text()
+    # the resource lists load by their own requests: the jobs table can come first
+    wait_js(pg, "document.querySelector('#cells').innerText.length > 0 && "
+                "document.querySelector('#workpieces').innerText.length > 0")
     assert "kr8-cell" in pg.inner_text("#cells") and "blob" in pg.inner_text("#workpieces")
     row.click()
     # the report opens inline, in a sandboxed frame, with its viewer running
