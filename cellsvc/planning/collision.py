@@ -772,6 +772,23 @@ class CollisionChecker:
         out.self_pairs = self._k_self[ks]
         return out
 
+    def narrow_arrays(self, q: FloatArray, margin: float, kin: TcpKinematics
+                      ) -> tuple[FloatArray, NDArray[np.int8], FloatArray, FloatArray]:
+        """Compiled engine: the narrow phase at q as arrays for a fused evaluation (the
+        optimisation planner's collision rows): (d (P,), status (P,), 1 below ``margin``;
+        witnesses (P, 9) of those pairs, as ``_narrow``; pinocchio's world joint Jacobians
+        data.J at q). ``status`` is this checker's scratch: read it before the next call.
+        The constant tables to go with them are :meth:`kernel_tables`."""
+        self._update(q, kin)
+        d, st, wit = self._narrow(margin)
+        return d, st, wit, kin.data.J
+
+    def kernel_tables(self) -> tuple[NDArray[np.bool_], NDArray[np.int64],
+                                     NDArray[np.bool_], list[str]]:
+        """(joint support columns (njoints, nv), pair links (P, 2), self pair flags (P,),
+        pair owners (the obstacle, as PairDistance.obstacle)) of the compiled engine."""
+        return self._k_support, self._k_plink, self._k_self, list(self._pair_owner)
+
     def _compute(self, margin: float) -> tuple[FloatArray, dict[int, tuple[Any, ...]]]:
         """Signed distances and witness data below ``margin`` (see ``_compute_reference``),
         by the selected engine."""

@@ -12,7 +12,7 @@ import pytest
 from cellsvc.model.process import AxisTolerance
 from cellsvc.planning.optimal import kernel
 from cellsvc.planning.optimal.planner import Context, _options, run_start
-from cellsvc.planning.optimal.problem import PoseProblem, build_terms
+from cellsvc.planning.optimal.problem import PoseProblem, TermSet, build_terms
 from cellsvc.planning.optimal.solver import (
     Evaluation,
     _bfgs,
@@ -20,7 +20,7 @@ from cellsvc.planning.optimal.solver import (
     _pd_or_gn,
     solve_sqp,
 )
-from cellsvc.planning.optimal.terms import PoseTarget
+from cellsvc.planning.optimal.terms import PoseTarget, TiltCone
 from cellsvc.planning.setup import PlanningSetup
 from cellsvc.scenarios.drawing import drawing_scenario
 from cellsvc.scenarios.spraying import spraying_scenario
@@ -92,20 +92,32 @@ def test_engines_evaluate_the_same(scenario: str, config: str) -> None:
                                            rtol=1e-12, atol=1e-15)
 
 
-def test_engines_evaluate_the_same_with_collision_terms() -> None:
-    """General terms (collision pairs) go through their residual code in both engines and
-    are appended to the kernel's rows: same values as the reference's stacking."""
+@pytest.mark.parametrize("variant", ["fused", "weighted", "tilt cone"])
+def test_engines_evaluate_the_same_with_collision_terms(variant: str) -> None:
+    """Collision terms (5.28)/(5.29): the compiled engine's fused kernel on the checker's
+    arrays (per-obstacle soft weights too), or, beside another general term (tilt cone),
+    the general residual code appended to the kernel's rows: the reference's values."""
     scn = _scenario("drawing", 40)
-    ctx = _ctx(scn)
+    opts: dict[str, Any] = {}
+    if variant == "weighted":
+        opts["collision_weights"] = {"box": 0.5, "table": 3.0}
+    ctx = _ctx(scn, **opts)
     assert ctx.checker is not None
     Q = run_start(ctx, 0, _first_start(ctx)).q
     rng = np.random.default_rng(3)
-    seen = 0
+    seen = soft = 0
     for k in range(1, len(Q), 3):
         pr = ctx.problem(k, Q[k - 1], None)
-        pc = PoseProblem(pr.terms, pr.target, ctx.kin, ctx.checker, pr.lb, pr.ub,
+        terms = pr.terms
+        if variant == "tilt cone":
+            terms = TermSet(pr.terms.costs, pr.terms.eqs,
+                            [*pr.terms.ineqs[:-1], TiltCone(name="tilt cone", cone=1.2),
+                             pr.terms.ineqs[-1]], uses_collision=True)
+        pc = PoseProblem(terms, pr.target, ctx.kin, ctx.checker, pr.lb, pr.ub,
                          pr.margin, engine="compiled")
-        pr = PoseProblem(pr.terms, pr.target, ctx.kin, ctx.checker, pr.lb, pr.ub,
+        fused = pc.evaluate == pc.evaluate_fused_collision
+        assert fused == (variant != "tilt cone")
+        pr = PoseProblem(terms, pr.target, ctx.kin, ctx.checker, pr.lb, pr.ub,
                          pr.margin, engine="reference")
         x = Q[k] + rng.uniform(-0.3, 0.3, ctx.n)
         a, b = pr.evaluate(x), pc.evaluate(x)
@@ -113,9 +125,10 @@ def test_engines_evaluate_the_same_with_collision_terms() -> None:
         seen += len(a.payload.pairs)
         ra, rb = pr.cost_by_group(a.payload), pc.cost_by_group(b.payload)
         assert ra.keys() == rb.keys()
+        soft += "collision" in ra
         for g in ra:
             np.testing.assert_allclose(rb[g], ra[g], rtol=1e-12, atol=1e-15)
-    assert seen > 0  # some collision pairs were near, so the general path ran
+    assert seen > 0 and soft > 0  # near pairs, some within the soft activation distance
 
 
 def _first_start(ctx: Context) -> np.ndarray:
@@ -125,13 +138,15 @@ def _first_start(ctx: Context) -> np.ndarray:
     return st[0]
 
 
+@pytest.mark.parametrize("collision", [False, True])
 @pytest.mark.parametrize("scenario", ["drawing", "spraying"])
-def test_engines_plan_the_same_series(scenario: str) -> None:
-    """40 poses from one start: the same path (1e-9) and cost with both engines."""
+def test_engines_plan_the_same_series(scenario: str, collision: bool) -> None:
+    """40 poses from one start: the same path (1e-9) and cost with both engines, with
+    and without the collision terms."""
     scn = _scenario(scenario, 40)
     out = {}
     for eng in ("reference", "compiled"):
-        ctx = _ctx(scn, collision=False, engine=eng)
+        ctx = _ctx(scn, collision=collision, engine=eng)
         out[eng] = run_start(ctx, 0, _first_start(ctx))
     a, b = out["reference"], out["compiled"]
     assert a.ok and b.ok and len(a.q) == len(b.q) == 40

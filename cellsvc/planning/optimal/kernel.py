@@ -6,8 +6,10 @@ and Jacobian in P (:meth:`TcpKinematics.tcp`), the deviation d, R_M^T and omega 
 (:class:`PoseEval`), the features (d, quaternion, RPY, q) with their Jacobians
 (:meth:`_Compiled.features_at`) and the gathers / products of
 :meth:`PoseProblem.evaluate_reference`, fused, with the same formulas in the same order so
-both engines agree to rounding (tests/planning/test_optimal_engine.py). General terms
-(collision, user terms) stay in Python and are added by the caller.
+both engines agree to rounding (tests/planning/test_optimal_engine.py). The collision
+terms (5.28)/(5.29) have a fused variant on the checker's narrow-phase arrays
+(:func:`evaluate_affine_collision`); other general terms (tilt cone, user terms) stay in
+Python and are added by the caller.
 
 Small helpers of the SQP loop (Powell-damped BFGS with the positive-definiteness check)
 are compiled here too; their numpy references stay in :mod:`.solver`.
@@ -21,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellsvc.jit import njit
+from cellsvc.planning._collision_kernels import gradients as _pair_gradients
 
 FloatArray = NDArray[np.float64]
 
@@ -248,6 +251,68 @@ def evaluate_affine(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
 
 
 @njit
+def evaluate_affine_collision(
+        mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray, R_MP: FloatArray,
+        p_PM: FloatArray, x: FloatArray, meta: NDArray[np.int64], fi: NDArray[np.int64],
+        scale: FloatArray, off: FloatArray, g: FloatArray, Hgn: FloatArray, Rc: FloatArray,
+        c: FloatArray, A: FloatArray, Jw: FloatArray, support: NDArray[np.bool_],
+        plink: NDArray[np.int64], status: NDArray[np.int8], wit: FloatArray, d: FloatArray,
+        self_pair: NDArray[np.bool_], w_soft: FloatArray, soft: bool, activation: float,
+        min_distance: float, near: NDArray[np.int64], G: FloatArray, Rs: FloatArray
+        ) -> tuple[float, float, float, int, int]:
+    """:func:`evaluate_affine` plus the collision terms, fused: the gradients (5.31) of the
+    pairs the narrow phase marked near (status 1; ``near[:m]`` their indices, ascending),
+    the soft rows (5.28) ``w_k (l_min - l_k)`` of the near obstacle pairs below
+    ``activation`` (``Rs[:ns]``; added to f, g and the Gauss-Newton H) when ``soft``, and
+    the hard rows (5.29) ``l_min,k - l_k`` (0 for self pairs) appended after the affine
+    constraint rows of ``c`` / ``A`` (sized for every pair). Returns
+    (f, max violation, l1 violation, m, ns); the same sums as CollisionSoft /
+    CollisionHard (terms.py) added in the reference's order."""
+    f, vmax, v1 = evaluate_affine(mode, Hraw, Jraw, K, R_MP, p_PM, x, meta, fi, scale, off,
+                                  g, Hgn, Rc, c, A)
+    n = x.size
+    m = _pair_gradients(Jw, support, plink, status, wit, near, G)
+    ns = 0
+    if soft:
+        J = np.empty((m, n))
+        for r in range(m):
+            k = near[r]
+            if self_pair[k] or not d[k] < activation:
+                continue
+            w = w_soft[k]
+            Rs[ns] = w * (activation - d[k])
+            for j in range(n):
+                J[ns, j] = -w * G[r, j]
+            ns += 1
+        if ns:
+            ss = 0.0
+            for r in range(ns):
+                ss += Rs[r] * Rs[r]
+            f += 0.5 * ss
+            for i in range(n):
+                s = 0.0
+                for r in range(ns):
+                    s += J[r, i] * Rs[r]
+                g[i] += s
+                for j in range(n):
+                    s = 0.0
+                    for r in range(ns):
+                        s += J[r, i] * J[r, j]
+                    Hgn[i, j] += s
+    km = meta[9] + meta[10]
+    for r in range(m):
+        k = near[r]
+        v = (0.0 if self_pair[k] else min_distance) - d[k]
+        c[km + r] = v
+        for j in range(n):
+            A[km + r, j] = -G[r, j]
+        v = max(v, 0.0)
+        vmax = max(vmax, v)
+        v1 += v
+    return f, vmax, v1, m, ns
+
+
+@njit
 def qp_bounds(x: FloatArray, lb: FloatArray, ub: FloatArray, trust: float,
               c_eq: FloatArray, c_in: FloatArray, bu: FloatArray, bl: FloatArray) -> None:
     """DAQP's bounds, filled in: bu = [hi; -c_eq; -c_in], bl = [lo; -c_eq; -1e30] with
@@ -437,6 +502,14 @@ def warm_up() -> None:
         evaluate_affine(mode, H, z, K, np.eye(3), np.zeros(3), x, meta, fi, one, one,
                         np.empty(n), np.empty((n, n)), np.empty(1), np.empty(2),
                         np.empty((2, n)))
+        evaluate_affine_collision(
+            mode, H, z, K, np.eye(3), np.zeros(3), x, meta, fi, one, one, np.empty(n),
+            np.empty((n, n)), np.empty(1), np.empty(3), np.empty((3, n)),
+            np.asfortranarray(z),  # pinocchio's data.J is column-major
+            np.ones((n + 1, n), dtype=np.bool_), np.zeros((1, 2), dtype=np.int64),
+            np.ones(1, dtype=np.int8), np.zeros((1, 9)), np.zeros(1),
+            np.zeros(1, dtype=np.bool_), np.ones(1), True, 0.05, 0.0,
+            np.empty(1, dtype=np.int64), np.empty((1, n)), np.empty(1))
     qp_bounds(x, x - 1.0, x + 1.0, 0.3, x, x, np.empty(3 * n), np.empty(3 * n))
     post_qp(x, x, x, E, x, x - 1.0, x + 1.0, np.empty(n))
     half_sq_sums(x, np.zeros((1, 2), dtype=np.int64))

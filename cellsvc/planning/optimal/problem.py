@@ -34,7 +34,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellsvc.model.process import AXES, AxisTolerance, ProcessSpec
-from cellsvc.planning.optimal.kernel import evaluate_affine, half_sq_sums
+from cellsvc.planning.optimal.kernel import (
+    evaluate_affine,
+    evaluate_affine_collision,
+    half_sq_sums,
+)
 from cellsvc.planning.optimal.solver import Evaluation
 from cellsvc.planning.optimal.terms import (
     CollisionHard,
@@ -185,6 +189,33 @@ class _Compiled:
         self.k_slices = np.array([(a, b_) for _, a, b_ in self.cost_slices],
                                  dtype=np.int64).reshape(-1, 2)
         self.k_slice_groups = [g for g, _, _ in self.cost_slices]
+        # The collision terms alone among the general ones (the usual case): evaluated on
+        # the checker's arrays in one fused kernel (kernel.evaluate_affine_collision).
+        soft = [t for _, t in self.gen_costs if isinstance(t, CollisionSoft)]
+        self.col_fused: tuple[CollisionSoft | None, CollisionHard] | None = None
+        if (not self.gen_eqs and len(self.gen_ineqs) == 1
+                and isinstance(self.gen_ineqs[0], CollisionHard)
+                and len(soft) == len(self.gen_costs) <= 1
+                and all(g == "collision" for g, _ in self.gen_costs)):
+            self.col_fused = (soft[0] if soft else None, self.gen_ineqs[0])
+        self._col_tables: tuple[Any, ...] | None = None
+
+    def col_tables(self, checker: Any) -> tuple[Any, ...] | None:
+        """The checker's kernel tables and the soft term's per-pair row weights
+        sqrt(weight * pair_weights[obstacle]) for the fused collision evaluation; None when
+        the fused path does not apply (other general terms, or a checker without the
+        compiled engine's arrays)."""
+        if self.col_fused is None or getattr(checker, "engine", None) != "compiled" or \
+                not hasattr(checker, "narrow_arrays"):
+            return None
+        t = self._col_tables
+        if t is None or t[0] is not checker:
+            support, plink, selfp, owners = checker.kernel_tables()
+            soft = self.col_fused[0]
+            w = np.array([math.sqrt(soft.weight * soft.pair_weights.get(o, 1.0))
+                          if soft is not None else 0.0 for o in owners], dtype=float)
+            t = self._col_tables = (checker, support, plink, selfp, w)
+        return t
 
     def k_offsets(self, q_ref: FloatArray) -> FloatArray:
         """The offsets of all three blocks at q_ref, concatenated (as _Block.offsets)."""
@@ -340,7 +371,9 @@ class PoseProblem:
         # Bound once per problem (no extra call level per evaluation, either engine).
         if engine == "compiled":
             self._k_off = c.k_offsets(q_ref)
-            self.evaluate = self.evaluate_compiled    # type: ignore[method-assign]
+            self._col = c.col_tables(self.collision) if self.collision is not None else None
+            self.evaluate = (self.evaluate_fused_collision  # type: ignore[method-assign]
+                             if self._col is not None else self.evaluate_compiled)
         else:
             self._off_c = c.costs.offsets(q_ref)
             self._off_e = c.eqs.offsets(q_ref)
@@ -401,6 +434,44 @@ class PoseProblem:
             if c1.size:
                 ci, Ji = np.concatenate((ci, c1)), np.concatenate((Ji, J1), axis=0)
         return Evaluation(f, g, H, ce, Je, ci, Ji, payload=ev)
+
+    def evaluate_fused_collision(self, x: FloatArray) -> Evaluation:
+        """As :meth:`evaluate_compiled` when the only general terms are the collision
+        terms (5.28)/(5.29): the checker's narrow phase, then one kernel for the affine
+        rows, the pair gradients (5.31), the soft rows and the hard rows (no PairDistance
+        or PoseEval objects)."""
+        kin = self.kin
+        kin.update(x)
+        if kin.stationary:
+            mode, Hraw, Jraw = 1, kin.data.oMf[kin.fid].homogeneous, kin.J_E_loc
+        else:
+            mode, Hraw, Jraw = 0, kin.H_B_TCP, kin.J_B_TCP
+        checker, support, plink, selfp, w_soft = self._col
+        d, st, wit, Jw = checker.narrow_arrays(x, self.margin, kin)
+        c = self._c
+        soft, hard = c.col_fused
+        t = self.target
+        n, me, km, P = self.n, c.eqs.m, c.k_m, d.size
+        g = np.empty(n)
+        H = np.empty((n, n))
+        Rc = np.empty(c.costs.m)
+        cc = np.empty(km + P)
+        A = np.empty((km + P, n))
+        G = np.empty((P, n))
+        Rs = np.empty(P)
+        f, vmax, v1, m, ns = evaluate_affine_collision(
+            mode, Hraw, Jraw, kin.K_kernel, t.R_MP, t.p_PM, x, c.k_meta, c.k_fi,
+            c.k_scale, self._k_off, g, H, Rc, cc, A, Jw, support, plink, st, wit, d,
+            selfp, w_soft, soft is not None, soft.activation if soft is not None else 0.0,
+            hard.min_distance, np.empty(P, dtype=np.int64), G, Rs)
+        cc, A = cc[:km + m], A[:km + m]
+        grps: list[Any] = [None] if Rc.size else []
+        rs: list[FloatArray] = [Rc] if Rc.size else []
+        if ns:
+            grps.append("collision")
+            rs.append(Rs[:ns])
+        return Evaluation(f, g, H, cc[:me], A[:me], cc[me:], A[me:],
+                          payload=_Point(x, (grps, rs)), _viol=(vmax, v1), _A=A)
 
     def evaluate_reference(self, x: FloatArray) -> Evaluation:
         """f, g, Gauss-Newton H and the constraints at x: one kinematics pass, the affine
