@@ -152,7 +152,7 @@ class _Candidates:
         if self.parallel <= 1 or len(jobs) == 1:
             return [_plan_candidate(j) for j in jobs]
         if self._pool is None:
-            from cellsvc.planning.optimal.kernel import warm_up
+            from cellsvc.planning.optimal.sqp_kernel import warm_up
 
             warm_up()  # loaded once here: the forked workers inherit the kernels
             self._pool = ProcessPoolExecutor(max_workers=self.parallel)

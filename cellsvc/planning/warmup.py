@@ -34,7 +34,7 @@ def _collision() -> None:
 def warm_up_all() -> dict[str, float]:
     """Seconds per kernel group (compiled or loaded from the cache)."""
     from cellsvc.planning.graph import warm_up_kernels
-    from cellsvc.planning.optimal.kernel import warm_up
+    from cellsvc.planning.optimal.sqp_kernel import warm_up
 
     out: dict[str, float] = {}
     for name, fn in (("optimal", warm_up), ("graph", warm_up_kernels),

@@ -15,6 +15,7 @@ from cellsvc.planning.optimal.planner import Context, _options, run_start
 from cellsvc.planning.optimal.problem import PoseProblem, TermSet, build_terms
 from cellsvc.planning.optimal.solver import (
     Evaluation,
+    SQPOptions,
     _bfgs,
     _lagrangian_grad_change,
     _pd_or_gn,
@@ -264,3 +265,57 @@ def test_daqp_leaves_the_shared_sense_flags_unchanged() -> None:
     assert flag == 1 and info["lam"][3] > 0          # the inequality row is active
     np.testing.assert_allclose(x, [0.5, -2.5])
     np.testing.assert_array_equal(sense, before)
+
+
+@pytest.mark.parametrize("scenario", ["drawing", "spraying"])
+def test_fused_sqp_takes_the_python_loops_steps(scenario: str, monkeypatch: Any) -> None:
+    """The compiled SQP state machine (sqp_kernel) against solve_sqp's Python loop on the
+    same compiled evaluation, from far starts and with a small trust box, so that the
+    line search backtracks, the second-order correction and the elastic QP run: the same
+    status, iterations, evaluations, iterates and quasi-Newton correction."""
+    from cellsvc.planning.optimal import solver
+
+    calls = {"_elastic_qp": 0, "_soc": 0}
+
+    def counting(name: str) -> Any:
+        fn = getattr(solver, name)
+
+        def counted(*a: Any) -> Any:
+            calls[name] += 1
+            return fn(*a)
+        return counted
+
+    for name in calls:  # the Python loop's helpers; the state machine has its own _soc
+        monkeypatch.setattr(solver, name, counting(name))
+    scn = _scenario(scenario, 40)
+    ctx = _ctx(scn)
+    assert ctx.checker is not None
+    Q = run_start(ctx, 0, _first_start(ctx)).q
+    rng = np.random.default_rng(11)
+    n_el = {True: 0, False: 0}
+    statuses = set()
+    for trust in (0.3, 0.02):
+        o = SQPOptions(max_iter=25, trust=trust, constraint_tol=ctx.sqp.constraint_tol)
+        for k in range(1, 40, 3):
+            x0 = Q[k] + rng.uniform(-0.6, 0.6, ctx.n)
+            out = {}
+            for fused in (True, False):
+                prob = ctx.problem(k, Q[k - 1], None)
+                assert prob.fused_inputs(o) is not None
+                if not fused:
+                    prob.fused_inputs = lambda o: None  # type: ignore[method-assign]
+                before = calls["_elastic_qp"]
+                out[fused] = solver.solve_sqp(prob, x0, o)
+                n_el[fused] += calls["_elastic_qp"] - before
+            a, b = out[True], out[False]
+            assert (a.status, a.ok, a.iterations, a.evaluations) == \
+                (b.status, b.ok, b.iterations, b.evaluations)
+            np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(a.B, b.B, rtol=1e-7, atol=1e-7)
+            np.testing.assert_allclose(a.history, b.history, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(a.ev.f, b.ev.f, rtol=1e-9, atol=1e-12)
+            assert a.ev.c_in.shape == b.ev.c_in.shape
+            statuses.add(a.status)
+    assert n_el[True] == n_el[False] > 0      # the elastic QP ran, as often in both
+    assert calls["_soc"] > 0                  # second-order corrections were tried
+    assert "converged" in statuses

@@ -94,7 +94,7 @@ class Context:
         self.sqp = SQPOptions(max_iter=opts["max_iter"], constraint_tol=opts["constraint_tol"],
                               trust=opts["trust"])
         if opts["engine"] == "compiled":
-            from cellsvc.planning.optimal.kernel import warm_up
+            from cellsvc.planning.optimal.sqp_kernel import warm_up
 
             warm_up()   # before any worker is forked: they inherit the loaded kernels
 

@@ -40,6 +40,7 @@ from cellsvc.planning.optimal.kernel import (
     half_sq_sums,
 )
 from cellsvc.planning.optimal.solver import Evaluation
+from cellsvc.planning.optimal.sqp_kernel import pack_constants
 from cellsvc.planning.optimal.terms import (
     CollisionHard,
     CollisionSoft,
@@ -334,6 +335,11 @@ def build_terms(
     return ts
 
 
+# Kernel tables of a problem without collision pairs (typed as the checker's).
+_NO_PAIRS = (np.zeros((1, 1), dtype=np.bool_), np.zeros((0, 2), dtype=np.int64),
+             np.zeros(0, dtype=np.bool_), np.zeros(0))
+
+
 class _Point:
     """Payload of a compiled evaluation without general terms: what cost_by_group needs."""
 
@@ -472,6 +478,49 @@ class PoseProblem:
             rs.append(Rs[:ns])
         return Evaluation(f, g, H, cc[:me], A[:me], cc[me:], A[me:],
                           payload=_Point(x, (grps, rs)), _viol=(vmax, v1), _A=A)
+
+    def fused_inputs(self, o: Any) -> tuple[Any, ...] | None:
+        """What :func:`.solver.solve_sqp` needs to run the whole SQP in the compiled state
+        machine (:mod:`.sqp_kernel`) for ``o`` (SQPOptions): None unless the compiled
+        engine evaluates every term itself (affine terms, and collision through the fused
+        kernel). (cf, ci: the packed constants of the tolerance configuration and options;
+        pose: offsets, R_MP, p_PM, lb, ub; number of pairs; the checker or None)."""
+        if self.engine != "compiled":
+            return None
+        c = self._c
+        if c.has_general and self._col is None:
+            return None
+        checker = self._col[0] if self._col is not None else None
+        kin = self.kin
+        key = (o, id(checker), id(kin))
+        got = c.__dict__.setdefault("_fused", {}).get(key)
+        if got is None or got[0] is not checker or got[4] is not kin:
+            if self._col is not None:
+                _, support, plink, selfp, w_soft = self._col
+                soft, hard = c.col_fused
+                col = (1.0 if soft is not None else 0.0,
+                       soft.activation if soft is not None else 0.0, hard.min_distance)
+            else:
+                support, plink, selfp, w_soft = _NO_PAIRS
+                col = (0.0, 0.0, 0.0)
+            opts = np.array([o.max_iter, o.constraint_tol, o.step_tol, o.cost_tol, o.trust,
+                             o.hess_reg, o.mu0, o.armijo, o.max_backtracks,
+                             o.elastic_weight, *col])
+            cf, ci = pack_constants(self.kin.K_kernel, opts, c.k_scale, w_soft, c.k_meta,
+                                    c.k_fi, plink, selfp, support)
+            got = c._fused[key] = (checker, cf, ci, len(selfp), kin)
+        t = self.target
+        pose = np.concatenate((self._k_off, t.R_MP.reshape(9), t.p_PM, self.lb, self.ub))
+        return got[1], got[2], pose, got[3], checker
+
+    def fused_payload(self, x: FloatArray, Rc: FloatArray, Rs: FloatArray) -> _Point:
+        """The payload of an evaluation of the fused SQP (cost residuals by group)."""
+        grps: list[Any] = [None] if Rc.size else []
+        rs: list[FloatArray] = [Rc] if Rc.size else []
+        if Rs.size:
+            grps.append("collision")
+            rs.append(Rs)
+        return _Point(x, (grps, rs))
 
     def evaluate_reference(self, x: FloatArray) -> Evaluation:
         """f, g, Gauss-Newton H and the constraints at x: one kinematics pass, the affine

@@ -23,6 +23,7 @@ see :class:`Evaluation`. No scipy, no Python optimiser in the loop.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -32,6 +33,7 @@ from numpy.typing import NDArray
 from scipy.linalg.lapack import dpotrf as _dpotrf
 
 from cellsvc.planning.optimal import kernel as _k
+from cellsvc.planning.optimal import sqp_kernel as _sk
 
 FloatArray = NDArray[np.float64]
 
@@ -223,13 +225,20 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
     ``B0``: initial Lagrangian Hessian, e.g. ``result.B`` of the previous pose of a series
     (consecutive problems are nearly the same, so the first step is close to Newton's).
 
-    With ``problem.engine == "compiled"`` the step box and DAQP bounds, the step's scalars
-    and the BFGS / positive-definiteness update run in compiled kernels (:mod:`.kernel`,
-    same arithmetic as the numpy helpers here) and DAQP is called directly; the reference
-    engine and any other problem take today's numpy path.
+    With ``problem.engine == "compiled"``: when the problem's compiled evaluation covers
+    every term (``problem.fused_inputs``), the whole iteration runs in the state machine of
+    :mod:`.sqp_kernel` (Python only calls pinocchio, the collision narrow phase and DAQP);
+    otherwise the step box and DAQP bounds, the step's scalars and the BFGS /
+    positive-definiteness update run in compiled kernels (:mod:`.kernel`, same arithmetic
+    as the numpy helpers here) and DAQP is called directly. The reference engine and any
+    other problem take the numpy path.
     """
     o = opts or SQPOptions()
     compiled = getattr(problem, "engine", "reference") == "compiled"
+    if compiled and hasattr(problem, "fused_inputs"):
+        inputs = problem.fused_inputs(o)
+        if inputs is not None:
+            return _solve_fused(problem, inputs, x0, o, B0)
     n = problem.n
     lb, ub = problem.lb, problem.ub
     x = np.minimum(np.maximum(np.asarray(x0, dtype=float), lb), ub)
@@ -384,6 +393,125 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
         status = "infeasible"
     return SQPResult(x=x, ev=ev, ok=ok, status=status, iterations=it, evaluations=n_ev,
                      history=history, B=B - ev.H)
+
+
+_E0 = np.zeros(0)
+_NO_STATUS = np.zeros(0, dtype=np.int8)
+_NO_WIT = np.zeros((0, 9))
+
+
+class _Workspace:
+    """The fused SQP's buffers for one problem size, with the views this loop reads;
+    reused by the solves of one thread (results are copied out)."""
+
+    def __init__(self, key: tuple[int, int, int, int, int]) -> None:
+        n, R, mc, P, _ = key
+        lay = _sk.layout(*key)
+        self.fb = fb = np.empty(int(lay[_sk.L_SIZE]))
+        self.ib0 = np.zeros(_sk.IBUF_SIZE, dtype=np.int64)
+        ib0 = self.ib0
+        ib0[_sk.I_N], ib0[_sk.I_R], ib0[_sk.I_MC], ib0[_sk.I_P], ib0[_sk.I_MI] = key
+        ib0[_sk.I_TRIAL], ib0[_sk.I_SOC] = 1, 2
+        ib0[_sk.I_LAY:_sk.I_LAY + 14] = lay
+        self.ib = ib0.copy()
+        self.S = int(_sk.slot_size(n, R, mc, P))
+        self.slot0 = int(lay[_sk.L_SLOTS])
+
+        def view(k: int, size: int) -> FloatArray:
+            return fb[int(lay[k]):int(lay[k]) + size]
+
+        self.x_req = view(_sk.L_XREQ, n)
+        self.B = view(_sk.L_B, n * n)
+        self.Hq = view(_sk.L_HQ, n * n).reshape(n, n)
+        self.gq = view(_sk.L_GQ, n)
+        self.Aq = view(_sk.L_AQ, R * n).reshape(R, n)
+        self.bu, self.bl = view(_sk.L_BU, n + R), view(_sk.L_BL, n + R)
+        self.hist = view(_sk.L_HIST, key[4] + 2)
+        self.B_out = view(_sk.L_BOUT, n * n).reshape(n, n)
+
+
+_WS = threading.local()
+
+
+def _solve_fused(problem: Problem, inputs: tuple[object, ...], x0: FloatArray,
+                 o: SQPOptions, B0: FloatArray | None) -> SQPResult:
+    """solve_sqp by :mod:`.sqp_kernel`: this loop only answers its requests (pinocchio's
+    forward pass and the narrow phase at x_req, DAQP, the elastic QP)."""
+    cf, ci, pose, P, checker = inputs
+    kin = problem.kin                                       # type: ignore[attr-defined]
+    n = problem.n
+    meta = ci[_sk.CI_HEAD:_sk.CI_HEAD + 12]                # type: ignore[index]
+    me, mc = int(meta[9]), int(meta[8])
+    R = me + int(meta[10]) + P                              # type: ignore[operator]
+    key = (n, R, mc, P, o.max_iter)
+    cache = _WS.__dict__.setdefault("ws", {})
+    ws = cache.get(key)
+    if ws is None:
+        ws = cache[key] = _Workspace(key)                   # type: ignore[arg-type]
+    fb, ib = ws.fb, ws.ib
+    ib[:] = ws.ib0
+    ib[_sk.I_MODE] = 1 if kin.stationary else 0
+    fb[_sk.F_MU], fb[_sk.F_TRUST] = o.mu0, o.trust
+    if B0 is not None and B0.shape == (n, n):
+        ws.B[:] = B0.reshape(n * n)
+        ib[_sk.I_B0] = 1
+    np.minimum(np.maximum(np.asarray(x0, dtype=float), problem.lb), problem.ub,
+               out=ws.x_req)
+    x_req, Hq, gq, Aq, bu, bl = ws.x_req, ws.Hq, ws.gq, ws.Aq, ws.bu, ws.bl
+    margin = problem.margin                                 # type: ignore[attr-defined]
+    stationary = kin.stationary
+    data = kin.data
+    sq_eval, sq_answer = _sk.sqp_eval, _sk.sqp_answer
+    act = _sk.ACT_EVAL
+    while act:
+        if act == _sk.ACT_EVAL:
+            kin.update(x_req)
+            if stationary:
+                Hraw, Jraw = data.oMf[kin.fid].homogeneous, kin.J_E_loc
+            else:
+                Hraw, Jraw = kin.H_B_TCP, kin.J_B_TCP
+            if checker is None:
+                act = sq_eval(fb, ib, cf, ci, pose, Hraw, Jraw, data.J, _E0, _NO_STATUS,
+                              _NO_WIT)
+            else:
+                d, st, wit, Jw = checker.narrow_arrays(  # type: ignore[attr-defined]
+                    x_req, margin, kin)
+                act = sq_eval(fb, ib, cf, ci, pose, Hraw, Jraw, Jw, d, st, wit)
+            continue
+        m = int(ib[_sk.I_MQ])
+        if act == _sk.ACT_QP:
+            xq, _, flag, info = daqp.solve(Hq, gq, Aq[:m], bu[:n + m], bl[:n + m],
+                                           _sense(n, me, m - me))
+            act = sq_answer(fb, ib, cf, ci, pose, xq, info["lam"], int(flag))
+        else:
+            u = _elastic_qp(Hq, gq, bl[:n], bu[:n], Aq[:me], bu[n:n + me], Aq[me:m],
+                            bu[n + me:n + m], o.elastic_weight)
+            act = sq_answer(fb, ib, cf, ci, pose, np.ascontiguousarray(u), _E0, 0)
+    # The current slot, copied out of the workspace.
+    cur = int(ib[_sk.I_CUR])
+    a = ws.slot0 + cur * ws.S
+    sl = fb[a:a + ws.S].copy()
+    f, vmax, v1 = sl[n:n + 3].tolist()
+    k = 2 * n + 3
+    H = sl[k:k + n * n].reshape(n, n)
+    k += n * n
+    c = sl[k:k + R]
+    A = sl[k + R:k + R + R * n].reshape(R, n)
+    k += R + R * n
+    mi = int(meta[10]) + int(ib[_sk.I_SLOT + 2 * cur])
+    ns = int(ib[_sk.I_SLOT + 2 * cur + 1])
+    x = sl[:n]
+    payload = problem.fused_payload(x, sl[k:k + mc],       # type: ignore[attr-defined]
+                                    sl[k + mc:k + mc + ns])
+    ev = Evaluation(f, sl[n + 3:2 * n + 3], H, c[:me], A[:me], c[me:me + mi],
+                    A[me:me + mi], payload=payload, _viol=(vmax, v1), _A=A[:me + mi])
+    status = _sk.STATUS[int(ib[_sk.I_STATUS])]
+    ok = vmax <= o.constraint_tol and status in ("converged", "max_iter")
+    if status == "max_iter" and vmax > o.constraint_tol:
+        status = "infeasible"
+    return SQPResult(x=x, ev=ev, ok=ok, status=status, iterations=int(ib[_sk.I_IT]),
+                     evaluations=int(ib[_sk.I_NEV]),
+                     history=ws.hist[:int(ib[_sk.I_NHIST])].tolist(), B=ws.B_out.copy())
 
 
 def _linear_l1(ev: Evaluation, p: FloatArray) -> float:
