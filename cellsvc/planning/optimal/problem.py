@@ -484,7 +484,9 @@ class PoseProblem:
         machine (:mod:`.sqp_kernel`) for ``o`` (SQPOptions): None unless the compiled
         engine evaluates every term itself (affine terms, and collision through the fused
         kernel). (cf, ci: the packed constants of the tolerance configuration and options;
-        pose: offsets, R_MP, p_PM, lb, ub; number of pairs; the checker or None)."""
+        pose: offsets, R_MP, p_PM, lb, ub; the checker or None; the workspace key
+        (n, max rows, cost rows, pairs, max_iter); equality rows; affine inequality
+        rows)."""
         if self.engine != "compiled":
             return None
         c = self._c
@@ -508,10 +510,14 @@ class PoseProblem:
                              o.elastic_weight, *col])
             cf, ci = pack_constants(self.kin.K_kernel, opts, c.k_scale, w_soft, c.k_meta,
                                     c.k_fi, plink, selfp, support)
-            got = c._fused[key] = (checker, cf, ci, len(selfp), kin)
+            P = len(selfp)
+            me, mc = c.eqs.m, c.costs.m
+            R = me + c.ineqs.m + P
+            got = c._fused[key] = (checker, cf, ci, P, kin,
+                                   (self.n, R, mc, P, o.max_iter), me, c.ineqs.m)
         t = self.target
         pose = np.concatenate((self._k_off, t.R_MP.reshape(9), t.p_PM, self.lb, self.ub))
-        return got[1], got[2], pose, got[3], checker
+        return got[1], got[2], pose, checker, got[5], got[6], got[7]
 
     def fused_payload(self, x: FloatArray, Rc: FloatArray, Rs: FloatArray) -> _Point:
         """The payload of an evaluation of the fused SQP (cost residuals by group)."""

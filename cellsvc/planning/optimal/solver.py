@@ -414,6 +414,9 @@ class _Workspace:
         ib0[_sk.I_TRIAL], ib0[_sk.I_SOC] = 1, 2
         ib0[_sk.I_LAY:_sk.I_LAY + 14] = lay
         self.ib = ib0.copy()
+        self.ib0_stationary = ib0.copy()
+        self.ib0_stationary[_sk.I_MODE] = 1
+        self.sense: dict[int, NDArray[np.int32]] = {}
         self.S = int(_sk.slot_size(n, R, mc, P))
         self.slot0 = int(lay[_sk.L_SLOTS])
 
@@ -437,26 +440,20 @@ def _solve_fused(problem: Problem, inputs: tuple[object, ...], x0: FloatArray,
                  o: SQPOptions, B0: FloatArray | None) -> SQPResult:
     """solve_sqp by :mod:`.sqp_kernel`: this loop only answers its requests (pinocchio's
     forward pass and the narrow phase at x_req, DAQP, the elastic QP)."""
-    cf, ci, pose, P, checker = inputs
+    cf, ci, pose, checker, key, me, mi0 = inputs
     kin = problem.kin                                       # type: ignore[attr-defined]
-    n = problem.n
-    meta = ci[_sk.CI_HEAD:_sk.CI_HEAD + 12]                # type: ignore[index]
-    me, mc = int(meta[9]), int(meta[8])
-    R = me + int(meta[10]) + P                              # type: ignore[operator]
-    key = (n, R, mc, P, o.max_iter)
-    cache = _WS.__dict__.setdefault("ws", {})
-    ws = cache.get(key)
+    n, R, mc = key[0], key[1], key[2]                       # type: ignore[index]
+    ws = _WS.__dict__.get(key)
     if ws is None:
-        ws = cache[key] = _Workspace(key)                   # type: ignore[arg-type]
+        ws = _WS.__dict__[key] = _Workspace(key)            # type: ignore[arg-type]
     fb, ib = ws.fb, ws.ib
-    ib[:] = ws.ib0
-    ib[_sk.I_MODE] = 1 if kin.stationary else 0
-    fb[_sk.F_MU], fb[_sk.F_TRUST] = o.mu0, o.trust
+    ib[:] = ws.ib0 if not kin.stationary else ws.ib0_stationary
+    fb[_sk.F_MU] = o.mu0
+    fb[_sk.F_TRUST] = o.trust
     if B0 is not None and B0.shape == (n, n):
         ws.B[:] = B0.reshape(n * n)
         ib[_sk.I_B0] = 1
-    np.minimum(np.maximum(np.asarray(x0, dtype=float), problem.lb), problem.ub,
-               out=ws.x_req)
+    np.minimum(np.maximum(x0, problem.lb), problem.ub, out=ws.x_req)
     x_req, Hq, gq, Aq, bu, bl = ws.x_req, ws.Hq, ws.gq, ws.Aq, ws.bu, ws.bl
     margin = problem.margin                                 # type: ignore[attr-defined]
     stationary = kin.stationary
@@ -480,38 +477,37 @@ def _solve_fused(problem: Problem, inputs: tuple[object, ...], x0: FloatArray,
             continue
         m = int(ib[_sk.I_MQ])
         if act == _sk.ACT_QP:
-            xq, _, flag, info = daqp.solve(Hq, gq, Aq[:m], bu[:n + m], bl[:n + m],
-                                           _sense(n, me, m - me))
+            sense = ws.sense.get(m)
+            if sense is None:
+                sense = ws.sense[m] = _sense(n, me, m - me)
+            xq, _, flag, info = daqp.solve(Hq, gq, Aq[:m], bu[:n + m], bl[:n + m], sense)
             act = sq_answer(fb, ib, cf, ci, pose, xq, info["lam"], int(flag))
         else:
             u = _elastic_qp(Hq, gq, bl[:n], bu[:n], Aq[:me], bu[n:n + me], Aq[me:m],
                             bu[n + me:n + m], o.elastic_weight)
             act = sq_answer(fb, ib, cf, ci, pose, np.ascontiguousarray(u), _E0, 0)
-    # The current slot, copied out of the workspace.
+    # The current slot, copied out of the workspace (layout: sqp_kernel.slot_size).
     cur = int(ib[_sk.I_CUR])
     a = ws.slot0 + cur * ws.S
     sl = fb[a:a + ws.S].copy()
     f, vmax, v1 = sl[n:n + 3].tolist()
-    k = 2 * n + 3
-    H = sl[k:k + n * n].reshape(n, n)
-    k += n * n
-    c = sl[k:k + R]
+    k = 2 * n + 3 + n * n
     A = sl[k + R:k + R + R * n].reshape(R, n)
+    c = sl[k:k + R]
+    mi = mi0 + int(ib[_sk.I_SLOT + 2 * cur])
+    m = me + mi
     k += R + R * n
-    mi = int(meta[10]) + int(ib[_sk.I_SLOT + 2 * cur])
     ns = int(ib[_sk.I_SLOT + 2 * cur + 1])
     x = sl[:n]
     payload = problem.fused_payload(x, sl[k:k + mc],       # type: ignore[attr-defined]
                                     sl[k + mc:k + mc + ns])
-    ev = Evaluation(f, sl[n + 3:2 * n + 3], H, c[:me], A[:me], c[me:me + mi],
-                    A[me:me + mi], payload=payload, _viol=(vmax, v1), _A=A[:me + mi])
-    status = _sk.STATUS[int(ib[_sk.I_STATUS])]
-    ok = vmax <= o.constraint_tol and status in ("converged", "max_iter")
-    if status == "max_iter" and vmax > o.constraint_tol:
-        status = "infeasible"
-    return SQPResult(x=x, ev=ev, ok=ok, status=status, iterations=int(ib[_sk.I_IT]),
-                     evaluations=int(ib[_sk.I_NEV]),
-                     history=ws.hist[:int(ib[_sk.I_NHIST])].tolist(), B=ws.B_out.copy())
+    ev = Evaluation(f, sl[n + 3:2 * n + 3], sl[2 * n + 3:2 * n + 3 + n * n].reshape(n, n),
+                    c[:me], A[:me], c[me:m], A[me:m], payload, (vmax, v1), A[:m])
+    st = int(ib[_sk.I_STATUS])
+    ok = vmax <= o.constraint_tol and st != _sk.STALLED
+    status = _sk.STATUS[st] if ok or st != 0 else "infeasible"
+    return SQPResult(x, ev, ok, status, int(ib[_sk.I_IT]), int(ib[_sk.I_NEV]),
+                     ws.hist[:int(ib[_sk.I_NHIST])].tolist(), ws.B_out.copy())
 
 
 def _linear_l1(ev: Evaluation, p: FloatArray) -> float:

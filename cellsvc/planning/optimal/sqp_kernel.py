@@ -46,6 +46,7 @@ IntArray = NDArray[np.int64]
 ACT_DONE, ACT_EVAL, ACT_QP, ACT_ELASTIC = 0, 1, 2, 3
 # Status codes (ibuf[I_STATUS]) in the order of solver.SQPResult's strings.
 STATUS = ("max_iter", "converged", "stalled")
+STALLED = 2
 
 # ibuf: state integers, then the sizes and per-slot integers.
 I_PHASE, I_IT, I_BT, I_NEV, I_STATUS, I_CUR, I_TRIAL, I_SOC = range(8)
