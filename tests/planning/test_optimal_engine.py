@@ -319,3 +319,24 @@ def test_fused_sqp_takes_the_python_loops_steps(scenario: str, monkeypatch: Any)
     assert n_el[True] == n_el[False] > 0      # the elastic QP ran, as often in both
     assert calls["_soc"] > 0                  # second-order corrections were tried
     assert "converged" in statuses
+
+
+@pytest.mark.parametrize("scenario", ["drawing", "spraying"])
+def test_tcp_kinematics_without_joint_jacobians(scenario: str) -> None:
+    """TcpKinematics.joint_jacobians=False (no collision checker: one pinocchio call for
+    the TCP frame) gives the TCP pose and Jacobian of the full pass."""
+    from cellsvc.planning.optimal.kin import TcpKinematics
+
+    scn = _scenario(scenario, 4)
+    setup = PlanningSetup.build(scn.cell, scn.path, scn.process)
+    full, light = (TcpKinematics(setup.robot, setup.kin) for _ in range(2))
+    light.joint_jacobians = False
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        q = rng.uniform(setup.q_min, setup.q_max)
+        for k in (full, light):
+            k.update(q + 0.1)   # a previous point, so nothing stale passes
+        Ha, Ja = full.tcp(q)
+        Hb, Jb = light.tcp(q)
+        np.testing.assert_allclose(Hb, Ha, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(Jb, Ja, rtol=0, atol=1e-12)

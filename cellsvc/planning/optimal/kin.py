@@ -57,7 +57,9 @@ class TcpKinematics:
         else:
             self.H_P_B = inv(frames.H_W_P) @ frames.H_W_B
             self.H_E_T = frames.H_E_T
-        self.q: FloatArray | None = None
+        # Joint placements and Jacobians of every joint in ``data`` (the collision
+        # checker's gradients (5.31) read them); False: only the TCP frame's.
+        self.joint_jacobians = True
         self._qb = b""
         self._tcp: tuple[FloatArray, FloatArray] | None = None
         # Constant blocks, contiguous, so the per-point products stay small and cheap.
@@ -84,21 +86,30 @@ class TcpKinematics:
 
     # -------------------------------------------------------------------------------
     def update(self, q: FloatArray) -> None:
-        """One forward pass with joint Jacobians at q (cached for repeated calls)."""
+        """One forward pass with joint Jacobians at q (cached for repeated calls).
+
+        With ``joint_jacobians = False`` (no collision checker reads this Data) and a tool
+        on the flange only the TCP frame's Jacobian is computed: one pinocchio call
+        instead of three, the same values to rounding."""
         qb = q.tobytes()          # cheaper than np.array_equal; same values -> same bytes
         if qb == self._qb:
             return
-        pin.computeJointJacobians(self.model, self.data, q)
-        if self.stationary:
-            pin.updateFramePlacement(self.model, self.data, self.fid)
-            self.J_E_loc = pin.getFrameJacobian(self.model, self.data, self.fid, pin.LOCAL)
+        m, d = self.model, self.data
+        fid = self.fid if self.stationary else self.tcp_fid
+        # Stationary tool: the flange, LOCAL; flange tool: rows [v; w] of the TCP in B.
+        ref = pin.LOCAL if self.stationary else pin.LOCAL_WORLD_ALIGNED
+        if self.joint_jacobians or self.stationary:
+            # (computeFrameJacobian in LOCAL leaves oMf of the flange as it was)
+            pin.computeJointJacobians(m, d, q)
+            pin.updateFramePlacement(m, d, fid)
+            J = pin.getFrameJacobian(m, d, fid, ref)
         else:
-            # Rows [v; w] of the TCP point in B.
-            pin.updateFramePlacement(self.model, self.data, self.tcp_fid)
-            self.H_B_TCP = self.data.oMf[self.tcp_fid].homogeneous
-            self.J_B_TCP = pin.getFrameJacobian(self.model, self.data, self.tcp_fid,
-                                                pin.LOCAL_WORLD_ALIGNED)
-        self.q = q.copy()
+            J = pin.computeFrameJacobian(m, d, q, fid, ref)   # also sets d.oMf[fid]
+        if self.stationary:
+            self.J_E_loc = J
+        else:
+            self.H_B_TCP = d.oMf[fid].homogeneous
+            self.J_B_TCP = J
         self._qb = qb
         self._tcp = None
 

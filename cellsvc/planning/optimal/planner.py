@@ -89,6 +89,7 @@ class Context:
                 # The collision checker's own compiled/reference switch (collision branch).
                 setattr(self.checker, "engine", opts["engine"])  # noqa: B010
         self.use_col = use_col
+        self.kin.joint_jacobians = use_col   # nothing else reads the joints' Jacobians
         self.segment = setup.segment_of
         self._terms: dict[int, TermSet] = {}
         self.sqp = SQPOptions(max_iter=opts["max_iter"], constraint_tol=opts["constraint_tol"],

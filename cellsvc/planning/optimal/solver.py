@@ -396,8 +396,6 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
 
 
 _E0 = np.zeros(0)
-_NO_STATUS = np.zeros(0, dtype=np.int8)
-_NO_WIT = np.zeros((0, 9))
 
 
 class _Workspace:
@@ -458,7 +456,7 @@ def _solve_fused(problem: Problem, inputs: tuple[object, ...], x0: FloatArray,
     margin = problem.margin                                 # type: ignore[attr-defined]
     stationary = kin.stationary
     data = kin.data
-    sq_eval, sq_answer = _sk.sqp_eval, _sk.sqp_answer
+    sq_eval, sq_free, sq_answer = _sk.sqp_eval, _sk.sqp_eval_free, _sk.sqp_answer
     act = _sk.ACT_EVAL
     while act:
         if act == _sk.ACT_EVAL:
@@ -468,8 +466,7 @@ def _solve_fused(problem: Problem, inputs: tuple[object, ...], x0: FloatArray,
             else:
                 Hraw, Jraw = kin.H_B_TCP, kin.J_B_TCP
             if checker is None:
-                act = sq_eval(fb, ib, cf, ci, pose, Hraw, Jraw, data.J, _E0, _NO_STATUS,
-                              _NO_WIT)
+                act = sq_free(fb, ib, cf, ci, pose, Hraw, Jraw)
             else:
                 d, st, wit, Jw = checker.narrow_arrays(  # type: ignore[attr-defined]
                     x_req, margin, kin)

@@ -465,6 +465,14 @@ def sqp_eval(fb: FloatArray, ib: IntArray, cf: FloatArray, ci: IntArray, pose: F
 
 
 @njit
+def sqp_eval_free(fb: FloatArray, ib: IntArray, cf: FloatArray, ci: IntArray,
+                  pose: FloatArray, Hraw: FloatArray, Jraw: FloatArray) -> int:
+    """:func:`sqp_eval` of a problem without collision pairs (fewer arguments to pass)."""
+    return sqp_eval(fb, ib, cf, ci, pose, Hraw, Jraw, np.zeros((0, 6)).T, np.zeros(0),
+                    np.zeros(0, dtype=np.int8), np.zeros((0, 9)))
+
+
+@njit
 def sqp_answer(fb: FloatArray, ib: IntArray, cf: FloatArray, ci: IntArray,
                pose: FloatArray, u: FloatArray, lam_in: FloatArray, flag: int) -> int:
     """Take the QP's answer (PH_QP: DAQP's x ``u``, its multipliers ``lam_in``, bounds
@@ -567,6 +575,7 @@ def warm_up() -> None:
     b1, b2 = np.zeros(2, dtype=np.bool_), np.zeros((2, 2), dtype=np.bool_)
     for fn, args in (
             (sqp_eval, (f1, i1, f1, i1, f1, f2, f2, jw, f1, np.zeros(2, dtype=np.int8), f2)),
+            (sqp_eval_free, (f1, i1, f1, i1, f1, f2, f2)),
             (sqp_answer, (f1, i1, f1, i1, f1, f1, f1, 0)),
             (pack_constants, (np.zeros((2, 4, 4)), f1, f1, f1, i1, i1,
                               np.zeros((2, 2), dtype=np.int64), b1, b2)),
