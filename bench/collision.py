@@ -6,6 +6,9 @@ engine of :class:`~cellsvc.planning.collision.CollisionChecker`.
   planner's margin (with the planner's kinematics, as ``PoseEval.pairs``) plus the
   CollisionSoft (5.28) and CollisionHard (5.29) residuals. Engines interleaved per round,
   CPU (process_time) and wall medians over the rounds; drawing and spraying.
+- Whole evaluation with collision terms: the compiled planner's fused kernel on the
+  checker's narrow-phase arrays vs the compiled general path (``near_pairs`` + residuals),
+  same configurations, CPU medians.
 - Whole start: one start, ``--poses`` poses, drawing, with each engine (interleaved); the
   costs and the plans must be the same. Then the fine check between poses
   (``check_path``) of that plan with each engine: same report.
@@ -123,6 +126,24 @@ def per_evaluation(name: str, poses: int, rounds: int, limit: int) -> dict[str, 
         kin_cpu.append((time.process_time() - c0) / len(Q))
     out: dict[str, Any] = {"evaluations": len(Q), "rows_per_eval": rows["compiled"] / len(Q),
                            "kin_update_cpu_us": 1e6 * statistics.median(kin_cpu)}
+    # The whole evaluation (kinematics, affine terms, collision terms) as the compiled
+    # planner runs it: the fused kernel on the narrow-phase arrays, beside the compiled
+    # general path (near_pairs + the terms' residuals appended to the affine kernel's rows).
+    prob = ctx.problem(0, Q[0], None)
+    assert prob.evaluate == prob.evaluate_fused_collision
+    ways = {"fused": prob.evaluate_fused_collision, "general": prob.evaluate_compiled}
+    ecpu: dict[str, list[float]] = {w: [] for w in ways}
+    for fn in ways.values():                # warm-up
+        for q in Q[:20]:
+            fn(q)
+    for _ in range(rounds):
+        for w, fn in ways.items():
+            c0 = time.process_time()
+            for q in Q:
+                fn(q)
+            ecpu[w].append((time.process_time() - c0) / len(Q))
+    for w in ways:
+        out[f"evaluation_{w}_cpu_us"] = 1e6 * statistics.median(ecpu[w])
     for e in ENGINES:
         out[f"{e}_cpu_us"] = 1e6 * statistics.median(cpu[e])
         out[f"{e}_wall_us"] = 1e6 * statistics.median(wall[e])
@@ -204,6 +225,9 @@ def main() -> None:
               f"/ {r['reference_wall_us']:.0f} us wall, compiled {r['compiled_cpu_us']:.0f} "
               f"us CPU / {r['compiled_wall_us']:.0f} us wall ({r['speedup_cpu']:.1f}x); both "
               f"include the kinematics update, {r['kin_update_cpu_us']:.0f} us CPU")
+        print(f"{name}: whole evaluation with collision terms, compiled: fused kernel "
+              f"{r['evaluation_fused_cpu_us']:.0f} us CPU, general path "
+              f"{r['evaluation_general_cpu_us']:.0f} us CPU")
         for k, v in r.items():
             figures[f"{name}_eval_{k}"] = v
     w = whole_start(a.poses, max(1, min(a.rounds, 2)))
