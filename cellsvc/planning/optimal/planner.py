@@ -526,7 +526,9 @@ def _figures(ctx: Context, best: StartResult, chi: tuple[str, ...], dev: FloatAr
     """Per-pose figures of the chosen path for the report."""
     Q = best.q
     margins = np.asarray(ctx.robot.joint_margin(Q), float)
-    smin = np.array([np.linalg.svd(ctx.robot.jacobian(q), compute_uv=False)[-1] for q in Q])
+    # One batched SVD (LAPACK per matrix as before, without a numpy call per pose).
+    J = np.stack([ctx.robot.jacobian(q) for q in Q]) if len(Q) else np.zeros((0, 6, ctx.n))
+    smin = np.linalg.svd(J, compute_uv=False)[:, -1]
     return {
         "best_start": best.index,
         "cost": best.info["chi_cost"],
