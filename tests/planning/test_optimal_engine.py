@@ -340,3 +340,48 @@ def test_tcp_kinematics_without_joint_jacobians(scenario: str) -> None:
         Hb, Jb = light.tcp(q)
         np.testing.assert_allclose(Hb, Ha, rtol=0, atol=1e-12)
         np.testing.assert_allclose(Jb, Ja, rtol=0, atol=1e-12)
+
+
+def test_kernel_calls_daqp_as_daqp_solve_does() -> None:
+    """The fused SQP's kernel calls DAQP 0.11's C function itself (solver._direct_daqp):
+    the same exit flag, solution and multipliers, bit for bit, as daqp.solve on random
+    QPs with and without equality rows, with no rows at all, and with inconsistent
+    inequalities; the workspace's sense flags are left as they were."""
+    import daqp
+
+    from cellsvc.planning.optimal import solver
+    from cellsvc.planning.optimal import sqp_kernel as sk
+
+    fn, _ = solver._direct_daqp()
+    assert fn, "DAQP 0.11 is the pinned dependency; its direct call must be available"
+    rng = np.random.default_rng(7)
+    n, R = 6, 9
+    seen = set()
+    for me in (0, 2):
+        ws = solver._Workspace((n, R, 4, 3, 40, me))
+        flags = ws.sense_flags.copy()
+        lo = int(ws.ib0[sk.I_LAY + sk.L_QX])
+        ll = int(ws.ib0[sk.I_LAY + sk.L_QLAM])
+        for trial in range(150):
+            m = me if trial % 10 == 0 else int(rng.integers(me, R + 1))
+            M = rng.normal(size=(n, n))
+            ws.Hq[:] = M @ M.T + 0.1 * np.eye(n)
+            ws.gq[:] = rng.normal(size=n)
+            ws.Aq[:m] = rng.normal(size=(m, n))
+            ws.bu[:n], ws.bl[:n] = 0.3, -0.3
+            ws.bu[n:n + m] = rng.normal(scale=0.5, size=m)
+            if trial % 7 == 3 and m >= me + 2:  # a.x <= -5 and a.x >= 5: infeasible
+                ws.Aq[m - 1] = -ws.Aq[m - 2]
+                ws.bu[n + m - 2:n + m] = -5.0
+            ws.bl[n:n + me] = ws.bu[n:n + me]
+            ws.bl[n + me:n + m] = -1e30
+            x, _, flag, info = daqp.solve(ws.Hq, ws.gq, ws.Aq[:m], ws.bu[:n + m],
+                                          ws.bl[:n + m], solver._sense(n, me, m - me))
+            ws.ib[:] = ws.ib0
+            assert sk.daqp_direct(ws.fb, ws.ib, m) == flag
+            seen.add(int(flag))
+            if flag >= 1:
+                np.testing.assert_array_equal(ws.fb[lo:lo + n], x)
+                np.testing.assert_array_equal(ws.fb[ll:ll + n + m], info["lam"])
+            np.testing.assert_array_equal(ws.sense_flags, flags)
+    assert 1 in seen and any(f < 1 for f in seen)   # solved and infeasible cases both ran

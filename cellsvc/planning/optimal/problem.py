@@ -485,8 +485,8 @@ class PoseProblem:
         engine evaluates every term itself (affine terms, and collision through the fused
         kernel). (cf, ci: the packed constants of the tolerance configuration and options;
         pose: offsets, R_MP, p_PM, lb, ub; the checker or None; the workspace key
-        (n, max rows, cost rows, pairs, max_iter); equality rows; affine inequality
-        rows)."""
+        (n, max rows, cost rows, pairs, max_iter, equality rows); equality rows; affine
+        inequality rows)."""
         if self.engine != "compiled":
             return None
         c = self._c
@@ -514,7 +514,7 @@ class PoseProblem:
             me, mc = c.eqs.m, c.costs.m
             R = me + c.ineqs.m + P
             got = c._fused[key] = (checker, cf, ci, P, kin,
-                                   (self.n, R, mc, P, o.max_iter), me, c.ineqs.m)
+                                   (self.n, R, mc, P, o.max_iter, me), me, c.ineqs.m)
         t = self.target
         pose = np.concatenate((self._k_off, t.R_MP.reshape(9), t.p_PM, self.lb, self.ub))
         return got[1], got[2], pose, checker, got[5], got[6], got[7]

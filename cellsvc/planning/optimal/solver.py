@@ -23,6 +23,10 @@ see :class:`Evaluation`. No scipy, no Python optimiser in the loop.
 
 from __future__ import annotations
 
+import ctypes
+import functools
+import importlib.metadata
+import inspect
 import threading
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -398,22 +402,84 @@ def solve_sqp(problem: Problem, x0: FloatArray, opts: SQPOptions | None = None,
 _E0 = np.zeros(0)
 
 
+# DAQP 0.11's C structs (csrc/include/types.h and api.h of its sdist), to call
+# daqp_quadprog from the kernel exactly as daqp.solve does (the same settings, from its
+# signature's defaults); any other version goes through daqp.solve.
+class _DAQPProblem(ctypes.Structure):
+    _fields_ = [("n", ctypes.c_int), ("m", ctypes.c_int), ("ms", ctypes.c_int),
+                ("H", ctypes.c_void_p), ("f", ctypes.c_void_p), ("A", ctypes.c_void_p),
+                ("bupper", ctypes.c_void_p), ("blower", ctypes.c_void_p),
+                ("sense", ctypes.c_void_p), ("break_points", ctypes.c_void_p),
+                ("nh", ctypes.c_int), ("problem_type", ctypes.c_int)]
+
+
+_SETTINGS = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol", "cycle_tol",
+             "iter_limit", "fval_bound", "eps_prox", "eta_prox", "rho_soft", "rel_subopt",
+             "abs_subopt", "sing_tol", "refactor_tol", "time_limit", "w_soft",
+             "eq_reduction", "presolve")
+_INT_SETTINGS = ("cycle_tol", "iter_limit", "eq_reduction", "presolve")
+
+
+class _DAQPSettings(ctypes.Structure):
+    _fields_ = [(k, ctypes.c_int if k in _INT_SETTINGS else ctypes.c_double)
+                for k in _SETTINGS]
+
+
+class _DAQPResult(ctypes.Structure):
+    _fields_ = [("x", ctypes.c_void_p), ("lam", ctypes.c_void_p), ("fval", ctypes.c_double),
+                ("soft_slack", ctypes.c_double), ("exitflag", ctypes.c_int),
+                ("iter", ctypes.c_int), ("nodes", ctypes.c_int),
+                ("solve_time", ctypes.c_double), ("setup_time", ctypes.c_double)]
+
+
+_DAQP_SIGNATURE = ("H", "f", "A", "bupper", "blower", "sense", "break_points", "is_avi",
+                   *_SETTINGS[:10], "rho_soft", "w_soft", "rel_subopt", "abs_subopt",
+                   "sing_tol", "refactor_tol", "time_limit", "primal_start", "dual_start",
+                   "eq_reduction", "presolve")
+
+
+@functools.cache
+def _direct_daqp() -> tuple[int, _DAQPSettings | None]:
+    """(address of daqp_quadprog, the settings daqp.solve passes) when the installed DAQP
+    is the 0.11 whose structs are mirrored above (its version, its solve() signature and
+    the struct layout all checked), else (0, None)."""
+    try:
+        if not importlib.metadata.version("daqp").startswith("0.11."):
+            return 0, None
+        sig = inspect.signature(daqp.solve)
+        if tuple(sig.parameters) != _DAQP_SIGNATURE:
+            return 0, None
+        lib = ctypes.CDLL(daqp.__file__)
+        fn = ctypes.cast(lib.daqp_quadprog, ctypes.c_void_p).value
+    except (OSError, AttributeError, ValueError, TypeError,
+            importlib.metadata.PackageNotFoundError):
+        return 0, None
+    if not fn or ctypes.sizeof(_DAQPProblem) != 80 or ctypes.sizeof(_DAQPSettings) != 136 \
+            or ctypes.sizeof(_DAQPResult) != 64 or _DAQPProblem.A.offset != 32 \
+            or _DAQPResult.exitflag.offset != 32:
+        return 0, None
+    st = _DAQPSettings(**{k: sig.parameters[k].default for k in _SETTINGS})
+    return int(fn), st
+
+
+def _struct_words(st: ctypes.Structure) -> NDArray[np.int64]:
+    return np.frombuffer(bytes(st), dtype=np.int64).copy()
+
+
 class _Workspace:
     """The fused SQP's buffers for one problem size, with the views this loop reads;
     reused by the solves of one thread (results are copied out)."""
 
-    def __init__(self, key: tuple[int, int, int, int, int]) -> None:
-        n, R, mc, P, _ = key
-        lay = _sk.layout(*key)
+    def __init__(self, key: tuple[int, int, int, int, int, int]) -> None:
+        n, R, mc, P, _, me = key
+        lay = _sk.layout(*key[:5])
         self.fb = fb = np.empty(int(lay[_sk.L_SIZE]))
         self.ib0 = np.zeros(_sk.IBUF_SIZE, dtype=np.int64)
         ib0 = self.ib0
-        ib0[_sk.I_N], ib0[_sk.I_R], ib0[_sk.I_MC], ib0[_sk.I_P], ib0[_sk.I_MI] = key
+        ib0[_sk.I_N], ib0[_sk.I_R], ib0[_sk.I_MC], ib0[_sk.I_P], ib0[_sk.I_MI] = key[:5]
         ib0[_sk.I_TRIAL], ib0[_sk.I_SOC] = 1, 2
-        ib0[_sk.I_LAY:_sk.I_LAY + 14] = lay
+        ib0[_sk.I_LAY:_sk.I_LAY + _sk.N_LAY] = lay
         self.ib = ib0.copy()
-        self.ib0_stationary = ib0.copy()
-        self.ib0_stationary[_sk.I_MODE] = 1
         self.sense: dict[int, NDArray[np.int32]] = {}
         self.S = int(_sk.slot_size(n, R, mc, P))
         self.slot0 = int(lay[_sk.L_SLOTS])
@@ -429,6 +495,30 @@ class _Workspace:
         self.bu, self.bl = view(_sk.L_BU, n + R), view(_sk.L_BL, n + R)
         self.hist = view(_sk.L_HIST, key[4] + 2)
         self.B_out = view(_sk.L_BOUT, n * n).reshape(n, n)
+        fn, settings = _direct_daqp()
+        if fn:
+            # The kernel calls DAQP itself: structs in the template's memory, pointing at
+            # this workspace's buffers (which live as long as it does).
+            self.sense_flags = np.zeros(n + R, dtype=np.intc)
+            self.sense_flags[n:n + me] = 5                  # equality rows
+            addr = fb.ctypes.data
+            prob = _DAQPProblem(
+                n=n, m=0, ms=n, H=addr + 8 * int(lay[_sk.L_HQ]),
+                f=addr + 8 * int(lay[_sk.L_GQ]), A=None,
+                bupper=addr + 8 * int(lay[_sk.L_BU]), blower=addr + 8 * int(lay[_sk.L_BL]),
+                sense=self.sense_flags.ctypes.data, break_points=None, nh=0,
+                problem_type=0)
+            res = _DAQPResult(x=addr + 8 * int(lay[_sk.L_QX]),
+                              lam=addr + 8 * int(lay[_sk.L_QLAM]))
+            ib0[_sk.I_QPPROB:_sk.I_QPPROB + 10] = _struct_words(prob)
+            ib0[_sk.I_QPSET:_sk.I_QPSET + 17] = _struct_words(settings)
+            ib0[_sk.I_QPRES:_sk.I_QPRES + 8] = _struct_words(res)
+            ib0[_sk.I_QPFN] = fn
+            ib0[_sk.I_QPA] = addr + 8 * int(lay[_sk.L_AQ])
+            ib0[_sk.I_QPBASE] = self.ib.ctypes.data
+            self.ib[:] = ib0
+        self.ib0_stationary = ib0.copy()
+        self.ib0_stationary[_sk.I_MODE] = 1
 
 
 _WS = threading.local()

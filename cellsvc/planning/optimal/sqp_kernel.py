@@ -27,6 +27,9 @@ layouts below), so a call passes a few arrays instead of dozens of objects.
 from __future__ import annotations
 
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from cellsvc.jit import njit
@@ -54,8 +57,17 @@ I_ELASTIC, I_HASXN, I_NHIST, I_B0, I_MQ = range(8, 13)
 I_N, I_R, I_MC, I_P, I_MI = range(13, 18)   # n, max rows, cost rows, pairs, max_iter
 I_MODE = 18                                  # 0: flange tool, 1: stationary tool
 I_SLOT = 20                                  # per slot s: m (near pairs), ns (soft rows)
-I_LAY = 26                                   # the 14 offsets of layout()
-IBUF_SIZE = 40
+I_LAY = 26                                   # the N_LAY offsets of layout()
+# DAQP called from the kernel (0.11's C API; see solver._direct_daqp): its function
+# address, then its DAQPProblem (80 bytes), DAQPSettings (136) and DAQPResult (64) in
+# ibuf's own memory, 8 bytes per entry. 0 at I_QPFN: DAQP is called from Python.
+I_QPFN = 42
+I_QPA = 43                                   # address of the A_q region
+I_QPBASE = 44                                # address of ibuf itself
+I_QPPROB = 45
+I_QPSET = I_QPPROB + 10
+I_QPRES = I_QPSET + 17
+IBUF_SIZE = I_QPRES + 8
 # Phases: what the next call's inputs are.
 PH_INIT_EVAL, PH_QP, PH_ELASTIC, PH_LS_EVAL, PH_SOC_EVAL = range(5)
 
@@ -74,6 +86,50 @@ OPTS_SIZE = 13
 # ci (int64): k, P, njoints, nv, meta (12), fi (k), pair links (P x 2), self flags (P),
 # joint support columns (njoints x nv).
 CI_HEAD = 4
+
+
+@intrinsic
+def _c_call3(typingctx, fn, a, b, c):  # type: ignore[no-untyped-def]
+    """Call the C function at address ``fn`` as ``void fn(void*, void*, void*)`` with
+    three addresses (int64). An intrinsic, so the kernel stays cacheable: the address is
+    an argument, not a constant baked into the code."""
+    sig = types.void(types.int64, types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        vp = ir.IntType(8).as_pointer()
+        fnty = ir.FunctionType(ir.VoidType(), [vp, vp, vp])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(f, [builder.inttoptr(x, vp) for x in args[1:]])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@njit
+def _daqp(fb: FloatArray, ib: IntArray, lay: IntArray, m: int) -> int:
+    """daqp_quadprog on the QP buffers, as daqp.solve sets it up (n + m constraints, the
+    first n simple bounds; no A when m == 0); returns the exit flag, x and the
+    multipliers in the L_QX / L_QLAM regions."""
+    n = ib[I_N]
+    ib[I_QPPROB] = n | ((n + m) << 32)          # int n, int m
+    ib[I_QPPROB + 1] = n                        # int ms (and padding)
+    ib[I_QPPROB + 4] = 0 if m == 0 else ib[I_QPA]         # double* A
+    for k in range(2, 8):                       # result: fval .. setup_time zeroed
+        ib[I_QPRES + k] = 0
+    base = ib[I_QPBASE]
+    # daqp_quadprog(DAQPResult*, DAQPProblem*, DAQPSettings*)
+    _c_call3(ib[I_QPFN], base + 8 * I_QPRES, base + 8 * I_QPPROB, base + 8 * I_QPSET)
+    flag = ib[I_QPRES + 4] & 0xFFFFFFFF         # int exitflag (low half, two's complement)
+    if flag >= 0x80000000:
+        flag -= 0x100000000
+    return flag
+
+
+@njit
+def daqp_direct(fb: FloatArray, ib: IntArray, m: int) -> int:
+    """:func:`_daqp` on a workspace's QP buffers (``m`` rows), for the test that checks it
+    against daqp.solve."""
+    return _daqp(fb, ib, ib[I_LAY:I_LAY + N_LAY], m)
 
 
 @njit
@@ -110,24 +166,23 @@ def slot_size(n: int, R: int, mc: int, P: int) -> int:
 @njit
 def layout(n: int, R: int, mc: int, P: int, MI: int) -> IntArray:
     """Offsets in fbuf: slots 0..2, B, p, lam, xn_full, x_req, H_q, g_q, A_q, bu, bl, hist,
-    B_out, and the total size."""
+    B_out, DAQP's x and multipliers, and the total size."""
     S = slot_size(n, R, mc, P)
-    o = np.empty(13, dtype=np.int64)
+    o = np.empty(N_LAY, dtype=np.int64)
     k = F_HEAD
     o[0] = k                     # slot 0 (slots s at o[0] + s * S)
     k += 3 * S
-    sizes = (n * n, n, R, n, n, n * n, n, R * n, n + R, n + R, MI + 2, n * n)
-    for i in range(12):
+    sizes = (n * n, n, R, n, n, n * n, n, R * n, n + R, n + R, MI + 2, n * n, n, n + R)
+    for i in range(N_LAY - 2):
         o[1 + i] = k
         k += sizes[i]
-    out = np.empty(14, dtype=np.int64)
-    out[:13] = o
-    out[13] = k
-    return out
+    o[N_LAY - 1] = k
+    return o
 
 
 L_SLOTS, L_B, L_P, L_LAM, L_XNF, L_XREQ, L_HQ, L_GQ, L_AQ, L_BU, L_BL, L_HIST, L_BOUT, \
-    L_SIZE = range(14)
+    L_QX, L_QLAM, L_SIZE = range(16)
+N_LAY = 16
 
 
 @njit
@@ -239,7 +294,11 @@ def _start_iteration(fb: FloatArray, ib: IntArray, lay: IntArray, meta: IntArray
     qp_bounds(x, lb, ub, fb[F_TRUST], c[:me], c[me:m], bu, bl)
     ib[I_MQ] = m
     ib[I_PHASE] = PH_QP
-    return ACT_QP
+    if ib[I_QPFN] == 0:
+        return ACT_QP
+    flag = _daqp(fb, ib, lay, m)
+    return _answer(fb, ib, lay, meta, opts, lb, ub, fb[lay[L_QX]:lay[L_QX] + n],
+                   fb[lay[L_QLAM]:lay[L_QLAM] + n + m], flag)
 
 
 @njit
@@ -432,7 +491,7 @@ def sqp_eval(fb: FloatArray, ib: IntArray, cf: FloatArray, ci: IntArray, pose: F
     """Take the evaluation asked for (the kinematics at x_req: Hraw, Jraw and the world
     joint Jacobians Jw; the narrow phase's d, status, wit) and advance to the next
     request."""
-    lay = ib[I_LAY:I_LAY + 14]
+    lay = ib[I_LAY:I_LAY + N_LAY]
     K, opts, scale, w_soft, meta, fi, plink, selfp, support = _consts(cf, ci)
     lb, ub = _bounds(ib, meta, pose)
     n = ib[I_N]
@@ -478,9 +537,17 @@ def sqp_answer(fb: FloatArray, ib: IntArray, cf: FloatArray, ci: IntArray,
     """Take the QP's answer (PH_QP: DAQP's x ``u``, its multipliers ``lam_in``, bounds
     first, and exit ``flag``; PH_ELASTIC: the elastic step ``u``) and advance to the next
     request."""
-    lay = ib[I_LAY:I_LAY + 14]
-    _K, opts, _scale, _w_soft, meta, _fi, _plink, _selfp, _support = _consts(cf, ci)
+    lay = ib[I_LAY:I_LAY + N_LAY]
+    meta = ci[CI_HEAD:CI_HEAD + 12]
+    opts = cf[32:32 + OPTS_SIZE]
     lb, ub = _bounds(ib, meta, pose)
+    return _answer(fb, ib, lay, meta, opts, lb, ub, u, lam_in, flag)
+
+
+@njit
+def _answer(fb: FloatArray, ib: IntArray, lay: IntArray, meta: IntArray,
+            opts: FloatArray, lb: FloatArray, ub: FloatArray, u: FloatArray,
+            lam_in: FloatArray, flag: int) -> int:
     n = ib[I_N]
     ph = ib[I_PHASE]
     cur = ib[I_CUR]
@@ -576,6 +643,7 @@ def warm_up() -> None:
     for fn, args in (
             (sqp_eval, (f1, i1, f1, i1, f1, f2, f2, jw, f1, np.zeros(2, dtype=np.int8), f2)),
             (sqp_eval_free, (f1, i1, f1, i1, f1, f2, f2)),
+            (daqp_direct, (f1, i1, 0)),
             (sqp_answer, (f1, i1, f1, i1, f1, f1, f1, 0)),
             (pack_constants, (np.zeros((2, 4, 4)), f1, f1, f1, i1, i1,
                               np.zeros((2, 2), dtype=np.int64), b1, b2)),
