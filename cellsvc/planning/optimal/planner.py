@@ -91,6 +91,10 @@ class Context:
         self.use_col = use_col
         self.kin.joint_jacobians = use_col   # nothing else reads the joints' Jacobians
         self.segment = setup.segment_of
+        # PoseTarget's per-pose constants for the whole path (R_M^P, origin of M in P).
+        self._H = np.asarray(self.path.poses, dtype=float)
+        self._R_MP = np.ascontiguousarray(self._H[:, :3, :3].transpose(0, 2, 1))
+        self._p_PM = np.ascontiguousarray(self._H[:, :3, 3])
         self._terms: dict[int, TermSet] = {}
         self.sqp = SQPOptions(max_iter=opts["max_iter"], constraint_tol=opts["constraint_tol"],
                               trust=opts["trust"])
@@ -114,7 +118,8 @@ class Context:
         if step is not None:
             lb = np.maximum(lb, q_ref - step)
             ub = np.minimum(ub, q_ref + step)
-        target = PoseTarget(self.path.poses[k], q_ref, k)
+        target = PoseTarget.with_constants(self._H[k], q_ref, k, self._R_MP[k],
+                                           self._p_PM[k])
         return PoseProblem(self.terms(int(self.segment[k])), target, self.kin, self.checker,
                            lb, ub, self.opts["collision_margin"], engine=self.opts["engine"])
 

@@ -58,6 +58,15 @@ class PoseTarget:
         self.R_MP = np.ascontiguousarray(np.asarray(self.H_P_M, dtype=float)[:3, :3].T)
         self.p_PM = np.ascontiguousarray(np.asarray(self.H_P_M, dtype=float)[:3, 3])
 
+    @classmethod
+    def with_constants(cls, H_P_M: FloatArray, q_ref: FloatArray, index: int,
+                       R_MP: FloatArray, p_PM: FloatArray) -> PoseTarget:
+        """A target whose R_MP / p_PM were computed for the whole path at once (the
+        same values as __post_init__'s; a series builds one target per pose and start)."""
+        t = cls.__new__(cls)
+        t.H_P_M, t.q_ref, t.index, t.R_MP, t.p_PM = H_P_M, q_ref, index, R_MP, p_PM
+        return t
+
 
 class PoseEval:
     """Quantities at one point q for one pose target, each computed once.
