@@ -538,7 +538,7 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
     else:
         td = time.perf_counter()
         offsets = np.concatenate([[0], np.cumsum(counts)])
-        ec = deviation_rate_cost(nodes["dev_all"][samp], st.poses, opts)
+        ec = deviation_rate_cost(nodes["dev_all"], st.poses, opts, sample=samp)
         if compiled:
             idx, dead_at, gap, best = ladder_dp_compiled(
                 Qn, pen, offsets, opts["q_dist"], float(opts["motion_weight"]), edge_cost=ec,
@@ -601,14 +601,18 @@ def _prune_colliding(nodes: dict[str, Any], checker: Any, robot: Any, process: P
 class DeviationRateCost:
     """Edge cost/filter on the deviation change between adjacent poses (see GraphOptions):
     ``f(k, i, j) -> (extra cost, keep)`` for edges from global node i (pose k - 1) to j.
-    Its parameters (``scaled``, ``ds``, ``w``, ``cap``) are what the compiled DP fuses."""
+    Its parameters (``scaled``, ``ds``, ``w``, ``cap``) are what the compiled DP fuses;
+    ``rows``/``sample`` (optional, ``scaled == rows[sample]``) name the deviation sample of
+    every node, so the compiled DP looks the rate up per sample pair."""
 
-    def __init__(self, scaled: np.ndarray, ds: np.ndarray, w: float, cap: float | None
-                 ) -> None:
+    def __init__(self, scaled: np.ndarray, ds: np.ndarray, w: float, cap: float | None,
+                 rows: np.ndarray | None = None, sample: np.ndarray | None = None) -> None:
         self.scaled = scaled
         self.ds = ds
         self.w = w
         self.cap = cap
+        self.rows = rows
+        self.sample = sample
 
     def __call__(self, k: int, i: np.ndarray, j: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -621,10 +625,11 @@ class DeviationRateCost:
         return self.w * step2 / self.ds[k - 1], keep
 
 
-def deviation_rate_cost(dev: np.ndarray, poses: np.ndarray, opts: dict[str, Any]
-                        ) -> DeviationRateCost | None:
+def deviation_rate_cost(dev: np.ndarray, poses: np.ndarray, opts: dict[str, Any],
+                        sample: np.ndarray | None = None) -> DeviationRateCost | None:
     """The deviation-rate edge cost of the options (None when off): pays
-    ``w * |d dev|^2 / ds`` per edge (translations scaled by 10 / m, rotations wrapped)."""
+    ``w * |d dev|^2 / ds`` per edge (translations scaled by 10 / m, rotations wrapped).
+    ``dev`` per node, or per sample with ``sample`` the sample of every node."""
     w = float(opts.get("deviation_rate_weight") or 0.0)
     cap = opts.get("max_deviation_rate")
     if w <= 0 and cap is None:
@@ -635,60 +640,71 @@ def deviation_rate_cost(dev: np.ndarray, poses: np.ndarray, opts: dict[str, Any]
     c = np.einsum("nij,nij->n", P[:-1, :3, :3], P[1:, :3, :3])
     ds = np.maximum(ds + 0.1 * np.arccos(np.clip((c - 1.0) / 2.0, -1.0, 1.0)), 1e-4)
     scaled = np.asarray(dev, float) * np.array([10.0, 10.0, 10.0, 1.0, 1.0, 1.0])
-    return DeviationRateCost(scaled, ds, w, None if cap is None else float(cap))
+    cap_f = None if cap is None else float(cap)
+    if sample is None:
+        return DeviationRateCost(scaled, ds, w, cap_f)
+    # row products first, then the gather: the same bits as scaling the gathered rows
+    return DeviationRateCost(scaled[sample], ds, w, cap_f, rows=scaled, sample=sample)
+
+
+# Distinct deviation samples up to which the compiled DP tabulates the rate per sample pair
+# (U^2 doubles: 8 MB at 1024); beyond, it computes it per edge.
+_MAX_RATE_TABLE = 1024
 
 
 def _dp_threaded(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
-                 mw: float, scaled: np.ndarray, n_trans: int, ds: np.ndarray, w: float,
-                 cap: float, rate: bool, use_cap: bool, back: np.ndarray, last: np.ndarray,
+                 mw: float, sid: np.ndarray, rows: np.ndarray, tbl: np.ndarray,
+                 use_tbl: bool, n_trans: int, ds: np.ndarray, w: float, cap: float,
+                 rate: bool, use_cap: bool, back: np.ndarray, last: np.ndarray,
                  threads: int) -> tuple[int, int, float, int]:
     """:func:`cellsvc.planning.graph_kernel.ladder_dp_kernel` (same outputs) with every
-    rung's successors split over ``threads`` (the pull kernel, nogil): each successor's
-    minimum is its own, so the split changes nothing in the result."""
+    rung's successors split over ``threads`` (nogil kernels) after one shared
+    :func:`~cellsvc.planning.graph_kernel.rung_prep`: each successor's minimum is its own,
+    so the split changes nothing in the result."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from cellsvc.planning.graph_kernel import _GRID_AXES, _MAX_CELLS_PER_AXIS, rung_pair_pull
+    from cellsvc.planning import graph_kernel as gk
 
     K = len(offsets) - 1
     nmax = int(np.diff(offsets).max())
     dof = Q.shape[1]
-    bufs = [(np.empty(nmax, dtype=np.int64),
-             np.empty(_MAX_CELLS_PER_AXIS ** _GRID_AXES + 1, dtype=np.int64),
-             np.empty(nmax, dtype=np.int64), np.empty((nmax, dof)), np.empty((nmax, 6)))
-            for _ in range(threads)]
+    ncell_max = gk._MAX_CELLS_PER_AXIS ** gk._GRID_AXES + 1
+    gf, gi = np.empty(6), np.empty(7, dtype=np.int64)
+    cell_of, cell_start = np.empty(nmax, dtype=np.int64), np.empty(ncell_max, dtype=np.int64)
+    order, acost = np.empty(nmax, dtype=np.int64), np.empty(nmax)
+    aq, asid, cmin = np.empty((nmax, dof)), np.empty(nmax, dtype=np.int64), np.empty(ncell_max)
+    grid = (gf, gi, cell_start, order, acost, aq, asid, cmin)
     new = np.empty(nmax)
     best_i = np.empty(nmax, dtype=np.int64)
     prune = mw >= 0.0 and w >= 0.0
     back[:] = -1
-    cost = np.ascontiguousarray(pen[offsets[0]:offsets[1]], dtype=float)
+    cost = np.empty(nmax)
+    cost[:offsets[1] - offsets[0]] = pen[offsets[0]:offsets[1]]
     with ThreadPoolExecutor(threads - 1) as ex:
         for k in range(1, K):
             a0, b0, b1 = int(offsets[k - 1]), int(offsets[k]), int(offsets[k + 1])
-            cuts = np.linspace(0, b1 - b0, threads + 1).astype(np.int64)
+            nb = b1 - b0
             ds_k = float(ds[k - 1]) if rate else 1.0
+            gk.rung_prep(Q, a0, b0, cost, q_dist, sid, gf, gi, cell_of, cell_start, order,
+                         acost, aq, asid, cmin)
 
-            def part(t: int, a0: int = a0, b0: int = b0, b1: int = b1, ds_k: float = ds_k,
-                     cost: np.ndarray = cost, cuts: np.ndarray = cuts
+            def part(t: int, b0: int = b0, nb: int = nb, ds_k: float = ds_k
                      ) -> tuple[int, int, float]:
-                return rung_pair_pull(Q, a0, b0, b0, int(cuts[t]), int(cuts[t + 1]), cost,
-                                      q_dist, mw, scaled, n_trans, ds_k, w, cap, rate,
-                                      use_cap, new, best_i, *bufs[t], prune)
+                return gk.rung_pull(Q, b0, nb * t // threads, nb * (t + 1) // threads,
+                                    q_dist, mw, sid, rows, tbl, use_tbl, n_trans, ds_k, w,
+                                    cap, rate, use_cap, *grid, new, best_i, prune)
 
             futs = [ex.submit(part, t) for t in range(1, threads)]
             res = [part(0)] + [f.result() for f in futs]
             ne = sum(r[0] for r in res)
             nk = sum(r[1] for r in res)
             if ne == 0 or nk == 0:
-                last[:b0 - a0] = cost
+                last[:b0 - a0] = cost[:b0 - a0]
                 return (1 if ne == 0 else 2), k - 1, min(r[2] for r in res), -1
-            nb = b1 - b0
-            bi = best_i[:nb]
-            reached = bi >= 0
-            back[b0:b1][reached] = a0 + bi[reached]
-            cost = new[:nb] + pen[b0:b1]
-    nl = len(cost)
-    last[:nl] = cost
-    return 0, K - 1, 0.0, int(np.argmin(cost))
+            gk.rung_apply(pen, a0, b0, b1, new, best_i, back, cost)
+    nl = int(offsets[K] - offsets[K - 1])
+    last[:nl] = cost[:nl]
+    return 0, K - 1, 0.0, int(np.argmin(cost[:nl]))
 
 
 def ladder_dp_compiled(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
@@ -698,28 +714,38 @@ def ladder_dp_compiled(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_di
     (:mod:`cellsvc.planning.graph_kernel`): one kernel call, or with ``threads`` > 1 each
     rung split over threads (the same result); the edge cost can only be a
     :class:`DeviationRateCost` (or None)."""
-    from cellsvc.planning.graph_kernel import ladder_dp_kernel
+    from cellsvc.planning.graph_kernel import ladder_dp_kernel, rate_table
 
     Q = np.ascontiguousarray(Q, dtype=float)
     pen = np.ascontiguousarray(pen, dtype=float)
     offsets = np.ascontiguousarray(offsets, dtype=np.int64)
     K = len(offsets) - 1
     rate = edge_cost is not None
-    if rate:
-        full = np.asarray(edge_cost.scaled, dtype=float)
-        # Deviation columns that are zero on every node add exact zeros to the rate sum:
+    tbl = np.zeros((1, 1))
+    use_tbl = False
+    if edge_cost is not None:
+        if edge_cost.sample is not None and edge_cost.rows is not None:
+            full = np.asarray(edge_cost.rows, dtype=float)
+            sid = np.ascontiguousarray(edge_cost.sample, dtype=np.int64)
+        else:
+            full = np.asarray(edge_cost.scaled, dtype=float)
+            sid = np.arange(len(Q), dtype=np.int64)
+        # Deviation columns that are zero on every row add exact zeros to the rate sum:
         # leave them out (translations first, then the wrapped rotations).
         act = np.flatnonzero(np.any(full != 0.0, axis=0))
-        scaled = np.ascontiguousarray(full[:, act])
+        rows = np.ascontiguousarray(full[:, act])
         n_trans = int(np.sum(act < 3))
+        if edge_cost.sample is not None and len(rows) <= _MAX_RATE_TABLE:
+            tbl, use_tbl = rate_table(rows, n_trans), True
         ds = np.ascontiguousarray(edge_cost.ds, dtype=float)
         w, cap = float(edge_cost.w), edge_cost.cap
     else:
-        scaled, n_trans, ds, w, cap = np.zeros((0, 6)), 0, np.ones(1), 0.0, None
+        sid, rows = np.zeros(len(Q), dtype=np.int64), np.zeros((1, 0))
+        n_trans, ds, w, cap = 0, np.ones(1), 0.0, None
     back = np.empty(len(Q), dtype=np.int64)
     nmax = int(np.diff(offsets).max()) if K else 0
     last = np.empty(max(nmax, 1))
-    args = (float(q_dist), float(motion_weight), scaled, n_trans, ds, w,
+    args = (float(q_dist), float(motion_weight), sid, rows, tbl, use_tbl, n_trans, ds, w,
             0.0 if cap is None else float(cap), rate, cap is not None)
     if threads > 1 and K > 1:
         status, k_last, vmin, jbest = _dp_threaded(Q, pen, offsets, *args, back, last, threads)
@@ -851,6 +877,10 @@ def warm_up_kernels() -> None:
     ec.scaled[1, 5] = 0.1  # a deviation column in use
     ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec)
     ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=ec, threads=2)
+    rows = np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.1]])  # per-sample rows: the rate table
+    ladder_dp_compiled(Q, np.zeros(3), off, 0.5, 1.0, edge_cost=DeviationRateCost(
+        rows[np.zeros(3, dtype=np.int64)], np.ones(1), 1e-2, None, rows=rows,
+        sample=np.zeros(3, dtype=np.int64)))
     P = np.zeros((1, 3))
     segment_box_distance_kernel(P, P + 1.0, np.eye(3), np.zeros(3), np.ones(3), 2)
     i1, f1, b1 = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1, dtype=np.bool_)

@@ -1,19 +1,19 @@
 """Compiled ladder DP (``GraphOptions.engine="compiled"``): the whole min-plus pass in one
 numba call, the numpy :func:`cellsvc.planning.graph.ladder_dp` kept as the reference.
 
-Per rung pair the edges (||dq||_2 < q_dist) come from a uniform grid over the three joint
-coordinates of largest spread in the successor rung (cells >= q_dist wide, so an edge joins
-only neighbouring cells: 27 cells per predecessor); each candidate is tested, costed (motion,
-deviation rate, optional cap) and folded into the group minimum of its successor at once, so
-no edge array is ever built. Predecessors are visited cheapest first, and a successor (or
-a whole cell) already holding a value below the predecessor's cost is skipped: with
-non-negative edge costs such an edge can neither win nor tie, so the pruning is exact. The
-arithmetic is the reference's, term by term (distances as
+Per rung pair the reached predecessors go into a uniform grid over their three joint
+coordinates of largest spread (cells >= q_dist wide, so an edge joins only neighbouring
+cells: 27 cells per successor), cheapest first in every cell (:func:`rung_prep`, once per
+step, shared by the threads). Every successor then pulls its minimum
+(:func:`rung_pull`): each candidate is tested, costed (motion, deviation rate, optional
+cap) and folded in at once, so no edge array is ever built. With non-negative edge costs a
+candidate whose lower bound (predecessor cost + motion to its cell box + its rate term,
+looked up per sample pair) already exceeds the successor's best so far can neither win nor
+tie: skipping it is exact. The arithmetic is the reference's, term by term (distances as
 sqrt of the sequential sum of squares, as the KD-tree computes them; the cost terms in the
-reference's order), and the group minimum keeps its tie-break (smallest predecessor index),
-so both engines return the same path.
+reference's order), and the minimum keeps its tie-break (smallest predecessor index), so
+both engines return the same path.
 """
-
 from __future__ import annotations
 
 import math
@@ -42,225 +42,80 @@ def _wrap(x: float) -> float:
 
 
 @njit
-def _rung_pair(Q: np.ndarray, a0: int, a1: int, b0: int, b1: int, cost: np.ndarray,
-               pen: np.ndarray, q_dist: float, mw: float, scaled: np.ndarray, n_trans: int,
-               ds_k: float,
-               w: float, cap: float, rate: bool, use_cap: bool, new: np.ndarray,
-               best_i: np.ndarray, order: np.ndarray, cell_start: np.ndarray,
-               cell_of: np.ndarray, bq: np.ndarray, bs: np.ndarray, cell_max: np.ndarray,
-               prune: bool) -> tuple[int, int, float]:
-    """One DP step a-rung -> b-rung: fills new[:nb] (group minimum, inf if unreached) and
-    best_i[:nb] (local predecessor, -1); returns (edges, kept edges, smallest edge length)."""
-    dof = Q.shape[1]
-    nb = b1 - b0
-    ga = min(_GRID_AXES, dof)
-    # The grid axes: largest spread of the b rung (the order of equal spreads is fixed).
-    lo = np.empty(dof)
-    hi = np.empty(dof)
-    for c in range(dof):
-        lo[c] = np.inf
-        hi[c] = -np.inf
-    for b in range(b0, b1):
-        for c in range(dof):
-            x = Q[b, c]
-            if x < lo[c]:
-                lo[c] = x
-            if x > hi[c]:
-                hi[c] = x
-    axes = np.empty(ga, dtype=np.int64)
-    used = np.zeros(dof, dtype=np.bool_)
-    for g in range(ga):
-        best_c = -1
-        best_sp = -1.0
-        for c in range(dof):
-            if not used[c] and hi[c] - lo[c] > best_sp:
-                best_sp = hi[c] - lo[c]
-                best_c = c
-        used[best_c] = True
-        axes[g] = best_c
-    h = np.empty(ga)
-    n = np.empty(ga, dtype=np.int64)
-    ncell = 1
-    for g in range(ga):
-        sp = hi[axes[g]] - lo[axes[g]]
-        # A hair wider than q_dist: an edge's coordinates then never land two cells apart
-        # by rounding of the cell index.
-        h[g] = max(q_dist * (1.0 + 1e-9), sp / (_MAX_CELLS_PER_AXIS - 1))
-        n[g] = math.floor(sp / h[g]) + 1
-        ncell *= n[g]
-    # Counting sort of the b rung by cell.
-    for c in range(ncell + 1):
-        cell_start[c] = 0
-    for b in range(nb):
-        cid = 0
-        for g in range(ga):
-            ic = math.floor((Q[b0 + b, axes[g]] - lo[axes[g]]) / h[g])
-            ic = min(max(ic, 0), n[g] - 1)
-            cid = cid * n[g] + ic
-        cell_of[b] = cid
-        cell_start[cid + 1] += 1
-    for c in range(ncell):
-        cell_start[c + 1] += cell_start[c]
-    for b in range(nb):
-        cid = cell_of[b]
-        order[cell_start[cid]] = b
-        cell_start[cid] += 1
-    for c in range(ncell, 0, -1):
-        cell_start[c] = cell_start[c - 1]
-    cell_start[0] = 0
-    # The b rung copied in cell order: the candidate loop streams through memory.
-    n_dev = scaled.shape[1]
-    for p in range(nb):
-        b = b0 + order[p]
-        for c in range(dof):
-            bq[p, c] = Q[b, c]
-        if rate:
-            for c in range(n_dev):
-                bs[p, c] = scaled[b, c]
-    qa = np.empty(dof)
-    sa = np.empty(6)
-    r2 = q_dist * q_dist * (1.0 + 1e-12)  # sqrt(s) < q_dist implies s < r2
-
-    for b in range(nb):
-        new[b] = np.inf
-        best_i[b] = -1
-    # Exact pruning: with non-negative edge costs, an edge from a costs at least cost[a],
-    # so a cell whose members all hold a value below cost[a] cannot change (not even by a
-    # tie). cell_max: the largest value held in a cell (-inf empty, inf while any member
-    # is unreached); predecessors visited cheapest first make the test bite early. The
-    # result does not depend on the visiting order (strict minimum, index tie-break).
-    for c in range(ncell):
-        cell_max[c] = np.inf if cell_start[c + 1] > cell_start[c] else -np.inf
-    na = a1 - a0
-    a_order = np.argsort(cost[:na])
-    n_edges = 0
-    n_kept = 0
-    vmin = np.inf
-    ca = np.empty(ga, dtype=np.int64)
-    clo = np.empty(3, dtype=np.int64)
-    chi = np.empty(3, dtype=np.int64)
-    n1 = n[1] if ga > 1 else 1
-    n2 = n[2] if ga > 2 else 1
-    for oa in range(na):
-        ia = a_order[oa]
-        ci = cost[ia]
-        if not math.isfinite(ci):
-            break  # sorted: the rest is unreached too
-        a = a0 + ia
-        empty = False
-        for g in range(ga):
-            x = (Q[a, axes[g]] - lo[axes[g]]) / h[g]
-            if x < -1.0 or x >= n[g] + 1.0:
-                empty = True  # farther than one cell from every b node on this axis
-                break
-            ca[g] = math.floor(x)
-        if empty:
-            continue
-        for c in range(dof):
-            qa[c] = Q[a, c]
-        if rate:
-            for c in range(n_dev):
-                sa[c] = scaled[a, c]
-        for g in range(3):
-            if g < ga:
-                clo[g] = max(ca[g] - 1, 0)
-                chi[g] = min(ca[g] + 1, n[g] - 1)
-            else:
-                clo[g] = 0
-                chi[g] = 0
-        for c0 in range(clo[0], chi[0] + 1):
-            for c1 in range(clo[1], chi[1] + 1):
-                for c2 in range(clo[2], chi[2] + 1):
-                    cid = (c0 * n1 + c1) * n2 + c2
-                    if prune and ci > cell_max[cid]:
-                        continue
-                    grow = False
-                    for p in range(cell_start[cid], cell_start[cid + 1]):
-                        jb = order[p]
-                        if prune and ci > new[jb]:
-                            continue  # the same test for one successor
-                        s = 0.0
-                        for c in range(dof):
-                            t = qa[c] - bq[p, c]
-                            s += t * t
-                        if s >= r2:
-                            continue
-                        v = math.sqrt(s)
-                        if not v < q_dist:
-                            continue
-                        n_edges += 1
-                        if v < vmin:
-                            vmin = v
-                        tot = ci + mw * v
-                        if rate:
-                            if prune and tot > new[jb]:
-                                continue  # loses whatever its rate cost (new[jb] is finite)
-                            step2 = 0.0
-                            for c in range(n_trans):
-                                d = bs[p, c] - sa[c]
-                                step2 += d * d
-                            for c in range(n_trans, n_dev):
-                                d = _wrap((bs[p, c] - sa[c]) + np.pi) - np.pi
-                                step2 += d * d
-                            if use_cap and not math.sqrt(step2) <= cap * ds_k + 1e-12:
-                                continue
-                            tot = tot + w * step2 / ds_k
-                        n_kept += 1
-                        # Group minimum; ties -> smallest predecessor index (the reference's).
-                        if tot < new[jb]:
-                            if new[jb] == cell_max[cid]:
-                                grow = True  # the cell's largest value fell: recompute
-                            new[jb] = tot
-                            best_i[jb] = ia
-                        elif tot == new[jb] and ia < best_i[jb]:
-                            best_i[jb] = ia
-                    if grow:
-                        m = -np.inf
-                        for p in range(cell_start[cid], cell_start[cid + 1]):
-                            m = max(m, new[order[p]])
-                        cell_max[cid] = m
-    return n_edges, n_kept, vmin
+def rate_table(rows: np.ndarray, n_trans: int) -> np.ndarray:
+    """step2 of every (successor sample, predecessor sample) pair of the deviation rows
+    (U, n_dev): the kernel's own sum, term by term, so a lookup has the same bits."""
+    U, n_dev = rows.shape
+    tbl = np.empty((U, U))
+    for jb in range(U):
+        for ia in range(U):
+            step2 = 0.0
+            for c in range(n_trans):
+                d = rows[jb, c] - rows[ia, c]
+                step2 += d * d
+            for c in range(n_trans, n_dev):
+                d = _wrap((rows[jb, c] - rows[ia, c]) + np.pi) - np.pi
+                step2 += d * d
+            tbl[jb, ia] = step2
+    return tbl
 
 
 @njit
-def rung_pair_pull(Q: np.ndarray, a0: int, a1: int, b0: int, jlo: int, jhi: int,
-                   cost: np.ndarray, q_dist: float, mw: float, scaled: np.ndarray,
-                   n_trans: int, ds_k: float, w: float, cap: float, rate: bool, use_cap: bool,
-                   new: np.ndarray, best_i: np.ndarray, order: np.ndarray,
-                   cell_start: np.ndarray, cell_of: np.ndarray, aq: np.ndarray,
-                   as_: np.ndarray, prune: bool) -> tuple[int, int, float]:
-    """One DP step for the successors b0 + [jlo, jhi) (a thread's share; buffers its own):
-    the reached predecessors in a grid (cells >= q_dist on the three axes of largest
-    spread), cheapest first in every cell, so a cell's scan stops at the first predecessor
-    dearer than b's best so far (edge costs >= 0: it can neither win nor tie). Writes
-    new[jlo:jhi], best_i[jlo:jhi]; returns (edges, kept edges, smallest edge length)."""
+def _step2(rows: np.ndarray, n_trans: int, sb: int, sa: int) -> float:
+    """The deviation step^2 between samples sa -> sb (wrapped rotations), :func:`rate_table`'s
+    sum."""
+    step2 = 0.0
+    for c in range(n_trans):
+        d = rows[sb, c] - rows[sa, c]
+        step2 += d * d
+    for c in range(n_trans, rows.shape[1]):
+        d = _wrap((rows[sb, c] - rows[sa, c]) + np.pi) - np.pi
+        step2 += d * d
+    return step2
+
+
+@njit
+def rung_prep(Q: np.ndarray, a0: int, a1: int, cost: np.ndarray, q_dist: float,
+              sid: np.ndarray, gf: np.ndarray, gi: np.ndarray, cell_of: np.ndarray,
+              cell_start: np.ndarray, order: np.ndarray, acost: np.ndarray, aq: np.ndarray,
+              asid: np.ndarray, cmin: np.ndarray) -> int:
+    """The predecessor side of one DP step, shared by every thread of the step: a uniform
+    grid over the rung's joint values (cells >= q_dist on the three axes of largest spread;
+    gf = lo[3], h[3]; gi = axes[3], n[3], cell count), the reached predecessors per cell
+    cheapest first (order: local index; acost, aq, asid: cost, joint values, sample id in
+    that order; cmin: the cheapest cost per cell). Returns the number reached."""
     dof = Q.shape[1]
     na = a1 - a0
     ga = min(_GRID_AXES, dof)
-    a_order = np.argsort(cost[:na])  # unreached (inf) last
-    n_alive = 0
-    while n_alive < na and math.isfinite(cost[a_order[n_alive]]):
-        n_alive += 1
-    if n_alive == 0:
-        for jb in range(jlo, jhi):
-            new[jb] = np.inf
-            best_i[jb] = -1
-        return 0, 0, np.inf
     lo = np.empty(dof)
     hi = np.empty(dof)
     for c in range(dof):
         lo[c] = np.inf
         hi[c] = -np.inf
-    for o in range(n_alive):
-        a = a0 + a_order[o]
+    n_alive = 0
+    for ia in range(na):
+        if not math.isfinite(cost[ia]):
+            continue
+        n_alive += 1
         for c in range(dof):
-            x = Q[a, c]
+            x = Q[a0 + ia, c]
             if x < lo[c]:
                 lo[c] = x
             if x > hi[c]:
                 hi[c] = x
-    axes = np.zeros(3, dtype=np.int64)
+    for g in range(3):
+        gi[g] = 0
+        gi[3 + g] = 1
+        gf[g] = 0.0
+        gf[3 + g] = 1.0
+    if n_alive == 0:
+        gi[6] = 1
+        cell_start[0] = 0
+        cell_start[1] = 0
+        cmin[0] = np.inf
+        return 0
     used = np.zeros(dof, dtype=np.bool_)
+    ncell = 1
     for g in range(ga):
         best_c = -1
         best_sp = -1.0
@@ -269,142 +124,221 @@ def rung_pair_pull(Q: np.ndarray, a0: int, a1: int, b0: int, jlo: int, jhi: int,
                 best_sp = hi[c] - lo[c]
                 best_c = c
         used[best_c] = True
-        axes[g] = best_c
-    h = np.ones(3)
-    n = np.ones(3, dtype=np.int64)
-    ncell = 1
-    for g in range(ga):
-        sp = hi[axes[g]] - lo[axes[g]]
-        h[g] = max(q_dist * (1.0 + 1e-9), sp / (_MAX_CELLS_PER_AXIS - 1))
-        n[g] = math.floor(sp / h[g]) + 1
-        ncell *= n[g]
-    # Stable counting sort of the cost-sorted predecessors by cell: cheapest first per cell.
+        gi[g] = best_c
+        # A hair wider than q_dist: an edge's coordinates then never land two cells apart
+        # by rounding of the cell index.
+        h = max(q_dist * (1.0 + 1e-9), best_sp / (_MAX_CELLS_PER_AXIS - 1))
+        gf[g] = lo[best_c]
+        gf[3 + g] = h
+        gi[3 + g] = math.floor(best_sp / h) + 1
+        ncell *= gi[3 + g]
+    gi[6] = ncell
+    # Counting sort of the reached predecessors by cell (stable: by index within a cell).
     for c in range(ncell + 1):
         cell_start[c] = 0
-    for o in range(n_alive):
-        a = a0 + a_order[o]
+    for ia in range(na):
+        if not math.isfinite(cost[ia]):
+            cell_of[ia] = -1
+            continue
         cid = 0
         for g in range(ga):
-            ic = math.floor((Q[a, axes[g]] - lo[axes[g]]) / h[g])
-            ic = min(max(ic, 0), n[g] - 1)
-            cid = cid * n[g] + ic
-        cell_of[o] = cid
+            ic = math.floor((Q[a0 + ia, gi[g]] - gf[g]) / gf[3 + g])
+            ic = min(max(ic, 0), gi[3 + g] - 1)
+            cid = cid * gi[3 + g] + ic
+        cell_of[ia] = cid
         cell_start[cid + 1] += 1
     for c in range(ncell):
         cell_start[c + 1] += cell_start[c]
-    for o in range(n_alive):
-        cid = cell_of[o]
-        order[cell_start[cid]] = a_order[o]
-        cell_start[cid] += 1
+    for ia in range(na):
+        cid = cell_of[ia]
+        if cid >= 0:
+            order[cell_start[cid]] = ia
+            cell_start[cid] += 1
     for c in range(ncell, 0, -1):
         cell_start[c] = cell_start[c - 1]
     cell_start[0] = 0
-    n_dev = scaled.shape[1]
+    # Cheapest first within each cell (cells are small: insertion sort; large ones argsort).
+    # The order only decides how early the scans stop, never the result.
+    for c in range(ncell):
+        s0, s1 = cell_start[c], cell_start[c + 1]
+        if s1 - s0 > 32:
+            sub = order[s0:s1].copy()
+            srt = np.argsort(cost[sub])
+            for p in range(s1 - s0):
+                order[s0 + p] = sub[srt[p]]
+        else:
+            for p in range(s0 + 1, s1):
+                ia = order[p]
+                ci = cost[ia]
+                r = p - 1
+                while r >= s0 and cost[order[r]] > ci:
+                    order[r + 1] = order[r]
+                    r -= 1
+                order[r + 1] = ia
+        cmin[c] = cost[order[s0]] if s1 > s0 else np.inf
     for p in range(n_alive):
-        a = a0 + order[p]
+        ia = order[p]
+        acost[p] = cost[ia]
+        asid[p] = sid[a0 + ia]
         for c in range(dof):
-            aq[p, c] = Q[a, c]
-        if rate:
-            for c in range(n_dev):
-                as_[p, c] = scaled[a, c]
-    qb = np.empty(dof)
-    sb = np.empty(6)
+            aq[p, c] = Q[a0 + ia, c]
+    return n_alive
+
+
+# Absolute slack (rad) of the cell-box lower bounds: far above the rounding of the cell
+# index and of the distance sums, far below any distance that matters.
+_BOX_SLACK = 1e-9
+
+
+@njit
+def rung_pull(Q: np.ndarray, b0: int, jlo: int, jhi: int, q_dist: float, mw: float,
+              sid: np.ndarray, rows: np.ndarray, tbl: np.ndarray, use_tbl: bool,
+              n_trans: int, ds_k: float, w: float, cap: float, rate: bool, use_cap: bool,
+              gf: np.ndarray, gi: np.ndarray, cell_start: np.ndarray, order: np.ndarray,
+              acost: np.ndarray, aq: np.ndarray, asid: np.ndarray, cmin: np.ndarray,
+              new: np.ndarray, best_i: np.ndarray, prune: bool) -> tuple[int, int, float]:
+    """One DP step for the successors b0 + [jlo, jhi) against the grid of
+    :func:`rung_prep` (a thread's share: it writes only new[jlo:jhi], best_i[jlo:jhi]).
+    Returns (edges, kept edges, smallest edge length).
+
+    Exact pruning (edge costs >= 0, ``prune``): an edge from a costs at least cost[a] +
+    mw * (distance of b to a's cell box in the grid axes) + its rate term; once that
+    exceeds b's best so far the edge can neither win nor tie. The own cell is scanned
+    first (it holds b's near twins, so the best tightens at once), a cell is skipped on
+    its cheapest member, and a cell's scan stops at the first member past the bound."""
+    dof = Q.shape[1]
+    ga = min(_GRID_AXES, dof)
     r2 = q_dist * q_dist * (1.0 + 1e-12)  # sqrt(s) < q_dist implies s < r2
+    qb = np.empty(dof)
+    ca = np.zeros(3, dtype=np.int64)
+    nn = np.ones(3, dtype=np.int64)
+    # squared box distances per axis and offset -1, 0, +1 (inf: outside the grid)
+    e = np.zeros((3, 3))
     n_edges = 0
     n_kept = 0
     vmin = np.inf
-    ca = np.zeros(3, dtype=np.int64)
-    clo = np.zeros(3, dtype=np.int64)
-    chi = np.zeros(3, dtype=np.int64)
+    for g in range(ga):
+        nn[g] = gi[3 + g]
     for jb in range(jlo, jhi):
         b = b0 + jb
         best = np.inf
         bi = -1
-        empty = n_alive == 0
-        for g in range(ga):
-            x = (Q[b, axes[g]] - lo[axes[g]]) / h[g]
-            if x < -1.0 or x >= n[g] + 1.0:
+        empty = False
+        for g in range(3):
+            if g >= ga:
+                ca[g] = 0
+                e[g, 0] = np.inf
+                e[g, 1] = 0.0
+                e[g, 2] = np.inf
+                continue
+            x = (Q[b, gi[g]] - gf[g]) / gf[3 + g]
+            if x < -1.0 or x >= nn[g] + 1.0:
                 empty = True  # farther than one cell from every predecessor on this axis
                 break
-            ca[g] = math.floor(x)
+            c0 = math.floor(x)
+            ca[g] = c0
+            h = gf[3 + g]
+            dlo = max((x - c0) * h - _BOX_SLACK, 0.0)  # to the cell below
+            dhi = max((c0 + 1 - x) * h - _BOX_SLACK, 0.0)  # to the cell above
+            e[g, 0] = dlo * dlo if c0 - 1 >= 0 and c0 - 1 < nn[g] else np.inf
+            e[g, 1] = 0.0 if c0 >= 0 and c0 < nn[g] else np.inf
+            e[g, 2] = dhi * dhi if c0 + 1 >= 0 and c0 + 1 < nn[g] else np.inf
         if not empty:
             for c in range(dof):
                 qb[c] = Q[b, c]
-            if rate:
-                for c in range(n_dev):
-                    sb[c] = scaled[b, c]
-            for g in range(ga):
-                clo[g] = max(ca[g] - 1, 0)
-                chi[g] = min(ca[g] + 1, n[g] - 1)
-            for c0 in range(clo[0], chi[0] + 1):
-                for c1 in range(clo[1], chi[1] + 1):
-                    for c2 in range(clo[2], chi[2] + 1):
-                        cid = (c0 * n[1] + c1) * n[2] + c2
-                        for p in range(cell_start[cid], cell_start[cid + 1]):
-                            ia = order[p]
-                            ci = cost[ia]
-                            if prune and ci > best:
-                                break  # the rest of the cell is dearer still
-                            s = 0.0
-                            for c in range(dof):
-                                t = aq[p, c] - qb[c]
-                                s += t * t
-                            if s >= r2:
-                                continue
-                            v = math.sqrt(s)
-                            if not v < q_dist:
-                                continue
-                            n_edges += 1
-                            if v < vmin:
-                                vmin = v
-                            tot = ci + mw * v
-                            if rate:
-                                if prune and tot > best:
-                                    continue  # loses whatever its rate cost
-                                step2 = 0.0
-                                for c in range(n_trans):
-                                    d = sb[c] - as_[p, c]
-                                    step2 += d * d
-                                for c in range(n_trans, n_dev):
-                                    d = _wrap((sb[c] - as_[p, c]) + np.pi) - np.pi
-                                    step2 += d * d
-                                if use_cap and not math.sqrt(step2) <= cap * ds_k + 1e-12:
-                                    continue
-                                tot = tot + w * step2 / ds_k
-                            n_kept += 1
-                            # Minimum; ties -> smallest predecessor index (the reference's).
-                            if tot < best or (tot == best and ia < bi):
-                                best = tot
-                                bi = ia
+            sb = sid[b]
+            # 27 neighbour cells, the own cell (offset 0, 0, 0 = stencil index 13) first
+            for t in range(27):
+                u = 13 if t == 0 else (t - 1 if t <= 13 else t)
+                o0 = u // 9
+                o1 = (u // 3) % 3
+                o2 = u % 3
+                d2 = e[0, o0] + e[1, o1] + e[2, o2]
+                if not d2 < q_dist * q_dist:
+                    continue  # no member within q_dist (or outside the grid)
+                cid = ((ca[0] + o0 - 1) * nn[1] + (ca[1] + o1 - 1)) * nn[2] + ca[2] + o2 - 1
+                lbm = mw * math.sqrt(d2) if prune else 0.0
+                if prune and cmin[cid] + lbm > best:
+                    continue
+                for p in range(cell_start[cid], cell_start[cid + 1]):
+                    ci = acost[p]
+                    if prune and ci + lbm > best:
+                        break  # the rest of the cell is dearer still
+                    r = 0.0
+                    step2 = 0.0
+                    if rate:
+                        step2 = tbl[sb, asid[p]] if use_tbl else _step2(rows, n_trans, sb,
+                                                                           asid[p])
+                        r = w * step2 / ds_k
+                        if prune and ci + r > best:
+                            continue  # loses whatever its motion
+                    s = 0.0
+                    for c in range(dof):
+                        t2 = aq[p, c] - qb[c]
+                        s += t2 * t2
+                    if s >= r2:
+                        continue
+                    v = math.sqrt(s)
+                    if not v < q_dist:
+                        continue
+                    n_edges += 1
+                    if v < vmin:
+                        vmin = v
+                    tot = ci + mw * v
+                    if rate:
+                        if use_cap and not math.sqrt(step2) <= cap * ds_k + 1e-12:
+                            continue
+                        tot = tot + r
+                    n_kept += 1
+                    # Minimum; ties -> smallest predecessor index (the reference's).
+                    ia = order[p]
+                    if tot < best or (tot == best and ia < bi):
+                        best = tot
+                        bi = ia
         new[jb] = best
         best_i[jb] = bi
     return n_edges, n_kept, vmin
 
 
 @njit
+def rung_apply(pen: np.ndarray, a0: int, b0: int, b1: int, new: np.ndarray,
+               best_i: np.ndarray, back: np.ndarray, cost: np.ndarray) -> None:
+    """After a step: back pointers of the reached successors, cost[:nb] = new + penalty."""
+    for b in range(b1 - b0):
+        if best_i[b] >= 0:
+            back[b0 + b] = a0 + best_i[b]
+        cost[b] = new[b] + pen[b0 + b]
+
+
+@njit
 def ladder_dp_kernel(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: float,
-                     mw: float, scaled: np.ndarray, n_trans: int, ds: np.ndarray, w: float,
-                     cap: float,
+                     mw: float, sid: np.ndarray, rows: np.ndarray, tbl: np.ndarray,
+                     use_tbl: bool, n_trans: int, ds: np.ndarray, w: float, cap: float,
                      rate: bool, use_cap: bool, back: np.ndarray, last_cost: np.ndarray
                      ) -> tuple[int, int, float, int]:
-    """The DP over all rungs. Fills back (global predecessor, -1) and last_cost (cost of
-    the last rung processed). Returns (status, last pose reached, smallest edge length,
-    arg-min of the last rung): status 0 done, 1 no edge into rung k (the caller measures
-    the gap), 2 every edge dropped by the cap."""
+    """The DP over all rungs (:func:`rung_prep` + :func:`rung_pull` per step). Fills back
+    (global predecessor, -1) and last_cost (cost of the last rung processed). Returns
+    (status, last pose reached, smallest edge length, arg-min of the last rung): status 0
+    done, 1 no edge into rung k (the caller measures the gap), 2 every edge dropped by the
+    cap."""
     K = offsets.shape[0] - 1
     nmax = 0
     for k in range(K):
         nmax = max(nmax, offsets[k + 1] - offsets[k])
+    dof = Q.shape[1]
     cost = np.empty(nmax)
     new = np.empty(nmax)
     best_i = np.empty(nmax, dtype=np.int64)
-    order = np.empty(nmax, dtype=np.int64)
+    gf = np.empty(6)
+    gi = np.empty(7, dtype=np.int64)
     cell_of = np.empty(nmax, dtype=np.int64)
     cell_start = np.empty(_MAX_CELLS_PER_AXIS ** _GRID_AXES + 1, dtype=np.int64)
-    bq = np.empty((nmax, Q.shape[1]))
-    bs = np.empty((nmax, 6))
-    cell_max = np.empty(_MAX_CELLS_PER_AXIS ** _GRID_AXES)
-    prune = mw >= 0.0 and w >= 0.0  # edge costs >= 0: the cell test is exact
+    order = np.empty(nmax, dtype=np.int64)
+    acost = np.empty(nmax)
+    aq = np.empty((nmax, dof))
+    asid = np.empty(nmax, dtype=np.int64)
+    cmin = np.empty(_MAX_CELLS_PER_AXIS ** _GRID_AXES + 1)
+    prune = mw >= 0.0 and w >= 0.0  # edge costs >= 0: the bounds are exact
     for m in range(back.shape[0]):
         back[m] = -1
     n0 = offsets[1] - offsets[0]
@@ -413,18 +347,16 @@ def ladder_dp_kernel(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist
     for k in range(1, K):
         a0, b0, b1 = offsets[k - 1], offsets[k], offsets[k + 1]
         ds_k = ds[k - 1] if rate else 1.0
-        ne, nk, vmin = _rung_pair(Q, a0, b0, b0, b1, cost, pen, q_dist, mw, scaled, n_trans,
-                                  ds_k, w,
-                                  cap, rate, use_cap, new, best_i, order, cell_start, cell_of,
-                                  bq, bs, cell_max, prune)
+        rung_prep(Q, a0, b0, cost, q_dist, sid, gf, gi, cell_of, cell_start, order, acost,
+                  aq, asid, cmin)
+        ne, nk, vmin = rung_pull(Q, b0, 0, b1 - b0, q_dist, mw, sid, rows, tbl, use_tbl,
+                                 n_trans, ds_k, w, cap, rate, use_cap, gf, gi, cell_start,
+                                 order, acost, aq, asid, cmin, new, best_i, prune)
         if ne == 0 or nk == 0:
             for a in range(b0 - a0):
                 last_cost[a] = cost[a]
             return (1 if ne == 0 else 2), k - 1, vmin, -1
-        for b in range(b1 - b0):
-            if best_i[b] >= 0:
-                back[b0 + b] = a0 + best_i[b]
-            cost[b] = new[b] + pen[b0 + b]
+        rung_apply(pen, a0, b0, b1, new, best_i, back, cost)
     nl = offsets[K] - offsets[K - 1]
     jbest = 0
     for b in range(nl):

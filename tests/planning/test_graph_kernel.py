@@ -42,14 +42,24 @@ def _ladder(rng: np.random.Generator, dof: int, n_rungs: int, quantised: bool
     return np.concatenate(layers), np.concatenate(pens), offsets
 
 
-def _rate(rng: np.random.Generator, M: int, K: int, cap: float | None) -> DeviationRateCost:
-    dev = np.zeros((M, 6))
-    dev[:, :3] = rng.choice([-0.01, 0.0, 0.01], (M, 3))
-    dev[:, 3:] = rng.uniform(-np.pi, np.pi, (M, 3))  # free spins: differences wrap
-    dev[rng.random(M) < 0.3] = 0.0
+def _rate(rng: np.random.Generator, M: int, K: int, cap: float | None,
+          samples: int = 0) -> DeviationRateCost:
+    """Random deviations per node; with ``samples`` drawn from that many rows (nodes name
+    their sample: the compiled DP's rate table; few rows make rate ties)."""
+    n = samples or M
+    dev = np.zeros((n, 6))
+    dev[:, :3] = rng.choice([-0.01, 0.0, 0.01], (n, 3))
+    dev[:, 3:] = rng.uniform(-np.pi, np.pi, (n, 3))  # free spins: differences wrap
+    dev[rng.random(n) < 0.3] = 0.0
+    if samples:
+        dev[:, 3] = rng.choice([-np.pi, -0.5, 0.0, 0.5], n)  # exact +-pi wraps too
     ds = rng.uniform(1e-3, 2e-2, K - 1)
+    w = float(rng.uniform(1e-3, 1e-1))
     scaled = dev * np.array([10.0, 10.0, 10.0, 1.0, 1.0, 1.0])
-    return DeviationRateCost(scaled, ds, float(rng.uniform(1e-3, 1e-1)), cap)
+    if not samples:
+        return DeviationRateCost(scaled, ds, w, cap)
+    sample = rng.integers(0, n, M)
+    return DeviationRateCost(scaled[sample], ds, w, cap, rows=scaled, sample=sample)
 
 
 def _same(ref: tuple, got: tuple) -> None:  # type: ignore[type-arg]
@@ -66,7 +76,7 @@ def _same(ref: tuple, got: tuple) -> None:  # type: ignore[type-arg]
 
 
 @pytest.mark.parametrize("seed", range(16))
-@pytest.mark.parametrize("rate", ["off", "weight", "cap"])
+@pytest.mark.parametrize("rate", ["off", "weight", "cap", "table", "table_cap"])
 def test_compiled_dp_equals_reference_on_random_ladders(seed: int, rate: str) -> None:
     rng = np.random.default_rng(seed)
     dof = int(rng.choice([1, 2, 3, 6, 7]))
@@ -76,12 +86,39 @@ def test_compiled_dp_equals_reference_on_random_ladders(seed: int, rate: str) ->
     wm = float(rng.choice([1.0, 0.7, -0.2]))  # negative: the kernel's pruning is off
     ec = None
     if rate != "off":
-        ec = _rate(rng, len(Q), K, float(rng.uniform(5.0, 60.0)) if rate == "cap" else None)
+        ec = _rate(rng, len(Q), K, float(rng.uniform(5.0, 60.0)) if "cap" in rate else None,
+                   samples=int(rng.integers(1, 12)) if "table" in rate else 0)
     ref = ladder_dp(Q, P, off, q_dist, wm, edge_cost=ec)
     _same(ref, ladder_dp_compiled(Q, P, off, q_dist, wm, edge_cost=ec))
     # rungs split over threads (the pull kernel): the same result
     _same(ref, ladder_dp_compiled(Q, P, off, q_dist, wm, edge_cost=ec, threads=2))
     _same(ref, ladder_dp_compiled(Q, P, off, q_dist, wm, edge_cost=ec, threads=3))
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("rate", ["off", "table"])
+def test_compiled_dp_ties_of_zero_length_edges(seed: int, rate: str) -> None:
+    # Rungs drawn from a few lattice points (duplicates within and across rungs): many
+    # zero-length edges and exactly equal totals, so any pruning that drops an edge whose
+    # total only ties the best (lower bound == best) changes the tie-break.
+    rng = np.random.default_rng(50 + seed)
+    dof, K = 3, 24
+    pts = np.round(rng.uniform(0.0, 0.75, (6, dof)) * 4) / 4
+    layers = [pts[rng.integers(0, len(pts), int(rng.integers(2, 40)))] for _ in range(K)]
+    Q = np.concatenate(layers)
+    off = np.concatenate([[0], np.cumsum([len(x) for x in layers])])
+    P = rng.choice([0.0, 0.0, 0.5], len(Q))
+    ec = None
+    if rate == "table":
+        rows = np.zeros((3, 6))
+        rows[1, 5] = rows[2, 5] = 0.25  # samples 1 and 2 alike: rate 0 between them
+        sample = rng.integers(0, 3, len(Q))
+        ec = DeviationRateCost(rows[sample], np.full(K - 1, 0.5), 0.25, None, rows=rows,
+                               sample=sample)
+    ref = ladder_dp(Q, P, off, 0.6, 1.0, edge_cost=ec)
+    assert ref[0] is not None
+    _same(ref, ladder_dp_compiled(Q, P, off, 0.6, 1.0, edge_cost=ec))
+    _same(ref, ladder_dp_compiled(Q, P, off, 0.6, 1.0, edge_cost=ec, threads=2))
 
 
 @pytest.mark.parametrize("seed", range(4))
