@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from cellsvc.jit import njit
 from cellsvc.kinematics.dh import DHChain
 from cellsvc.transforms import inv
 
@@ -256,6 +257,21 @@ class SphericalWristIK:
         N = H.shape[0]
         if N == 0:
             return np.zeros((0, 6)), np.zeros(0, dtype=np.intp)
+        # Unwrapped values: the turn-variant enumeration finds every 2*pi shift inside the
+        # limits from any representative (compiled: :func:`turn_variants_kernel`).
+        q, valid = self.solve_branches(H, wrap=False)
+        out, counts = turn_variants_kernel(
+            np.ascontiguousarray(q.reshape(-1, 6)), np.ascontiguousarray(valid.reshape(-1)),
+            8, self.q_min - 1e-12, self.q_max + 1e-12,
+            np.asarray(self._multi_turn, dtype=np.int64))
+        return out, counts.astype(np.intp)
+
+    def solve_flat_numpy(self, H: FloatArray) -> tuple[FloatArray, np.ndarray]:
+        """:meth:`solve_flat` in numpy (the reference of the compiled enumeration)."""
+        H = np.asarray(H, dtype=float)
+        N = H.shape[0]
+        if N == 0:
+            return np.zeros((0, 6)), np.zeros(0, dtype=np.intp)
         # Unwrapped values: the turn-variant enumeration below finds every 2*pi shift
         # inside the limits from any representative.
         q, valid = self.solve_branches(H, wrap=False)
@@ -288,3 +304,71 @@ class SphericalWristIK:
             order = np.argsort(owner, kind="stable")
             out, owner = out[order], owner[order]
         return out, np.bincount(owner, minlength=N)
+
+
+@njit
+def turn_variants_kernel(base: np.ndarray, valid: np.ndarray, per: int, lo: np.ndarray,
+                         hi: np.ndarray, multi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`SphericalWristIK.solve_flat_numpy` after the branches (same rows, order and
+    bits): base (N * per, dof) branch solutions, ``per`` per pose, valid flags; each row
+    moved into [lo, hi] by the smallest 2 pi multiple per joint (dropped if a joint has
+    none), then for each ``multi`` joint in turn every further 2 pi shift inside the
+    limits appended per pose (shift m = 1, 2, ... of the rows so far). Returns the rows and
+    the counts per pose."""
+    n, dof = base.shape
+    N = n // per
+    nm = multi.shape[0]
+    two_pi = 2 * np.pi
+    kmin = np.empty((n, dof))
+    cnt = np.zeros((n, dof), dtype=np.int64)
+    keep = np.zeros(n, dtype=np.bool_)
+    total = 0
+    for r in range(n):
+        if not valid[r]:
+            continue
+        ok = True
+        for c in range(dof):
+            k0 = np.ceil((lo[c] - base[r, c]) / two_pi)
+            k1 = np.floor((hi[c] - base[r, c]) / two_pi)
+            kmin[r, c] = k0
+            if not k1 - k0 + 1.0 >= 1.0:  # no variant (or not a number)
+                ok = False
+                break
+            cnt[r, c] = int(k1 - k0 + 1.0)
+        if not ok:
+            continue
+        keep[r] = True
+        m = 1
+        for j in range(nm):
+            m *= cnt[r, multi[j]]
+        total += m
+    out = np.empty((total, dof))
+    ocnt = np.empty((total, max(nm, 1)), dtype=np.int64)  # multi-joint counts per row
+    counts = np.zeros(N, dtype=np.int64)
+    e = 0
+    for i in range(N):
+        p0 = e
+        for r in range(i * per, (i + 1) * per):
+            if keep[r]:
+                for c in range(dof):
+                    out[e, c] = base[r, c] + two_pi * kmin[r, c]
+                for j in range(nm):
+                    ocnt[e, j] = cnt[r, multi[j]]
+                e += 1
+        for j in range(nm):
+            jj = multi[j]
+            p1 = e  # the rows so far: shifts of this joint are appended after them
+            mx = 1
+            for r in range(p0, p1):
+                mx = max(mx, ocnt[r, j])
+            for m in range(1, mx):
+                for r in range(p0, p1):
+                    if ocnt[r, j] > m:
+                        for c in range(dof):
+                            out[e, c] = out[r, c]
+                        out[e, jj] += two_pi * m
+                        for t in range(nm):
+                            ocnt[e, t] = ocnt[r, t]
+                        e += 1
+        counts[i] = e - p0
+    return out, counts

@@ -194,6 +194,10 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
     s_off = 0
     per_pose = np.zeros(N, dtype=np.int64)
     mx = int(opts["max_nodes_per_pose"])
+    from cellsvc.planning.graph_kernel import limit_filter
+
+    lo_c = np.ascontiguousarray(np.broadcast_to(lo, (dof,)), dtype=float)
+    hi_c = np.ascontiguousarray(np.broadcast_to(hi, (dof,)), dtype=float)
     for seg in range(len(path.segments)):
         ks = np.nonzero(seg_of == seg)[0]
         dev, pen = (samples(seg) if samples is not None
@@ -203,21 +207,23 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
         Hd = deviation_transforms(dev)
         chunk_poses = max(1, _TARGET_CHUNK // S)
 
-        def solve(kc: np.ndarray, Hd: np.ndarray = Hd) -> tuple[np.ndarray, np.ndarray]:
+        def solve(kc: np.ndarray, Hd: np.ndarray = Hd) -> tuple[np.ndarray, np.ndarray, int]:
             targets = (poses[kc][:, None] @ Hd[None]).reshape(-1, 4, 4)
             # Products of validated poses and rotations: no re-validation of 10^5 targets;
             # one flat solution array (no array per target).
-            return robot.ik_batch_flat(ck.flange_targets(targets, check=False),
-                                       psi_step=opts["psi_step"], q_dist=fd, check=False)
+            flat, lens = robot.ik_batch_flat(ck.flange_targets(targets, check=False),
+                                             psi_step=opts["psi_step"], q_dist=fd, check=False)
+            # within the limits, with the target of each row (compiled: on this thread)
+            q_in, tid = limit_filter(np.ascontiguousarray(flat, dtype=float),
+                                     np.asarray(lens, dtype=np.int64), lo_c, hi_c)
+            return q_in, tid, int(lens.sum())
 
         chunks = [ks[c0:c0 + chunk_poses] for c0 in range(0, len(ks), chunk_poses)]
-        for kc, (flat, lens) in zip(chunks, _ordered_map(solve, chunks, threads), strict=True):
-            n_raw += int(lens.sum())
-            if not lens.sum():
+        for kc, (flat, tid, n_sol) in zip(chunks, _ordered_map(solve, chunks, threads),
+                                          strict=True):
+            n_raw += n_sol
+            if not n_sol:
                 continue
-            tid = np.repeat(np.arange(len(lens)), lens)
-            ok = np.all((flat >= lo - 1e-9) & (flat <= hi + 1e-9), axis=1)
-            flat, tid = flat[ok], tid[ok]
             pk = kc[tid // S]
             cnt = np.bincount(pk, minlength=N)
             per_pose += cnt
@@ -868,7 +874,17 @@ def ladder_dp_dense(layers_q: list[np.ndarray], layers_pen: list[np.ndarray], q_
 def warm_up_kernels() -> None:
     """Compile (or load from the on-disk cache) the kernels on a tiny problem, so a timed
     or latency-bound first plan does not pay the compilation."""
-    from cellsvc.planning.graph_kernel import node_bounds_kernel, segment_box_distance_kernel
+    from cellsvc.planning.graph_kernel import (
+        limit_filter,
+        node_bounds_kernel,
+        segment_box_distance_kernel,
+    )
+
+    limit_filter(np.zeros((2, 3)), np.array([1, 1]), -np.ones(3), np.ones(3))
+    from cellsvc.kinematics.spherical_ik import turn_variants_kernel
+
+    turn_variants_kernel(np.zeros((8, 6)), np.ones(8, dtype=np.bool_), 8, np.full(6, -7.0),
+                         np.full(6, 7.0), np.array([3, 5], dtype=np.int64))
 
     Q = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.1, 0.0]])
     off = np.array([0, 1, 3])

@@ -367,6 +367,38 @@ def ladder_dp_kernel(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist
 
 
 @njit
+def limit_filter(flat: np.ndarray, lens: np.ndarray, lo: np.ndarray, hi: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of ``flat`` (IK solutions, ``lens[t]`` per target t) within lo - 1e-9 ..
+    hi + 1e-9 on every joint, and their target index (the numpy mask, in one pass)."""
+    n, dof = flat.shape
+    keep = np.empty(n, dtype=np.bool_)
+    m = 0
+    for r in range(n):
+        ok = True
+        for c in range(dof):
+            x = flat[r, c]
+            if not (x >= lo[c] - 1e-9 and x <= hi[c] + 1e-9):
+                ok = False
+                break
+        keep[r] = ok
+        m += ok
+    q = np.empty((m, dof))
+    tid = np.empty(m, dtype=np.int64)
+    r = 0
+    j = 0
+    for t in range(lens.shape[0]):
+        for _ in range(lens[t]):
+            if keep[r]:
+                for c in range(dof):
+                    q[j, c] = flat[r, c]
+                tid[j] = t
+                j += 1
+            r += 1
+    return q, tid
+
+
+@njit
 def _point_box(a0: np.ndarray, d: np.ndarray, h: np.ndarray, s: float) -> float:
     """Distance of the point a0 + s d (box coordinates) to the box of half sides h."""
     acc = 0.0

@@ -248,6 +248,25 @@ def test_ik_batch_flat_equals_ik_batch(name: str) -> None:
             assert len(Q) > 200
 
 
+def test_turn_variants_kernel_equals_numpy() -> None:
+    from cellsvc.kinematics import robot_model
+    from cellsvc.kinematics.spherical_ik import SphericalWristIK
+
+    r = robot_model("kuka_kr8_r1620")
+    chain = r.info["dh"]
+    rng = np.random.default_rng(8)
+    Q0 = rng.uniform(r.q_min, r.q_max, (3000, 6))
+    Q0[:30, 4] = 0.0  # wrist singular
+    H = np.array([r.fk(q) for q in Q0])
+    wide = np.array([3.1, 2.0, 2.5, 3.0 * np.pi, 2.1, 3.2 * np.pi])  # up to 3 turns
+    for lo, hi in ((r.q_min, r.q_max), (0.7 * r.q_min, 0.7 * r.q_max), (-wide, wide)):
+        s = SphericalWristIK(chain, np.asarray(lo), np.asarray(hi))
+        got, ref = s.solve_flat(H), s.solve_flat_numpy(H)
+        assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+        assert got[1].dtype == ref[1].dtype and len(got[0]) > len(H)
+    assert s._multi_turn == (3, 5) and got[1].max() > 16  # third turns enumerated
+
+
 def test_threaded_node_build_and_pruning_equal_sequential() -> None:
     from cellsvc.planning.fast import cell_kinematics
     from cellsvc.planning.feasibility import collision_checker
