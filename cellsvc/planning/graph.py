@@ -678,8 +678,8 @@ def _dp_threaded(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: fl
     gf, gi = np.empty(6), np.empty(7, dtype=np.int64)
     cell_of, cell_start = np.empty(nmax, dtype=np.int64), np.empty(ncell_max, dtype=np.int64)
     order, acost = np.empty(nmax, dtype=np.int64), np.empty(nmax)
-    aq, asid, cmin = np.empty((nmax, dof)), np.empty(nmax, dtype=np.int64), np.empty(ncell_max)
-    grid = (gf, gi, cell_start, order, acost, aq, asid, cmin)
+    aq, asid = np.empty((nmax, dof)), np.empty(nmax, dtype=np.int64)
+    grid = (gf, gi, cell_start, order, acost, aq, asid)
     new = np.empty(nmax)
     best_i = np.empty(nmax, dtype=np.int64)
     prune = mw >= 0.0 and w >= 0.0
@@ -692,7 +692,7 @@ def _dp_threaded(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist: fl
             nb = b1 - b0
             ds_k = float(ds[k - 1]) if rate else 1.0
             gk.rung_prep(Q, a0, b0, cost, q_dist, sid, gf, gi, cell_of, cell_start, order,
-                         acost, aq, asid, cmin)
+                         acost, aq, asid)
 
             def part(t: int, b0: int = b0, nb: int = nb, ds_k: float = ds_k
                      ) -> tuple[int, int, float]:

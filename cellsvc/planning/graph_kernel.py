@@ -7,13 +7,14 @@ cells: 27 cells per successor), cheapest first in every cell (:func:`rung_prep`,
 step, shared by the threads). Every successor then pulls its minimum
 (:func:`rung_pull`): each candidate is tested, costed (motion, deviation rate, optional
 cap) and folded in at once, so no edge array is ever built. With non-negative edge costs a
-candidate whose lower bound (predecessor cost + motion to its cell box + its rate term,
-looked up per sample pair) already exceeds the successor's best so far can neither win nor
-tie: skipping it is exact. The arithmetic is the reference's, term by term (distances as
+candidate whose lower bound (predecessor cost + its rate term, looked up per sample pair)
+already exceeds the successor's best so far can neither win nor tie: skipping it is
+exact. The arithmetic is the reference's, term by term (distances as
 sqrt of the sequential sum of squares, as the KD-tree computes them; the cost terms in the
 reference's order), and the minimum keeps its tie-break (smallest predecessor index), so
 both engines return the same path.
 """
+
 from __future__ import annotations
 
 import math
@@ -78,12 +79,12 @@ def _step2(rows: np.ndarray, n_trans: int, sb: int, sa: int) -> float:
 def rung_prep(Q: np.ndarray, a0: int, a1: int, cost: np.ndarray, q_dist: float,
               sid: np.ndarray, gf: np.ndarray, gi: np.ndarray, cell_of: np.ndarray,
               cell_start: np.ndarray, order: np.ndarray, acost: np.ndarray, aq: np.ndarray,
-              asid: np.ndarray, cmin: np.ndarray) -> int:
+              asid: np.ndarray) -> int:
     """The predecessor side of one DP step, shared by every thread of the step: a uniform
     grid over the rung's joint values (cells >= q_dist on the three axes of largest spread;
     gf = lo[3], h[3]; gi = axes[3], n[3], cell count), the reached predecessors per cell
     cheapest first (order: local index; acost, aq, asid: cost, joint values, sample id in
-    that order; cmin: the cheapest cost per cell). Returns the number reached."""
+    that order). Returns the number reached."""
     dof = Q.shape[1]
     na = a1 - a0
     ga = min(_GRID_AXES, dof)
@@ -112,7 +113,6 @@ def rung_prep(Q: np.ndarray, a0: int, a1: int, cost: np.ndarray, q_dist: float,
         gi[6] = 1
         cell_start[0] = 0
         cell_start[1] = 0
-        cmin[0] = np.inf
         return 0
     used = np.zeros(dof, dtype=np.bool_)
     ncell = 1
@@ -175,7 +175,6 @@ def rung_prep(Q: np.ndarray, a0: int, a1: int, cost: np.ndarray, q_dist: float,
                     order[r + 1] = order[r]
                     r -= 1
                 order[r + 1] = ia
-        cmin[c] = cost[order[s0]] if s1 > s0 else np.inf
     for p in range(n_alive):
         ia = order[p]
         acost[p] = cost[ia]
@@ -185,116 +184,90 @@ def rung_prep(Q: np.ndarray, a0: int, a1: int, cost: np.ndarray, q_dist: float,
     return n_alive
 
 
-# Absolute slack (rad) of the cell-box lower bounds: far above the rounding of the cell
-# index and of the distance sums, far below any distance that matters.
-_BOX_SLACK = 1e-9
-
-
 @njit
 def rung_pull(Q: np.ndarray, b0: int, jlo: int, jhi: int, q_dist: float, mw: float,
               sid: np.ndarray, rows: np.ndarray, tbl: np.ndarray, use_tbl: bool,
               n_trans: int, ds_k: float, w: float, cap: float, rate: bool, use_cap: bool,
               gf: np.ndarray, gi: np.ndarray, cell_start: np.ndarray, order: np.ndarray,
-              acost: np.ndarray, aq: np.ndarray, asid: np.ndarray, cmin: np.ndarray,
+              acost: np.ndarray, aq: np.ndarray, asid: np.ndarray,
               new: np.ndarray, best_i: np.ndarray, prune: bool) -> tuple[int, int, float]:
     """One DP step for the successors b0 + [jlo, jhi) against the grid of
     :func:`rung_prep` (a thread's share: it writes only new[jlo:jhi], best_i[jlo:jhi]).
     Returns (edges, kept edges, smallest edge length).
 
-    Exact pruning (edge costs >= 0, ``prune``): an edge from a costs at least cost[a] +
-    mw * (distance of b to a's cell box in the grid axes) + its rate term; once that
-    exceeds b's best so far the edge can neither win nor tie. The own cell is scanned
-    first (it holds b's near twins, so the best tightens at once), a cell is skipped on
-    its cheapest member, and a cell's scan stops at the first member past the bound."""
+    Exact pruning (edge costs >= 0, ``prune``): an edge from a costs at least cost[a] plus
+    its rate term (a table lookup, before the distance); once that exceeds b's best so far
+    the edge can neither win nor tie, and a cell's scan (cheapest first) stops at the
+    first member dearer than the best."""
     dof = Q.shape[1]
     ga = min(_GRID_AXES, dof)
     r2 = q_dist * q_dist * (1.0 + 1e-12)  # sqrt(s) < q_dist implies s < r2
+    # step2 * wlb <= w * step2 / ds_k (by far more than the rounding): a multiply, not a
+    # division, in the bound
+    wlb = (w / ds_k) * (1.0 - 1e-12)
     qb = np.empty(dof)
-    ca = np.zeros(3, dtype=np.int64)
+    clo = np.zeros(3, dtype=np.int64)
+    chi = np.zeros(3, dtype=np.int64)
     nn = np.ones(3, dtype=np.int64)
-    # squared box distances per axis and offset -1, 0, +1 (inf: outside the grid)
-    e = np.zeros((3, 3))
+    for g in range(ga):
+        nn[g] = gi[3 + g]
     n_edges = 0
     n_kept = 0
     vmin = np.inf
-    for g in range(ga):
-        nn[g] = gi[3 + g]
     for jb in range(jlo, jhi):
         b = b0 + jb
         best = np.inf
         bi = -1
         empty = False
-        for g in range(3):
-            if g >= ga:
-                ca[g] = 0
-                e[g, 0] = np.inf
-                e[g, 1] = 0.0
-                e[g, 2] = np.inf
-                continue
+        for g in range(ga):
             x = (Q[b, gi[g]] - gf[g]) / gf[3 + g]
             if x < -1.0 or x >= nn[g] + 1.0:
                 empty = True  # farther than one cell from every predecessor on this axis
                 break
             c0 = math.floor(x)
-            ca[g] = c0
-            h = gf[3 + g]
-            dlo = max((x - c0) * h - _BOX_SLACK, 0.0)  # to the cell below
-            dhi = max((c0 + 1 - x) * h - _BOX_SLACK, 0.0)  # to the cell above
-            e[g, 0] = dlo * dlo if c0 - 1 >= 0 and c0 - 1 < nn[g] else np.inf
-            e[g, 1] = 0.0 if c0 >= 0 and c0 < nn[g] else np.inf
-            e[g, 2] = dhi * dhi if c0 + 1 >= 0 and c0 + 1 < nn[g] else np.inf
+            clo[g] = max(c0 - 1, 0)
+            chi[g] = min(c0 + 1, nn[g] - 1)
         if not empty:
             for c in range(dof):
                 qb[c] = Q[b, c]
             sb = sid[b]
-            # 27 neighbour cells, the own cell (offset 0, 0, 0 = stencil index 13) first
-            for t in range(27):
-                u = 13 if t == 0 else (t - 1 if t <= 13 else t)
-                o0 = u // 9
-                o1 = (u // 3) % 3
-                o2 = u % 3
-                d2 = e[0, o0] + e[1, o1] + e[2, o2]
-                if not d2 < q_dist * q_dist:
-                    continue  # no member within q_dist (or outside the grid)
-                cid = ((ca[0] + o0 - 1) * nn[1] + (ca[1] + o1 - 1)) * nn[2] + ca[2] + o2 - 1
-                lbm = mw * math.sqrt(d2) if prune else 0.0
-                if prune and cmin[cid] + lbm > best:
-                    continue
-                for p in range(cell_start[cid], cell_start[cid + 1]):
-                    ci = acost[p]
-                    if prune and ci + lbm > best:
-                        break  # the rest of the cell is dearer still
-                    r = 0.0
-                    step2 = 0.0
-                    if rate:
-                        step2 = tbl[sb, asid[p]] if use_tbl else _step2(rows, n_trans, sb,
-                                                                           asid[p])
-                        r = w * step2 / ds_k
-                        if prune and ci + r > best:
-                            continue  # loses whatever its motion
-                    s = 0.0
-                    for c in range(dof):
-                        t2 = aq[p, c] - qb[c]
-                        s += t2 * t2
-                    if s >= r2:
-                        continue
-                    v = math.sqrt(s)
-                    if not v < q_dist:
-                        continue
-                    n_edges += 1
-                    if v < vmin:
-                        vmin = v
-                    tot = ci + mw * v
-                    if rate:
-                        if use_cap and not math.sqrt(step2) <= cap * ds_k + 1e-12:
-                            continue
-                        tot = tot + r
-                    n_kept += 1
-                    # Minimum; ties -> smallest predecessor index (the reference's).
-                    ia = order[p]
-                    if tot < best or (tot == best and ia < bi):
-                        best = tot
-                        bi = ia
+            for c0 in range(clo[0], chi[0] + 1):
+                for c1 in range(clo[1], chi[1] + 1):
+                    for c2 in range(clo[2], chi[2] + 1):
+                        cid = (c0 * nn[1] + c1) * nn[2] + c2
+                        for p in range(cell_start[cid], cell_start[cid + 1]):
+                            ci = acost[p]
+                            if prune and ci > best:
+                                break  # the rest of the cell is dearer still
+                            step2 = 0.0
+                            if rate:
+                                step2 = (tbl[sb, asid[p]] if use_tbl
+                                         else _step2(rows, n_trans, sb, asid[p]))
+                                if prune and ci + step2 * wlb > best:
+                                    continue  # loses whatever its motion
+                            s = 0.0
+                            for c in range(dof):
+                                t = aq[p, c] - qb[c]
+                                s += t * t
+                            if s >= r2:
+                                continue
+                            v = math.sqrt(s)
+                            if not v < q_dist:
+                                continue
+                            n_edges += 1
+                            if v < vmin:
+                                vmin = v
+                            tot = ci + mw * v
+                            if rate:
+                                if use_cap and not math.sqrt(step2) <= cap * ds_k + 1e-12:
+                                    continue
+                                tot = tot + w * step2 / ds_k
+                            n_kept += 1
+                            # Minimum; ties -> smallest predecessor index (the reference's).
+                            ia = order[p]
+                            if tot < best or (tot == best and ia < bi):
+                                best = tot
+                                bi = ia
         new[jb] = best
         best_i[jb] = bi
     return n_edges, n_kept, vmin
@@ -337,7 +310,6 @@ def ladder_dp_kernel(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist
     acost = np.empty(nmax)
     aq = np.empty((nmax, dof))
     asid = np.empty(nmax, dtype=np.int64)
-    cmin = np.empty(_MAX_CELLS_PER_AXIS ** _GRID_AXES + 1)
     prune = mw >= 0.0 and w >= 0.0  # edge costs >= 0: the bounds are exact
     for m in range(back.shape[0]):
         back[m] = -1
@@ -348,10 +320,10 @@ def ladder_dp_kernel(Q: np.ndarray, pen: np.ndarray, offsets: np.ndarray, q_dist
         a0, b0, b1 = offsets[k - 1], offsets[k], offsets[k + 1]
         ds_k = ds[k - 1] if rate else 1.0
         rung_prep(Q, a0, b0, cost, q_dist, sid, gf, gi, cell_of, cell_start, order, acost,
-                  aq, asid, cmin)
+                  aq, asid)
         ne, nk, vmin = rung_pull(Q, b0, 0, b1 - b0, q_dist, mw, sid, rows, tbl, use_tbl,
                                  n_trans, ds_k, w, cap, rate, use_cap, gf, gi, cell_start,
-                                 order, acost, aq, asid, cmin, new, best_i, prune)
+                                 order, acost, aq, asid, new, best_i, prune)
         if ne == 0 or nk == 0:
             for a in range(b0 - a0):
                 last_cost[a] = cost[a]
