@@ -1,27 +1,30 @@
 """The SQP of :mod:`.solver` as a compiled state machine (engine ``"compiled"``).
 
-``solve_sqp``'s compiled loop spends most of a pose solve in Python between small calls:
+``solve_sqp``'s compiled loop spent most of a pose solve in Python between small calls:
 building Evaluation objects, slicing, the line search's bookkeeping. Here the whole
-iteration (the fused evaluation of the affine and collision terms, the step box, the step's
-scalars, the merit line search with its second-order correction, the damped BFGS update and
-the stopping tests) runs in one kernel, a pair of kernels that stop only for what it cannot
-do itself and says so by its return code (entry points :func:`sqp_eval`, which takes an
-evaluation, and :func:`sqp_answer`, which takes a QP's answer):
+iteration (the fused evaluation of the affine and collision terms, the step box, the QP,
+the step's scalars, the merit line search with its second-order correction, the damped
+BFGS update and the stopping tests) runs in two kernels, :func:`sqp_eval` (takes an
+evaluation) and :func:`sqp_answer` (takes a QP's answer). They stop only for what they
+cannot do themselves, and say so by their return code:
 
 - ``ACT_EVAL``: pinocchio's forward pass (and the collision narrow phase) at ``x_req``; the
   next call passes their outputs;
 - ``ACT_QP``: DAQP on the QP in the ``H_q``/``g_q``/``A_q``/``bu``/``bl`` buffers; the next
-  call passes its solution, multipliers and exit flag;
+  call passes its solution, multipliers and exit flag. With DAQP 0.11 the kernel calls
+  DAQP's C function itself (:func:`_daqp`, set up by ``solver._Workspace``) and this
+  request never comes;
 - ``ACT_ELASTIC``: the elastic QP (:func:`.solver._elastic_qp`, rare); the next call passes
   its step;
 - ``ACT_DONE``.
 
 The arithmetic is :func:`.solver.solve_sqp`'s, operation for operation where it matters for
 the path (the same kernels for evaluation, bounds, step scalars and BFGS; DAQP gets the same
-numbers), so both engines give the same iterates (tests/planning/test_optimal_engine.py).
+numbers and settings), so both give the same iterates (tests/planning/test_optimal_engine.py).
 
-All state lives in two flat buffers made per solve (``fbuf`` float64, ``ibuf`` int64;
-layouts below), so a call passes a few arrays instead of dozens of objects.
+All state lives in two flat buffers per problem size (``fbuf`` float64, ``ibuf`` int64;
+layouts below; reused by a thread's solves), so a call passes a few arrays instead of
+dozens of objects.
 """
 
 from __future__ import annotations
