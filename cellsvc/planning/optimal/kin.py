@@ -113,6 +113,15 @@ class TcpKinematics:
         self._qb = qb
         self._tcp = None
 
+    def kernel_inputs(self, q: FloatArray) -> tuple[int, FloatArray, FloatArray]:
+        """(mode, Hraw, Jraw) at q for the compiled evaluation (kernel.tcp_in_p): mode 0,
+        the TCP in B and its Jacobian (flange tool); mode 1, the flange in B and its LOCAL
+        Jacobian (stationary tool)."""
+        self.update(q)
+        if self.stationary:
+            return 1, self.data.oMf[self.fid].homogeneous, self.J_E_loc
+        return 0, self.H_B_TCP, self.J_B_TCP
+
     def tcp(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(H_P_T (4, 4), J (6, n)) at q; cached with the forward pass (treat as read-only)."""
         self.update(q)

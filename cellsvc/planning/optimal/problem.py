@@ -398,11 +398,7 @@ class PoseProblem:
         pinocchio's outputs; general terms (collision) through their ``residual`` and
         appended (costs: added to f, g, H; constraints: rows after the affine ones)."""
         kin = self.kin
-        kin.update(x)
-        if kin.stationary:
-            mode, Hraw, Jraw = 1, kin.data.oMf[kin.fid].homogeneous, kin.J_E_loc
-        else:
-            mode, Hraw, Jraw = 0, kin.H_B_TCP, kin.J_B_TCP
+        mode, Hraw, Jraw = kin.kernel_inputs(x)
         c = self._c
         t = self.target
         me = c.eqs.m
@@ -447,11 +443,7 @@ class PoseProblem:
         rows, the pair gradients (5.31), the soft rows and the hard rows (no PairDistance
         or PoseEval objects)."""
         kin = self.kin
-        kin.update(x)
-        if kin.stationary:
-            mode, Hraw, Jraw = 1, kin.data.oMf[kin.fid].homogeneous, kin.J_E_loc
-        else:
-            mode, Hraw, Jraw = 0, kin.H_B_TCP, kin.J_B_TCP
+        mode, Hraw, Jraw = kin.kernel_inputs(x)
         checker, support, plink, selfp, w_soft = self._col
         d, st, wit, Jw = checker.narrow_arrays(x, self.margin, kin)
         c = self._c

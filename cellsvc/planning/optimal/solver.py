@@ -544,17 +544,12 @@ def _solve_fused(problem: Problem, inputs: tuple[object, ...], x0: FloatArray,
     np.minimum(np.maximum(x0, problem.lb), problem.ub, out=ws.x_req)
     x_req, Hq, gq, Aq, bu, bl = ws.x_req, ws.Hq, ws.gq, ws.Aq, ws.bu, ws.bl
     margin = problem.margin                                 # type: ignore[attr-defined]
-    stationary = kin.stationary
-    data = kin.data
+    kin_inputs = kin.kernel_inputs
     sq_eval, sq_free, sq_answer = _sk.sqp_eval, _sk.sqp_eval_free, _sk.sqp_answer
     act = _sk.ACT_EVAL
     while act:
         if act == _sk.ACT_EVAL:
-            kin.update(x_req)
-            if stationary:
-                Hraw, Jraw = data.oMf[kin.fid].homogeneous, kin.J_E_loc
-            else:
-                Hraw, Jraw = kin.H_B_TCP, kin.J_B_TCP
+            _, Hraw, Jraw = kin_inputs(x_req)
             if checker is None:
                 act = sq_free(fb, ib, cf, ci, pose, Hraw, Jraw)
             else:
