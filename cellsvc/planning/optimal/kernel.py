@@ -66,16 +66,23 @@ def _mat4(A: FloatArray, B: FloatArray, out: FloatArray) -> None:
 
 
 @njit
-def tcp_in_p(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
-             ) -> tuple[FloatArray, FloatArray]:
-    """(H_P_T, J) as :meth:`TcpKinematics.tcp`: mode 0 (flange mounting) Hraw = H_B_TCP,
-    Jraw = J_B_TCP, K[0] = H_P_B; mode 1 (stationary tool) Hraw = H_B_E, Jraw = J_E (LOCAL),
-    K[0] = H_P_E, K[1] = H_B_T."""
+def tcp_in_p(mode: int, Rraw: FloatArray, traw: FloatArray, Jraw: FloatArray,
+             K: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(H_P_T, J) as :meth:`TcpKinematics.tcp`: mode 0 (flange mounting) (Rraw, traw) =
+    H_B_TCP, Jraw = J_B_TCP, K[0] = H_P_B; mode 1 (stationary tool) (Rraw, traw) = H_B_E,
+    Jraw = J_E (LOCAL), K[0] = H_P_E, K[1] = H_B_T. Rraw, traw: pinocchio's own rotation
+    and translation of the frame (TcpKinematics.kernel_inputs)."""
     n = Jraw.shape[1]
     H = np.empty((4, 4))
     J = np.empty((6, n))
     A = K[0]
     if mode == 0:
+        Hraw = np.zeros((4, 4))
+        for i in range(3):
+            for j in range(3):
+                Hraw[i, j] = Rraw[i, j]
+            Hraw[i, 3] = traw[i]
+        Hraw[3, 3] = 1.0
         _mat4(A, Hraw, H)
         for b in range(2):
             for i in range(3):
@@ -93,11 +100,11 @@ def tcp_in_p(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
             for j in range(3):
                 s = 0.0
                 for k in range(3):
-                    s += Hraw[k, i] * BT[k, j]
+                    s += Rraw[k, i] * BT[k, j]
                 ET[i, j] = s
             s = 0.0
             for k in range(3):
-                s += Hraw[k, i] * (BT[k, 3] - Hraw[k, 3])
+                s += Rraw[k, i] * (BT[k, 3] - traw[k])
             ET[i, 3] = s
         _mat4(A, ET, H)
         p0, p1, p2 = ET[0, 3], ET[1, 3], ET[2, 3]
@@ -122,7 +129,8 @@ def tcp_in_p(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
 
 
 @njit
-def evaluate_affine(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray,
+def evaluate_affine(mode: int, Rraw: FloatArray, traw: FloatArray, Jraw: FloatArray,
+                    K: FloatArray,
                     R_MP: FloatArray, p_PM: FloatArray, x: FloatArray,
                     meta: NDArray[np.int64], fi: NDArray[np.int64], scale: FloatArray,
                     off: FloatArray, g: FloatArray, Hgn: FloatArray, Rc: FloatArray,
@@ -135,7 +143,7 @@ def evaluate_affine(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
     (sizes meta[8:11]); ``off`` with the pose's q_ref folded in. Outputs are passed in:
     boxing eight returned arrays cost more than the arithmetic."""
     n = x.size
-    H_P_T, J = tcp_in_p(mode, Hraw, Jraw, K)
+    H_P_T, J = tcp_in_p(mode, Rraw, traw, Jraw, K)
     mf = meta[11]
     F = np.empty(mf)
     JF = np.empty((mf, n))
@@ -252,7 +260,8 @@ def evaluate_affine(mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray
 
 @njit
 def evaluate_affine_collision(
-        mode: int, Hraw: FloatArray, Jraw: FloatArray, K: FloatArray, R_MP: FloatArray,
+        mode: int, Rraw: FloatArray, traw: FloatArray, Jraw: FloatArray, K: FloatArray,
+        R_MP: FloatArray,
         p_PM: FloatArray, x: FloatArray, meta: NDArray[np.int64], fi: NDArray[np.int64],
         scale: FloatArray, off: FloatArray, g: FloatArray, Hgn: FloatArray, Rc: FloatArray,
         c: FloatArray, A: FloatArray, Jw: FloatArray, support: NDArray[np.bool_],
@@ -268,8 +277,8 @@ def evaluate_affine_collision(
     constraint rows of ``c`` / ``A`` (sized for every pair). Returns
     (f, max violation, l1 violation, m, ns); the same sums as CollisionSoft /
     CollisionHard (terms.py) added in the reference's order."""
-    f, vmax, v1 = evaluate_affine(mode, Hraw, Jraw, K, R_MP, p_PM, x, meta, fi, scale, off,
-                                  g, Hgn, Rc, c, A)
+    f, vmax, v1 = evaluate_affine(mode, Rraw, traw, Jraw, K, R_MP, p_PM, x, meta, fi,
+                                  scale, off, g, Hgn, Rc, c, A)
     n = x.size
     m = _pair_gradients(Jw, support, plink, status, wit, near, G)
     ns = 0
@@ -493,17 +502,19 @@ def warm_up() -> None:
     z = np.zeros((6, n))
     H = np.eye(4)
     K = np.stack((H, H))
+    R = np.asfortranarray(np.eye(3))   # pinocchio's rotation views are column-major
+    t = np.zeros(3)
     meta = np.array([1, 1, 1, 1, 0, 3, 7, 10, 1, 1, 1, 10 + n], dtype=np.int64)
     fi = np.zeros(3, dtype=np.int64)
     one = np.ones(3)
     x = np.zeros(n)
     E = np.eye(n)
     for mode in (0, 1):
-        evaluate_affine(mode, H, z, K, np.eye(3), np.zeros(3), x, meta, fi, one, one,
+        evaluate_affine(mode, R, t, z, K, np.eye(3), np.zeros(3), x, meta, fi, one, one,
                         np.empty(n), np.empty((n, n)), np.empty(1), np.empty(2),
                         np.empty((2, n)))
         evaluate_affine_collision(
-            mode, H, z, K, np.eye(3), np.zeros(3), x, meta, fi, one, one, np.empty(n),
+            mode, R, t, z, K, np.eye(3), np.zeros(3), x, meta, fi, one, one, np.empty(n),
             np.empty((n, n)), np.empty(1), np.empty(3), np.empty((3, n)),
             np.asfortranarray(z),  # pinocchio's data.J is column-major
             np.ones((n + 1, n), dtype=np.bool_), np.zeros((1, 2), dtype=np.int64),

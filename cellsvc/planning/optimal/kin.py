@@ -81,8 +81,30 @@ class TcpKinematics:
         # Per-point kinematics of the last update(): flange mounting H_B_TCP / J_B_TCP (the
         # TCP frame, LOCAL_WORLD_ALIGNED); stationary tool J_E_loc (flange, LOCAL).
         self.J_E_loc = np.zeros((6, self.n))
-        self.H_B_TCP = np.eye(4)
         self.J_B_TCP = np.zeros((6, self.n))
+        self._frame_views()
+
+    def _frame_views(self) -> None:
+        # Rotation and translation of the kernel's frame (TCP, or the flange for a
+        # stationary tool) as numpy views of pinocchio's own memory (eigenpy maps them):
+        # they follow every update, so no 4x4 copy is made per evaluation.
+        f = self.data.oMf[self.fid if self.stationary else self.tcp_fid]
+        self._R_view, self._t_view = f.rotation, f.translation
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The views point into this process's Data: never copy them.
+        state = self.__dict__.copy()
+        del state["_R_view"], state["_t_view"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._frame_views()
+
+    @property
+    def H_B_TCP(self) -> FloatArray:
+        """The TCP in B at the last update (flange mounting)."""
+        return self.data.oMf[self.tcp_fid].homogeneous
 
     # -------------------------------------------------------------------------------
     def update(self, q: FloatArray) -> None:
@@ -108,19 +130,19 @@ class TcpKinematics:
         if self.stationary:
             self.J_E_loc = J
         else:
-            self.H_B_TCP = d.oMf[fid].homogeneous
             self.J_B_TCP = J
         self._qb = qb
         self._tcp = None
 
-    def kernel_inputs(self, q: FloatArray) -> tuple[int, FloatArray, FloatArray]:
-        """(mode, Hraw, Jraw) at q for the compiled evaluation (kernel.tcp_in_p): mode 0,
-        the TCP in B and its Jacobian (flange tool); mode 1, the flange in B and its LOCAL
-        Jacobian (stationary tool)."""
+    def kernel_inputs(self, q: FloatArray
+                      ) -> tuple[int, FloatArray, FloatArray, FloatArray]:
+        """(mode, R, p, J) at q for the compiled evaluation (kernel.tcp_in_p): mode 0, the
+        TCP in B and its Jacobian (flange tool); mode 1, the flange in B and its LOCAL
+        Jacobian (stationary tool). R and p are views that the next update overwrites."""
         self.update(q)
         if self.stationary:
-            return 1, self.data.oMf[self.fid].homogeneous, self.J_E_loc
-        return 0, self.H_B_TCP, self.J_B_TCP
+            return 1, self._R_view, self._t_view, self.J_E_loc
+        return 0, self._R_view, self._t_view, self.J_B_TCP
 
     def tcp(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(H_P_T (4, 4), J (6, n)) at q; cached with the forward pass (treat as read-only)."""

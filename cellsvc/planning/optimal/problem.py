@@ -398,7 +398,7 @@ class PoseProblem:
         pinocchio's outputs; general terms (collision) through their ``residual`` and
         appended (costs: added to f, g, H; constraints: rows after the affine ones)."""
         kin = self.kin
-        mode, Hraw, Jraw = kin.kernel_inputs(x)
+        mode, Rraw, traw, Jraw = kin.kernel_inputs(x)
         c = self._c
         t = self.target
         me = c.eqs.m
@@ -408,7 +408,7 @@ class PoseProblem:
         cc = np.empty(c.k_m)
         A = np.empty((c.k_m, self.n))
         f, vmax, v1 = evaluate_affine(
-            mode, Hraw, Jraw, kin.K_kernel, t.R_MP, t.p_PM, x, c.k_meta, c.k_fi,
+            mode, Rraw, traw, Jraw, kin.K_kernel, t.R_MP, t.p_PM, x, c.k_meta, c.k_fi,
             c.k_scale, self._k_off, g, H, Rc, cc, A)
         ce, ci, Je, Ji = cc[:me], cc[me:], A[:me], A[me:]
         if not c.has_general:
@@ -443,7 +443,7 @@ class PoseProblem:
         rows, the pair gradients (5.31), the soft rows and the hard rows (no PairDistance
         or PoseEval objects)."""
         kin = self.kin
-        mode, Hraw, Jraw = kin.kernel_inputs(x)
+        mode, Rraw, traw, Jraw = kin.kernel_inputs(x)
         checker, support, plink, selfp, w_soft = self._col
         d, st, wit, Jw = checker.narrow_arrays(x, self.margin, kin)
         c = self._c
@@ -458,7 +458,7 @@ class PoseProblem:
         G = np.empty((P, n))
         Rs = np.empty(P)
         f, vmax, v1, m, ns = evaluate_affine_collision(
-            mode, Hraw, Jraw, kin.K_kernel, t.R_MP, t.p_PM, x, c.k_meta, c.k_fi,
+            mode, Rraw, traw, Jraw, kin.K_kernel, t.R_MP, t.p_PM, x, c.k_meta, c.k_fi,
             c.k_scale, self._k_off, g, H, Rc, cc, A, Jw, support, plink, st, wit, d,
             selfp, w_soft, soft is not None, soft.activation if soft is not None else 0.0,
             hard.min_distance, np.empty(P, dtype=np.int64), G, Rs)

@@ -549,13 +549,13 @@ def _solve_fused(problem: Problem, inputs: tuple[object, ...], x0: FloatArray,
     act = _sk.ACT_EVAL
     while act:
         if act == _sk.ACT_EVAL:
-            _, Hraw, Jraw = kin_inputs(x_req)
+            _, Rr, tr, Jr = kin_inputs(x_req)
             if checker is None:
-                act = sq_free(fb, ib, cf, ci, pose, Hraw, Jraw)
+                act = sq_free(fb, ib, cf, ci, pose, Rr, tr, Jr)
             else:
                 d, st, wit, Jw = checker.narrow_arrays(  # type: ignore[attr-defined]
                     x_req, margin, kin)
-                act = sq_eval(fb, ib, cf, ci, pose, Hraw, Jraw, Jw, d, st, wit)
+                act = sq_eval(fb, ib, cf, ci, pose, Rr, tr, Jr, Jw, d, st, wit)
             continue
         m = int(ib[_sk.I_MQ])
         if act == _sk.ACT_QP:

@@ -226,7 +226,8 @@ def _rows(meta: IntArray, ib: IntArray, s: int) -> tuple[int, int]:
 
 @njit
 def _evaluate(fb: FloatArray, ib: IntArray, lay: IntArray, s: int, mode: int,
-              Hraw: FloatArray, Jraw: FloatArray, K: FloatArray, pose: FloatArray,
+              Rraw: FloatArray, traw: FloatArray, Jraw: FloatArray, K: FloatArray,
+              pose: FloatArray,
               meta: IntArray, fi: IntArray, scale: FloatArray, Jw: FloatArray,
               support: NDArray[np.bool_], plink: IntArray, status: NDArray[np.int8],
               wit: FloatArray, d: FloatArray, self_pair: NDArray[np.bool_],
@@ -244,7 +245,7 @@ def _evaluate(fb: FloatArray, ib: IntArray, lay: IntArray, s: int, mode: int,
     p_PM = pose[b + 9:b + 12]
     P = d.size
     f, vmax, v1, m, ns = evaluate_affine_collision(
-        mode, Hraw, Jraw, K, R_MP, p_PM, x, meta, fi, scale, off, g, H, Rc, c, A, Jw,
+        mode, Rraw, traw, Jraw, K, R_MP, p_PM, x, meta, fi, scale, off, g, H, Rc, c, A, Jw,
         support, plink, status, wit, d, self_pair, w_soft, opts[O_SOFT] > 0.0,
         opts[O_ACT], opts[O_MIND], np.empty(P, dtype=np.int64), np.empty((P, n)), Rs)
     hd[0] = f
@@ -489,11 +490,11 @@ def _bounds(ib: IntArray, meta: IntArray, pose: FloatArray) -> tuple[FloatArray,
 
 @njit
 def sqp_eval(fb: FloatArray, ib: IntArray, cf: FloatArray, ci: IntArray, pose: FloatArray,
-             Hraw: FloatArray, Jraw: FloatArray, Jw: FloatArray, d: FloatArray,
-             status: NDArray[np.int8], wit: FloatArray) -> int:
-    """Take the evaluation asked for (the kinematics at x_req: Hraw, Jraw and the world
-    joint Jacobians Jw; the narrow phase's d, status, wit) and advance to the next
-    request."""
+             Rraw: FloatArray, traw: FloatArray, Jraw: FloatArray, Jw: FloatArray,
+             d: FloatArray, status: NDArray[np.int8], wit: FloatArray) -> int:
+    """Take the evaluation asked for (the kinematics at x_req: Rraw, traw, Jraw as
+    TcpKinematics.kernel_inputs and the world joint Jacobians Jw; the narrow phase's d,
+    status, wit) and advance to the next request."""
     lay = ib[I_LAY:I_LAY + N_LAY]
     K, opts, scale, w_soft, meta, fi, plink, selfp, support = _consts(cf, ci)
     lb, ub = _bounds(ib, meta, pose)
@@ -501,7 +502,7 @@ def sqp_eval(fb: FloatArray, ib: IntArray, cf: FloatArray, ci: IntArray, pose: F
     ph = ib[I_PHASE]
     s = ib[I_CUR] if ph == PH_INIT_EVAL else ib[I_TRIAL] if ph == PH_LS_EVAL else \
         ib[I_SOC]
-    _evaluate(fb, ib, lay, s, ib[I_MODE], Hraw, Jraw, K, pose, meta, fi, scale, Jw,
+    _evaluate(fb, ib, lay, s, ib[I_MODE], Rraw, traw, Jraw, K, pose, meta, fi, scale, Jw,
               support, plink, status, wit, d, selfp, w_soft, opts)
     _x, hd, _g, H, _c, _A, _Rc, _Rs = _sv(fb, ib, lay, s)
     if ph == PH_INIT_EVAL:
@@ -528,9 +529,10 @@ def sqp_eval(fb: FloatArray, ib: IntArray, cf: FloatArray, ci: IntArray, pose: F
 
 @njit
 def sqp_eval_free(fb: FloatArray, ib: IntArray, cf: FloatArray, ci: IntArray,
-                  pose: FloatArray, Hraw: FloatArray, Jraw: FloatArray) -> int:
+                  pose: FloatArray, Rraw: FloatArray, traw: FloatArray, Jraw: FloatArray
+                  ) -> int:
     """:func:`sqp_eval` of a problem without collision pairs (fewer arguments to pass)."""
-    return sqp_eval(fb, ib, cf, ci, pose, Hraw, Jraw, np.zeros((0, 6)).T, np.zeros(0),
+    return sqp_eval(fb, ib, cf, ci, pose, Rraw, traw, Jraw, np.zeros((0, 6)).T, np.zeros(0),
                     np.zeros(0, dtype=np.int8), np.zeros((0, 9)))
 
 
@@ -642,10 +644,12 @@ def warm_up() -> None:
     f1, i1 = np.zeros(2), np.zeros(2, dtype=np.int64)
     f2 = np.zeros((2, 2))
     jw = np.asfortranarray(np.zeros((6, 2)))       # pinocchio's data.J is column-major
+    rf = np.asfortranarray(np.eye(3))               # and so are its rotation views
     b1, b2 = np.zeros(2, dtype=np.bool_), np.zeros((2, 2), dtype=np.bool_)
     for fn, args in (
-            (sqp_eval, (f1, i1, f1, i1, f1, f2, f2, jw, f1, np.zeros(2, dtype=np.int8), f2)),
-            (sqp_eval_free, (f1, i1, f1, i1, f1, f2, f2)),
+            (sqp_eval, (f1, i1, f1, i1, f1, rf, f1, f2, jw, f1, np.zeros(2, dtype=np.int8),
+                        f2)),
+            (sqp_eval_free, (f1, i1, f1, i1, f1, rf, f1, f2)),
             (daqp_direct, (f1, i1, 0)),
             (sqp_answer, (f1, i1, f1, i1, f1, f1, f1, 0)),
             (pack_constants, (np.zeros((2, 4, 4)), f1, f1, f1, i1, i1,
