@@ -463,13 +463,8 @@ class PoseProblem:
             selfp, w_soft, soft is not None, soft.activation if soft is not None else 0.0,
             hard.min_distance, np.empty(P, dtype=np.int64), G, Rs)
         cc, A = cc[:km + m], A[:km + m]
-        grps: list[Any] = [None] if Rc.size else []
-        rs: list[FloatArray] = [Rc] if Rc.size else []
-        if ns:
-            grps.append("collision")
-            rs.append(Rs[:ns])
         return Evaluation(f, g, H, cc[:me], A[:me], cc[me:], A[me:],
-                          payload=_Point(x, (grps, rs)), _viol=(vmax, v1), _A=A)
+                          payload=self.fused_payload(x, Rc, Rs[:ns]), _viol=(vmax, v1), _A=A)
 
     def fused_inputs(self, o: Any) -> tuple[Any, ...] | None:
         """What :func:`.solver.solve_sqp` needs to run the whole SQP in the compiled state
@@ -488,7 +483,7 @@ class PoseProblem:
         kin = self.kin
         key = (o, id(checker), id(kin))
         got = c.__dict__.setdefault("_fused", {}).get(key)
-        if got is None or got[0] is not checker or got[4] is not kin:
+        if got is None or got[0] is not checker or got[1] is not kin:
             if self._col is not None:
                 _, support, plink, selfp, w_soft = self._col
                 soft, hard = c.col_fused
@@ -500,16 +495,14 @@ class PoseProblem:
             opts = np.array([o.max_iter, o.constraint_tol, o.step_tol, o.cost_tol, o.trust,
                              o.hess_reg, o.mu0, o.armijo, o.max_backtracks,
                              o.elastic_weight, *col])
-            cf, ci = pack_constants(self.kin.K_kernel, opts, c.k_scale, w_soft, c.k_meta,
+            cf, ci = pack_constants(kin.K_kernel, opts, c.k_scale, w_soft, c.k_meta,
                                     c.k_fi, plink, selfp, support)
-            P = len(selfp)
-            me, mc = c.eqs.m, c.costs.m
-            R = me + c.ineqs.m + P
-            got = c._fused[key] = (checker, cf, ci, P, kin,
-                                   (self.n, R, mc, P, o.max_iter, me), me, c.ineqs.m)
+            P, me = len(selfp), c.eqs.m
+            ws_key = (self.n, me + c.ineqs.m + P, c.costs.m, P, o.max_iter, me)
+            got = c._fused[key] = (checker, kin, cf, ci, ws_key, me, c.ineqs.m)
         t = self.target
         pose = np.concatenate((self._k_off, t.R_MP.reshape(9), t.p_PM, self.lb, self.ub))
-        return got[1], got[2], pose, checker, got[5], got[6], got[7]
+        return got[2], got[3], pose, checker, got[4], got[5], got[6]
 
     def fused_payload(self, x: FloatArray, Rc: FloatArray, Rs: FloatArray) -> _Point:
         """The payload of an evaluation of the fused SQP (cost residuals by group)."""

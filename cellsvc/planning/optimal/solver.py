@@ -432,9 +432,12 @@ class _DAQPResult(ctypes.Structure):
                 ("solve_time", ctypes.c_double), ("setup_time", ctypes.c_double)]
 
 
+# daqp.solve's parameters in 0.11 (its settings keywords in its own order).
 _DAQP_SIGNATURE = ("H", "f", "A", "bupper", "blower", "sense", "break_points", "is_avi",
-                   *_SETTINGS[:10], "rho_soft", "w_soft", "rel_subopt", "abs_subopt",
-                   "sing_tol", "refactor_tol", "time_limit", "primal_start", "dual_start",
+                   "primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol",
+                   "cycle_tol", "iter_limit", "fval_bound", "eps_prox", "eta_prox",
+                   "rho_soft", "w_soft", "rel_subopt", "abs_subopt", "sing_tol",
+                   "refactor_tol", "time_limit", "primal_start", "dual_start",
                    "eq_reduction", "presolve")
 
 
@@ -480,7 +483,6 @@ class _Workspace:
         ib0[_sk.I_TRIAL], ib0[_sk.I_SOC] = 1, 2
         ib0[_sk.I_LAY:_sk.I_LAY + _sk.N_LAY] = lay
         self.ib = ib0.copy()
-        self.sense: dict[int, NDArray[np.int32]] = {}
         self.S = int(_sk.slot_size(n, R, mc, P))
         self.slot0 = int(lay[_sk.L_SLOTS])
 
@@ -517,8 +519,6 @@ class _Workspace:
             ib0[_sk.I_QPA] = addr + 8 * int(lay[_sk.L_AQ])
             ib0[_sk.I_QPBASE] = self.ib.ctypes.data
             self.ib[:] = ib0
-        self.ib0_stationary = ib0.copy()
-        self.ib0_stationary[_sk.I_MODE] = 1
 
 
 _WS = threading.local()
@@ -535,7 +535,8 @@ def _solve_fused(problem: Problem, inputs: tuple[object, ...], x0: FloatArray,
     if ws is None:
         ws = _WS.__dict__[key] = _Workspace(key)            # type: ignore[arg-type]
     fb, ib = ws.fb, ws.ib
-    ib[:] = ws.ib0 if not kin.stationary else ws.ib0_stationary
+    ib[:] = ws.ib0
+    ib[_sk.I_MODE] = 1 if kin.stationary else 0
     fb[_sk.F_MU] = o.mu0
     fb[_sk.F_TRUST] = o.trust
     if B0 is not None and B0.shape == (n, n):
@@ -559,32 +560,23 @@ def _solve_fused(problem: Problem, inputs: tuple[object, ...], x0: FloatArray,
             continue
         m = int(ib[_sk.I_MQ])
         if act == _sk.ACT_QP:
-            sense = ws.sense.get(m)
-            if sense is None:
-                sense = ws.sense[m] = _sense(n, me, m - me)
-            xq, _, flag, info = daqp.solve(Hq, gq, Aq[:m], bu[:n + m], bl[:n + m], sense)
+            xq, _, flag, info = daqp.solve(Hq, gq, Aq[:m], bu[:n + m], bl[:n + m],
+                                           _sense(n, me, m - me))
             act = sq_answer(fb, ib, cf, ci, pose, xq, info["lam"], int(flag))
         else:
             u = _elastic_qp(Hq, gq, bl[:n], bu[:n], Aq[:me], bu[n:n + me], Aq[me:m],
                             bu[n + me:n + m], o.elastic_weight)
             act = sq_answer(fb, ib, cf, ci, pose, np.ascontiguousarray(u), _E0, 0)
-    # The current slot, copied out of the workspace (layout: sqp_kernel.slot_size).
+    # The current slot, copied out of the workspace.
     cur = int(ib[_sk.I_CUR])
     a = ws.slot0 + cur * ws.S
-    sl = fb[a:a + ws.S].copy()
-    f, vmax, v1 = sl[n:n + 3].tolist()
-    k = 2 * n + 3 + n * n
-    A = sl[k + R:k + R + R * n].reshape(R, n)
-    c = sl[k:k + R]
-    mi = mi0 + int(ib[_sk.I_SLOT + 2 * cur])
-    m = me + mi
-    k += R + R * n
+    x, hd, g, H, c, A, Rc, Rs = _sk.slot_views(fb[a:a + ws.S].copy(), 0, n, R, mc,
+                                               key[3])  # type: ignore[index]
+    f, vmax, v1 = hd.tolist()
+    m = me + mi0 + int(ib[_sk.I_SLOT + 2 * cur])
     ns = int(ib[_sk.I_SLOT + 2 * cur + 1])
-    x = sl[:n]
-    payload = problem.fused_payload(x, sl[k:k + mc],       # type: ignore[attr-defined]
-                                    sl[k + mc:k + mc + ns])
-    ev = Evaluation(f, sl[n + 3:2 * n + 3], sl[2 * n + 3:2 * n + 3 + n * n].reshape(n, n),
-                    c[:me], A[:me], c[me:m], A[me:m], payload, (vmax, v1), A[:m])
+    payload = problem.fused_payload(x, Rc, Rs[:ns])         # type: ignore[attr-defined]
+    ev = Evaluation(f, g, H, c[:me], A[:me], c[me:m], A[me:m], payload, (vmax, v1), A[:m])
     st = int(ib[_sk.I_STATUS])
     ok = vmax <= o.constraint_tol and st != _sk.STALLED
     status = _sk.STATUS[st] if ok or st != 0 else "infeasible"

@@ -75,7 +75,7 @@ IBUF_SIZE = I_QPRES + 8
 PH_INIT_EVAL, PH_QP, PH_ELASTIC, PH_LS_EVAL, PH_SOC_EVAL = range(5)
 
 # Scalars at the head of fbuf.
-F_MU, F_TRUST, F_ALPHA, F_D, F_MERIT0, F_STEP, F_GP, F_PHP, F_VIOL1, F_XOLDF = range(10)
+F_MU, F_TRUST, F_ALPHA, F_D, F_MERIT0, F_STEP, F_GP, F_PHP, F_VIOL1 = range(9)
 F_HEAD = 12
 
 # opts (float64): the SQPOptions, then the collision term parameters.
@@ -189,17 +189,20 @@ N_LAY = 16
 
 
 @njit
-def _so(ib: IntArray, lay: IntArray, s: int) -> int:
-    return lay[L_SLOTS] + s * slot_size(ib[I_N], ib[I_R], ib[I_MC], ib[I_P])
-
-
-@njit
 def _sv(fb: FloatArray, ib: IntArray, lay: IntArray, s: int) -> tuple[
         FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
         FloatArray]:
     """Views of slot s: x, head (f, vmax, v1), g, H, c, A, Rc, Rs."""
     n, R, mc, P = ib[I_N], ib[I_R], ib[I_MC], ib[I_P]
-    o = _so(ib, lay, s)
+    return slot_views(fb, lay[L_SLOTS] + s * slot_size(n, R, mc, P), n, R, mc, P)
+
+
+@njit
+def slot_views(fb: FloatArray, o: int, n: int, R: int, mc: int, P: int) -> tuple[
+        FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+        FloatArray]:
+    """Views of the slot at offset ``o`` of ``fb`` (the layout of :func:`slot_size`):
+    x, head (f, vmax, v1), g, H, c, A, Rc, Rs."""
     x = fb[o:o + n]
     o += n
     hd = fb[o:o + 3]
@@ -654,6 +657,7 @@ def warm_up() -> None:
             (sqp_answer, (f1, i1, f1, i1, f1, f1, f1, 0)),
             (pack_constants, (np.zeros((2, 4, 4)), f1, f1, f1, i1, i1,
                               np.zeros((2, 2), dtype=np.int64), b1, b2)),
-            (layout, (2, 2, 2, 2, 2)), (slot_size, (2, 2, 2, 2))):
+            (layout, (2, 2, 2, 2, 2)), (slot_size, (2, 2, 2, 2)),
+            (slot_views, (f1, 0, 2, 2, 2, 2))):
         fn.compile(tuple(typeof(a) for a in args))   # type: ignore[attr-defined]
     _WARM = True
