@@ -297,6 +297,9 @@ def build_parser() -> argparse.ArgumentParser:
     from cellsvc.cli_workflow import register
 
     register(sub)  # plan, job submit|status|wait|fetch|rerun
+    from cellsvc.cli_calibration import register as register_calibrate
+
+    register_calibrate(sub)  # calibrate tcp|base|register
     return p
 
 
