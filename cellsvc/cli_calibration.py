@@ -17,10 +17,9 @@ from cellsvc.errors import InvalidInput
 
 
 def _robot(args: argparse.Namespace, cell: Any) -> Any:
-    from cellsvc.kinematics import robot_model
+    from cellsvc.calibration.measurements import measuring_robot
 
-    name = args.robot or (cell.robot if cell is not None else None)
-    return robot_model(name) if name is not None else None
+    return measuring_robot(cell, args.robot)
 
 
 def _read(path: str, field: str) -> bytes:

@@ -9,7 +9,7 @@ from fastapi.openapi.utils import get_openapi
 from sqlalchemy import Engine
 
 from cellsvc import __version__
-from cellsvc.api import audit, jobs, ops, problems, resources, ui
+from cellsvc.api import audit, calibration, jobs, ops, problems, resources, ui
 from cellsvc.api.deps import TokenCache
 from cellsvc.api.edge import AuthGateMiddleware, EdgeMiddleware
 from cellsvc.api.limits import BodyLimitMiddleware
@@ -105,6 +105,7 @@ def create_app(
     app.include_router(resources.router)
     app.include_router(jobs.router)
     app.include_router(audit.router)
+    app.include_router(calibration.router)
     app.include_router(ui.router)
     # Outermost last: Edge (HEAD, bad characters, 500s that keep the connection) → auth
     # gate (token checked before the body is read) → body limit (counted while streaming).

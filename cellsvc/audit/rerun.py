@@ -23,9 +23,16 @@ RERUNNABLE = ("pipeline", "commission")
 
 
 def validate(payload: dict[str, Any], roles: set[str]) -> None:
-    """Submission check of a rerun payload."""
-    if set(payload) != {"of"} or not isinstance(payload.get("of"), str):
-        raise InvalidInput("rerun payload is {\"of\": <job id>}", field="payload.of")
+    """Submission check of a rerun payload: ``{"of"}``, or after a calibration
+    ``{"of", "cell", "calibration"}`` (the measured cell body replaces the snapshot's cell;
+    ``calibration`` says where it came from: cellsvc.api.calibration)."""
+    keys = set(payload)
+    if keys not in ({"of"}, {"of", "cell", "calibration"}) or \
+            not isinstance(payload.get("of"), str):
+        raise InvalidInput("rerun payload is {\"of\": <job id>} (+ \"cell\", "
+                           "\"calibration\" after a calibration)", field="payload.of")
+    if "cell" in keys and not isinstance(payload["cell"], dict):
+        raise InvalidInput("rerun payload.cell must be a cell body", field="payload.cell")
 
 
 def _load_original(ctx: Any, job_id: str) -> tuple[dict[str, Any], dict[str, Any],
@@ -69,9 +76,18 @@ def rerun(ctx: Any, payload: dict[str, Any], *, commission: Any) -> dict[str, An
     software = {"original": env_orig, "rerun": env_now,
                 "same_version": env_orig.get("cellsvc") == env_now["cellsvc"],
                 "same_libraries": env_orig.get("libraries") == env_now["libraries"]}
+    if "cell" in payload:
+        if kind != "pipeline":
+            raise InvalidInput(f"job {of} is a {kind!r} job; a calibrated rerun re-plans a "
+                               "pipeline job", field="payload.of")
+        # The measured cell in place of the snapshot's: same path, process, options.
+        snap = {**snap, "inputs": {**snap["inputs"], "cell": payload["cell"]}}
     if kind == "commission":
         return _rerun_commission(ctx, of, snap, orig_result, software, commission)
-    return _rerun_pipeline(ctx, of, snap, orig, orig_files, software)
+    out = _rerun_pipeline(ctx, of, snap, orig, orig_files, software)
+    if "calibration" in payload:
+        out["comparison"]["calibration"] = payload["calibration"]
+    return out
 
 
 def _rerun_pipeline(ctx: Any, of: str, snap: dict[str, Any], orig: dict[str, Any],

@@ -11,15 +11,16 @@ import numpy as np
 
 from cellsvc.calibration.results import CalibrationResult
 from cellsvc.errors import InvalidInput
+from cellsvc.kinematics.cell import tool_on_flange
 from cellsvc.model import Cell
 
 
 def applied_cell(cell: Cell | dict[str, Any], result: CalibrationResult) -> Cell:
     """The cell with the measured frame in place of the nominal one."""
     c = cell if isinstance(cell, Cell) else Cell.model_validate(cell)
-    if c.mounting != "flange":
+    if not tool_on_flange(c):
         raise InvalidInput("applying a measured frame is implemented for a tool on the "
-                           "flange (mounting 'flange')", field="cell.mounting")
+                           "flange", field="cell")
     H = np.asarray(result.H, float)
     if result.kind in ("tcp", "tcp_abc"):
         return c.model_copy(update={"tool": c.tool.model_copy(update={"tcp": H})})

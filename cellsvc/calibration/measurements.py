@@ -144,6 +144,18 @@ def _joint_pose(robot: Any, get: dict[str, str], name: str, line: int) -> FloatA
     return np.asarray(robot.fk(q), float)
 
 
+def measuring_robot(cell: Any = None, name: str | None = None) -> Any:
+    """The robot model whose FK turns joint rows into flange poses: ``name``, else the
+    cell's robot (through the cell's frame chain, compiled where kinematics is compiled)."""
+    from cellsvc.model import Cell
+    from cellsvc.planning.setup import cell_kinematics
+
+    if name is None and cell is None:
+        return None
+    c = cell if name is None else Cell(robot=name)
+    return cell_kinematics(c)[0].robot
+
+
 # ------------------------------------------------------------------------------ entry point
 def calibrate(method: str, m: Measurements, *, tcp: Any = None, abc: Measurements | None = None,
               mesh: Any = None, H_W_B: Any = None, H_W_P_guess: Any = None,
