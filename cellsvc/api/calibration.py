@@ -81,6 +81,13 @@ def calibrated_rerun(data: RerunIn, response: Response,
                                 "measured": cd["body"].get("workpiece_pose")},
              "tool_tcp": {"original": (before.get("tool") or {}).get("tcp"),
                           "measured": (cd["body"].get("tool") or {}).get("tcp")}}
+    ev, _ = log.list_events(s, p.workspace, action="cell.update",
+                            subject=f"{cd['id']}@{cd['version']}", limit=5)
+    made = next((e for e in ev if e["subject"] == f"{cd['id']}@{cd['version']}"
+                 and (e.get("details") or {}).get("calibration")), None)
+    if made is not None:  # the measurement this cell version came from (residuals etc.)
+        calib["result"] = made["details"]["result"]
+        calib["method"] = made["details"]["calibration"]
     payload = {"of": data.of, "cell": cd["body"], "calibration": calib}
     job, _ = q.submit(s, p.workspace, "rerun", payload)
     inputs = {**orig["snapshot"]["inputs"], "cell": cd["body"]}
@@ -141,7 +148,7 @@ def calibrate(
         changes = cell_changes(c, new)
         log.record(s, p.workspace, p.token_id, "cell.update", f"{cd['id']}@{d['version']}",
                    {"calibration": method, "from_version": cd["version"],
-                    "verdict": res.verdict.to_dict(), "rms_mm": res.rms * 1e3,
+                    "file": name, "result": {**out["result"], "labels": m.labels},
                     "changes": changes})
         out["applied"] = {"cell": cd["id"], "version": d["version"],
                           "from_version": cd["version"], "changes": changes}

@@ -84,14 +84,22 @@ def rerun(ctx: Any, payload: dict[str, Any], *, commission: Any) -> dict[str, An
         snap = {**snap, "inputs": {**snap["inputs"], "cell": payload["cell"]}}
     if kind == "commission":
         return _rerun_commission(ctx, of, snap, orig_result, software, commission)
-    out = _rerun_pipeline(ctx, of, snap, orig, orig_files, software)
+    kept: list[Any] = []
+    out = _rerun_pipeline(ctx, of, snap, orig, orig_files, software, kept)
     if "calibration" in payload:
+        from cellsvc.audit.calibrated import commissioning
+
         out["comparison"]["calibration"] = payload["calibration"]
+        orig_snap = _load_original(ctx, of)[0]
+        figs = commissioning(ctx, orig_snap, payload["cell"], kept[0], payload["calibration"])
+        out["commissioning"] = {"robustness": figs["robustness"]}
+        out["artifacts"].append(figs["artifact"])
     return out
 
 
 def _rerun_pipeline(ctx: Any, of: str, snap: dict[str, Any], orig: dict[str, Any],
-                    orig_files: dict[str, str], software: dict[str, Any]) -> dict[str, Any]:
+                    orig_files: dict[str, str], software: dict[str, Any],
+                    kept: list[Any] | None = None) -> dict[str, Any]:
     from pydantic import ValidationError
 
     from cellsvc.pipeline import PipelineSpec, content_type, run_pipeline
@@ -105,6 +113,8 @@ def _rerun_pipeline(ctx: Any, of: str, snap: dict[str, Any], orig: dict[str, Any
                            f"{e.get('msg')}", field=f"snapshot.inputs.{loc}") from None
     # The original job id as provenance: a reproduction of job X writes X's programs.
     out = run_pipeline(spec, progress=ctx.progress, get_artifact=ctx.get_artifact, job_id=of)
+    if kept is not None:
+        kept.append(out)
     artifacts = []
     for path_name, data in sorted(out.files.items()):
         name = path_name.rsplit("/", 1)[-1]

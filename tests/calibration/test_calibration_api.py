@@ -56,7 +56,8 @@ def test_register_apply_rerun_and_audit(svc: Any) -> None:
     part = c.post("/v1/workpieces", headers=h["user"], data={"name": "blob", "units": "mm"},
                   files={"file": ("blob.stl", stl, "model/stl")}).json()
     payload = {**demo["payload"], "pattern": {"generate": "circle", "params": {"radius": 0.02}},
-               "targets": ["kuka_krl"], "feasibility_map": False, "seed": 7}
+               "targets": ["kuka_krl"], "feasibility_map": False, "seed": 7,
+               "planner": "fast"}
     req = {"type": "pipeline", "payload": payload,
            "resources": {"cell": {"kind": "cell", "id": cell["id"]},
                          "workpiece": {"kind": "workpiece", "id": part["id"]}}}
@@ -108,6 +109,24 @@ def test_register_apply_rerun_and_audit(svc: Any) -> None:
     assert cmp_["calibration"]["cell_version"] == 2
     assert any(p["changed_lines"] > 0 for p in cmp_["programs"].values()
                if not p["identical"])
+    assert cmp_["calibration"]["method"] == "register"
+    assert len(cmp_["calibration"]["result"]["residuals_mm"]) == 10
+    # Robustness: the original program around the CAD pose, the same program against the
+    # measured part (1.5 mm off in y: beyond its 0.1 mm band, it no longer holds), the
+    # re-planned program at the measured pose.
+    rob = rr["result"]["commissioning"]["robustness"]
+    before, unchanged, after = (rob["before (CAD pose)"],
+                                rob["unchanged program, measured part"],
+                                rob["after re-planning"])
+    assert before["baseline_ok"] and after["baseline_ok"]
+    assert not unchanged["baseline_ok"] and "does not hold" in unchanged["sentence"]
+    assert 0 < before["symmetric"]["y"] < 1.5
+    names = {x["name"] for x in rr["result"]["artifacts"]}
+    assert "DEMO_KR8_STAR_calibration.html" in names
+    page = c.get(f"/v1/jobs/{rr['id']}/artifacts/DEMO_KR8_STAR_calibration.html",
+                 headers=h["user"])
+    assert page.status_code == 200 and "Misplacement robustness" in page.text
+    assert "T1" in page.text and "<svg" in page.text
     rec = c.get(f"/v1/plans/{rr['id']}", headers=h["user"]).json()
     assert rec["rerun_of"] == a["id"]
     d = c.get("/v1/plans/diff", params={"a": a["id"], "b": rr["id"]}, headers=h["user"])
