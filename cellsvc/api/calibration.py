@@ -26,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy.orm import Session
 
 from cellsvc.api.deps import SESSION, Principal, get_queue, require
+from cellsvc.api.jobs import JobOut
 from cellsvc.audit import log, snapshot
 from cellsvc.errors import Conflict, InvalidInput
 from cellsvc.queue.core import Queue
@@ -33,6 +34,36 @@ from cellsvc.store import repo
 from cellsvc.validation import MAX_INT32, SAFE_TEXT_PATTERN
 
 router = APIRouter(tags=["calibration"])
+
+
+class _Open(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+
+class CalibrationResultOut(_Open):
+    """``CalibrationResult.to_dict()``: frame H (SI) and in KUKA units, residuals (mm)."""
+
+    kind: str
+    frame_name: str
+    H: list[list[float]]
+    kuka: dict[str, float]
+    residuals_mm: list[float]
+    rms_mm: float
+    verdict: dict[str, Any]
+    conditioning: dict[str, Any]
+    extra: dict[str, Any]
+
+
+class AppliedOut(_Open):
+    cell: str
+    version: int
+    from_version: int
+    changes: dict[str, Any]
+
+
+class CalibrationOut(BaseModel):
+    result: CalibrationResultOut
+    applied: AppliedOut | None = None
 MAX_CSV_BYTES = 2_000_000
 
 
@@ -62,7 +93,8 @@ class RerunIn(BaseModel):
     cell_version: int | None = Field(None, ge=1, le=MAX_INT32)
 
 
-@router.post("/v1/calibration/rerun", status_code=201, name="calibrated_rerun")
+@router.post("/v1/calibration/rerun", status_code=201, response_model=JobOut,
+             name="calibrated_rerun")
 def calibrated_rerun(data: RerunIn, response: Response,
                      p: Principal = Depends(require("submit")), s: Session = SESSION,
                      q: Queue = Depends(get_queue)) -> Any:
@@ -100,7 +132,7 @@ def calibrated_rerun(data: RerunIn, response: Response,
     return job.to_dict() if hasattr(job, "to_dict") else job
 
 
-@router.post("/v1/calibration/{method}", name="calibrate")
+@router.post("/v1/calibration/{method}", response_model=CalibrationOut, name="calibrate")
 def calibrate(
     response: Response,
     method: Literal["tcp", "base", "register"] = Path(...),
