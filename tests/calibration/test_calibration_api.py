@@ -137,3 +137,47 @@ def test_register_apply_rerun_and_audit(svc: Any) -> None:
     assert ("job.rerun", rr["id"]) in acts and ("cell.update", cell["id"]) in acts
     upd = next(e for e in ev if e["action"] == "cell.update")
     assert upd["details"]["calibration"] == "register"
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
+def test_tcp_from_joint_values_applied_and_bad_rows_422(svc: Any) -> None:
+    from scipy.spatial.transform import Rotation
+
+    from cellsvc.kinematics import robot_model
+
+    c, h = svc
+    cell_body = demo_jobs()[0]["resources"]["cell"]["body"]
+    cell = c.post("/v1/cells", headers=h["user"], json={"name": "kr8", "body": cell_body}).json()
+    r8 = robot_model("kuka_kr8_r1620")
+    t_true = np.array([0.16, 0.01, -0.005])
+    tip = np.array([0.85, 0.05, 0.25])
+    rows = ["A1,A2,A3,A4,A5,A6,label"]
+    for i, a in enumerate(([0, 0, 0], [25, 0, 0], [0, 25, 0], [-20, -15, 30], [15, -20, -40])):
+        R = rot_y(np.pi / 2) @ Rotation.from_euler("xyz", a, degrees=True).as_matrix()
+        q = r8.ik(make_transform(R, tip - R @ t_true))[0]
+        rows.append(",".join(f"{v:.8f}" for v in r8.to_controller(q)) + f",pose{i + 1}")
+    csv = "\n".join(rows) + "\n"
+    r = c.post("/v1/calibration/tcp", headers=h["user"],
+               data={"cell": cell["id"], "apply": "true"},
+               files={"file": ("tcp.csv", csv, "text/csv")})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert np.allclose(np.asarray(out["result"]["H"])[:3, 3], t_true, atol=1e-6)
+    assert out["applied"]["version"] == 2 and "tool.tcp" in out["applied"]["changes"]
+    tcp = np.asarray(c.get(f"/v1/cells/{cell['id']}", headers=h["user"]).json()
+                     ["body"]["tool"]["tcp"])
+    assert np.allclose(tcp[:3, 3], t_true, atol=1e-6)
+    # A6 beyond its range on row 4: 422 naming it; nothing applied.
+    bad = csv.splitlines()
+    f = bad[3].split(",")
+    f[5] = "400"
+    bad[3] = ",".join(f)
+    r = c.post("/v1/calibration/tcp", headers=h["user"], data={"cell": cell["id"],
+                                                               "apply": "true"},
+               files={"file": ("tcp.csv", "\n".join(bad), "text/csv")})
+    assert r.status_code == 422 and r.json()["field"] == "tcp.csv.row4.A6", r.text
+    assert c.get(f"/v1/cells/{cell['id']}", headers=h["user"]).json()["version"] == 2
+    # No header: 422 naming row 1.
+    r = c.post("/v1/calibration/base", headers=h["user"], data={"cell": cell["id"]},
+               files={"file": ("b.csv", "1,2,3,0,0,0\n", "text/csv")})
+    assert r.status_code == 422 and r.json()["field"] == "b.csv.row1"

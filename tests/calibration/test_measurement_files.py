@@ -114,3 +114,44 @@ def test_bad_rows_are_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert e.value.field == "m.csv.row1"
     m = parse_measurements("X,Y,Z,A,B,C\n100,0,0,90,0,0\n", name="m.csv")
     assert np.allclose(m.H[0], kuka_frame_to_matrix([100, 0, 0, 90, 0, 0]))
+
+
+def test_cli_register_with_a_mesh_and_write(tmp_path: Path, cell_file: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    from cellsvc.calibration.registration import suggest_touch_points
+    from cellsvc.geometry import generate
+    from cellsvc.transforms import rot_z
+
+    mesh = generate.blob(radius=0.15, bumps=8, amplitude=0.8, width=0.4, seed=3)
+    stl = tmp_path / "part.stl"
+    stl.write_bytes(mesh.copy().apply_scale(1000.0).export(file_type="stl"))
+    cell = Cell.model_validate(json.loads(cell_file.read_text()))
+    H_true = np.asarray(cell.workpiece_pose) @ make_transform(rot_z(np.radians(0.4)),
+                                                              [1e-3, -5e-4, 2e-4])
+    H_E_T = np.asarray(cell.tool.tcp)
+    pts = suggest_touch_points(mesh, 8) @ H_true[:3, :3].T + H_true[:3, 3]
+    H = np.array([make_transform(rot_y(np.pi / 2), p) @ inv(H_E_T) for p in pts])  # W = B
+    f = tmp_path / "touch.csv"
+    f.write_text(_e6pos_csv(H))
+    out_cell = tmp_path / "measured.json"
+    rc = main(["calibrate", "register", str(f), "--cell", str(cell_file), "--mesh", str(stl),
+               "--units", "mm", "--write", str(out_cell)])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0, out
+    new = Cell.model_validate(json.loads(out_cell.read_text()))
+    assert np.allclose(np.asarray(new.workpiece_pose), H_true, atol=2e-5)
+    corr = out["result"]["extra"]["correction_from_cad"]
+    assert corr["rpy_deg"][2] == pytest.approx(0.4, abs=0.01)
+    # All points on one face of a box: exit 1, the verdict names the free DoF.
+    box = tmp_path / "box.stl"
+    box.write_bytes(generate.box((0.3, 0.2, 0.1)).apply_scale(1000.0).export(file_type="stl"))
+    top = np.array([[0.1, 0.05, 0.05], [-0.1, 0.02, 0.05], [0.0, -0.08, 0.05],
+                    [0.05, -0.05, 0.05], [-0.12, 0.08, 0.05], [0.0, 0.0, 0.05]])
+    W = top + np.asarray(cell.workpiece_pose)[:3, 3]
+    f.write_text(_e6pos_csv(np.array([make_transform(rot_y(np.pi / 2), p) @ inv(H_E_T)
+                                      for p in W])))
+    rc = main(["calibrate", "register", str(f), "--cell", str(cell_file), "--mesh", str(box),
+               "--units", "mm"])
+    cap = capsys.readouterr()
+    assert rc == 1 and "do not constrain all six DoF" in cap.err
+    assert json.loads(cap.out)["result"]["conditioning"]["degenerate"] is True
