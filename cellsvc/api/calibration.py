@@ -185,3 +185,23 @@ def calibrate(
         out["applied"] = {"cell": cd["id"], "version": d["version"],
                           "from_version": cd["version"], "changes": changes}
     return out
+
+
+@router.get("/calibration", include_in_schema=False)
+def page() -> Response:
+    """The measurement upload page (static; its script calls the API with the token)."""
+    from cellsvc.api.calibration_page import PAGE, PAGE_CSP
+
+    return Response(PAGE, media_type="text/html; charset=utf-8",
+                    headers={"Content-Security-Policy": PAGE_CSP, "X-Frame-Options": "DENY",
+                             "X-Content-Type-Options": "nosniff",
+                             "Referrer-Policy": "no-referrer", "Cache-Control": "no-cache"})
+
+
+@router.get("/calibration/calibration.js", include_in_schema=False)
+def page_script() -> Response:
+    from cellsvc.api.calibration_page import SCRIPT
+
+    return Response(SCRIPT, media_type="text/javascript; charset=utf-8",
+                    headers={"X-Content-Type-Options": "nosniff",
+                             "Cache-Control": "no-cache"})

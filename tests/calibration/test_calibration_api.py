@@ -181,3 +181,18 @@ def test_tcp_from_joint_values_applied_and_bad_rows_422(svc: Any) -> None:
     r = c.post("/v1/calibration/base", headers=h["user"], data={"cell": cell["id"]},
                files={"file": ("b.csv", "1,2,3,0,0,0\n", "text/csv")})
     assert r.status_code == 422 and r.json()["field"] == "b.csv.row1"
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
+def test_upload_page_is_static_and_locked_down(svc: Any) -> None:
+    c, _ = svc
+    r = c.get("/calibration")
+    assert r.status_code == 200 and "text/html" in r.headers["content-type"]
+    csp = r.headers["content-security-policy"]
+    assert "script-src 'self'" in csp and "form-action 'none'" in csp and "unsafe-inline'" \
+        not in csp.split("script-src")[1].split(";")[0]
+    assert '<script src="/calibration/calibration.js">' in r.text
+    js = c.get("/calibration/calibration.js")
+    assert js.status_code == 200 and "/v1/calibration/" in js.text
+    assert "innerHTML" not in js.text            # server text only through textContent
+    assert "/calibration" not in c.get("/v1/openapi.json").json()["paths"]
