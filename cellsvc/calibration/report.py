@@ -37,9 +37,17 @@ def residuals_html(cal: dict[str, Any]) -> str:
     weak = ", ".join(cond.get("weak_directions") or []) or "none"
     k = cal.get("kuka") or {}
     frame = ", ".join(f"{a} {float(k[a]):.3f}" for a in "XYZABC" if a in k)
+    corr = (cal.get("extra") or {}).get("correction_from_cad")
+    corr_html = ""
+    if corr:
+        t = ", ".join(f"{float(v):+.3f}" for v in corr["translation_mm"])
+        r = ", ".join(f"{float(v):+.3f}" for v in corr["rpy_deg"])
+        corr_html = (f"<p>registered vs CAD pose (in the part frame): translation ({t}) mm, "
+                     f"rotation rpy ({r})° = {float(corr['angle_deg']):.3f}°</p>")
     return (f"<h3>{_esc(cal.get('kind', 'calibration'))}: {_esc(cal.get('frame_name', ''))}"
             f" = {_esc(frame)}</h3>"
             f"<p class='{'ok' if ver.get('ok') else 'bad'}'>{_esc(ver.get('message', ''))}</p>"
+            f"{corr_html}"
             f"<p>conditioning: rank {_esc(cond.get('rank'))}/{_esc(cond.get('n_unknowns'))}, "
             f"condition number {float(cond.get('condition_number') or 0):.3g}, weakly "
             f"determined: {_esc(weak)}</p>"

@@ -39,8 +39,10 @@ class Conditioning:
     note: str = ""
 
     def to_dict(self) -> dict[str, Any]:
+        # JSON has no infinity: an exactly singular problem has no condition number (None)
+        cond = self.condition_number if np.isfinite(self.condition_number) else None
         return {"singular_values": self.singular_values,
-                "condition_number": self.condition_number, "rank": self.rank,
+                "condition_number": cond, "rank": self.rank,
                 "n_unknowns": self.n_unknowns, "degenerate": self.degenerate,
                 "weak_directions": self.weak_directions, "note": self.note}
 

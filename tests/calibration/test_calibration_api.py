@@ -127,6 +127,7 @@ def test_register_apply_rerun_and_audit(svc: Any) -> None:
                  headers=h["user"])
     assert page.status_code == 200 and "Misplacement robustness" in page.text
     assert "T1" in page.text and "<svg" in page.text
+    assert "registered vs CAD pose" in page.text and "+1.5" in page.text
     rec = c.get(f"/v1/plans/{rr['id']}", headers=h["user"]).json()
     assert rec["rerun_of"] == a["id"]
     d = c.get("/v1/plans/diff", params={"a": a["id"], "b": rr["id"]}, headers=h["user"])
@@ -177,6 +178,13 @@ def test_tcp_from_joint_values_applied_and_bad_rows_422(svc: Any) -> None:
                files={"file": ("tcp.csv", "\n".join(bad), "text/csv")})
     assert r.status_code == 422 and r.json()["field"] == "tcp.csv.row4.A6", r.text
     assert c.get(f"/v1/cells/{cell['id']}", headers=h["user"]).json()["version"] == 2
+    # Four times the same pose: degenerate, answered (not a 500), nothing to apply blindly.
+    same = "\n".join([csv.splitlines()[0]] + [csv.splitlines()[1]] * 4) + "\n"
+    r = c.post("/v1/calibration/tcp", headers=h["user"], data={"cell": cell["id"]},
+               files={"file": ("same.csv", same, "text/csv")})
+    assert r.status_code == 200, r.text
+    res = r.json()["result"]
+    assert res["conditioning"]["degenerate"] and not res["verdict"]["ok"]
     # No header: 422 naming row 1.
     r = c.post("/v1/calibration/base", headers=h["user"], data={"cell": cell["id"]},
                files={"file": ("b.csv", "1,2,3,0,0,0\n", "text/csv")})
