@@ -28,6 +28,7 @@ from cellsvc.errors import InvalidInput
 from cellsvc.units import MM, kuka_frame_to_matrix
 
 MAX_ROWS = 10_000
+MAX_COORD_MM = 1e5  # 100 m: any cell coordinate beyond is a unit or typing error
 POSE_COLS = ("x", "y", "z", "a", "b", "c")
 IGNORED = {"s", "t", "e1", "e2", "e3", "e4", "e5", "e6"}
 
@@ -110,6 +111,11 @@ def parse_measurements(text: str | bytes, *, robot: Any = None, name: str = "fil
         get = {c: r[k].strip() for c, k in idx.items()}
         if kind == "e6pos":
             v = [_num(get[c], name, line, c.upper()) for c in POSE_COLS]
+            for c, x in zip("XYZ", v[:3], strict=True):
+                if abs(x) > MAX_COORD_MM:
+                    raise InvalidInput(f"{name}: row {line}, column {c}: {x:g} mm is beyond "
+                                       "±100 m", field=f"{name}.row{line}.{c}",
+                                       details={"row": line, "column": c})
             for c, x in zip("ABC", v[3:], strict=True):
                 if abs(x) > 360.0:
                     raise InvalidInput(f"{name}: row {line}, column {c}: {x} deg is beyond "
@@ -122,7 +128,11 @@ def parse_measurements(text: str | bytes, *, robot: Any = None, name: str = "fil
         lines.append(line)
         roles.append(get.get("role", "").lower())
         if "nx" in idx:
-            nominal.append([_num(get[c], name, line, c.upper()) * MM for c in ("nx", "ny", "nz")])
+            nom = [_num(get[c], name, line, c.upper()) for c in ("nx", "ny", "nz")]
+            if max(abs(x) for x in nom) > MAX_COORD_MM:
+                raise InvalidInput(f"{name}: row {line}: nominal coordinates beyond ±100 m",
+                                   field=f"{name}.row{line}.NX", details={"row": line})
+            nominal.append([x * MM for x in nom])
     if not H:
         raise InvalidInput(f"{name}: no measurement rows", field=name)
     return Measurements(kind, np.array(H), labels, lines,
