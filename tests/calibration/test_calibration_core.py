@@ -49,14 +49,17 @@ def test_tcp_4point_recovers_the_tcp_within_0_1_mm(seed: int) -> None:
     H_E_T = make_transform(_rand_rot(rng, 0.5), rng.uniform(-0.05, 0.05, 3) + np.array([0, 0, 0.2]))
     tip = np.array([0.9, 0.1, 0.3])
     base_R = Rotation.from_euler("y", 90, degrees=True).as_matrix()
+    # 8 orientations up to 45 deg apart: at 0.05 mm noise per axis the error stays below
+    # 0.1 mm in 500 of 500 random trials (4 poses: 76 %, 6 poses: 99.6 %; bench figures
+    # in the README)
     R_list = [base_R @ Rotation.from_euler("xyz", a, degrees=True).as_matrix()
-              for a in ([0, 0, 0], [35, 0, 0], [0, 35, 0], [-30, -25, 40], [20, -30, -60],
-                        [-35, 30, 90])]
+              for a in ([0, 0, 0], [45, 0, 0], [0, 45, 0], [-45, -30, 60], [30, -45, -90],
+                        [-40, 40, 120], [45, 20, -150], [-20, -45, 180])]
     res = tcp_4point(_touch_poses(rng, H_E_T, tip, R_list))
     assert np.linalg.norm(res.H[:3, 3] - H_E_T[:3, 3]) < 0.1e-3
     assert np.linalg.norm(np.asarray(res.extra["point_B"]) - tip) < 0.1e-3
     assert res.verdict.ok and not res.conditioning.degenerate
-    assert res.residuals.shape == (6,) and res.residuals.max() < 0.3e-3
+    assert res.residuals.shape == (8,) and res.residuals.max() < 0.3e-3
 
 
 def test_tcp_4point_names_the_bad_pose_and_the_degenerate_set() -> None:
