@@ -123,7 +123,14 @@ def calibrated_rerun(data: RerunIn, response: Response,
     payload = {"of": data.of, "cell": cd["body"], "calibration": calib}
     job, _ = q.submit(s, p.workspace, "rerun", payload)
     inputs = {**orig["snapshot"]["inputs"], "cell": cd["body"]}
-    snap = {**orig["snapshot"], "inputs": inputs, "inputs_sha256": repo.canonical_hash(inputs),
+    # the rerun's own snapshot names the measured cell version it planned with
+    res = {**(orig["snapshot"].get("resources") or {}),
+           "cell": {"kind": "cell", "id": cd["id"], "version": cd["version"],
+                    "name": cd["name"], "body": cd["body"],
+                    "sha256": repo.canonical_hash(cd["body"])}}
+    snap = {**orig["snapshot"], "inputs": inputs, "resources": res,
+            "inputs_sha256": repo.canonical_hash(inputs),
+            "robot": snapshot.robot_limits(cd["body"]),
             "environment": snapshot.environment(), "rerun_of": data.of}
     snapshot.record_submission(s, job, p.token_id, snapshot=snap, rerun_of=data.of)
     log.record(s, p.workspace, p.token_id, "job.rerun", job["id"],

@@ -130,6 +130,7 @@ def test_register_apply_rerun_and_audit(svc: Any) -> None:
     assert "registered vs CAD pose" in page.text and "+1.5" in page.text
     rec = c.get(f"/v1/plans/{rr['id']}", headers=h["user"]).json()
     assert rec["rerun_of"] == a["id"]
+    assert rec["cell_version"] == 2 and rec["snapshot"]["resources"]["cell"]["version"] == 2
     d = c.get("/v1/plans/diff", params={"a": a["id"], "b": rr["id"]}, headers=h["user"])
     assert d.status_code == 200, d.text
     assert any("workpiece_pose" in k for k in d.json()["cell_changes"])
