@@ -114,7 +114,8 @@ def register_part(points_W: ArrayLike, mesh: trimesh.Trimesh, H_W_P_guess: Array
     ``mesh`` (in P, m), starting from the CAD pose ``H_W_P_guess``.
 
     Residual per point: its distance to the surface at the registered pose.
-    ``extra``: signed distances, iterations, the correction from the CAD pose (mm / deg),
+    ``extra``: signed distances at the registered and at the CAD pose (mm), iterations,
+    the correction from the CAD pose (mm / deg),
     the Huber weights of the last iteration (a point with weight < 1 is an outlier
     candidate)."""
     o = options or RegistrationOptions()
@@ -140,7 +141,9 @@ def register_part(points_W: ArrayLike, mesh: trimesh.Trimesh, H_W_P_guess: Array
                         + ", ".join(cond.weak_directions) + " kept at the CAD pose — touch "
                         "surfaces with other normals")
     D = inv(H0) @ H
-    extra = {"signed_distance_mm": (signed * 1e3).tolist(), "iterations": it,
+    _, signed_cad, _ = _closest(mesh, p, H0)
+    extra = {"signed_distance_mm": (signed * 1e3).tolist(),
+             "signed_distance_cad_mm": (signed_cad * 1e3).tolist(), "iterations": it,
              "weights": w.tolist(),
              "correction_from_cad": {"translation_mm": (D[:3, 3] * 1e3).tolist(),
                                      "rpy_deg": np.degrees(matrix_to_rpy(D[:3, :3])).tolist(),

@@ -26,11 +26,13 @@ def residuals_html(cal: dict[str, Any]) -> str:
     cond = cal.get("conditioning") or {}
     thr = float(ver.get("threshold_mm") or 0.5)
     labels = cal.get("labels") or [f"row {i + 1}" for i in range(len(res))]
+    cad = (cal.get("extra") or {}).get("signed_distance_cad_mm")
     rows = []
-    for lab, r in zip(labels, res, strict=False):
+    for i, (lab, r) in enumerate(zip(labels, res, strict=False)):
         w = min(200.0, 200.0 * float(r) / max(thr, 1e-9))
         cls = "bad" if r > thr else "ok"
-        rows.append(f"<tr><td>{_esc(lab)}</td><td class='{cls}'>{float(r):.3f}</td>"
+        at_cad = f"<td>{float(cad[i]):+.3f}</td>" if cad and i < len(cad) else ""
+        rows.append(f"<tr><td>{_esc(lab)}</td>{at_cad}<td class='{cls}'>{float(r):.3f}</td>"
                     f"<td style='text-align:left'><svg width='210' height='10'>"
                     f"<rect width='{w:.1f}' height='10' fill='{'#c33' if r > thr else '#4a4'}'/>"
                     f"<line x1='200' x2='200' y1='0' y2='10' stroke='#000'/></svg></td></tr>")
@@ -51,7 +53,9 @@ def residuals_html(cal: dict[str, Any]) -> str:
             f"<p>conditioning: rank {_esc(cond.get('rank'))}/{_esc(cond.get('n_unknowns'))}, "
             f"condition number {float(cond.get('condition_number') or 0):.3g}, weakly "
             f"determined: {_esc(weak)}</p>"
-            "<table><tr><th>row</th><th>residual mm</th><th>vs threshold "
+            "<table><tr><th>row</th>"
+            + ("<th>distance to the surface at the CAD pose, mm</th>" if cad else "")
+            + "<th>residual mm</th><th>vs threshold "
             f"{thr:.3f} mm</th></tr>{''.join(rows)}</table>")
 
 

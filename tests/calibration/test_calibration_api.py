@@ -128,6 +128,7 @@ def test_register_apply_rerun_and_audit(svc: Any) -> None:
     assert page.status_code == 200 and "Misplacement robustness" in page.text
     assert "T1" in page.text and "<svg" in page.text
     assert "registered vs CAD pose" in page.text and "+1.5" in page.text
+    assert "distance to the surface at the CAD pose" in page.text
     rec = c.get(f"/v1/plans/{rr['id']}", headers=h["user"]).json()
     assert rec["rerun_of"] == a["id"]
     assert rec["cell_version"] == 2 and rec["snapshot"]["resources"]["cell"]["version"] == 2

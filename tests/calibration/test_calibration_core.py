@@ -177,6 +177,8 @@ def test_registration_from_6_points_within_0_2_mm_0_1_deg(seed: int) -> None:
     assert _angle_deg(D[:3, :3]) < 0.1
     assert res.verdict.ok and not res.conditioning.degenerate
     assert res.residuals.shape == (6,)
+    # at the CAD pose the points are off the surface by about the misplacement
+    assert max(abs(d) for d in res.extra["signed_distance_cad_mm"]) > 0.3
     corr = res.extra["correction_from_cad"]["translation_mm"]
     assert np.allclose(corr, (inv(H_cad) @ H_true)[:3, 3] * 1e3, atol=0.3)
 
