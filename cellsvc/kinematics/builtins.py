@@ -85,6 +85,31 @@ IIWA_JOINTS: list[tuple[tuple[float, float, float], tuple[float, float, float]]]
     ((0.0, 0.0, 0.2155), (0, 1, 0)),
     ((0.0, 0.0, 0.0810), (0, 0, 1)),
 ]
+# Published maximum joint torques of the LBR iiwa 14 R820 (KUKA's technical data; the same
+# values are the ``effort`` limits of Drake's and iiwa_stack's iiwa14 URDFs), N m.
+IIWA_TAU_MAX = np.array([320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0])
+# Inertial parameters per moving link: (mass kg, centre of mass m, principal moments kg m^2
+# about the centre of mass), expressed in OUR link frames (parallel to the base at q = 0,
+# origin on the joint). Source: Drake's iiwa14_no_collision.urdf (BSD-3; RobotLocomotion/drake
+# commit 7abea0556ede980a5077fe1a8cfbae59b57c7c27, manipulation/models/iiwa_description,
+# itself derived from SalvoVirga/iiwa_stack with Drake's revised masses). Drake's link
+# frames are rotated against ours (e.g. its link 2 frame is turned by rpy (pi/2, 0, pi)):
+# each <inertial> was moved to the world at q = 0 with pinocchio and re-expressed in our
+# frame of the same link, so CoM components and the moment axes are permuted accordingly.
+# All products of inertia are zero in the source (and stay zero: the rotations permute
+# axes). Total moving mass 25.6 kg.
+IIWA_INERTIA: list[tuple[float, tuple[float, float, float], tuple[float, float, float]]] = [
+    (5.76, (0.0, -0.03, 0.12), (0.033, 0.0333, 0.0123)),
+    (6.35, (-0.0003, 0.042, 0.059), (0.0305, 0.011, 0.0304)),
+    (3.5, (0.0, 0.03, 0.13), (0.025, 0.0238, 0.0076)),
+    (3.5, (0.0, -0.034, 0.067), (0.017, 0.006, 0.0164)),
+    (3.5, (-0.0001, -0.021, 0.076), (0.01, 0.0087, 0.00449)),
+    (1.8, (0.0, 0.0004, 0.0006), (0.0049, 0.0036, 0.0047)),
+    (1.2, (0.0, 0.0, 0.02), (0.001, 0.001, 0.001)),
+]
+IIWA_INERTIA_SOURCE = ("Drake iiwa14_no_collision.urdf (RobotLocomotion/drake 7abea05), "
+                       "re-expressed in cellsvc's link frames")
+IIWA_TAU_SOURCE = "KUKA LBR iiwa 14 R820 technical data (= Drake/iiwa_stack URDF effort)"
 
 
 def _joint_model(axis: Sequence[float]) -> pin.JointModel:
@@ -103,10 +128,14 @@ def chain_model(
     q_min: FloatArray,
     q_max: FloatArray,
     v_max: FloatArray,
+    inertias: Sequence[tuple[float, Sequence[float], Sequence[float]]] | None = None,
+    tau_max: FloatArray | None = None,
 ) -> tuple[pin.Model, int]:
     """A pinocchio model of a revolute chain given by joint origins (rpy = 0) and axes.
 
-    ``flange`` is the pose of the flange frame in the last link frame.
+    ``flange`` is the pose of the flange frame in the last link frame. ``inertias``: per
+    link (mass, centre of mass, principal moments about it along the link axes); without
+    them every link gets pinocchio's unit placeholder (kinematics only, no dynamics).
     """
     model = pin.Model()
     model.name = name
@@ -115,9 +144,16 @@ def chain_model(
         placement = pin.SE3(np.eye(3), np.asarray(xyz, dtype=float))
         jid = model.addJoint(
             parent, _joint_model(axis), placement, f"joint_a{i + 1}",
-            np.array([1e3]), np.array([v_max[i]]), np.array([q_min[i]]), np.array([q_max[i]]),
+            np.array([1e3 if tau_max is None else float(tau_max[i])]), np.array([v_max[i]]),
+            np.array([q_min[i]]), np.array([q_max[i]]),
         )
-        model.appendBodyToJoint(jid, pin.Inertia.Identity(), pin.SE3.Identity())
+        if inertias is None:
+            inertia = pin.Inertia.Identity()
+        else:
+            mass, com, moments = inertias[i]
+            inertia = pin.Inertia(float(mass), np.asarray(com, dtype=float),
+                                  np.diag(np.asarray(moments, dtype=float)))
+        model.appendBodyToJoint(jid, inertia, pin.SE3.Identity())
         model.addFrame(pin.Frame(f"link_{i + 1}", jid, pin.SE3.Identity(), pin.FrameType.BODY))
         parent = jid
     fid = model.addFrame(pin.Frame("flange", parent, pin.SE3(flange), pin.FrameType.OP_FRAME))

@@ -18,9 +18,13 @@ from cellsvc.kinematics.builtins import (
     IIWA_D_SE,
     IIWA_D_WF_MEDIA,
     IIWA_D_WF_STANDARD,
+    IIWA_INERTIA,
+    IIWA_INERTIA_SOURCE,
     IIWA_JOINTS,
     IIWA_Q_MAX,
     IIWA_Q_MIN,
+    IIWA_TAU_MAX,
+    IIWA_TAU_SOURCE,
     IIWA_V_MAX,
     KR8_A1,
     KR8_A2,
@@ -132,7 +136,8 @@ def _iiwa(name: str, d_wf: float) -> RobotModel:
     flange = np.eye(4)
     # The last joint origin (A7) is 0.081 m above A6; the flange is d_wf above A6.
     flange[2, 3] = d_wf - IIWA_JOINTS[-1][0][2]
-    model, fid = chain_model(name, IIWA_JOINTS, flange, IIWA_Q_MIN, IIWA_Q_MAX, IIWA_V_MAX)
+    model, fid = chain_model(name, IIWA_JOINTS, flange, IIWA_Q_MIN, IIWA_Q_MAX, IIWA_V_MAX,
+                             inertias=IIWA_INERTIA, tau_max=IIWA_TAU_MAX)
     a_max = default_a_max(IIWA_V_MAX)
     factory = _iiwa_ik_factory(d_wf)
     try:
@@ -157,7 +162,10 @@ def _iiwa(name: str, d_wf: float) -> RobotModel:
         ik_solver=solver,
         ik_kind=kind,
         singularity_fn=_iiwa_singularity,
-        info={"ik_factory": factory, "d_wf": d_wf, "source": "thesis Tab. A.1"},
+        info={"ik_factory": factory, "d_wf": d_wf, "source": "thesis Tab. A.1",
+              "inertia_source": IIWA_INERTIA_SOURCE, "tau_source": IIWA_TAU_SOURCE},
+        has_dynamics=True,
+        tau_max=IIWA_TAU_MAX.copy(),
     )
 
 

@@ -67,6 +67,11 @@ class RobotModel:
     # Joint indices (0-based) whose value is a prismatic length (m) and not an angle.
     prismatic: tuple[int, ...] = ()
     info: dict[str, Any] = field(default_factory=dict)
+    # Dynamics: True when the model's link inertias are real (a source is named in
+    # info["inertia_source"]), False for kinematic placeholders. tau_max: the robot's
+    # published joint torque limits (N m), None when unknown.
+    has_dynamics: bool = False
+    tau_max: FloatArray | None = None
 
     def __post_init__(self) -> None:
         # Built-ins are cached and shared: make the limit arrays read-only so that an
@@ -76,6 +81,10 @@ class RobotModel:
             arr = np.array(getattr(self, name), dtype=float)
             arr.setflags(write=False)
             setattr(self, name, arr)
+        if self.tau_max is not None:
+            tau = np.array(self.tau_max, dtype=float)
+            tau.setflags(write=False)
+            self.tau_max = tau
         # pinocchio's Model/Data split: the model is shared (built-ins through the factory's
         # cache), the Data work buffer is per thread (see :attr:`data`).
         self._tls = threading.local()

@@ -158,6 +158,11 @@ def urdf_robot(spec: URDFRobotSpec) -> RobotModel:
     for nm, arr in (("a_max", a_max), ("j_max", j_max)):
         if arr.shape != (model.nq,) or not np.all(arr > 0):
             raise InvalidInput(f"{nm}: expected {model.nq} positive values", field=f"robot.{nm}")
+    # Dynamics only when every moving link carries an <inertial> with a positive mass
+    # (pinocchio gives massless bodies otherwise); the URDF's effort limits are kept in
+    # info (torque-limited timing then needs the cell's limits.tau_max).
+    has_dyn = all(float(model.inertias[j].mass) > 0 for j in range(1, model.njoints))
+    effort = np.array(model.effortLimit, dtype=float)
     prismatic = tuple(i for i, n in enumerate(movable)
                       if next(j for j in chain if j.get("name") == n).get("type") == "prismatic")
     return RobotModel(
@@ -175,5 +180,8 @@ def urdf_robot(spec: URDFRobotSpec) -> RobotModel:
         ik_kind="numeric",
         prismatic=prismatic,
         capsules=chain_capsules(model, fid),
-        info={"source": "URDF", "base_link": base, "tip_link": spec.tip_link},
+        info={"source": "URDF", "base_link": base, "tip_link": spec.tip_link,
+              **({"inertia_source": "URDF <inertial>", "urdf_effort": effort.tolist()}
+                 if has_dyn else {})},
+        has_dynamics=has_dyn,
     )

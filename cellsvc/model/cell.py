@@ -23,6 +23,9 @@ from cellsvc.validation import MAX_JOINT_ACCEL, MAX_JOINT_JERK, MAX_JOINT_SPEED,
 
 MAX_INLINE_MESH_VERTICES = 200_000
 LIMIT_BOUNDS = {"v_max": MAX_JOINT_SPEED, "a_max": MAX_JOINT_ACCEL, "j_max": MAX_JOINT_JERK}
+MAX_JOINT_TORQUE = 1e5  # N m: far above any industrial robot axis; bounds the products
+# Robots whose built-in model has no inertial parameters (torque limits cannot be used).
+NO_DYNAMICS_BUILTINS = ("kuka_kr8_r1620",)
 
 
 class Box(BaseModel):
@@ -131,12 +134,17 @@ class Tool(BaseModel):
 
 
 class Limits(BaseModel):
-    """Per-joint overrides of the robot's defaults (SI)."""
+    """Per-joint overrides of the robot's defaults (SI).
+
+    ``tau_max``: joint torque limits (N m) for torque-limited timing. None (default): the
+    robot's published limits where the model has them (built-in LBR iiwa 14: on), else
+    off; "off": no torque limit; a vector: these limits (needs inertial parameters)."""
 
     model_config = ConfigDict(extra="forbid")
     v_max: Vector | None = None
     a_max: Vector | None = None
     j_max: Vector | None = None
+    tau_max: Vector | Literal["off"] | None = None
 
     @model_validator(mode="after")
     def _positive(self) -> Limits:
@@ -146,6 +154,11 @@ class Limits(BaseModel):
                 raise ValueError(f"{name} must be positive")
             if v is not None:  # finite is not enough: 1e308 overflows the first product
                 check_bounded(v, name, LIMIT_BOUNDS[name])
+        t = self.tau_max
+        if t is not None and not isinstance(t, str):
+            if not np.all(np.isfinite(t)) or not np.all(np.asarray(t) > 0):
+                raise ValueError("tau_max must be positive finite torques (N m)")
+            check_bounded(t, "tau_max", MAX_JOINT_TORQUE)
         return self
 
 
@@ -189,8 +202,15 @@ class Cell(BaseModel):
             dof = len(r.joints)
         if dof is None:
             return self
+        tau = self.limits.tau_max
         vectors = {"home": self.home, "limits.v_max": self.limits.v_max,
-                   "limits.a_max": self.limits.a_max, "limits.j_max": self.limits.j_max}
+                   "limits.a_max": self.limits.a_max, "limits.j_max": self.limits.j_max,
+                   "limits.tau_max": None if isinstance(tau, str) else tau}
+        if tau is not None and not isinstance(tau, str) and self.robot_name in \
+                NO_DYNAMICS_BUILTINS:
+            raise InvalidInput(f"limits.tau_max: the built-in {self.robot_name} has no "
+                               "inertial parameters; supply a URDF robot with <inertial> "
+                               "for every link", field="limits.tau_max")
         for name, v in vectors.items():
             if v is not None and np.asarray(v).shape != (dof,):
                 raise InvalidInput(f"{name} has {np.asarray(v).size} values; robot "
