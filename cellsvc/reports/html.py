@@ -89,6 +89,13 @@ def figures(plan: PlanResult, traj: TimedTrajectory | None, *, path: Manufacturi
                     plots.limits_utilisation(traj, np.asarray(v_max),
                                              None if a_max is None else np.asarray(a_max)),
                     "1.0 is the limit; the timing keeps every joint below it."))
+    torque = (traj.report or {}).get("torque") if traj is not None else None
+    if torque:  # issue 27: torque-limited timing, verified by RNEA
+        from cellsvc.reports.dynamics_plots import torque_use
+
+        out.append(("Joint torque against its limit", torque_use(traj, torque),
+                    "RNEA on the timed samples with the tool load; 1.0 is the joint's "
+                    "published torque limit."))
     dev = plan.deviations
     if dev is not None and np.size(dev) and path is not None and len(dev) == len(path):
         out.append(("Deviations used, inside their tolerance bands",

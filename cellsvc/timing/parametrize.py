@@ -37,6 +37,14 @@ from cellsvc.timing.smoothing import (
     fit_within_task_space,
 )
 from cellsvc.timing.toppra_path import ChainTiming, SpeedRange, TcpSpeedFn, toppra_chain
+from cellsvc.timing.torque import (
+    TorqueLimits,
+    check_static,
+    resolve_torque,
+    slow_free_moves,
+    torque_ratio,
+    verify_torques,
+)
 from cellsvc.timing.trajectory import TimedSegment, TimedTrajectory
 from cellsvc.timing.transitions import ruckig_move
 from cellsvc.timing.verify import hermite_extrema, verify_trajectory
@@ -122,6 +130,9 @@ class TimingOptions(BaseModel):
     # With a cell: the smoothing fit keeps the TCP at every waypoint within this distance
     # (m; and 10x it in rad) of the planned TCP; None: the joint tolerance only (issue 13).
     task_tolerance: Num | None = 1e-4
+    # Joint torque limits (issue 27): None follows the cell (limits.tau_max; on for the
+    # built-in iiwa), False off, True required. See cellsvc.timing.torque.
+    torque_limited: bool | None = None
 
     @classmethod
     def parse(cls, options: Any = None) -> TimingOptions:
@@ -182,6 +193,7 @@ class _Job:
     max_joint_step: float
     o: TimingOptions
     tcp_batch: Callable[[np.ndarray], np.ndarray] | None = None  # H_P_T(Q), for task_tolerance
+    torque: TorqueLimits | None = None  # dynamics + torque limits (cellsvc.timing.torque)
 
 
 @dataclass
@@ -359,7 +371,7 @@ def _resolve(q: np.ndarray, qname: str, kin: Any, cell_home: Any, path: Any, pro
     return _Job(q, qname, segs, v_lim, a_lim, j_lim, q_lo, q_hi, q_home, robot_name, v_proc,
                 tcp_speed, tol, o.tolerance is None, float(step), o,
                 kin.tcp_in_workpiece_batch if (kin is not None and o.task_tolerance is not None)
-                else None)
+                else None, resolve_torque(kin, o.torque_limited))
 
 
 def check_joint_limits(q: np.ndarray, q_lo: np.ndarray, q_hi: np.ndarray, quantity: str,
@@ -399,8 +411,12 @@ def _time(job: _Job) -> TimedTrajectory:
         chain_reports.append(rep)
         timed.append(piece)
     pieces = _with_free_moves(job, timed, breaks, stats)
+    pieces, slowed = slow_free_moves(job.torque, pieces, warnings)  # issue 27: RNEA-checked
     traj, waypoint_t = _assemble(pieces, len(job.q), job.qname, job.robot_name)
     traj.report = _verify_and_report(job, traj, chain_reports, stats, waypoint_t, warnings)
+    torque_rep = verify_torques(job.torque, traj, o.verify_tol)  # raises above the limits
+    if torque_rep is not None:
+        traj.report["torque"] = {**torque_rep, "slowed_moves": slowed}
     traj.report["compute_s"] = time.perf_counter() - t_start
     return traj
 
@@ -771,7 +787,9 @@ def _toppra_verified(job: _Job, ch: _Chain, fp: FittedPath, ranges: list[SpeedRa
     v_lim, a_lim, verify_tol, tcp_speed = job.v_lim, job.a_lim, o.verify_tol, job.tcp_speed
     v_plan, a_plan = v_lim * o.limit_margin, a_lim * o.limit_margin
     n_grid = o.gridpoints if o.gridpoints is not None else _default_grid(fp)
+    check_static(job.torque, fp.path(np.linspace(0.0, fp.path.length, 101)))
     cur_margin = 1.0
+    t_margin = 1.0  # share of the torque limits TOPPRA plans with (lowered on overshoot)
     last_err = ""
     ct: ChainTiming | None = None
     attempts = 0
@@ -781,7 +799,8 @@ def _toppra_verified(job: _Job, ch: _Chain, fp: FittedPath, ranges: list[SpeedRa
         try:
             ct = toppra_chain(fp.path, v_plan * cur_margin, a_plan * cur_margin, n_grid,
                               speed_ranges=ranges, tcp_speed=tcp_speed,
-                              include=bounds[1:-1])
+                              include=bounds[1:-1], torque=job.torque,
+                              torque_margin=t_margin)
         except RuntimeError as e:
             last_err = str(e)
             ct = None
@@ -798,13 +817,17 @@ def _toppra_verified(job: _Job, ch: _Chain, fp: FittedPath, ranges: list[SpeedRa
                     # overshoot between grid points that a finer grid did not remove: bound
                     # a little lower (the speed is then reported as not held if it matters)
                     ranges = [SpeedRange(r.s0, r.s1, r.speed / ratio) for r in ranges]
-            if np.all(v_ok) and np.all(a_ok) and s_ok:
+            r_t = 0.0 if job.torque is None else torque_ratio(job.torque, ct.t, ct.q, ct.qd)
+            if np.all(v_ok) and np.all(a_ok) and s_ok and r_t <= 1 + 0.25 * verify_tol:
                 break
+            if r_t > 1 + 0.25 * verify_tol:  # torque overshoot between grid points
+                t_margin *= min(0.98, 0.995 / r_t)
             r_v = float(np.max(vm.max(0) / v_lim)) if len(vm) else 0.0
             r_a = float(np.max(am.max(0) / a_lim)) if len(am) else 0.0
             last_err = (f"limits exceeded on grid {ct.info['gridpoints']} "
                         f"(v {r_v:.3f}, a {r_a:.3f} of the limit"
-                        f"{'' if s_ok else ', TCP speed above the process speed'})")
+                        f"{'' if s_ok else ', TCP speed above the process speed'}"
+                        f"{f', torque {r_t:.3f}' if job.torque is not None else ''})")
             # the overshoot between grid points scales with the limits (a time scaling), so
             # planning with limits / overshoot removes it; the finer grid reduces it as well
             if not (np.all(v_ok) and np.all(a_ok)):

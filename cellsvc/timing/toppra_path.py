@@ -131,9 +131,12 @@ def make_grid(length: float, n: int, include: Sequence[float] = ()) -> np.ndarra
 
 def toppra_chain(path: JointPath, v_lim: np.ndarray, a_lim: np.ndarray, n_grid: int, *,
                  speed_ranges: Sequence[SpeedRange] = (), tcp_speed: TcpSpeedFn | None = None,
-                 include: Sequence[float] = ()) -> ChainTiming:
+                 include: Sequence[float] = (), torque: Any = None,
+                 torque_margin: float = 1.0) -> ChainTiming:
     """Time-optimal rest-to-rest parametrisation of ``path`` under the given (already
-    margin-scaled) limits. Raises RuntimeError if TOPPRA fails."""
+    margin-scaled) limits; ``torque`` (a ``cellsvc.timing.torque.TorqueLimits``) adds
+    toppra's joint-torque constraint at ``torque_margin`` of the limits. Raises
+    RuntimeError if TOPPRA fails."""
     t0 = time.perf_counter()
     grid = make_grid(path.length, n_grid, include)
     cons: list[Any] = list(_limit_constraints(tuple(map(float, v_lim)),
@@ -142,6 +145,8 @@ def toppra_chain(path: JointPath, v_lim: np.ndarray, a_lim: np.ndarray, n_grid: 
         if tcp_speed is None:
             raise ValueError("speed ranges need a TCP speed function")
         cons.append(TcpSpeedConstraint(path.dof, speed_ranges, tcp_speed))
+    if torque is not None:
+        cons.append(torque.constraint(torque_margin))
     algo = TOPPRA(cons, path, gridpoints=grid, solver_wrapper="seidel",
                   parametrizer="ParametrizeConstAccel")
     sdd, sd, _ = algo.compute_parameterization(0.0, 0.0)
