@@ -25,7 +25,7 @@ import numpy as np
 from cellsvc.errors import InvalidInput
 from cellsvc.model.cell import Cell
 from cellsvc.timing.trajectory import TimedTrajectory
-from cellsvc.units import deg_to_rad, m_to_mm, matrix_to_kuka_frame
+from cellsvc.units import deg_to_rad, matrix_to_kuka_frame
 from postprocessors._common import (
     JAVA_RESERVED,
     Move,
@@ -37,6 +37,7 @@ from postprocessors._common import (
     safe_comment,
     sanitize_identifier,
 )
+from postprocessors.sunrise_load import injected_load_report, tool_load_lines
 
 INLINE_MAX_ROWS = 1000
 # One class's constant pool (65,535 entries) holds roughly 3,000 rows of 9 distinct doubles
@@ -156,8 +157,6 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
         "import com.kuka.roboticsAPI.applicationModel.RoboticsAPIApplication;",
         "import com.kuka.roboticsAPI.deviceModel.JointPosition;",
         "import com.kuka.roboticsAPI.deviceModel.LBR;",
-        *(["import com.kuka.roboticsAPI.geometricModel.LoadData;"]
-          if access == "lookup" and attach_tool and cell.tool.load is not None else []),
         "import com.kuka.roboticsAPI.geometricModel.Tool;",
         *(["import com.kuka.roboticsAPI.geometricModel.math.Transformation;"]
           if access == "lookup" and attach_tool else []),
@@ -196,39 +195,23 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
             j += ["", "    private Tool tool;"]
     init = ["        robot = getContext().getDeviceFromType(LBR.class);"] if \
         access == "lookup" else []
+    load_imports: list[str] = []
+    load_rep: dict[str, Any] = {"source": None}
     if attach_tool and access == "lookup":
         x, y, z, a, b, c = matrix_to_kuka_frame(np.asarray(cell.tool.tcp, float))
-        ld = cell.tool.load
-        if ld is not None:
-            # the tool's root frame is the TCP (attached below): the centre of mass, given in
-            # the flange frame, is written in the TCP frame, mm
-            H_T_E = np.linalg.inv(np.asarray(cell.tool.tcp, float))
-            cx, cy, cz = (m_to_mm(H_T_E[:3, :3] @ np.asarray(ld.com, float) + H_T_E[:3, 3])
-                          .tolist())
-            init += ["        LoadData load = new LoadData();",
-                     f"        load.setMass({fixed(ld.mass, 4)});",
-                     f"        load.setCenterOfMass({fixed(cx, 3)}, {fixed(cy, 3)}, "
-                     f"{fixed(cz, 3)});",
-                     f"        tool = new Tool({_java_string(tool_name)}, load);"]
-            if any(v > 0 for v in ld.inertia):
-                data.report["warnings"].append(
-                    "Sunrise: the tool's inertia is not written (mass and centre of mass are; "
-                    "set the inertia in the tool's data on the controller)")
-        else:
-            init.append(f"        tool = new Tool({_java_string(tool_name)});")
-            data.report["warnings"].append(
-                "Sunrise: the cell's tool has no load data: the tool is created without a "
-                "payload (Tool.load: mass, centre of mass)")
+        # issue 27 hook: LoadData (mass, centre of mass, inertia) in postprocessors.sunrise_load
+        load_imports, load_init, load_rep = tool_load_lines(cell, tool_name,
+                                                            data.report["warnings"])
+        init += load_init
         init += ["        // TCP of the cell's tool on the flange: mm, deg (A about Z, B about Y,"
                  " C about X)",
                  f"        tool.attachTo(robot.getFlange(), Transformation.ofDeg({fixed(x, 4)}, "
                  f"{fixed(y, 4)}, {fixed(z, 4)}, {fixed(a, 5)}, {fixed(b, 5)}, {fixed(c, 5)}));"]
     elif attach_tool:
-        if cell.tool.load is not None:
-            data.report["warnings"].append(
-                "Sunrise (robot_access='inject'): the tool and its load come from the "
-                "controller's tool template; the cell's Tool.load is not written")
+        load_rep = injected_load_report(cell, data.report["warnings"])
         init.append("        tool.attachTo(robot.getFlange());")
+    at = j.index("import com.kuka.roboticsAPI.geometricModel.Tool;")
+    j[at:at] = load_imports
     j += [
         "",
         "    private double[][] rows;",
@@ -401,5 +384,5 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
               "rows": len(rows), "points": len(prog.points), "moves": prog.n_moves,
               "planned_duration_s": prog.planned_duration,
               "replay_duration_s": prog.replay_duration, "controller": ctrl,
-              "robot_access": access, **data.report}
+              "robot_access": access, "tool_load": load_rep, **data.report}
     return files, report

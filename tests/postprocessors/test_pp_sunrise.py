@@ -261,13 +261,28 @@ def test_tool_load_written_in_the_tcp_frame(compiled):
     out, classes = compiled
     files, rep, _ = out["loaded"]
     java = next(v for k, v in files.items() if k.endswith(".java"))
-    # centre of mass (10, 0, 80) mm on the flange, TCP 150 mm along z: (10, 0, -70) in the TCP
-    assert "load.setMass(2.5000);" in java
-    assert "load.setCenterOfMass(10.000, 0.000, -70.000);" in java
+    # centre of mass (10, 0, 80) mm on the flange, TCP 150 mm along z: (10, 0, -70) in the TCP;
+    # the inertia (principal moments, axes parallel to the flange = the TCP's) is written too
+    assert ("LoadData load = new LoadData(2.5000, MatrixTransformation.ofTranslation(10.000, "
+            "0.000, -70.000), new Inertia(0.002000, 0.003000, 0.001000));") in java
     assert 'tool = new Tool("spindle", load);' in java
     assert java.index("new Tool(") < java.index("tool.attachTo(")
-    assert any("inertia is not written" in w for w in rep["warnings"])
+    assert rep["tool_load"]["source"] == "cell"
+    assert rep["tool_load"]["inertia_tcp_kgm2"] == pytest.approx([0.002, 0.003, 0.001])
     assert (classes / (rep["class"].replace(".", "/") + ".class")).exists()
     plain = next(v for k, v in out["inline"][0].items() if k.endswith(".java"))
     assert "LoadData" not in plain
     assert any("no load data" in w for w in out["inline"][1]["warnings"])
+
+
+def test_tool_load_mass_only_and_injection_mode_report(compiled):
+    """Issue 27: without inertia the setter form is written; with @Inject the report says the
+    load comes from the controller's tool template."""
+    cell = cell_for(IIWA).model_copy(update={"tool": Tool(
+        name="pen", load=ToolLoad(mass=0.4, com=(0.0, 0.0, 0.05)))})
+    files, rep = _render(synthetic(IIWA, n=50), cell=cell, thin=False)
+    java = next(v for k, v in files.items() if k.endswith(".java"))
+    assert "load.setMass(0.4000);" in java and "load.setCenterOfMass(" in java
+    assert "Inertia" not in java and rep["tool_load"]["mass_kg"] == 0.4
+    rep_inj = compiled[0]["injected"][1]
+    assert rep_inj["tool_load"]["source"] == "controller tool template"

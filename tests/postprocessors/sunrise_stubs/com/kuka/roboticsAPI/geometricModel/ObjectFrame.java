@@ -1,4 +1,4 @@
 package com.kuka.roboticsAPI.geometricModel;
 
-public class ObjectFrame {
+public class ObjectFrame extends AbstractFrame {
 }

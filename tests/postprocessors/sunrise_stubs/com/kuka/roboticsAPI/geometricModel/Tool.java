@@ -1,6 +1,8 @@
 package com.kuka.roboticsAPI.geometricModel;
 
 import com.kuka.roboticsAPI.geometricModel.math.ITransformation;
+import com.kuka.roboticsAPI.motionModel.IMotion;
+import com.kuka.roboticsAPI.motionModel.IMotionContainer;
 
 public class Tool {
     public Tool(String name) {
@@ -16,6 +18,12 @@ public class Tool {
     }
 
     public ObjectFrame getDefaultMotionFrame() {
+        return null;
+    }
+
+    // Issue 27. Source: libiiwa (github.com/Toni-SM/libiiwa @ a17a491, LibIiwa.java lines
+    // 383, 395: this.tool.move(motionBatch...), this.tool.moveAsync(...)).
+    public IMotionContainer move(IMotion motion) {
         return null;
     }
 }

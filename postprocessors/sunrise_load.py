@@ -1,0 +1,72 @@
+"""The Sunrise tool with the cell's load (issue 27): ``LoadData`` with mass, centre of mass
+and, when the cell gives it, the inertia.
+
+RoboticsAPI forms used (public Sunrise applications; see tests/postprocessors/sunrise_stubs):
+``new LoadData()`` + ``setMass`` + ``setCenterOfMass(x, y, z)`` (mm) when there is no
+inertia, ``new LoadData(mass, MatrixTransformation.ofTranslation(x, y, z), inertia)`` with
+``new Inertia(jx, jy, jz)`` (kg m^2, principal moments about the centre of mass) otherwise.
+The tool's root frame is the TCP (``attachTo(flange, TCP)``), so the centre of mass and
+the inertia axes are written in the TCP frame.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from cellsvc.model.cell import Cell
+from cellsvc.units import m_to_mm
+from postprocessors._common import fixed
+
+
+def _java_string(s: str) -> str:
+    from postprocessors.kuka_sunrise import _java_string as js
+
+    return js(s)
+
+
+def tool_load_lines(cell: Cell, tool_name: str, warnings: list[str]
+                    ) -> tuple[list[str], list[str], dict[str, Any]]:
+    """(imports, initialize() lines creating ``tool``, report) for robot_access "lookup"."""
+    ld = cell.tool.load
+    if ld is None:
+        warnings.append("Sunrise: the cell's tool has no load data: the tool is created "
+                        "without a payload (Tool.load: mass, centre of mass)")
+        return [], [f"        tool = new Tool({_java_string(tool_name)});"], {
+            "source": None}
+    H_T_E = np.linalg.inv(np.asarray(cell.tool.tcp, float))
+    cx, cy, cz = m_to_mm(H_T_E[:3, :3] @ np.asarray(ld.com, float) + H_T_E[:3, 3]).tolist()
+    rep: dict[str, Any] = {"source": "cell", "mass_kg": ld.mass,
+                           "com_tcp_mm": [cx, cy, cz]}
+    imports = ["import com.kuka.roboticsAPI.geometricModel.LoadData;"]
+    if not any(v > 0 for v in ld.inertia):
+        lines = ["        LoadData load = new LoadData();",
+                 f"        load.setMass({fixed(ld.mass, 4)});",
+                 f"        load.setCenterOfMass({fixed(cx, 3)}, {fixed(cy, 3)}, {fixed(cz, 3)});"]
+    else:
+        # principal moments about axes parallel to the flange, turned into the TCP frame
+        R = H_T_E[:3, :3]
+        I_t = R @ np.diag(np.asarray(ld.inertia, float)) @ R.T
+        off = np.abs(I_t - np.diag(np.diag(I_t))).max()
+        if off > 1e-9 * max(1.0, float(np.abs(I_t).max())):
+            warnings.append("Sunrise: the tool's principal inertia axes are not aligned with "
+                            "the TCP frame; the diagonal in the TCP frame is written")
+        jx, jy, jz = np.diag(I_t).tolist()
+        rep["inertia_tcp_kgm2"] = [jx, jy, jz]
+        imports += ["import com.kuka.roboticsAPI.geometricModel.math.MatrixTransformation;",
+                    "import com.kuka.roboticsAPI.geometricModel.physics.Inertia;"]
+        lines = [f"        LoadData load = new LoadData({fixed(ld.mass, 4)}, "
+                 f"MatrixTransformation.ofTranslation({fixed(cx, 3)}, {fixed(cy, 3)}, "
+                 f"{fixed(cz, 3)}), new Inertia({fixed(jx, 6)}, {fixed(jy, 6)}, "
+                 f"{fixed(jz, 6)}));"]
+    lines.append(f"        tool = new Tool({_java_string(tool_name)}, load);")
+    return imports, lines, rep
+
+
+def injected_load_report(cell: Cell, warnings: list[str]) -> dict[str, Any]:
+    """robot_access "inject": the load comes from the controller's tool template."""
+    if cell.tool.load is not None:
+        warnings.append("Sunrise (robot_access='inject'): the tool and its load come from the "
+                        "controller's tool template; the cell's Tool.load is not written")
+    return {"source": "controller tool template"}
