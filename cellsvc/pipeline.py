@@ -132,7 +132,22 @@ class PipelineSpec(BaseModel):
     def _source(self) -> PipelineSpec:
         if self.path is None and (self.workpiece is None or self.pattern is None):
             raise ValueError("give either path (poses) or workpiece + pattern to project")
+        self._contact_targets()
         return self
+
+    def _contact_targets(self) -> None:
+        """A contact process is refused for KRL before any work (issue 27)."""
+        proc = self.process
+        if isinstance(proc, str):
+            try:
+                proc = ProcessSpec.preset(proc)
+            except InvalidInput:
+                return  # reported where the process is resolved
+        if proc.kind == "contact":
+            from postprocessors import check_contact_target
+
+            for t in self.targets:
+                check_contact_target(t, field="targets")
 
     def process_spec(self) -> ProcessSpec:
         from cellsvc.planning.setup import resolve_process
@@ -296,6 +311,7 @@ def run_pipeline(
         summary["fidelity"] = {"plan": fid_plan}
     files: dict[str, bytes] = {}
     traj = None
+    contact_images: list[tuple[str, bytes]] = []
     if res.ok:
         # 3. time
         say(0.6, "time parametrisation")
@@ -321,6 +337,17 @@ def run_pipeline(
         for k in ("speed_not_held", "utilisation"):
             if k in traj.report:
                 summary[k] = traj.report[k]
+        # issue 27: a contact process presses on the part (commanded path offset by f_d/k)
+        contact_opts: dict[str, Any] = {}
+        if process is not None and process.kind == "contact":
+            from cellsvc.contact import plan_contact
+            from cellsvc.reports.dynamics_plots import contact_force
+
+            cplan = plan_contact(setup.with_path(path), traj, process, mesh=mesh)
+            summary["contact"] = cplan.report
+            contact_images.append(("Predicted contact force along the strokes",
+                                   contact_force(cplan.figure_data())))
+            contact_opts = {"contact": cplan}
         # 4. post-process
         say(0.8, "post-processing " + ", ".join(spec.targets))
         t3 = time.perf_counter()
@@ -329,7 +356,7 @@ def run_pipeline(
         for target in spec.targets:
             out, rep = render_with_report(target, traj, cell=spec.cell, name=spec.name,
                                           job_id=job_id or "", plan_hash=digest,
-                                          controller=setup.controller,
+                                          controller=setup.controller, **contact_opts,
                                           **spec.target_options.get(target, {}))
             for fname, text in out.items():
                 files[fname] = text.encode() if isinstance(text, str) else text
@@ -366,7 +393,7 @@ def run_pipeline(
             dt = float(traj.t[min(s.stop, len(traj.t) - 1)] - traj.t[s.start])
             split["process" if s.kind == "process" else "air"] += dt
         summary["cycle_time_split_s"] = {k: round(v, 3) for k, v in split.items()}
-    images: list[tuple[str, bytes]] = []
+    images: list[tuple[str, bytes]] = list(contact_images)
     if spec.feasibility_map:
         say(0.9, "feasibility map")
         t4 = time.perf_counter()

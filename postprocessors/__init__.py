@@ -43,7 +43,22 @@ def render_with_report(target: str, traj: TimedTrajectory, *, cell: Cell,
                        ) -> tuple[dict[str, str], dict[str, Any]]:
     if target not in _RENDERERS:
         raise InvalidInput(f"unknown target {target!r}; known: {targets()}", field="target")
+    if options.get("contact") is not None:
+        check_contact_target(target)
+        if target in ("csv", "json"):  # data exports: the commanded (offset) trajectory
+            traj = options.pop("contact").trajectory
     return _RENDERERS[target]()(traj, cell=cell, name=name, **options)
+
+
+def check_contact_target(target: str, field: str = "target") -> None:
+    """Contact processes: the LBR iiwa's impedance control (kuka_sunrise) writes them; a KRC
+    needs the KUKA.ForceTorqueControl option, which cellsvc does not program (issue 27)."""
+    if target == "kuka_krl":
+        raise InvalidInput(
+            "a contact process cannot be written as KRL: force control on a KRC needs the "
+            "KUKA.ForceTorqueControl technology package (FTCtrl), which cellsvc does not "
+            "program; use the kuka_sunrise target (LBR iiwa impedance control) or a motion "
+            "process", field=field)
 
 
 def render(target: str, traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",

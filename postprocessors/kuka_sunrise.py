@@ -71,6 +71,13 @@ def _row(kind: int, value: float, q: np.ndarray | None) -> str:
 def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
            **options: Any) -> tuple[dict[str, str], dict[str, Any]]:
     opts = dict(options)
+    contact = opts.pop("contact", None)
+    if contact is not None:  # issue 27 hook: contact processes (postprocessors.sunrise_contact)
+        from postprocessors.sunrise_contact import render_contact
+
+        return render_contact(traj, cell=cell, name=name, contact=contact,
+                              package=java_package(opts.pop("package", "application")),
+                              cls=java_identifier(name), opts=opts)
     motion = str(opts.pop("motion", "spline")).lower()
     if motion not in ("spline", "batch"):
         raise InvalidInput("motion must be 'spline' or 'batch'", field="options.motion")

@@ -65,10 +65,63 @@ class CollisionSpec(BaseModel):
     )
 
 
+# Sunrise Cartesian impedance ranges (as libiiwa documents them, docs/source/intro/protocol.rst:
+# translational stiffness 0..5000 N/m, rotational 0..300 N m/rad, damping 0.1..1).
+MAX_TRANSL_STIFFNESS = 5000.0
+MAX_ROT_STIFFNESS = 300.0
+
+
+class ContactSpec(BaseModel):
+    """A contact process (thesis 3.3-3.4: hybrid force/motion, f_d along the tool z) as the
+    LBR iiwa's Cartesian impedance control executes it: the commanded path is offset into
+    the surface so the impedance spring (plus an optional additional control force) presses
+    with ``force_n``. Units: N, N/m, N m/rad, m, m/s."""
+
+    model_config = ConfigDict(extra="forbid")
+    force_n: float = Field(gt=0, le=150, allow_inf_nan=False,
+                           description="desired normal force f_d, N")
+    stiffness_z: float = Field(default=500.0, gt=0, le=MAX_TRANSL_STIFFNESS,
+                               allow_inf_nan=False, description="along the tool z, N/m")
+    stiffness_lateral: float = Field(default=3000.0, gt=0, le=MAX_TRANSL_STIFFNESS,
+                                     allow_inf_nan=False, description="tool x and y, N/m")
+    stiffness_rot: float = Field(default=200.0, gt=0, le=MAX_ROT_STIFFNESS,
+                                 allow_inf_nan=False, description="A, B, C, N m/rad")
+    damping: float = Field(default=0.7, ge=0.1, le=1.0, allow_inf_nan=False,
+                           description="Lehr's damping ratio, all Cartesian DoF")
+    force_limit_n: float = Field(default=15.0, gt=0, le=300, allow_inf_nan=False,
+                                 description="max control force / break above this, N")
+    contact_threshold_n: float = Field(default=1.5, gt=0, allow_inf_nan=False,
+                                       description="force that detects contact, N")
+    additional_force_n: float = Field(
+        default=0.0, ge=0, allow_inf_nan=False,
+        description="share of f_d applied as the additional control force along tool z "
+                    "(the rest comes from the offset spring), N")
+    search_depth_m: float = Field(default=0.01, gt=0, le=0.1, allow_inf_nan=False,
+                                  description="how far past the nominal surface the "
+                                              "approach searches for contact, m")
+    search_speed_m_s: float = Field(default=0.005, gt=0, le=0.1, allow_inf_nan=False)
+    misplacement_m: float = Field(default=0.001, gt=0, le=0.05, allow_inf_nan=False,
+                                  description="part shift along its normal reported, m")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ContactSpec:
+        if self.force_limit_n <= self.force_n:
+            raise ValueError("force_limit_n must be above force_n")
+        if self.contact_threshold_n >= self.force_limit_n:
+            raise ValueError("contact_threshold_n must be below force_limit_n")
+        if self.additional_force_n > self.force_n:
+            raise ValueError("additional_force_n must not exceed force_n")
+        return self
+
+
 class ProcessSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     name: str = "custom"
+    # "contact": a force-controlled process (``contact`` holds its force and impedance);
+    # only the Sunrise target can execute it (KRL needs KUKA.ForceTorqueControl).
+    kind: Literal["motion", "contact"] = "motion"
+    contact: ContactSpec | None = None
     tolerances: dict[str, AxisTolerance] = Field(
         default_factory=lambda: {a: AxisTolerance.exact() for a in AXES}
     )
@@ -85,6 +138,10 @@ class ProcessSpec(BaseModel):
 
     @model_validator(mode="after")
     def _axes(self) -> ProcessSpec:
+        if self.kind == "contact" and self.contact is None:
+            raise ValueError("kind 'contact' needs contact (force_n, stiffness, ...)")
+        if self.kind != "contact" and self.contact is not None:
+            raise ValueError("contact parameters need kind 'contact'")
         unknown = set(self.tolerances) - set(AXES)
         if unknown:
             raise ValueError(f"unknown tolerance axes {sorted(unknown)}; use {AXES}")
@@ -197,12 +254,38 @@ def _polishing() -> ProcessSpec:
                  rz=AxisTolerance.free())
 
 
+def _contact_drawing() -> ProcessSpec:
+    # Thesis 3.3-3.4 (Fig. 3.18): the pen held at f_d = 3 N along the tool axis on a 3D part;
+    # the drawing tolerances of Tab. 5.1, soft along z so a millimetre of misplacement
+    # changes the force by k_z * 1 mm = 0.5 N only.
+    s = _drawing()
+    s.name, s.kind = "contact_drawing", "contact"
+    s.contact = ContactSpec(force_n=3.0, stiffness_z=500.0, stiffness_lateral=3000.0,
+                            stiffness_rot=200.0, damping=0.7, force_limit_n=15.0,
+                            contact_threshold_n=1.5)
+    return s
+
+
+def _contact_polishing() -> ProcessSpec:
+    # Polishing disk pressed with 20 N: stiffer along z, a higher force limit.
+    s = _polishing()
+    s.kind = "contact"
+    # the force comes from the spring: z held exactly (a planned z deviation would change it)
+    s.tolerances["z"] = AxisTolerance.exact()
+    s.contact = ContactSpec(force_n=20.0, stiffness_z=2000.0, stiffness_lateral=4000.0,
+                            stiffness_rot=250.0, damping=0.7, force_limit_n=60.0,
+                            contact_threshold_n=5.0, search_depth_m=0.02)
+    return s
+
+
 _PRESETS = {
     "drawing": _drawing,
     "spraying": _spraying,
     "cutting": _cutting,
     "trimming": _trimming,
     "welding": _welding,
-    "polishing": _polishing,
+    "polishing": _contact_polishing,
+    "polishing_position": _polishing,
+    "contact_drawing": _contact_drawing,
 }
 PRESET_NAMES = tuple(sorted(_PRESETS))
