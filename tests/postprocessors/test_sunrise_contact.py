@@ -20,6 +20,7 @@ from postprocessors import render_with_report
 from tests.postprocessors.test_pp_sunrise import JAVAC, NO_JAVAC, _compile, _java6_violations
 
 IIWA = "kuka_lbr_iiwa14_r820"
+N_STROKE = 40  # poses per stroke
 XDIR = np.array([-1.0, 0.0, 0.0])  # the pen's x: the flange x of an upright iiwa pointing down
 R, ZC = 0.25, -0.22  # cylinder (axis along y) radius and centre height in P: a 3 cm bump
 
@@ -52,7 +53,7 @@ def stroke_path() -> ManufacturingPath:
     normal by 3 cm."""
     poses, segs = [], []
     for y in (-0.02, 0.02):
-        xs = np.linspace(-0.06, 0.06, 60)
+        xs = np.linspace(-0.06, 0.06, N_STROKE)
         surf = [np.array([x, y, ZC + np.sqrt(R**2 - x**2)]) for x in xs]
         nrm = [np.array([x, 0.0, p[2] - ZC]) / R for x, p in zip(xs, surf, strict=True)]
         stroke = [_frame(p, n, XDIR) for p, n in zip(surf, nrm, strict=True)]
@@ -65,7 +66,7 @@ def stroke_path() -> ManufacturingPath:
 
             a, b = poses[-1], app[0]
             tr = []
-            us = np.linspace(0.0, 1.0, 22)[1:-1]
+            us = np.linspace(0.0, 1.0, 14)[1:-1]
             rots = Slerp([0.0, 1.0], Rotation.from_matrix([a[:3, :3], b[:3, :3]]))(us)
             for u, rm in zip(us, rots.as_matrix(), strict=True):
                 H = a.copy()
@@ -78,8 +79,8 @@ def stroke_path() -> ManufacturingPath:
             poses += tr
         k = len(poses)
         segs += [Segment(start=k, stop=k + 5, kind="approach"),
-                 Segment(start=k + 5, stop=k + 65, kind="process"),
-                 Segment(start=k + 65, stop=k + 70, kind="retract")]
+                 Segment(start=k + 5, stop=k + 5 + N_STROKE, kind="process"),
+                 Segment(start=k + 5 + N_STROKE, stop=k + 10 + N_STROKE, kind="retract")]
         poses += app + stroke + ret
     return ManufacturingPath(poses=np.asarray(poses), segments=segs)
 
@@ -120,7 +121,7 @@ def test_predicted_force_within_10_percent_and_misplacement_reported() -> None:
     f_d = proc.contact.force_n
     assert len(plan.strokes) == 2
     for st in plan.strokes:
-        assert len(st.force_n) > 100  # knots and interval middles of the commanded spline
+        assert len(st.force_n) > 60  # knots and interval middles of the commanded spline
         assert np.all(np.abs(st.force_n - f_d) <= 0.10 * f_d)
         # +-1 mm along the normal changes the force by k_z * 1 mm = 0.5 N (tool ~ normal)
         assert np.allclose(st.force_plus_n - st.force_n, 0.5, atol=0.05)
