@@ -201,7 +201,8 @@ def plan_contact(setup_or_kin: Any, traj: TimedTrajectory, process: ProcessSpec,
     return plan
 
 
-def _knot_hint(traj: TimedTrajectory, seg: Any, ts: np.ndarray) -> np.ndarray | None:
+def _knot_hint(traj: TimedTrajectory, ts: np.ndarray) -> np.ndarray | None:
+    """Path row nearest in time to each sample (for the path's tangent planes)."""
     wt = traj.report.get("waypoint_t")
     if not wt:
         return None
@@ -216,7 +217,7 @@ def _stroke(kin: Any, spec: ContactSpec, surf: _Surface, traj: TimedTrajectory, 
     k = np.arange(seg.start, seg.stop + 1)
     Q = traj.q[k]
     H = kin.tcp_in_workpiece_batch(Q)
-    hint = _knot_hint(traj, seg, traj.t[k]) if surf.mesh is None else None
+    hint = _knot_hint(traj, traj.t[k]) if surf.mesh is None else None
     _, n = surf.project(H[:, :3, 3], H[:, :3, 2], hint)
     k_n = _normal_stiffness(spec, H[:, :3, :3], n)
     cos_t = np.clip(-np.einsum("ij,ij->i", n, H[:, :3, 2]), 0.0, 1.0)
@@ -236,7 +237,7 @@ def _stroke(kin: Any, spec: ContactSpec, surf: _Surface, traj: TimedTrajectory, 
     ts, Qs = ts[order], Qs[order]
     keep = np.concatenate([[True], np.diff(ts) > 1e-12])
     ts, Qs = ts[keep], Qs[keep]
-    hint_s = _knot_hint(traj, seg, ts) if surf.mesh is None else None
+    hint_s = _knot_hint(traj, ts) if surf.mesh is None else None
     force, delta, kn_s = _predict(kin, spec, surf, Qs, hint_s)
     # the part shifted by +-m along its normal: penetration +-m (first order)
     m = spec.misplacement_m

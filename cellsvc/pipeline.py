@@ -337,6 +337,8 @@ def run_pipeline(
         for k in ("speed_not_held", "utilisation"):
             if k in traj.report:
                 summary[k] = traj.report[k]
+        if "torque" in traj.report:  # issue 27: RNEA-verified torque use per joint
+            summary["torque_peak_use"] = [round(u, 4) for u in traj.report["torque"]["peak_use"]]
         # issue 27: a contact process presses on the part (commanded path offset by f_d/k)
         contact_opts: dict[str, Any] = {}
         if process is not None and process.kind == "contact":

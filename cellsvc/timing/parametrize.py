@@ -42,6 +42,7 @@ from cellsvc.timing.torque import (
     check_static,
     resolve_torque,
     slow_free_moves,
+    torque_binding_note,
     torque_ratio,
     verify_torques,
 )
@@ -417,6 +418,8 @@ def _time(job: _Job) -> TimedTrajectory:
     torque_rep = verify_torques(job.torque, traj, o.verify_tol)  # raises above the limits
     if torque_rep is not None:
         traj.report["torque"] = {**torque_rep, "slowed_moves": slowed}
+        if torque_rep["binding_joints"]:  # say where the torque, not v/a, sets the pace
+            traj.report["warnings"].append(torque_binding_note(torque_rep))
     traj.report["compute_s"] = time.perf_counter() - t_start
     return traj
 

@@ -191,3 +191,11 @@ def verify_torques(tl: TorqueLimits | None, traj: TimedTrajectory, tol: float = 
             "binding_joints": [f"A{j + 1}" for j in np.nonzero(peak > 0.95)[0]],
             "source": tl.dyn.source,
             "profile": {"t": ts[pick].round(4).tolist(), "use": use[pick].round(4).tolist()}}
+
+
+def torque_binding_note(rep: dict[str, Any]) -> str:
+    """The warning that names the joints whose torque limit binds (peak use > 95 %)."""
+    peaks = ", ".join(f"{j} {rep['peak_use'][int(j[1:]) - 1]:.0%}"
+                      for j in rep["binding_joints"])
+    return (f"joint torque limits bind ({peaks} of the limit, RNEA with the tool load): the "
+            "timing is slower there than the velocity and acceleration limits alone allow")

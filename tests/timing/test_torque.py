@@ -103,6 +103,7 @@ def test_heavy_tool_outstretched_velocity_only_overloads_torque_limited_does_not
     q, qd, qdd = slow.evaluate(ts)
     assert np.max(np.abs(joint_torques(cell, q, qd, qdd)) / TAU) <= 1.01
     assert rep["binding_joints"]  # it says where the torque binds
+    assert any("joint torque limits bind" in w for w in slow.report["warnings"])
     assert rep["verify_s_per_motion_s"] > 0
 
 
