@@ -89,12 +89,23 @@ class ControllerData:
         return out[:, self.perm]
 
 
-def _controller(cell: Cell, options: dict[str, Any]) -> tuple[Any, Any]:
-    """(robot, ControllerFrames): the job's compiled controller facts when given
+def controller_context(cell: Cell, ctx: dict[str, Any]) -> Any:
+    """The ControllerFrames for a render: the job's compiled controller facts when given
     (``controller=setup.controller``), else compiled here from the cell (callers without a
-    setup); ``robot_model=`` replaces the robot."""
-    ctl = options.pop("controller", None)
-    rm = options.pop("robot_model", None)
+    setup, with ``robot_model=`` replacing the robot)."""
+    ctl = ctx.get("controller")
+    if ctl is None:
+        from cellsvc.planning.setup import controller_frames  # late: pinocchio
+
+        ctl = controller_frames(cell, ctx.get("robot_model"))
+    return ctl
+
+
+def _controller(cell: Cell, ctx: dict[str, Any]) -> tuple[Any, Any]:
+    """(robot, ControllerFrames): see :func:`controller_context`; ``robot_model=`` replaces
+    the robot."""
+    ctl = ctx.get("controller")
+    rm = ctx.get("robot_model")
     if ctl is None:
         from cellsvc.planning.setup import controller_frames  # late: pinocchio
 
@@ -117,7 +128,8 @@ def tcp_kinematics(data: ControllerData, cell: Cell) -> Any:
 def controller_data(
     traj: TimedTrajectory,
     cell: Cell,
-    options: dict[str, Any],
+    options: Any,
+    ctx: dict[str, Any],
     *,
     max_robot_axes: int = 6,
     max_external_axes: int = 6,
@@ -128,7 +140,7 @@ def controller_data(
         raise InvalidInput("traj must be a TimedTrajectory", field="traj")
     if not isinstance(cell, Cell):
         raise InvalidInput("cell must be a cellsvc.model.Cell", field="cell")
-    robot, ctl = _controller(cell, options)
+    robot, ctl = _controller(cell, ctx)
     n = int(robot.dof)
     if traj.dof != n:
         raise InvalidInput(
@@ -140,7 +152,7 @@ def controller_data(
         report["warnings"].append(
             f"trajectory was timed for robot {traj.robot!r}, cell robot is {robot.name!r}")
 
-    ext = options.pop("external_joints", None)
+    ext = options.external_joints
     if ext is None:
         ext = list(range(max_robot_axes, n))
     try:
@@ -165,7 +177,8 @@ def controller_data(
     qc = np.asarray(robot.to_controller(q), dtype=float).reshape(q.shape).copy()
     qmin_c = np.asarray(robot.to_controller(np.asarray(robot.q_min, float)), dtype=float).copy()
     qmax_c = np.asarray(robot.to_controller(np.asarray(robot.q_max, float)), dtype=float).copy()
-    v_model = np.asarray(options.pop("v_max_controller", robot.v_max), dtype=float)
+    v_model = np.asarray(robot.v_max if options.v_max_controller is None
+                         else options.v_max_controller, dtype=float)
     if v_model.shape != (n,) or not np.all(v_model > 0):
         raise InvalidInput("v_max_controller must be n positive values (SI)",
                            field="options.v_max_controller")
@@ -418,7 +431,10 @@ class Block:
 
 
 @dataclass
-class Program:
+class Thinned:
+    """The kept knots, their speeds and waits per segment: what the builder of the program
+    model (:mod:`postprocessors.program`) starts from."""
+
     data: ControllerData
     knots: NDArray[np.int64]  # trajectory knot of each point
     points: FloatArray  # (P, n) controller values, rounded as written
@@ -426,7 +442,6 @@ class Program:
     home: FloatArray  # (n,) controller values
     planned_duration: float
     replay_duration: float
-    options: dict[str, Any]
 
     @property
     def n_moves(self) -> int:
@@ -531,14 +546,12 @@ def _regrid(keep: NDArray[np.int64], qc: FloatArray, t: FloatArray, data: Contro
 def build_program(
     data: ControllerData,
     cell: Cell,
-    options: dict[str, Any],
+    options: Any,
     *,
     speed_decimals: int,
     speed_min: float,
-    max_step_default: float = 5.0,
-    tolerance_default: float = 0.01,
-    max_points_default: int | None = None,
-) -> Program:
+    speed_grid: bool = False,
+) -> Thinned:
     """Thin, compute per-interval speeds and group into blocks (one per trajectory segment).
 
     Options used: ``thin`` (bool, default True), ``max_joint_step`` (deg/mm between points,
@@ -553,28 +566,17 @@ def build_program(
     # planned rests inside a segment are kept as points (exact stops, see Move.stop)
     mandatory = sorted({b for s in data.segments for b in (s.start, s.stop)}
                        | {int(k) for k in np.flatnonzero(rest)})
-    do_thin = bool(options.pop("thin", True))
-    step = float(options.pop("max_joint_step", max_step_default))
-    tol = float(options.pop("tolerance", tolerance_default))
-    max_points = options.pop("max_points", max_points_default)
-    dwell_min = float(options.pop("dwell_min", 0.012))
-    ipo = float(options.pop("ipo_s", 0.012))
-    min_move = float(options.pop("min_move_s", 3 * ipo))
-    faster = float(options.pop("speed_tolerance", DEFAULT_SPEED_TOLERANCE))
+    # (the options are validated: KrlOptions / SunriseOptions)
+    do_thin = bool(options.thin)
+    step = float(options.max_joint_step)
+    tol = float(options.tolerance)
+    max_points = options.max_points
+    dwell_min = float(options.dwell_min)
+    ipo = float(options.ipo_s)
+    min_move = options.min_move()
+    faster = float(options.speed_tolerance)
     # KRL writes whole percent: choose the process points to lose little to that grid
-    speed_grid = bool(options.pop("_speed_grid", False)) and bool(
-        options.pop("grid_aware_thinning", True))
-    if not 0.001 <= ipo <= 0.1:
-        raise InvalidInput("ipo_s (interpolation cycle) must be in 1..100 ms",
-                           field="options.ipo_s")
-    if not 0 <= min_move <= 1.0:
-        raise InvalidInput("min_move_s must be in 0..1 s", field="options.min_move_s")
-    if not 0 <= faster <= 0.02:
-        raise InvalidInput("speed_tolerance (how much faster than planned a move may run) "
-                           "must be in 0..0.02", field="options.speed_tolerance")
-    if not (step > 0 and tol > 0):
-        raise InvalidInput("max_joint_step and tolerance must be > 0",
-                           field="options.max_joint_step")
+    speed_grid = speed_grid and bool(options.grid_aware_thinning)
     if do_thin:
         for _ in range(30):
             keep = thin(qc, t, mandatory, max_step=step, tolerance=tol)
@@ -649,7 +651,7 @@ def build_program(
                 replay += float(pad[k])
         blocks.append(blk)
 
-    home_q = options.pop("home", None)
+    home_q = options.home
     if home_q is None:
         home_q = cell.home
     if home_q is None:
@@ -660,7 +662,7 @@ def build_program(
             raise InvalidInput("home has the wrong number of joints", field="cell.home")
         home = data.convert(hq)[0]
         home = np.round(np.clip(home, data.q_min, data.q_max), 4)
-    return Program(data, keep, points, blocks, home, float(t[-1]), replay, options)
+    return Thinned(data, keep, points, blocks, home, float(t[-1]), replay)
 
 
 def replay_duration(points: FloatArray, speeds_pct: FloatArray, v_max: FloatArray,
@@ -761,9 +763,10 @@ def plan_hash(traj: TimedTrajectory) -> str:
     return h.hexdigest()[:16]
 
 
-def provenance(traj: TimedTrajectory, cell: Cell, options: dict[str, Any]) -> dict[str, str]:
-    job = str(options.pop("job_id", traj.report.get("job_id", "")) or "-")
-    ph = str(options.pop("plan_hash", "") or plan_hash(traj))
+def provenance(traj: TimedTrajectory, cell: Cell, options: Any) -> dict[str, str]:
+    job = str((traj.report.get("job_id", "") if options.job_id is None else options.job_id)
+              or "-")
+    ph = str(options.plan_hash or plan_hash(traj))
     return {"generator": GENERATOR, "job": job, "plan": ph, "cell": cell.name,
             "robot": cell.robot_name, "tool": cell.tool.name}
 

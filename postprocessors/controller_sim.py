@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from postprocessors.parsers import ParsedProgram
+from postprocessors.program import JointTarget, Move, Program, SunriseDialect, Wait
 
 FloatArray = NDArray[np.float64]
 
@@ -308,6 +309,66 @@ def simulate(target: str, program: ParsedProgram, *, v_max: FloatArray, a_max: F
                               waits_after=waits, kinds=kinds, advance=advance,
                               groups=groups, ipo_s=ipo_s)  # ipo_s: 0 = no minimum
     raise ValueError(f"no controller model for {target}")
+
+
+def sunrise_groups(program: Program) -> tuple[list[int], list[bool]]:
+    """Per move of a Sunrise program model the motion group (SplineJP/MotionBatch) it is
+    sent in and whether it blends into what follows, as the generated ``run()`` does: a
+    group closes after ``spline_points`` moves (sent asynchronously while motion follows
+    before the next wait) and at every wait and the end (sent with ``move``, a stop)."""
+    d = program.dialect
+    assert isinstance(d, SunriseDialect)
+    items = [it for it in program.items() if isinstance(it, (Move, Wait))]
+    groups: list[int] = []
+    approx: list[bool] = []
+    group, pending = 0, 0
+
+    def flush(more: bool) -> None:
+        nonlocal group, pending
+        if pending:
+            approx[-1] = bool(more and d.blending_rel > 0.0)
+            group += 1
+            pending = 0
+
+    for i, it in enumerate(items):
+        if isinstance(it, Move):
+            groups.append(group)
+            # inside a spline every point is passed through; in a batch only with blending
+            approx.append(d.spline or d.blending_rel > 0.0)
+            pending += 1
+            if pending >= d.spline_points:
+                nxt = next((x for x in items[i + 1:]), None)
+                flush(isinstance(nxt, Move))
+        else:
+            flush(False)
+    flush(False)
+    return groups, approx
+
+
+def replay(program: Program, *, v_max: FloatArray, a_max: FloatArray, ipo_s: float,
+           advance: int | None = None) -> SimResult:
+    """Replay a program model (joint targets) the way the controller would; ``v_max``,
+    ``a_max`` in the targets' units (KRL: deg or mm; Sunrise: the model converts its
+    degrees) per s / s^2. KRL: ``$ADVANCE`` look-ahead, exact stops where a move is not
+    approximated; Sunrise: splines known whole, blended only when sent asynchronously."""
+    moves = program.moves()
+    if any(not isinstance(m.target, JointTarget) for m in moves):
+        raise ValueError("the controller model replays joint targets only")
+    pts = np.array([program.start.values, *[m.target.values for m in moves]], dtype=float)
+    pct = np.array([m.speed.percent for m in moves], dtype=float)  # type: ignore[union-attr]
+    waits = np.asarray(program.waits_after(), dtype=float)
+    kinds = program.move_kinds()
+    d = program.dialect
+    if isinstance(d, SunriseDialect):
+        groups, approx = sunrise_groups(program)
+        return simulate_moves(pts, pct, v_max, a_max,
+                              exact_stop=~np.asarray(approx, dtype=bool), waits_after=waits,
+                              kinds=kinds, advance=advance,
+                              groups=np.asarray(groups, dtype=np.int64), ipo_s=ipo_s)
+    exact = np.array([not m.approximate for m in moves], dtype=bool)
+    return simulate_moves(pts, pct, v_max, a_max, exact_stop=exact, waits_after=waits,
+                          kinds=kinds, advance=d.advance if advance is None else advance,
+                          ipo_s=ipo_s, acc_pct=d.acc_pct)
 
 
 def figures(sim: SimResult, t_plan: FloatArray, chord_mm: FloatArray | None = None

@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 
-from cellsvc.errors import InvalidInput
 from cellsvc.model.cell import Cell
 from cellsvc.timing.trajectory import TimedTrajectory
 from cellsvc.transforms import matrix_to_quat
@@ -27,28 +26,21 @@ from postprocessors._common import (
     sanitize_identifier,
     tcp_kinematics,
 )
+from postprocessors.options import SampledOptions, parse_options, split_context
 
 
-def _sampled(traj: TimedTrajectory, cell: Cell, name: str, options: dict[str, Any]
-             ) -> dict[str, Any]:
-    opts = dict(options)
-    dt = float(opts.pop("dt", 0.004))
-    if not 1e-4 <= dt <= 10.0:
-        raise InvalidInput("dt must be in [0.0001, 10] s", field="options.dt")
-    units = str(opts.pop("units", "controller"))
-    if units not in ("controller", "si"):
-        raise InvalidInput("units must be 'controller' or 'si'", field="options.units")
-    with_tcp = bool(opts.pop("tcp", True))
+def _sampled(traj: TimedTrajectory, cell: Cell, name: str, options: dict[str, Any],
+             target: str) -> dict[str, Any]:
+    raw, ctx = split_context(options)
+    opts: SampledOptions = parse_options(SampledOptions, raw, target)
+    dt, units, with_tcp = float(opts.dt), opts.units, bool(opts.tcp)
     prov = provenance(traj, cell, opts)
     # Limits are checked on the knots; the cubic samples between knots may overshoot a limit
     # the path touches by a hair, so they are clipped to the limits instead of rejected.
-    robot = controller_data(traj, cell, dict(opts), max_robot_axes=7).robot
+    robot = controller_data(traj, cell, opts, ctx, max_robot_axes=7).robot
     s = traj.sample(dt)
     s.q = np.clip(s.q, robot.q_min, robot.q_max)
-    opts["robot_model"] = robot
-    data = controller_data(s, cell, opts, max_robot_axes=7)
-    if opts:
-        raise InvalidInput(f"unknown options: {sorted(opts)}", field="options")
+    data = controller_data(s, cell, opts, {**ctx, "robot_model": robot}, max_robot_axes=7)
     stem = sanitize_identifier(name, max_len=64, reserved=set(), upper_reserved=False)
     if units == "controller":
         q = data.qc
@@ -72,7 +64,7 @@ def _sampled(traj: TimedTrajectory, cell: Cell, name: str, options: dict[str, An
 
 def render_csv(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
                **options: Any) -> tuple[dict[str, str], dict[str, Any]]:
-    d = _sampled(traj, cell, name, options)
+    d = _sampled(traj, cell, name, options, "csv")
     head = [f"# {k}: {v}" for k, v in d["prov"].items()]
     lines = [*head, ",".join(["t_s", *d["cols"]])]
     dec = 6 if d["units"] == "controller" else 8
@@ -91,7 +83,7 @@ def render_csv(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
 
 def render_json(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
                 **options: Any) -> tuple[dict[str, str], dict[str, Any]]:
-    d = _sampled(traj, cell, name, options)
+    d = _sampled(traj, cell, name, options, "json")
     doc: dict[str, Any] = {
         "provenance": d["prov"], "dt": d["dt"], "axes": d["axes"], "columns": d["cols"],
         "unit": "deg" if d["units"] == "controller" else "rad",

@@ -29,6 +29,7 @@ controller model (:mod:`postprocessors.controller_sim`), which also judges the r
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -39,13 +40,13 @@ from cellsvc.timing.trajectory import TimedTrajectory
 from cellsvc.units import m_to_mm, matrix_to_kuka_frame, rad_to_deg
 from postprocessors import krl_check
 from postprocessors._common import (
-    DEFAULT_SPEED_TOLERANCE,
     KRL_RESERVED,
     NON_PROCESS_FASTER,
-    Move,
-    Wait,
+    ControllerData,
+    Thinned,
     build_program,
     check_program_name,
+    controller_context,
     controller_data,
     fixed,
     peak_speed_pct,
@@ -55,15 +56,31 @@ from postprocessors._common import (
     short_hash,
     tcp_kinematics,
 )
+from postprocessors._common import Move as PlanMove
+from postprocessors.build import blocks_of, frame_values, stop_reasons, tool_base
 from postprocessors.controller_sim import (
-    KRC4_IPO_S,
     MAX_SPEED_RATIO,
     figures,
     fit_speeds,
+    replay,
     required_advance,
-    simulate,
 )
-from postprocessors.parsers import parse_krl
+from postprocessors.options import KrlOptions, parse_options, split_context
+from postprocessors.program import (
+    CartesianSpeed,
+    CartesianTarget,
+    JointSpeed,
+    JointTarget,
+    KrlDialect,
+    Load,
+    ModuleBoundary,
+    Move,
+    Program,
+    Speed,
+    Target,
+    Wait,
+    unsupported_items,
+)
 
 MAX_NAME = 24
 MIN_LINES_PER_FILE = 12
@@ -167,18 +184,7 @@ class StatusTurn:
         return s, turn
 
 
-# --------------------------------------------------------------------------- writer
-
-
-class _Module:
-    """Lines of one .src/.dat pair being written."""
-
-    def __init__(self, name: str) -> None:
-        self.name = name
-        self.src: list[str] = []
-        self.dat: list[str] = []
-        self.motion_lines = 0
-        self.open_folds: list[str] = []
+# --------------------------------------------------------------------------- names, literals
 
 
 def _axis_format(names: list[str], ext_pad: bool) -> str:
@@ -233,34 +239,44 @@ def load_literal(mass: float, com_mm: np.ndarray, inertia: np.ndarray) -> str:
             f"A 0.0,B 0.0,C 0.0}},J {{X {fixed(jx, 6)},Y {fixed(jy, 6)},Z {fixed(jz, 6)}}}}}")
 
 
+
+
+# --------------------------------------------------------------------------- render
+
+
+@dataclass
+class _Built:
+    """What the builder knows beyond the program: for the report and the controller check."""
+
+    data: ControllerData
+    thinned: Thinned
+    tcp: np.ndarray  # (P, 4, 4) TCP in the workpiece frame at the kept points
+    a_ctrl: np.ndarray  # axis accelerations, controller units / s^2
+
+
 def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
            **options: Any) -> tuple[dict[str, str], dict[str, Any]]:
     """Render the KRL program; returns (files, report). See the module docstring.
 
-    The written program is read back and replayed by the controller model
-    (:mod:`postprocessors.controller_sim`); its figures are ``report["controller"]``. If the
-    model finds a process move running more than 2 % faster than planned or a stop inside a
-    process segment, the trajectory is thinned again with a longer minimum move duration
-    (up to 4 times), then refused (``controller_check="refuse"``, default) or only reported
-    (``"warn"``)."""
-    opts = dict(options)
-    check_mode = str(opts.pop("controller_check", "refuse"))
-    if check_mode not in ("refuse", "warn"):
-        raise InvalidInput("controller_check must be 'refuse' or 'warn'",
-                           field="options.controller_check")
-    ipo = float(opts.get("ipo_s", KRC4_IPO_S))
-    min_move = float(opts.pop("min_move_s", 3 * ipo))
-    if opts.get("controller") is None:
-        # the controller facts once for all attempts (callers without a setup)
-        from cellsvc.planning.setup import controller_frames
-
-        opts["controller"] = controller_frames(cell, opts.pop("robot_model", None))
+    The program model (:func:`build_krl`) is spelled by :func:`emit_krl` and replayed by the
+    controller model (:mod:`postprocessors.controller_sim`); its figures are
+    ``report["controller"]``. If the model finds a process move running more than 2 % faster
+    than planned or a stop inside a process segment, the trajectory is thinned again with a
+    longer minimum move duration (up to 4 times), then refused (``controller_check="refuse"``,
+    default) or only reported (``"warn"``)."""
+    raw, ctx = split_context(options)
+    opts: KrlOptions = parse_options(KrlOptions, raw, "kuka_krl")
+    # the controller facts once for all attempts (callers without a setup)
+    if ctx.get("controller") is None:
+        ctx = {"controller": controller_context(cell, ctx)}
+    min_move = opts.min_move()
     last: tuple[dict[str, str], dict[str, Any]] | None = None
     problems: list[str] = []
     notes: list[str] = []
     for attempt in range(5):
-        files, report, problems = _render_once(
-            traj, cell, name, {**opts, "min_move_s": min_move})
+        program, built = build_krl(traj, cell, name, opts.model_copy(
+            update={"min_move_s": min_move}), ctx)
+        files, report, problems = _check(program, built, opts)
         last = (files, report)
         if not problems or not report["thinning"]["enabled"] or attempt == 4:
             break
@@ -272,7 +288,7 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
     report["warnings"].extend(notes)
     if problems:
         msg = "controller model: " + "; ".join(problems[:3])
-        if check_mode == "refuse":
+        if opts.controller_check == "refuse":
             raise Infeasible(msg + " (options: min_move_s, max_joint_step, or "
                              "controller_check='warn')",
                              details={"constraint": "controller", "problems": problems[:20],
@@ -281,128 +297,113 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
     return files, report
 
 
-def _render_once(traj: TimedTrajectory, cell: Cell, name: str, opts: dict[str, Any]
-                 ) -> tuple[dict[str, str], dict[str, Any], list[str]]:
-    motion = str(opts.pop("motion", "sptp")).lower()
-    if motion not in MOTIONS:
-        raise InvalidInput(f"motion must be one of {MOTIONS}", field="options.motion")
-    lines_per_file = int(opts.pop("lines_per_file", 2000))
-    if lines_per_file < MIN_LINES_PER_FILE:
-        raise InvalidInput(f"lines_per_file must be >= {MIN_LINES_PER_FILE}",
-                           field="options.lines_per_file")
-    approximate = bool(opts.pop("approximate", True))
-    # $APO.CPTP is an INT percentage (of the maximum approximation distance), not mm
-    apo_cptp = float(opts.pop("apo_cptp", 20))
-    apo_cdis = float(opts.pop("apo_cdis", 1.0))
-    if not (1 <= apo_cptp <= 100 and apo_cptp == int(apo_cptp)):
-        raise InvalidInput("apo_cptp is a whole percentage (1..100)", field="options.apo_cptp")
-    home_speed = float(opts.pop("home_speed", 20.0))
-    acc_pct = float(opts.pop("acc_pct", 100.0))
-    if not (0 < home_speed <= 100 and 0 < acc_pct <= 100):
-        raise InvalidInput("home_speed and acc_pct are percentages (0..100]",
-                           field="options.home_speed")
-    if home_speed != int(home_speed) or acc_pct != int(acc_pct):
-        raise InvalidInput("home_speed and acc_pct are whole percentages on KSS 8",
-                           field="options.home_speed")
-    speed_decimals = int(opts.pop("speed_decimals", 0))
-    if speed_decimals != 0:
-        raise InvalidInput("$VEL_AXIS is a whole percentage (1..100) on KSS 8: "
-                           "speed_decimals must be 0", field="options.speed_decimals")
-    advance_opt = opts.pop("advance", None)
-    if advance_opt is not None and not (isinstance(advance_opt, int)
-                                        and 0 <= advance_opt <= 5):
-        raise InvalidInput("advance ($ADVANCE) must be an integer 0..5 or None (chosen from "
-                           "the braking distance)", field="options.advance")
-    # PUBLIC is only needed when other programs import the main module's data; all our
-    # points are module-local, so the default is a private DEFDAT.
-    public = bool(opts.pop("public", False))
-    max_bytes = int(opts.pop("max_program_bytes", 3_500_000))
-    tool_index = opts.pop("tool_index", cell.tool.controller_index)
-    base_index = opts.pop("base_index", cell.base_controller_index)
-    ctrl = opts["controller"]  # set by render(); controller_data() pops it
-    prov = provenance(traj, cell, opts)
-    ipo = float(opts.get("ipo_s", KRC4_IPO_S))
-    faster = float(opts.get("speed_tolerance", DEFAULT_SPEED_TOLERANCE))
-    fit = bool(opts.pop("fit_speeds", True))
-
+def build_krl(traj: TimedTrajectory, cell: Cell, name: str, opts: KrlOptions,
+              ctx: dict[str, Any]) -> tuple[Program, _Built]:
+    """The KRL program model: shared thinning, speeds, stops and tool/base policy, then the
+    speeds fitted against the controller model and the module layout."""
+    ctrl = ctx["controller"]
     main, name_warnings = program_names(name)
-    data = controller_data(traj, cell, opts)
+    prov = provenance(traj, cell, opts)
+    data = controller_data(traj, cell, opts, ctx)
     data.report["warnings"].extend(name_warnings)
-    opts["_speed_grid"] = True
-    prog = build_program(data, cell, opts, speed_decimals=0, speed_min=1.0,
-                         max_points_default=12_000)
-    for k in list(opts):
-        if k.startswith("_"):
-            opts.pop(k)
-    if opts:
-        raise InvalidInput(f"unknown options for kuka_krl: {sorted(opts)}", field="options")
-
+    thinned = build_program(data, cell, opts, speed_decimals=0, speed_min=1.0,
+                            speed_grid=True)
+    motion = opts.motion
     cart = motion in ("slin", "lin")
-    ext_pad = data.robot_axes < len(data.axis_names)
-    names = data.axis_names
-    Hs = tcp_kinematics(data, cell).tcp_in_workpiece_batch(data.q[prog.knots])
-
-    # Cartesian targets: TCP in the workpiece frame + S/T of the planned solution
-    poses: list[str] = []
-    if cart:
-        st = StatusTurn(data.robot)
-        ext_names = names[data.robot_axes:]
-        for i, kn in enumerate(prog.knots.tolist()):
-            s, t = st(data.q[kn])
-            x, y, z, a, b, c = matrix_to_kuka_frame(Hs[i])
-            ev = [f"{n} {fixed(v, 4)}" for n, v in
-                  zip(ext_names, prog.points[i, data.robot_axes:].tolist(), strict=True)]
-            poses.append("{" + ",".join(
-                [f"X {fixed(x, 3)}", f"Y {fixed(y, 3)}", f"Z {fixed(z, 3)}",
-                 f"A {fixed(a, 4)}", f"B {fixed(b, 4)}", f"C {fixed(c, 4)}", f"S {s}",
-                 f"T {t}", *ev]) + "}")
-
-    def vel_lines(pct: float) -> list[str]:
-        p = fixed(pct, 0)
-        out = [f"$VEL_AXIS[{i + 1}]={p}" for i in range(data.robot_axes)]
-        out += [f"$VEL_EXTAX[{i + 1}]={p}" for i in range(len(names) - data.robot_axes)]
-        return out
-
-    all_items = [it for b in prog.blocks for it in b.items]
-    moves = [it for it in all_items if isinstance(it, Move)]
-    # exact stop before waits and at the very end; approximate elsewhere
-    exact: set[int] = set()
-    prev: Move | None = None
-    for it in all_items:
-        if isinstance(it, Wait) and prev is not None:
-            exact.add(id(prev))
-        if isinstance(it, Move):
-            prev = it
-    if moves:
-        exact.add(id(moves[-1]))
-    exact |= {id(m) for m in moves if m.stop}  # the plan is at rest there
-    if not approximate:
-        exact |= {id(m) for m in moves}
-
+    Hs = tcp_kinematics(data, cell).tcp_in_workpiece_batch(data.q[thinned.knots])
     # controller units: axis accelerations (the cell's limits override the robot's)
     a_model = np.asarray(cell.limits.a_max if cell.limits.a_max is not None
                          else data.robot.a_max, dtype=float)
     lin_m = data.linear[np.argsort(data.perm)]
     a_ctrl = np.where(lin_m, m_to_mm(a_model), rad_to_deg(a_model))[data.perm]
+    built = _Built(data, thinned, Hs, a_ctrl)
+    reasons = stop_reasons(thinned, opts.approximate)
+    plan_moves = [it for b in thinned.blocks for it in b.items if isinstance(it, PlanMove)]
+    pct, advance = _joint_speeds(built, plan_moves, reasons, opts, fit=not cart)
+    speeds: list[Speed] = [JointSpeed(p) for p in pct]
+    targets = _joint_targets(thinned)
+    if cart:
+        speeds = _cartesian_speeds(Hs, plan_moves)
+        targets = _cartesian_targets(data, thinned, Hs)
+    blocks = blocks_of(thinned, form=motion, targets=targets, speeds=speeds, reasons=reasons,
+                       point_name=lambda i: f"XP{i}")
+    tool, base = tool_base(cell, ctrl, opts.tool_index if "tool_index" in opts.model_fields_set
+                           else cell.tool.controller_index,
+                           opts.base_index if "base_index" in opts.model_fields_set
+                           else cell.base_controller_index, data.report)
+    names = tuple(data.axis_names)
+    dialect = KrlDialect(motion, int(advance), int(opts.apo_cptp), float(opts.apo_cdis),
+                         float(opts.acc_pct), float(opts.home_speed), ctrl.ipo_mode,
+                         bool(opts.public), data.robot_axes < len(names))
+    program = Program("kuka_krl", main, names, data.robot_axes,
+                      JointTarget(tuple(thinned.home.tolist())),
+                      JointTarget(tuple(thinned.points[0].tolist())), blocks, tool, base,
+                      dialect, _header(prov, built, cell, ctrl, motion))
+    unsupported_items(program, "kuka_krl")
+    return layout(program, name, opts.lines_per_file), built
+
+
+def _joint_targets(thinned: Thinned) -> Any:
+    plist = thinned.points.tolist()
+    return lambda i: JointTarget(tuple(plist[i]))
+
+
+def _cartesian_targets(data: ControllerData, thinned: Thinned, Hs: np.ndarray) -> Any:
+    """Cartesian targets: TCP in the workpiece frame + S/T of the planned solution."""
+    st = StatusTurn(data.robot)
+    ra = data.robot_axes
+
+    def target(i: int) -> Target:
+        s, t = st(data.q[int(thinned.knots[i])])
+        pose = frame_values(Hs[i])
+        ext = tuple(float(fixed(v, 4)) + 0.0 for v in thinned.points[i, ra:].tolist())
+        return CartesianTarget(pose, int(s), int(t), ext,  # type: ignore[arg-type]
+                               tuple(thinned.points[i].tolist()))
+
+    return target
+
+
+def _cartesian_speeds(Hs: np.ndarray, moves: list[PlanMove]) -> list[Speed]:
+    """TCP and orientation speed from the chord, m/s and deg/s (as written: 4 and 2
+    decimals)."""
+    out: list[Speed] = []
+    for it in moves:
+        H0, H1 = Hs[it.point - 1], Hs[it.point]
+        t = max(it.t_plan, 1e-9)
+        v = max(round(float(np.linalg.norm(H1[:3, 3] - H0[:3, 3])) / t, 4), 0.0001)
+        R = H0[:3, :3].T @ H1[:3, :3]
+        ang = math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(R)) - 1) / 2))))
+        out.append(CartesianSpeed(v, max(round(ang / t, 2), 0.01)))
+    return out
+
+
+def _joint_speeds(built: _Built, moves: list[PlanMove], reasons: list[str],
+                  opts: KrlOptions, fit: bool) -> tuple[list[float], int]:
+    """Whole-percent speeds per move and ``$ADVANCE``: the shared speed grid, then (joint
+    forms) fitted against the controller model so that each move takes its planned time."""
+    data, thinned = built.data, built.thinned
+    ipo, acc_pct, faster = float(opts.ipo_s), float(opts.acc_pct), float(opts.speed_tolerance)
     pct_arr = np.array([m.pct for m in moves])
     move_pts = np.array([m.point for m in moves], dtype=np.int64)
-    sim_pts = prog.points[np.concatenate([[0], move_pts])] if moves else prog.points[:1]
-    stop_arr = np.array([id(m) in exact for m in moves], dtype=bool)
-    move_kinds = np.array([b.kind for b in prog.blocks for it in b.items
-                           if isinstance(it, Move)], dtype=object)
+    sim_pts = thinned.points[np.concatenate([[0], move_pts])] if moves else \
+        thinned.points[:1]
+    stop_arr = np.array([r != "blend" for r in reasons], dtype=bool)
+    move_kinds = np.array([b.kind for b in thinned.blocks for it in b.items
+                           if isinstance(it, PlanMove)], dtype=object)
 
     def need_advance(pct: np.ndarray) -> int:
-        if advance_opt is not None:
-            return int(advance_opt)
-        return required_advance(sim_pts, pct, data.v_max, a_ctrl, acc_pct=acc_pct,
+        if opts.advance is not None:
+            return int(opts.advance)
+        return required_advance(sim_pts, pct, data.v_max, built.a_ctrl, acc_pct=acc_pct,
                                 exact_stop=stop_arr, ipo_s=ipo)
 
     advance = need_advance(pct_arr)
-    if moves and not cart and fit:
+    if moves and fit and opts.fit_speeds:
         t_plan_arr = np.array([m.t_plan for m in moves])
-        pct_arr = peak_speed_pct(data, prog.knots[np.concatenate([[0], move_pts])], pct_arr)
+        pct_arr = peak_speed_pct(data, thinned.knots[np.concatenate([[0], move_pts])],
+                                 pct_arr)
         for _ in range(2):  # speeds against the controller model, then $ADVANCE again
-            pct_arr = fit_speeds(sim_pts, pct_arr, t_plan_arr, data.v_max, a_ctrl,
+            pct_arr = fit_speeds(sim_pts, pct_arr, t_plan_arr, data.v_max, built.a_ctrl,
                                  exact_stop=stop_arr, advance=advance,
                                  faster=np.where(move_kinds == "process", faster,
                                                  NON_PROCESS_FASTER),
@@ -411,228 +412,308 @@ def _render_once(traj: TimedTrajectory, cell: Cell, name: str, opts: dict[str, A
             if again <= advance:
                 break
             advance = again
-        for m, pv in zip(moves, pct_arr.tolist(), strict=True):
-            m.pct = float(pv)
+    return [float(p) for p in pct_arr.tolist()], advance
 
-    cur: dict[str, Any] = {"vel": None, "ori": None}
 
-    def motion_lines(it: Move) -> list[str]:
-        pn = f"XP{it.point}"
-        ap = id(it) not in exact
-        if motion == "sptp":
-            return [f"SPTP {pn} WITH $VEL_AXIS[1] = SVEL_JOINT({fixed(it.pct, 1)})"
-                    f"{' C_SPL' if ap else ''}"]
-        if motion == "ptp":
-            out = [] if cur["vel"] == it.pct else vel_lines(it.pct)
-            cur["vel"] = it.pct
-            return [*out, f"PTP {pn}{' C_PTP' if ap else ''}"]
-        # Cartesian: TCP and orientation speed from the chord, m/s and deg/s
-        H0, H1 = Hs[it.point - 1], Hs[it.point]
-        t = max(it.t_plan, 1e-9)
-        v = max(round(float(np.linalg.norm(H1[:3, 3] - H0[:3, 3])) / t, 4), 0.0001)  # m/s
-        R = H0[:3, :3].T @ H1[:3, :3]
-        ang = math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(R)) - 1) / 2))))
-        ori = max(round(ang / t, 2), 0.01)
-        out = [] if cur["vel"] == v else [f"$VEL.CP={fixed(v, 4)}"]
-        if cur["ori"] != ori:
-            out += [f"$VEL.ORI1={fixed(ori, 2)}", f"$VEL.ORI2={fixed(ori, 2)}"]
-        cur["vel"], cur["ori"] = v, ori
-        kw = "SLIN" if motion == "slin" else "LIN"
-        ap_kw = " C_SPL" if motion == "slin" else " C_DIS"
-        return [*out, f"{kw} {pn}{ap_kw if ap else ''}"]
-
-    afmt = _axis_format(names, ext_pad)
-    plist = prog.points.tolist()
-
-    def point_decl(i: int) -> str:
-        if cart:
-            return f"DECL E6POS XP{i}={poses[i]}"
-        s = afmt % tuple(plist[i])
-        if " -0.0000" in s:
-            s = s.replace(" -0.0000", " 0.0000")
-        return f"DECL E6AXIS XP{i}={s}"
-
-    # ---------- motion body as (fold label | None, lines, dat declaration) entries
-    body: list[tuple[str, Any]] = []
-    for bi, b in enumerate(prog.blocks):
-        # "SEG i KIND [name]": distinct from the untimed HOME/START folds of the main program
-        label = f"SEG {bi} {b.kind.upper()}" + (f" {safe_comment(b.name)}" if b.name else "")
-        body.append(("fold", label))
-        for it in b.items:
-            if isinstance(it, Wait):
-                body.append(("lines", ([f"WAIT SEC {fixed(it.seconds, 3)}"], None)))
-            else:
-                body.append(("lines", (motion_lines(it), point_decl(it.point))))
-        body.append(("endfold", label))
-
-    # ---------- main module head
-    speed_mode = motion if motion in ("sptp", "ptp") else ("sptp" if motion == "slin"
-                                                           else "ptp")
-
-    def untimed(pt: str) -> list[str]:
-        if speed_mode == "sptp":
-            return [f"SPTP {pt} WITH $VEL_AXIS[1] = SVEL_JOINT({fixed(home_speed, 1)})"]
-        return [*vel_lines(home_speed), f"PTP {pt}"]
-
-    tool_lines, base_lines = _tool_base_lines(cell, ctrl, tool_index, base_index, data.report)
+def _header(prov: dict[str, str], built: _Built, cell: Cell, ctrl: Any, motion: str
+            ) -> tuple[tuple[str, str], ...]:
+    """The PROVENANCE fold as (key, value) pairs; the module count is set by the layout."""
+    data, th, prog = built.data, built.data.report["thinning"], built.thinned
     ipo_mode = ctrl.ipo_mode
-    th = data.report["thinning"]
-    acc_lines: list[str] = []
-    if speed_mode == "ptp":  # classic motions read $ACC_AXIS/$ACC_EXTAX directly
-        a = fixed(acc_pct, 0)
-        acc_lines = [f"$ACC_AXIS[{i + 1}]={a}" for i in range(data.robot_axes)]
-        acc_lines += [f"$ACC_EXTAX[{i + 1}]={a}" for i in range(len(names) - data.robot_axes)]
+    return (*((k, safe_comment(v)) for k, v in prov.items()),
+            ("axes", ",".join(data.axis_names)),
+            ("mounting", f"{'flange' if ipo_mode == '#BASE' else 'stationary'}  "
+                         f"ipo_mode: {ipo_mode}"),
+            ("tool frame (H_E_T or H_E_P)", frame_literal(ctrl.tool_frame)),
+            ("base frame (in robot base)", frame_literal(ctrl.base_frame)),
+            ("robroot (cell.base, H_W_B)", frame_literal(cell.base)),
+            ("motion", f"{motion}  points: {len(prog.points)}  knots: {th['knots']}  "
+                       f"max_joint_step: {th['max_joint_step']:.4g}  tolerance: "
+                       f"{th['tolerance']:.4g}  min_move_s: {th['min_move_s']:.4g}"),
+            ("planned duration s", f"{prog.planned_duration:.3f}  replay s: "
+                                   f"{prog.replay_duration:.3f}  modules: 1"))
 
-    def head(n_modules: int) -> list[str]:
-        src = [*HEADER, f"DEF {main}( )", ";FOLD PROVENANCE"]
-        src += [f"; {k}: {safe_comment(v)}" for k, v in prov.items()]
-        src += [
-            f"; axes: {','.join(names)}",
-            f"; mounting: {'flange' if ipo_mode == '#BASE' else 'stationary'}  "
-            f"ipo_mode: {ipo_mode}",
-            f"; tool frame (H_E_T or H_E_P): {frame_literal(ctrl.tool_frame)}",
-            f"; base frame (in robot base): {frame_literal(ctrl.base_frame)}",
-            f"; robroot (cell.base, H_W_B): {frame_literal(cell.base)}",
-            f"; motion: {motion}  points: {len(prog.points)}  knots: {th['knots']}  "
-            f"max_joint_step: {th['max_joint_step']:.4g}  tolerance: {th['tolerance']:.4g}  "
-            f"min_move_s: {th['min_move_s']:.4g}",
-            f"; planned duration s: {prog.planned_duration:.3f}  replay s: "
-            f"{prog.replay_duration:.3f}  modules: {n_modules}",
-            ";ENDFOLD",
-            ";FOLD INI",
-            # KUKA's standard template: stop messages call IR_STOPM (stops the robot)
-            "GLOBAL INTERRUPT DECL 3 WHEN $STOPMESS==TRUE DO IR_STOPM ( )",
-            "INTERRUPT ON 3",
-            "BAS(#INITMOV,0)",
-            "$BWDSTART=FALSE",
-            f"BAS(#VEL_PTP,{fixed(home_speed, 1)})",
-            f"BAS(#ACC_PTP,{fixed(acc_pct, 1)})",
-            *acc_lines,
-            "$VEL.CP=0.2",
-            f"$ADVANCE={advance}",
-            f"$APO.CPTP={int(apo_cptp)}",
-            f"$APO.CDIS={fixed(apo_cdis, 3)}",
-            ";ENDFOLD",
-            ";FOLD TOOL_BASE",
-            *tool_lines,
-            *base_lines,
-            f"$IPO_MODE={ipo_mode}",
-            ";ENDFOLD",
-            ";FOLD HOME",
-            *untimed("XPHOME"),
-            ";ENDFOLD",
-            ";FOLD START",
-            *untimed("XPSTART"),
-            ";ENDFOLD",
-        ]
-        return src
 
-    tail = [";FOLD HOME", *untimed("XPHOME"), ";ENDFOLD", "END"]
-    body_lines = sum(len(e[1][0]) if e[0] == "lines" else 1 for e in body)
-    single_len = len(head(1)) + body_lines + len(tail)
-    mods: list[_Module] = []
-    mains = _Module(main)
-    if single_len <= lines_per_file:
-        for kind, val in body:
-            if kind == "fold":
-                mains.src.append(f";FOLD {val}")
-            elif kind == "endfold":
-                mains.src.append(";ENDFOLD")
-            else:
-                mains.src.extend(val[0])
-                if val[1] is not None:
-                    mains.dat.append(val[1])
-                    mains.motion_lines += 1
-    else:
-        # Pack into sub-modules by physical lines: header (2) + DEF + END, the open fold
-        # re-opened at the top and closed at the bottom.
-        chunks: list[_Module] = []
-        folds_open: list[str] = []
-        curm: _Module | None = None
-        for kind, val in body:
-            # a fold costs its line and its ;ENDFOLD; an ;ENDFOLD is already counted
-            need = 2 if kind == "fold" else 0 if kind == "endfold" else len(val[0])
-            if kind != "endfold" and (curm is None or len(curm.src) + need + len(folds_open)
-                                      + 4 > lines_per_file):
-                if curm is not None:
-                    curm.src.extend(";ENDFOLD" for _ in folds_open)
-                curm = _Module("")
-                chunks.append(curm)
-                curm.src.extend(f";FOLD {f} (cont.)" for f in folds_open)
-            assert curm is not None
-            if kind == "fold":
-                curm.src.append(f";FOLD {val}")
-                folds_open.append(val)
-            elif kind == "endfold":
-                curm.src.append(";ENDFOLD")
-                folds_open.pop()
-            else:
-                curm.src.extend(val[0])
-                if val[1] is not None:
-                    curm.dat.append(val[1])
-                    curm.motion_lines += 1
-        sub = sub_module_names(main, name, len(chunks))
-        for c, nm in zip(chunks, sub, strict=True):
-            c.name = nm
-        mods = chunks
-    n_motion = prog.n_moves
-    src = head(1 + len(mods))
-    src += [f"{m.name}( )" for m in mods] if mods else mains.src
-    src += tail
-    start_decl = f"DECL E6AXIS XPSTART={_axis_literal(prog.points[0], names, ext_pad)}"
-    home_decl = f"DECL E6AXIS XPHOME={_axis_literal(prog.home, names, ext_pad)}"
-    files: dict[str, str] = {}
-    files[f"{main}.src"] = "\n".join(src) + "\n"
-    files[f"{main}.dat"] = _dat(main, [home_decl, start_decl, *([] if mods else mains.dat)],
-                                public=public)
-    for m in mods:
-        msrc = [*HEADER, f"DEF {m.name}( )", *m.src, "END"]
-        files[f"{m.name}.src"] = "\n".join(msrc) + "\n"
-        files[f"{m.name}.dat"] = _dat(m.name, m.dat)
-
+def _check(program: Program, built: _Built, opts: KrlOptions
+           ) -> tuple[dict[str, str], dict[str, Any], list[str]]:
+    """Emit, check the text (size, KRL rules), replay the model in the controller model."""
+    files = emit_krl(program)
     total = sum(len(v) for v in files.values())
-    if total > max_bytes:
+    if total > opts.max_program_bytes:
         raise InvalidInput(
-            f"program is {total} bytes, over max_program_bytes={max_bytes}; raise "
-            "max_joint_step/tolerance or lower max_points", field="options.max_points")
+            f"program is {total} bytes, over max_program_bytes={opts.max_program_bytes}; "
+            "raise max_joint_step/tolerance or lower max_points", field="options.max_points")
     krl_check.assert_valid(files)
-    report = {"target": "kuka_krl", "main": main, "modules": [main, *[m.name for m in mods]],
-              "points": len(prog.points), "moves": n_motion, "bytes": total,
-              "lines": {fn[:-4]: v.count("\n") for fn, v in files.items()
-                        if fn.endswith(".src")},
-              "planned_duration_s": prog.planned_duration,
-              "replay_duration_s": prog.replay_duration, "advance": advance, **data.report}
-
-    # ---------- the controller model on the written program
+    data, prog = built.data, built.thinned
+    moves = program.moves()
+    report: dict[str, Any] = {
+        "target": "kuka_krl", "main": program.name,
+        "modules": [program.name, *[m.name for m in program.modules]],
+        "points": len(prog.points), "moves": len(moves), "bytes": total,
+        "lines": {fn[:-4]: v.count("\n") for fn, v in files.items() if fn.endswith(".src")},
+        "planned_duration_s": prog.planned_duration,
+        "replay_duration_s": prog.replay_duration,
+        "advance": program.dialect.advance, **data.report}  # type: ignore[union-attr]
     problems: list[str] = []
-    if not cart and moves:
-        parsed = parse_krl(files)
-        sim = simulate("kuka_krl", parsed, v_max=data.v_max, a_max=a_ctrl, ipo_s=ipo)
-        chord = 1000.0 * np.linalg.norm(
-            np.diff(Hs[np.concatenate([[0], move_pts]), :3, 3], axis=0), axis=1)  # mm
+    if moves and isinstance(moves[0].target, JointTarget):
+        sim = replay(program, v_max=data.v_max, a_max=built.a_ctrl, ipo_s=float(opts.ipo_s))
+        pts = np.concatenate([[0], np.array([int(m.point[2:]) for m in moves])])
+        chord = 1000.0 * np.linalg.norm(np.diff(built.tcp[pts, :3, 3], axis=0), axis=1)  # mm
         t_plan = np.array([m.t_plan for m in moves])
-        fig = figures(sim, t_plan, chord)
-        report["controller"] = fig
-        report["controller_per_move"] = {
-            "t_plan_s": t_plan.round(5).tolist(), "t_cmd_s": sim.t_cmd.round(5).tolist(),
-            "t_sim_s": sim.t_sim.round(5).tolist(),
-            "tcp_mm_s_planned": np.where(t_plan > 0, chord / np.maximum(t_plan, 1e-12), 0.0)
-            .round(3).tolist(),
-            "tcp_mm_s_commanded": np.where(sim.t_cmd > 0, chord / np.maximum(sim.t_cmd, 1e-12),
-                                           0.0).round(3).tolist(),
-            "tcp_mm_s_simulated": np.where(sim.t_sim > 0, chord / np.maximum(sim.t_sim, 1e-12),
-                                           0.0).round(3).tolist()}
-        problems = controller_problems(sim, t_plan, [f"XP{m.point}" for m in moves],
-                                       [b for b in prog.blocks for it in b.items
-                                        if isinstance(it, Move)])
-    elif cart:
+        report["controller"] = figures(sim, t_plan, chord)
+        report["controller_per_move"] = _per_move(sim, t_plan, chord)
+        seg = [b.index for b in program.blocks for it in b.items if isinstance(it, Move)]
+        problems = controller_problems(sim, t_plan, [m.point for m in moves], seg)
+    elif program.dialect.motion in ("slin", "lin"):  # type: ignore[union-attr]
         report["controller"] = {"model": None, "note": "Cartesian motions are not replayed "
                                 "by the controller model"}
     return files, report, problems
 
 
+def _per_move(sim: Any, t_plan: np.ndarray, chord: np.ndarray) -> dict[str, Any]:
+    def speed(t: np.ndarray) -> list[float]:
+        return np.where(t > 0, chord / np.maximum(t, 1e-12), 0.0).round(3).tolist()
+
+    return {"t_plan_s": t_plan.round(5).tolist(), "t_cmd_s": sim.t_cmd.round(5).tolist(),
+            "t_sim_s": sim.t_sim.round(5).tolist(), "tcp_mm_s_planned": speed(t_plan),
+            "tcp_mm_s_commanded": speed(sim.t_cmd), "tcp_mm_s_simulated": speed(sim.t_sim)}
+
+
+# --------------------------------------------------------------------------- emitter
+
+
+def _vel_lines(p: Program, pct: float) -> list[str]:
+    v = fixed(pct, 0)
+    out = [f"$VEL_AXIS[{i + 1}]={v}" for i in range(p.robot_axes)]
+    out += [f"$VEL_EXTAX[{i + 1}]={v}" for i in range(len(p.axes) - p.robot_axes)]
+    return out
+
+
+def _pose_literal(p: Program, tg: CartesianTarget) -> str:
+    x, y, z, a, b, c = tg.pose
+    ev = [f"{n} {fixed(v, 4)}" for n, v in zip(p.axes[p.robot_axes:], tg.external,
+                                                 strict=True)]
+    return "{" + ",".join([f"X {fixed(x, 3)}", f"Y {fixed(y, 3)}", f"Z {fixed(z, 3)}",
+                           f"A {fixed(a, 4)}", f"B {fixed(b, 4)}", f"C {fixed(c, 4)}",
+                           f"S {tg.status}", f"T {tg.turn}", *ev]) + "}"
+
+
+Entry = tuple[str, Any, tuple[int, int]]
+
+
+def _body(p: Program) -> list[Entry]:
+    """The motion body as entries (kind, value, position): ``("fold", label, (block, -1))``,
+    ``("lines", (src lines, dat declaration), (block, item))``, ``("endfold", label, ...)``.
+    Speeds are written where they change (the controller's $VEL state carries on)."""
+    d: KrlDialect = p.dialect  # type: ignore[assignment]
+    cur: dict[str, Any] = {"vel": None, "ori": None}
+    afmt = _axis_format(list(p.axes), d.pad_external)
+
+    def lines(it: Move) -> list[str]:
+        ap = it.approximate
+        sp = it.speed
+        if it.form == "sptp":
+            return [f"SPTP {it.point} WITH $VEL_AXIS[1] = SVEL_JOINT("
+                    f"{fixed(sp.percent, 1)}){' C_SPL' if ap else ''}"]  # type: ignore[union-attr]
+        if it.form == "ptp":
+            out = [] if cur["vel"] == sp.percent else _vel_lines(p, sp.percent)  # type: ignore[union-attr]
+            cur["vel"] = sp.percent  # type: ignore[union-attr]
+            return [*out, f"PTP {it.point}{' C_PTP' if ap else ''}"]
+        assert isinstance(sp, CartesianSpeed)
+        out = [] if cur["vel"] == sp.cp_m_s else [f"$VEL.CP={fixed(sp.cp_m_s, 4)}"]
+        if cur["ori"] != sp.ori_deg_s:
+            out += [f"$VEL.ORI1={fixed(sp.ori_deg_s, 2)}", f"$VEL.ORI2={fixed(sp.ori_deg_s, 2)}"]
+        cur["vel"], cur["ori"] = sp.cp_m_s, sp.ori_deg_s
+        kw, ap_kw = ("SLIN", " C_SPL") if it.form == "slin" else ("LIN", " C_DIS")
+        return [*out, f"{kw} {it.point}{ap_kw if ap else ''}"]
+
+    def decl(it: Move) -> str:
+        tg = it.target
+        if isinstance(tg, CartesianTarget):
+            return f"DECL E6POS {it.point}={_pose_literal(p, tg)}"
+        s = afmt % tg.values
+        if " -0.0000" in s:
+            s = s.replace(" -0.0000", " 0.0000")
+        return f"DECL E6AXIS {it.point}={s}"
+
+    body: list[Entry] = []
+    for bi, b in enumerate(p.blocks):
+        # "SEG i KIND [name]": distinct from the untimed HOME/START folds of the main program
+        label = f"SEG {b.index} {b.kind.upper()}" + (f" {b.name}" if b.name else "")
+        body.append(("fold", label, (bi, -1)))
+        for ii, it in enumerate(b.items):
+            if isinstance(it, Wait):
+                body.append(("lines", ([f"WAIT SEC {fixed(it.seconds, 3)}"], None), (bi, ii)))
+            elif isinstance(it, Move):
+                body.append(("lines", (lines(it), decl(it)), (bi, ii)))
+        body.append(("endfold", label, (bi, len(b.items))))
+    return body
+
+
+def _untimed(p: Program, pt: str) -> list[str]:
+    d: KrlDialect = p.dialect  # type: ignore[assignment]
+    if d.motion in ("sptp", "slin"):
+        return [f"SPTP {pt} WITH $VEL_AXIS[1] = SVEL_JOINT({fixed(d.home_speed, 1)})"]
+    return [*_vel_lines(p, d.home_speed), f"PTP {pt}"]
+
+
+def _frame_text(v: tuple[float, ...]) -> str:
+    x, y, z, a, b, c = v
+    return (f"{{X {fixed(x, 3)},Y {fixed(y, 3)},Z {fixed(z, 3)},"
+            f"A {fixed(a, 4)},B {fixed(b, 4)},C {fixed(c, 4)}}}")
+
+
+def _load_text(ld: Load) -> str:
+    return load_literal(ld.mass, np.asarray(ld.com), np.asarray(ld.inertia))
+
+
+def _tool_base_lines(p: Program) -> list[str]:
+    """Tool and base the controller's own way: ``BAS(#TOOL,n)`` / ``BAS(#BASE,n)`` set
+    $TOOL, $LOAD and $ACT_TOOL (resp. $BASE, $ACT_BASE) from the indexed data; with a load
+    on the cell's tool LOAD_DATA[n] is written first, so the dynamic model gets the payload
+    of this tool. Without an index the frame and the load are assigned directly."""
+    out: list[str] = []
+    tool, base = p.tool, p.base
+    if tool is not None and tool.index is not None:
+        if tool.load is not None:
+            out.append(f"LOAD_DATA[{tool.index}]={_load_text(tool.load)}")
+        out.append(f"BAS(#TOOL,{tool.index})")
+    elif tool is not None:
+        assert tool.frame is not None
+        out.append(f"$TOOL={_frame_text(tool.frame)}")
+        if tool.load is not None:
+            out.append(f"$LOAD={_load_text(tool.load)}")
+    if base is not None and base.index is not None:
+        out.append(f"BAS(#BASE,{base.index})")
+    elif base is not None:
+        assert base.frame is not None
+        out.append(f"$BASE={_frame_text(base.frame)}")
+    return out
+
+
+def _head(p: Program) -> list[str]:
+    d: KrlDialect = p.dialect  # type: ignore[assignment]
+    acc_lines: list[str] = []
+    if d.motion in ("ptp", "lin"):  # classic motions read $ACC_AXIS/$ACC_EXTAX directly
+        a = fixed(d.acc_pct, 0)
+        acc_lines = [f"$ACC_AXIS[{i + 1}]={a}" for i in range(p.robot_axes)]
+        acc_lines += [f"$ACC_EXTAX[{i + 1}]={a}" for i in range(len(p.axes) - p.robot_axes)]
+    return [
+        *HEADER, f"DEF {p.name}( )", ";FOLD PROVENANCE",
+        *(f"; {k}: {v}" for k, v in p.header),
+        ";ENDFOLD",
+        ";FOLD INI",
+        # KUKA's standard template: stop messages call IR_STOPM (stops the robot)
+        "GLOBAL INTERRUPT DECL 3 WHEN $STOPMESS==TRUE DO IR_STOPM ( )",
+        "INTERRUPT ON 3",
+        "BAS(#INITMOV,0)",
+        "$BWDSTART=FALSE",
+        f"BAS(#VEL_PTP,{fixed(d.home_speed, 1)})",
+        f"BAS(#ACC_PTP,{fixed(d.acc_pct, 1)})",
+        *acc_lines,
+        "$VEL.CP=0.2",
+        f"$ADVANCE={d.advance}",
+        f"$APO.CPTP={d.apo_cptp}",
+        f"$APO.CDIS={fixed(d.apo_cdis, 3)}",
+        ";ENDFOLD",
+        ";FOLD TOOL_BASE",
+        *_tool_base_lines(p),
+        f"$IPO_MODE={d.ipo_mode}",
+        ";ENDFOLD",
+        ";FOLD HOME", *_untimed(p, "XPHOME"), ";ENDFOLD",
+        ";FOLD START", *_untimed(p, "XPSTART"), ";ENDFOLD",
+    ]
+
+
+def _tail(p: Program) -> list[str]:
+    return [";FOLD HOME", *_untimed(p, "XPHOME"), ";ENDFOLD", "END"]
+
+
+def layout(program: Program, name: str, lines_per_file: int) -> Program:
+    """The module boundaries: one module when the program fits ``lines_per_file`` physical
+    lines, else sub-modules packed by lines (the open fold re-opened at the top and closed
+    at the bottom of each), named by :func:`sub_module_names`. Sets the header's module
+    count."""
+    body = _body(program)
+    body_lines = sum(len(e[1][0]) if e[0] == "lines" else 1 for e in body)
+    single = len(_head(program)) + body_lines + len(_tail(program))
+    starts: list[tuple[int, int]] = []
+    if single > lines_per_file:
+        folds_open = 0
+        used = 0
+        for kind, val, pos in body:
+            # a fold costs its line and its ;ENDFOLD; an ;ENDFOLD is already counted
+            need = 2 if kind == "fold" else 0 if kind == "endfold" else len(val[0])
+            if kind != "endfold" and (not starts or used + need + folds_open + 4
+                                      > lines_per_file):
+                starts.append(pos)
+                used = folds_open  # the re-opened folds
+            if kind == "fold":
+                used += 1
+                folds_open += 1
+            elif kind == "endfold":
+                used += 1
+                folds_open -= 1
+            else:
+                used += len(val[0])
+    names = sub_module_names(program.name, name, len(starts)) if starts else []
+    modules = tuple(ModuleBoundary(n, b, i) for n, (b, i) in zip(names, starts, strict=True))
+    header = tuple((k, v.replace("modules: 1", f"modules: {1 + len(modules)}")
+                    if k == "planned duration s" else v) for k, v in program.header)
+    return replace(program, modules=modules, header=header)
+
+
+class _Module:
+    """Lines of one .src/.dat pair being written."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.src: list[str] = []
+        self.dat: list[str] = []
+
+
+def emit_krl(program: Program) -> dict[str, str]:
+    """The .src/.dat files of ``program`` (a KRL program model); spelling only."""
+    p = program
+    d: KrlDialect = p.dialect  # type: ignore[assignment]
+    starts = {(m.block, m.item): m.name for m in p.modules}
+    mains = _Module(p.name)
+    mods: list[_Module] = []
+    cur = mains
+    folds_open: list[str] = []
+    for kind, val, pos in _body(p):
+        if kind != "endfold" and pos in starts:
+            cur.src.extend(";ENDFOLD" for _ in folds_open)
+            cur = _Module(starts[pos])
+            mods.append(cur)
+            cur.src.extend(f";FOLD {f} (cont.)" for f in folds_open)
+        if kind == "fold":
+            cur.src.append(f";FOLD {val}")
+            folds_open.append(val)
+        elif kind == "endfold":
+            cur.src.append(";ENDFOLD")
+            folds_open.pop()
+        else:
+            cur.src.extend(val[0])
+            if val[1] is not None:
+                cur.dat.append(val[1])
+    src = _head(p) + ([f"{m.name}( )" for m in mods] if mods else mains.src) + _tail(p)
+    names = list(p.axes)
+    start_decl = "DECL E6AXIS XPSTART=" + _axis_literal(np.asarray(p.start.values), names,
+                                                        d.pad_external)
+    home_decl = "DECL E6AXIS XPHOME=" + _axis_literal(np.asarray(p.home.values), names,
+                                                      d.pad_external)
+    files = {f"{p.name}.src": "\n".join(src) + "\n",
+             f"{p.name}.dat": _dat(p.name, [home_decl, start_decl, *mains.dat],
+                                   public=d.public)}
+    for m in mods:
+        files[f"{m.name}.src"] = "\n".join([*HEADER, f"DEF {m.name}( )", *m.src, "END"]) + "\n"
+        files[f"{m.name}.dat"] = _dat(m.name, m.dat)
+    return files
+
+
 def controller_problems(sim: Any, t_plan: np.ndarray, point_names: list[str],
-                        blocks: list[Any]) -> list[str]:
+                        segments: list[int]) -> list[str]:
     """Precise messages for what the controller model refuses: a process move more than 2 %
     faster than planned, a stop inside a process segment."""
     out: list[str] = []
@@ -641,52 +722,14 @@ def controller_problems(sim: Any, t_plan: np.ndarray, point_names: list[str],
         ratio = np.where(sim.t_sim > 0, t_plan / sim.t_sim, 1.0)
     fast = np.flatnonzero(proc & (ratio > MAX_SPEED_RATIO))
     for k in fast[:3].tolist():
-        b = blocks[k]
-        out.append(f"process move into {point_names[k]} (segment {b.seg_index}) runs "
+        out.append(f"process move into {point_names[k]} (segment {segments[k]}) runs "
                    f"{100 * (ratio[k] - 1):.1f} % faster than planned ({sim.t_sim[k] * 1e3:.1f}"
                    f" ms for {t_plan[k] * 1e3:.1f} ms)")
     for k in sim.stops("process")[:3].tolist():
-        b = blocks[k]
         out.append(f"the controller stops at {point_names[k]} inside process segment "
-                   f"{b.seg_index} (look-ahead of {sim.advance} moves cannot brake from the "
+                   f"{segments[k]} (look-ahead of {sim.advance} moves cannot brake from the "
                    f"commanded speed; simulated speed {100 * sim.v_exit[k]:.0f} % of commanded)")
     return out
-
-
-def _tool_base_lines(cell: Cell, ctrl: Any, tool_index: int | None, base_index: int | None,
-                     report: dict[str, Any]) -> tuple[list[str], list[str]]:
-    """Tool and base the controller's own way: ``BAS(#TOOL,n)`` / ``BAS(#BASE,n)`` set
-    $TOOL, $LOAD and $ACT_TOOL (resp. $BASE, $ACT_BASE) from the indexed data; with a load
-    on the cell's tool LOAD_DATA[n] is written first, so the dynamic model gets the payload
-    of this tool. Without an index the frame and the load are assigned directly."""
-    load = cell.tool.load
-    lit = None
-    if load is not None:
-        lit = load_literal(load.mass, m_to_mm(np.asarray(load.com, float)),
-                           np.asarray(load.inertia, float))
-    tool: list[str] = []
-    if tool_index is not None:
-        n = int(tool_index)
-        if lit is not None:
-            tool.append(f"LOAD_DATA[{n}]={lit}")
-        else:
-            report["warnings"].append(
-                f"tool {cell.tool.name!r} has no load data: BAS(#TOOL,{n}) uses the "
-                f"controller's LOAD_DATA[{n}]")
-        tool.append(f"BAS(#TOOL,{n})")
-    else:
-        tool.append(f"$TOOL={frame_literal(ctrl.tool_frame)}")
-        if lit is not None:
-            tool.append(f"$LOAD={lit}")
-        else:
-            report["warnings"].append(
-                f"tool {cell.tool.name!r} has no load data and no controller index: $LOAD "
-                "keeps the controller's previous payload")
-    if base_index is not None:
-        base = [f"BAS(#BASE,{int(base_index)})"]
-    else:
-        base = [f"$BASE={frame_literal(ctrl.base_frame)}"]
-    return tool, base
 
 
 def _dat(name: str, decls: list[str], public: bool = False) -> str:
@@ -695,4 +738,3 @@ def _dat(name: str, decls: list[str], public: bool = False) -> str:
              "EXT BAS (BAS_COMMAND :IN,REAL :IN )", ";ENDFOLD", ";FOLD POINTS", *decls,
              ";ENDFOLD", "ENDDAT"]
     return "\n".join(lines) + "\n"
-

@@ -28,14 +28,28 @@ from cellsvc.timing.trajectory import TimedTrajectory
 from cellsvc.units import deg_to_rad, m_to_mm, matrix_to_kuka_frame
 from postprocessors._common import (
     JAVA_RESERVED,
-    Move,
-    Wait,
+    ControllerData,
+    Thinned,
     build_program,
     controller_data,
     fixed,
     provenance,
     safe_comment,
     sanitize_identifier,
+)
+from postprocessors._common import Move as PlanMove
+from postprocessors.build import blocks_of
+from postprocessors.options import SunriseOptions, parse_options, split_context
+from postprocessors.program import (
+    JointSpeed,
+    JointTarget,
+    Load,
+    Move,
+    Program,
+    SunriseDialect,
+    ToolSelection,
+    Wait,
+    unsupported_items,
 )
 
 INLINE_MAX_ROWS = 1000
@@ -60,88 +74,219 @@ def _java_string(s: str) -> str:
     return '"' + safe_comment(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def _row(kind: int, value: float, q: np.ndarray | None) -> str:
+def _row(kind: int, value: float, q: tuple[float, ...] | None) -> str:
     vals = [str(kind), fixed(value, 6)]
     if q is not None:
-        vals += [fixed(v, 8) for v in q.tolist()]
+        vals += [fixed(v, 8) for v in q]
     return ", ".join(vals)
+
+
+def _q(v: float, decimals: int) -> float:
+    """``v`` as written with ``decimals`` (the value a parser reads back)."""
+    return float(f"{float(v):.{decimals}f}") + 0.0
 
 
 def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
            **options: Any) -> tuple[dict[str, str], dict[str, Any]]:
-    opts = dict(options)
-    motion = str(opts.pop("motion", "spline")).lower()
-    if motion not in ("spline", "batch"):
-        raise InvalidInput("motion must be 'spline' or 'batch'", field="options.motion")
-    spline_points = int(opts.pop("spline_points", 50))
-    if not 2 <= spline_points <= 500:
-        raise InvalidInput("spline_points must be in 2..500", field="options.spline_points")
-    blending = float(opts.pop("blending_rel", 0.05))
-    if not 0.0 <= blending <= 1.0:
-        raise InvalidInput("blending_rel must be in 0..1", field="options.blending_rel")
-    home_vel = float(opts.pop("home_speed", 20.0)) / 100.0
-    if not 0 < home_vel <= 1:
-        raise InvalidInput("home_speed is a percentage (0..100]", field="options.home_speed")
-    storage = str(opts.pop("points", "auto")).lower()
-    if storage not in ("auto", "inline", "resource"):
-        raise InvalidInput("points must be auto, inline or resource", field="options.points")
-    rows_per_method = int(opts.pop("rows_per_method", 150))
-    if not 1 <= rows_per_method <= 400:
-        raise InvalidInput("rows_per_method must be in 1..400", field="options.rows_per_method")
-    package = java_package(opts.pop("package", "application"))
-    tool_name = str(opts.pop("tool_name", cell.tool.name))
-    attach_tool = bool(opts.pop("attach_tool", True))
-    # How the application gets the robot and the tool: "lookup" (portable, default: the
-    # robot from getContext().getDeviceFromType(LBR.class), the tool built from the cell's
-    # TCP) or "inject" (@Inject fields; the tool from a Sunrise template named tool_name).
-    access = str(opts.pop("robot_access", "lookup")).lower()
-    if access not in ("lookup", "inject"):
-        raise InvalidInput("robot_access must be 'lookup' or 'inject'",
-                           field="options.robot_access")
-    prov = provenance(traj, cell, opts)
+    """Render the Sunrise application; returns (files, report). The program model
+    (:func:`build_sunrise`) is spelled by :func:`emit_sunrise` and replayed by the controller
+    model (splines planned whole, blended only when sent with ``moveAsync``)."""
+    raw, ctx = split_context(options)
+    opts: SunriseOptions = parse_options(SunriseOptions, raw, "kuka_sunrise")
+    program, data, thinned = build_sunrise(traj, cell, name, opts, ctx)
+    files = emit_sunrise(program)
+    from postprocessors.controller_sim import figures, replay
 
-    data = controller_data(traj, cell, opts, max_robot_axes=7, max_external_axes=0)
+    moves = program.moves()
+    ctrl: dict[str, Any] = {}
+    if moves:
+        a_model = np.asarray(cell.limits.a_max if cell.limits.a_max is not None
+                             else data.robot.a_max, dtype=float)[data.perm]
+        sim = replay(program, v_max=deg_to_rad(data.v_max), a_max=a_model, ipo_s=0.0)
+        ctrl = figures(sim, np.array([m.t_plan for m in moves]))
+        ctrl["model"] = "sunrise-splinejp"
+    d: SunriseDialect = program.dialect  # type: ignore[assignment]
+    report = {"target": "kuka_sunrise", "class": f"{d.package}.{program.name}",
+              "storage": d.storage, "rows": _row_count(program), "points": len(thinned.points),
+              "moves": len(moves), "planned_duration_s": thinned.planned_duration,
+              "replay_duration_s": thinned.replay_duration, "controller": ctrl,
+              "robot_access": d.access, **data.report}
+    return files, report
+
+
+def _row_count(p: Program) -> int:
+    return 1 + sum(1 + sum(1 for it in b.items if isinstance(it, (Move, Wait)))
+                   for b in p.blocks)
+
+
+def build_sunrise(traj: TimedTrajectory, cell: Cell, name: str, opts: SunriseOptions,
+                  ctx: dict[str, Any]) -> tuple[Program, ControllerData, Thinned]:
+    """The Sunrise program model: the shared thinning and speeds (relative joint velocity to
+    two decimals of a percent), radians as written, the tool policy, the storage choice."""
+    prov = provenance(traj, cell, opts)
+    data = controller_data(traj, cell, opts, ctx, max_robot_axes=7, max_external_axes=0)
     if len(data.axis_names) != 7:
         raise InvalidInput(f"Sunrise needs a 7-axis LBR, robot has {len(data.axis_names)}",
                            field="cell.robot")
-    prog = build_program(data, cell, opts, speed_decimals=2, speed_min=0.01,
-                         max_points_default=None)
-    if opts:
-        raise InvalidInput(f"unknown options for kuka_sunrise: {sorted(opts)}",
-                           field="options")
+    thinned = build_program(data, cell, opts, speed_decimals=2, speed_min=0.01)
+    rad = deg_to_rad(thinned.points)
+    fmt = ", ".join(["%.8f"] * rad.shape[1])
+    # radians as written (8 decimals): the values the controller and a parser read
+    rad_w = [tuple(float(v) + 0.0 for v in (fmt % tuple(r)).split(", ")) for r in rad.tolist()]
+    moves = [it for b in thinned.blocks for it in b.items if isinstance(it, PlanMove)]
+    blocks = blocks_of(thinned, form="ptp", targets=lambda i: JointTarget(rad_w[i]),
+                       speeds=[JointSpeed(float(m.pct)) for m in moves],
+                       reasons=["blend"] * len(moves), point_name=lambda i: "")
+    tool = _tool(cell, opts, data.report)
+    n_rows = 1 + sum(1 + len(b.items) for b in thinned.blocks)
+    storage = opts.points
+    if storage == "auto":
+        storage = "inline" if n_rows <= INLINE_MAX_ROWS else "resource"
+    if storage == "inline" and n_rows > INLINE_HARD_MAX_ROWS:
+        raise InvalidInput(
+            f'points="inline" with {n_rows} rows: a Java class holds about '
+            f'{INLINE_HARD_MAX_ROWS} rows of doubles before javac fails with "too many '
+            'constants"; use points="resource" (or "auto"), or thin more',
+            field="options.points")
+    dialect = SunriseDialect(
+        java_package(opts.package), opts.motion == "spline", int(opts.spline_points),
+        _q(opts.blending_rel, 4), _q(opts.home_speed / 100.0, 4), storage,
+        min(int(opts.rows_per_method), n_rows) if storage == "inline" else 0,
+        opts.robot_access, bool(opts.attach_tool))
+    th = data.report["thinning"]
+    header = (*((k, safe_comment(v)) for k, v in prov.items()),
+              ("points", f"{len(thinned.points)} (from {th['knots']} knots), planned duration "
+                         f"{thinned.planned_duration:.3f} s, replay "
+                         f"{thinned.replay_duration:.3f} s"))
+    home = tuple(_q(v, 8) for v in deg_to_rad(thinned.home).tolist())
+    program = Program("kuka_sunrise", java_identifier(name), tuple(data.axis_names), 7,
+                      JointTarget(home), JointTarget(rad_w[0]), _numbered(blocks), tool, None,
+                      dialect, header)
+    unsupported_items(program, "kuka_sunrise")
+    return _with_stops(program), data, thinned
 
-    cls = java_identifier(name)
-    rad = deg_to_rad(prog.points)
-    rad_l = rad.tolist()
-    move_fmt = "0, %.6f, " + ", ".join(["%.8f"] * rad.shape[1])
-    rows = [_row(3, 0.0, rad[0])]
-    seg_comments = []
-    for b in prog.blocks:
-        rows.append(_row(2, float(b.seg_index), None))
-        seg_comments.append(f"    // segment {b.seg_index}: {b.kind}"
-                            + (f" {safe_comment(b.name)}" if b.name else ""))
+
+def _numbered(blocks: tuple[Any, ...]) -> tuple[Any, ...]:
+    """Sunrise has no point names: moves are numbered M1, M2, ... in execution order."""
+    from dataclasses import replace
+
+    out, k = [], 0
+    for b in blocks:
+        items = []
         for it in b.items:
             if isinstance(it, Move):
-                r = move_fmt % (it.pct / 100.0, *rad_l[it.point])
+                k += 1
+                it = replace(it, point=f"M{k}")
+            items.append(it)
+        out.append(replace(b, items=tuple(items)))
+    return tuple(out)
+
+
+def _with_stops(program: Program) -> Program:
+    """Each move's approximation as the generated run() sends it (spline groups, waits)."""
+    from dataclasses import replace
+
+    from postprocessors.controller_sim import sunrise_groups
+
+    _, approx = sunrise_groups(program)
+    it_a = iter(approx)
+    blocks = []
+    for b in program.blocks:
+        items = []
+        for it in b.items:
+            if isinstance(it, Move):
+                ap = next(it_a)
+                it = replace(it, approximate=ap, reason="blend" if ap else "before_wait")
+            items.append(it)
+        blocks.append(replace(b, items=tuple(items)))
+    return replace(program, blocks=tuple(blocks))
+
+
+def _tool(cell: Cell, opts: SunriseOptions, report: dict[str, Any]) -> ToolSelection | None:
+    """The tool policy on Sunrise: "lookup" builds the tool from the cell (TCP on the flange,
+    mass and centre of mass in the TCP frame); "inject" takes the controller's template."""
+    if not opts.attach_tool:
+        return None
+    name = str(opts.tool_name if opts.tool_name is not None else cell.tool.name)
+    if opts.robot_access == "inject":
+        if cell.tool.load is not None:
+            report["warnings"].append(
+                "Sunrise (robot_access='inject'): the tool and its load come from the "
+                "controller's tool template; the cell's Tool.load is not written")
+        return ToolSelection(name, None, None, None)
+    x, y, z, a, b, c = matrix_to_kuka_frame(np.asarray(cell.tool.tcp, float))
+    frame = (_q(x, 4), _q(y, 4), _q(z, 4), _q(a, 5), _q(b, 5), _q(c, 5))
+    ld = cell.tool.load
+    load = None
+    if ld is not None:
+        # the tool's root frame is the TCP (attached below): the centre of mass, given in
+        # the flange frame, is written in the TCP frame, mm
+        H_T_E = np.linalg.inv(np.asarray(cell.tool.tcp, float))
+        cx, cy, cz = (m_to_mm(H_T_E[:3, :3] @ np.asarray(ld.com, float) + H_T_E[:3, 3])
+                      .tolist())
+        load = Load(_q(ld.mass, 4), (_q(cx, 3), _q(cy, 3), _q(cz, 3)))
+        if any(v > 0 for v in ld.inertia):
+            report["warnings"].append(
+                "Sunrise: the tool's inertia is not written (mass and centre of mass are; "
+                "set the inertia in the tool's data on the controller)")
+    else:
+        report["warnings"].append(
+            "Sunrise: the cell's tool has no load data: the tool is created without a "
+            "payload (Tool.load: mass, centre of mass)")
+    return ToolSelection(name, None, frame, load)
+
+
+def _rows(p: Program) -> tuple[list[str], list[str]]:
+    """The point table rows and the segment comments."""
+    n = len(p.axes)
+    move_fmt = "0, %.6f, " + ", ".join(["%.8f"] * n)
+    rows = [_row(3, 0.0, p.start.values)]
+    seg_comments = []
+    for b in p.blocks:
+        rows.append(_row(2, float(b.index), None))
+        seg_comments.append(f"    // segment {b.index}: {b.kind}" + (f" {b.name}" if b.name
+                                                                     else ""))
+        for it in b.items:
+            if isinstance(it, Move):
+                r = move_fmt % (it.speed.percent / 100.0, *it.target.values)  # type: ignore[union-attr]
                 rows.append(r.replace("-0.00000000", "0.00000000") if "-0.00000000," in r
                             or r.endswith("-0.00000000") else r)
             elif isinstance(it, Wait):
                 rows.append(_row(1, it.seconds, None))
-    if storage == "auto":
-        storage = "inline" if len(rows) <= INLINE_MAX_ROWS else "resource"
-    if storage == "inline" and len(rows) > INLINE_HARD_MAX_ROWS:
-        raise InvalidInput(
-            f'points="inline" with {len(rows)} rows: a Java class holds about '
-            f'{INLINE_HARD_MAX_ROWS} rows of doubles before javac fails with "too many '
-            'constants"; use points="resource" (or "auto"), or thin more',
-            field="options.points")
-    home = deg_to_rad(prog.home)
+    return rows, seg_comments
 
-    pkg_path = package.replace(".", "/")
-    resource = f"{cls}_points.txt"
-    th = data.report["thinning"]
+
+def _init_lines(p: Program) -> list[str]:
+    d: SunriseDialect = p.dialect  # type: ignore[assignment]
+    tool = p.tool
+    init = ["        robot = getContext().getDeviceFromType(LBR.class);"] if \
+        d.access == "lookup" else []
+    if tool is not None and d.access == "lookup":
+        assert tool.frame is not None
+        x, y, z, a, b, c = tool.frame
+        if tool.load is not None:
+            cx, cy, cz = tool.load.com
+            init += ["        LoadData load = new LoadData();",
+                     f"        load.setMass({fixed(tool.load.mass, 4)});",
+                     f"        load.setCenterOfMass({fixed(cx, 3)}, {fixed(cy, 3)}, "
+                     f"{fixed(cz, 3)});",
+                     f"        tool = new Tool({_java_string(tool.name)}, load);"]
+        else:
+            init.append(f"        tool = new Tool({_java_string(tool.name)});")
+        init += ["        // TCP of the cell's tool on the flange: mm, deg (A about Z, B about Y,"
+                 " C about X)",
+                 f"        tool.attachTo(robot.getFlange(), Transformation.ofDeg({fixed(x, 4)}, "
+                 f"{fixed(y, 4)}, {fixed(z, 4)}, {fixed(a, 5)}, {fixed(b, 5)}, {fixed(c, 5)}));"]
+    elif tool is not None:
+        init.append("        tool.attachTo(robot.getFlange());")
+    return init
+
+
+def _class_head(p: Program, seg_comments: list[str]) -> list[str]:
+    d: SunriseDialect = p.dialect  # type: ignore[assignment]
+    lookup_tool = d.access == "lookup" and p.tool is not None
     j: list[str] = [
-        f"package {package};",
+        f"package {d.package};",
         "",
         "import java.io.BufferedReader;",
         "import java.io.IOException;",
@@ -151,16 +296,16 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
         "import java.util.List;",
         "",
         *(["import javax.inject.Inject;", "import javax.inject.Named;", ""]
-          if access == "inject" else []),
+          if d.access == "inject" else []),
         "import com.kuka.common.ThreadUtil;",
         "import com.kuka.roboticsAPI.applicationModel.RoboticsAPIApplication;",
         "import com.kuka.roboticsAPI.deviceModel.JointPosition;",
         "import com.kuka.roboticsAPI.deviceModel.LBR;",
         *(["import com.kuka.roboticsAPI.geometricModel.LoadData;"]
-          if access == "lookup" and attach_tool and cell.tool.load is not None else []),
+          if lookup_tool and p.tool.load is not None else []),  # type: ignore[union-attr]
         "import com.kuka.roboticsAPI.geometricModel.Tool;",
         *(["import com.kuka.roboticsAPI.geometricModel.math.Transformation;"]
-          if access == "lookup" and attach_tool else []),
+          if lookup_tool else []),
         "import com.kuka.roboticsAPI.motionModel.MotionBatch;",
         "import com.kuka.roboticsAPI.motionModel.PTP;",
         "import com.kuka.roboticsAPI.motionModel.SplineJP;",
@@ -169,76 +314,36 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
         "",
         "/**",
         " * Generated by cellsvc post-processor kuka_sunrise. Do not edit by hand.",
-        *[f" * {k}: {safe_comment(v).replace('*/', '* /')}" for k, v in prov.items()],
-        f" * points: {len(prog.points)} (from {th['knots']} knots), planned duration "
-        f"{prog.planned_duration:.3f} s, replay {prog.replay_duration:.3f} s",
+        *[f" * {k}: {v.replace('*/', '* /')}" for k, v in p.header],
         " */",
-        f"public class {cls} extends RoboticsAPIApplication {{",
+        f"public class {p.name} extends RoboticsAPIApplication {{",
         *seg_comments,
-        f"    private static final int SPLINE_POINTS = {spline_points};",
-        f"    private static final double BLENDING_REL = {fixed(blending, 4)};",
-        f"    private static final double HOME_VEL = {fixed(home_vel, 4)};",
-        "    private static final boolean USE_SPLINE = "
-        + ("true;" if motion == "spline" else "false;"),
+        f"    private static final int SPLINE_POINTS = {d.spline_points};",
+        f"    private static final double BLENDING_REL = {fixed(d.blending_rel, 4)};",
+        f"    private static final double HOME_VEL = {fixed(d.home_vel, 4)};",
+        "    private static final boolean USE_SPLINE = " + ("true;" if d.spline else "false;"),
         "    private static final double[] HOME = {" + ", ".join(fixed(v, 8) for v in
-                                                         home.tolist()) + "};",
+                                                         p.home.values) + "};",
     ]
-    if storage == "resource":
-        j.append(f"    private static final String RESOURCE = {_java_string(resource)};")
-    if access == "inject":
+    if d.storage == "resource":
+        j.append(f"    private static final String RESOURCE = {_java_string(_resource(p))};")
+    if d.access == "inject":
         j += ["", "    @Inject", "    private LBR robot;"]
-        if attach_tool:
-            j += ["", "    @Inject", f"    @Named({_java_string(tool_name)})",
+        if p.tool is not None:
+            j += ["", "    @Inject", f"    @Named({_java_string(p.tool.name)})",
                   "    private Tool tool;"]
     else:
         j += ["", "    private LBR robot;"]
-        if attach_tool:
+        if p.tool is not None:
             j += ["", "    private Tool tool;"]
-    init = ["        robot = getContext().getDeviceFromType(LBR.class);"] if \
-        access == "lookup" else []
-    if attach_tool and access == "lookup":
-        x, y, z, a, b, c = matrix_to_kuka_frame(np.asarray(cell.tool.tcp, float))
-        ld = cell.tool.load
-        if ld is not None:
-            # the tool's root frame is the TCP (attached below): the centre of mass, given in
-            # the flange frame, is written in the TCP frame, mm
-            H_T_E = np.linalg.inv(np.asarray(cell.tool.tcp, float))
-            cx, cy, cz = (m_to_mm(H_T_E[:3, :3] @ np.asarray(ld.com, float) + H_T_E[:3, 3])
-                          .tolist())
-            init += ["        LoadData load = new LoadData();",
-                     f"        load.setMass({fixed(ld.mass, 4)});",
-                     f"        load.setCenterOfMass({fixed(cx, 3)}, {fixed(cy, 3)}, "
-                     f"{fixed(cz, 3)});",
-                     f"        tool = new Tool({_java_string(tool_name)}, load);"]
-            if any(v > 0 for v in ld.inertia):
-                data.report["warnings"].append(
-                    "Sunrise: the tool's inertia is not written (mass and centre of mass are; "
-                    "set the inertia in the tool's data on the controller)")
-        else:
-            init.append(f"        tool = new Tool({_java_string(tool_name)});")
-            data.report["warnings"].append(
-                "Sunrise: the cell's tool has no load data: the tool is created without a "
-                "payload (Tool.load: mass, centre of mass)")
-        init += ["        // TCP of the cell's tool on the flange: mm, deg (A about Z, B about Y,"
-                 " C about X)",
-                 f"        tool.attachTo(robot.getFlange(), Transformation.ofDeg({fixed(x, 4)}, "
-                 f"{fixed(y, 4)}, {fixed(z, 4)}, {fixed(a, 5)}, {fixed(b, 5)}, {fixed(c, 5)}));"]
-    elif attach_tool:
-        if cell.tool.load is not None:
-            data.report["warnings"].append(
-                "Sunrise (robot_access='inject'): the tool and its load come from the "
-                "controller's tool template; the cell's Tool.load is not written")
-        init.append("        tool.attachTo(robot.getFlange());")
-    j += [
-        "",
-        "    private double[][] rows;",
-        "",
-        "    @Override",
-        "    public void initialize() {",
-        *init,
-        "        rows = loadRows();",
-        "    }",
-        "",
+    return j
+
+
+def _resource(p: Program) -> str:
+    return f"{p.name}_points.txt"
+
+
+_RUN = [
         "    @Override",
         "    public void run() {",
         "        robot.move(ptp(new JointPosition(HOME)).setJointVelocityRel(HOME_VEL));",
@@ -314,9 +419,64 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
         "    }",
         "",
     ]
+
+
+_READ_RESOURCE = [
+    "    /** Reads the point table (one row per line, '#' comments) next to the class. */",
+    "    private double[][] loadRows() {",
+    "        InputStream in = getClass().getResourceAsStream(RESOURCE);",
+    "        if (in == null) {",
+    "            throw new IllegalStateException(\"missing resource \" + RESOURCE);",
+    "        }",
+    "        List<double[]> all = new ArrayList<double[]>();",
+    "        BufferedReader reader = null;",
+    "        try {",
+    "            reader = new BufferedReader(new InputStreamReader(in, \"US-ASCII\"));",
+    "            String line;",
+    "            while ((line = reader.readLine()) != null) {",
+    "                line = line.trim();",
+    "                if (line.length() == 0 || line.charAt(0) == '#') {",
+    "                    continue;",
+    "                }",
+    "                String[] parts = line.split(\"[,\\\\s]+\");",
+    "                double[] r = new double[parts.length];",
+    "                for (int i = 0; i < parts.length; i++) {",
+    "                    r[i] = Double.parseDouble(parts[i]);",
+    "                }",
+    "                all.add(r);",
+    "            }",
+    "        } catch (IOException e) {",
+    "            throw new IllegalStateException(\"cannot read \" + RESOURCE, e);",
+    "        } finally {",
+    "            try {",
+    "                if (reader != null) {",
+    "                    reader.close();",
+    "                } else {",
+    "                    in.close();",
+    "                }",
+    "            } catch (IOException e) {",
+    "                getLogger().warn(\"closing \" + RESOURCE + \": \" + e);",
+    "            }",
+    "        }",
+    "        return all.toArray(new double[all.size()][]);",
+    "    }",
+]
+
+
+def emit_sunrise(program: Program) -> dict[str, str]:
+    """The Java application (and the point table resource) of a Sunrise program model."""
+    p = program
+    d: SunriseDialect = p.dialect  # type: ignore[assignment]
+    rows, seg_comments = _rows(p)
+    j = _class_head(p, seg_comments)
+    j += ["", "    private double[][] rows;", "", "    @Override",
+          "    public void initialize() {", *_init_lines(p), "        rows = loadRows();",
+          "    }", "", *_RUN]
     files: dict[str, str] = {}
-    if storage == "inline":
-        chunks = [rows[i:i + rows_per_method] for i in range(0, len(rows), rows_per_method)]
+    pkg_path = d.package.replace(".", "/")
+    if d.storage == "inline":
+        per = max(1, d.rows_per_method)
+        chunks = [rows[i:i + per] for i in range(0, len(rows), per)]
         j += [
             "    private static double[][] loadRows() {",
             "        List<double[]> all = new ArrayList<double[]>();",
@@ -336,70 +496,11 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
                   *[f"            {{{r}}}," for r in ch],
                   "        };", "    }"]
     else:
-        j += [
-            "    /** Reads the point table (one row per line, '#' comments) next to the class. */",
-            "    private double[][] loadRows() {",
-            "        InputStream in = getClass().getResourceAsStream(RESOURCE);",
-            "        if (in == null) {",
-            "            throw new IllegalStateException(\"missing resource \" + RESOURCE);",
-            "        }",
-            "        List<double[]> all = new ArrayList<double[]>();",
-            "        BufferedReader reader = null;",
-            "        try {",
-            "            reader = new BufferedReader(new InputStreamReader(in, \"US-ASCII\"));",
-            "            String line;",
-            "            while ((line = reader.readLine()) != null) {",
-            "                line = line.trim();",
-            "                if (line.length() == 0 || line.charAt(0) == '#') {",
-            "                    continue;",
-            "                }",
-            "                String[] parts = line.split(\"[,\\\\s]+\");",
-            "                double[] r = new double[parts.length];",
-            "                for (int i = 0; i < parts.length; i++) {",
-            "                    r[i] = Double.parseDouble(parts[i]);",
-            "                }",
-            "                all.add(r);",
-            "            }",
-            "        } catch (IOException e) {",
-            "            throw new IllegalStateException(\"cannot read \" + RESOURCE, e);",
-            "        } finally {",
-            "            try {",
-            "                if (reader != null) {",
-            "                    reader.close();",
-            "                } else {",
-            "                    in.close();",
-            "                }",
-            "            } catch (IOException e) {",
-            "                getLogger().warn(\"closing \" + RESOURCE + \": \" + e);",
-            "            }",
-            "        }",
-            "        return all.toArray(new double[all.size()][]);",
-            "    }",
-        ]
-        head = [f"# {k}: {safe_comment(v)}" for k, v in prov.items()]
+        j += _READ_RESOURCE
+        head = [f"# {k}: {v}" for k, v in p.header[:-1]]
         head.append("# kind value A1..A7 (rad); kind 3 start, 0 move (value = relative "
                     "joint velocity), 1 wait (s), 2 segment")
-        files[f"{pkg_path}/{resource}"] = "\n".join(head + rows) + "\n"
+        files[f"{pkg_path}/{_resource(p)}"] = "\n".join(head + rows) + "\n"
     j.append("}")
-    files[f"{pkg_path}/{cls}.java"] = "\n".join(j) + "\n"
-    # the (simpler) Sunrise controller model: splines planned whole, blended only when sent
-    # with moveAsync, a stop where move() waits; no cycle-time minimum per move
-    from postprocessors.controller_sim import figures, simulate
-    from postprocessors.parsers import parse_sunrise
-
-    moves = [it for b in prog.blocks for it in b.items if isinstance(it, Move)]
-    ctrl: dict[str, Any] = {}
-    if moves:
-        a_model = np.asarray(cell.limits.a_max if cell.limits.a_max is not None
-                             else data.robot.a_max, dtype=float)[data.perm]
-        v_model = deg_to_rad(data.v_max)
-        sim = simulate("kuka_sunrise", parse_sunrise(files), v_max=v_model, a_max=a_model,
-                       ipo_s=0.0)
-        ctrl = figures(sim, np.array([m.t_plan for m in moves]))
-        ctrl["model"] = "sunrise-splinejp"
-    report = {"target": "kuka_sunrise", "class": f"{package}.{cls}", "storage": storage,
-              "rows": len(rows), "points": len(prog.points), "moves": prog.n_moves,
-              "planned_duration_s": prog.planned_duration,
-              "replay_duration_s": prog.replay_duration, "controller": ctrl,
-              "robot_access": access, **data.report}
-    return files, report
+    files[f"{pkg_path}/{p.name}.java"] = "\n".join(j) + "\n"
+    return files

@@ -283,7 +283,8 @@ def test_bad_inputs_are_named():
     tr = synthetic(n=20)
     with pytest.raises(InvalidInput) as e:
         _render(tr, colour="red")
-    assert e.value.field == "options"
+    # the unknown option is named (field and message)
+    assert e.value.field == "options.colour" and "colour" in str(e.value)
     with pytest.raises(InvalidInput) as e:
         render("kuka_krl", TimedTrajectory(tr.t, tr.q[:, :5], tr.qd[:, :5], tr.qdd[:, :5]),
                cell=cell_for(), robot_model=kr8())
