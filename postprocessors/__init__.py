@@ -2,6 +2,8 @@
 
 >>> files = render("kuka_krl", traj, cell=cell, name="PART_1")      # {"PART_1.src": ..., ...}
 >>> prog = parse("kuka_krl", files)                                  # round-trip reader
+>>> model = build_model("kuka_krl", traj, cell=cell)                 # the program model (IR)
+>>> assert parse_model("kuka_krl", emit(model)) == model
 
 Targets: ``kuka_krl`` (KRC4 .src/.dat), ``kuka_sunrise`` (LBR iiwa Java application),
 ``csv`` and ``json`` (timed joint samples and TCP poses at a chosen cycle). Post-processors
@@ -20,6 +22,7 @@ from cellsvc.model.cell import Cell
 from cellsvc.timing.trajectory import TimedTrajectory
 from postprocessors._common import check_program_name
 from postprocessors.parsers import ParsedProgram
+from postprocessors.program import Program
 
 Renderer = Callable[..., tuple[dict[str, str], dict[str, Any]]]
 Parser = Callable[[dict[str, str]], ParsedProgram]
@@ -57,6 +60,52 @@ def parse(target: str, files: dict[str, str]) -> ParsedProgram:
     if target not in _PARSERS:
         raise InvalidInput(f"unknown target {target!r}; known: {targets()}", field="target")
     return _PARSERS[target]()(files)
+
+
+def build_model(target: str, traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
+                **options: Any) -> Program:
+    """The program model (:mod:`postprocessors.program`) ``render`` spells for ``target``
+    (``kuka_krl``: the first thinning attempt, before a controller-model re-thinning)."""
+    from postprocessors._common import controller_context
+    from postprocessors.options import KrlOptions, SunriseOptions, parse_options, split_context
+
+    raw, ctx = split_context(options)
+    if target == "kuka_krl":
+        from postprocessors.kuka_krl import build_krl
+
+        if ctx.get("controller") is None:
+            ctx = {"controller": controller_context(cell, ctx)}
+        return build_krl(traj, cell, name, parse_options(KrlOptions, raw, target), ctx)[0]
+    if target == "kuka_sunrise":
+        from postprocessors.kuka_sunrise import build_sunrise
+
+        return build_sunrise(traj, cell, name, parse_options(SunriseOptions, raw, target),
+                             ctx)[0]
+    raise InvalidInput(f"no program model for target {target!r} (kuka_krl, kuka_sunrise)",
+                       field="target")
+
+
+def emit(program: Program) -> dict[str, str]:
+    """The files of a program model, spelled by its target's emitter."""
+    if program.target == "kuka_krl":
+        from postprocessors.kuka_krl import emit_krl
+
+        return emit_krl(program)
+    from postprocessors.kuka_sunrise import emit_sunrise
+
+    return emit_sunrise(program)
+
+
+def parse_model(target: str, files: dict[str, str]) -> Program:
+    """Written files (ours) back into the program model: ``parse_model(t, emit(p)) == p``."""
+    from postprocessors.parsers import parse_krl_program, parse_sunrise_program
+
+    if target == "kuka_krl":
+        return parse_krl_program(files)  # type: ignore[no-any-return]
+    if target == "kuka_sunrise":
+        return parse_sunrise_program(files)  # type: ignore[no-any-return]
+    raise InvalidInput(f"no program model for target {target!r} (kuka_krl, kuka_sunrise)",
+                       field="target")
 
 
 def _krl() -> Renderer:
@@ -97,5 +146,5 @@ register("kuka_sunrise", _sunrise, _p("parse_sunrise"))
 register("csv", _csv, _p("parse_csv"))
 register("json", _json, _p("parse_json"))
 
-__all__ = ["ParsedProgram", "check_program_name", "parse", "register", "render",
-           "render_with_report", "targets"]
+__all__ = ["ParsedProgram", "Program", "build_model", "check_program_name", "emit", "parse",
+           "parse_model", "register", "render", "render_with_report", "targets"]

@@ -41,7 +41,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from postprocessors.parsers import ParsedProgram
-from postprocessors.program import JointTarget, Move, Program, SunriseDialect, Wait
+from postprocessors.program import (
+    CartesianSpeed,
+    CartesianTarget,
+    JointTarget,
+    Move,
+    Program,
+    SunriseDialect,
+    Wait,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -345,6 +353,39 @@ def sunrise_groups(program: Program) -> tuple[list[int], list[bool]]:
     return groups, approx
 
 
+def _cartesian_as_joint(program: Program, moves: list[Move], v_max: FloatArray
+                        ) -> tuple[FloatArray, FloatArray]:
+    """Cartesian moves (SLIN/LIN) as the joint motion the controller runs: the planned joint
+    solution at each target (``CartesianTarget.joints``, the builder's; a parsed program has
+    none) reached in the commanded time ``max(chord / $VEL.CP, angle / $VEL.ORI1)``, i.e. at
+    the joint speed percentage that takes that time. The path acceleration ``$ACC.CP`` is
+    machine data we do not know: the axes' accelerations bound the replay instead."""
+    if any(not m.target.joints for m in moves):  # type: ignore[union-attr]
+        raise ValueError("Cartesian moves without their planned joint solution (a parsed "
+                         "program) cannot be replayed")
+    pts = np.array([program.start.values, *[m.target.joints for m in moves]],  # type: ignore[union-attr]
+                   dtype=float)
+    poses = [m.target.pose for m in moves]  # type: ignore[union-attr]
+    t_cmd = np.zeros(len(moves))
+    from cellsvc.units import kuka_frame_to_matrix
+
+    H = [kuka_frame_to_matrix(np.asarray(p, float)) for p in poses]
+    for k, m in enumerate(moves):
+        sp = m.speed
+        assert isinstance(sp, CartesianSpeed)
+        if k == 0:  # from the start point (a joint target): its planned time
+            t_cmd[k] = m.t_plan
+            continue
+        d = float(np.linalg.norm(H[k][:3, 3] - H[k - 1][:3, 3])) / 1000.0
+        R = H[k - 1][:3, :3].T @ H[k][:3, :3]
+        ang = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+        t_cmd[k] = max(d / sp.cp_m_s, ang / sp.ori_deg_s)
+    t_min = (np.abs(np.diff(pts, axis=0)) / v_max).max(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pct = np.where(t_cmd > 0, 100.0 * t_min / t_cmd, 100.0)
+    return pts, np.clip(pct, 1e-6, 100.0)
+
+
 def replay(program: Program, *, v_max: FloatArray, a_max: FloatArray, ipo_s: float,
            advance: int | None = None) -> SimResult:
     """Replay a program model (joint targets) the way the controller would; ``v_max``,
@@ -352,10 +393,14 @@ def replay(program: Program, *, v_max: FloatArray, a_max: FloatArray, ipo_s: flo
     degrees) per s / s^2. KRL: ``$ADVANCE`` look-ahead, exact stops where a move is not
     approximated; Sunrise: splines known whole, blended only when sent asynchronously."""
     moves = program.moves()
-    if any(not isinstance(m.target, JointTarget) for m in moves):
-        raise ValueError("the controller model replays joint targets only")
-    pts = np.array([program.start.values, *[m.target.values for m in moves]], dtype=float)
-    pct = np.array([m.speed.percent for m in moves], dtype=float)  # type: ignore[union-attr]
+    if moves and all(isinstance(m.target, CartesianTarget) for m in moves):
+        pts, pct = _cartesian_as_joint(program, moves, np.asarray(v_max, float))
+    elif any(not isinstance(m.target, JointTarget) for m in moves):
+        raise ValueError("the controller model replays joint or Cartesian programs, not a mix")
+    else:
+        pts = np.array([program.start.values, *[m.target.values for m in moves]],
+                       dtype=float)
+        pct = np.array([m.speed.percent for m in moves], dtype=float)  # type: ignore[union-attr]
     waits = np.asarray(program.waits_after(), dtype=float)
     kinds = program.move_kinds()
     d = program.dialect

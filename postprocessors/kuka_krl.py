@@ -464,9 +464,19 @@ def _check(program: Program, built: _Built, opts: KrlOptions
         report["controller_per_move"] = _per_move(sim, t_plan, chord)
         seg = [b.index for b in program.blocks for it in b.items if isinstance(it, Move)]
         problems = controller_problems(sim, t_plan, [m.point for m in moves], seg)
-    elif program.dialect.motion in ("slin", "lin"):  # type: ignore[union-attr]
-        report["controller"] = {"model": None, "note": "Cartesian motions are not replayed "
-                                "by the controller model"}
+    elif moves:
+        # Cartesian: replayed as the joint motion of the planned solutions at the commanded
+        # path speed; reported, not refused ($ACC.CP and the spline's own time scaling are
+        # not modelled)
+        sim = replay(program, v_max=data.v_max, a_max=built.a_ctrl, ipo_s=float(opts.ipo_s))
+        pts = np.concatenate([[0], np.array([int(m.point[2:]) for m in moves])])
+        chord = 1000.0 * np.linalg.norm(np.diff(built.tcp[pts, :3, 3], axis=0), axis=1)
+        t_plan = np.array([m.t_plan for m in moves])
+        report["controller"] = {**figures(sim, t_plan, chord),
+                                "model": "krc4-cartesian-as-joint",
+                                "note": "Cartesian moves replayed as the joint motion of the "
+                                "planned solutions at the commanded path speed (reported, "
+                                "not refused)"}
     return files, report, problems
 
 
@@ -675,6 +685,7 @@ class _Module:
 def emit_krl(program: Program) -> dict[str, str]:
     """The .src/.dat files of ``program`` (a KRL program model); spelling only."""
     p = program
+    unsupported_items(p, "kuka_krl")
     d: KrlDialect = p.dialect  # type: ignore[assignment]
     starts = {(m.block, m.item): m.name for m in p.modules}
     mains = _Module(p.name)

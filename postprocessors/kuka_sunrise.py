@@ -207,7 +207,7 @@ def _tool(cell: Cell, opts: SunriseOptions, report: dict[str, Any]) -> ToolSelec
     mass and centre of mass in the TCP frame); "inject" takes the controller's template."""
     if not opts.attach_tool:
         return None
-    name = str(opts.tool_name if opts.tool_name is not None else cell.tool.name)
+    name = safe_comment(opts.tool_name if opts.tool_name is not None else cell.tool.name)
     if opts.robot_access == "inject":
         if cell.tool.load is not None:
             report["warnings"].append(
@@ -466,6 +466,7 @@ _READ_RESOURCE = [
 def emit_sunrise(program: Program) -> dict[str, str]:
     """The Java application (and the point table resource) of a Sunrise program model."""
     p = program
+    unsupported_items(p, "kuka_sunrise")
     d: SunriseDialect = p.dialect  # type: ignore[assignment]
     rows, seg_comments = _rows(p)
     j = _class_head(p, seg_comments)

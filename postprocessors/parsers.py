@@ -335,3 +335,310 @@ def parse_json(files: dict[str, str]) -> ParsedProgram:
                          np.full(len(d["t"]), np.nan), t=np.asarray(d["t"], float),
                          segments=d.get("segments", []),
                          structure={"files": sorted(files), "tcp": "tcp" in d})
+
+
+# --------------------------------------------------------------------------- program model
+# Readers of our own KRL / Sunrise files back into the program model
+# (postprocessors.program): parse_krl_program(emit_krl(p)) == p.
+
+_SEG = re.compile(r"^SEG (\d+) (\w+)(?: (.*))?$")
+_KRL_MOVE = re.compile(rf"^(SPTP|PTP|SLIN|LIN)\s+(\w+)(?:\s+WITH\s+\$VEL_AXIS\[1\]\s*=\s*"
+                       rf"SVEL_JOINT\(({_num})\))?(?:\s+(C_\w+))?$")
+_LOAD = re.compile(rf"^\{{M ({_num}),CM \{{X ({_num}),Y ({_num}),Z ({_num}),A [^}}]*\}},"
+                   rf"J \{{X ({_num}),Y ({_num}),Z ({_num})\}}\}}$")
+_FRAME_KEYS = ("X", "Y", "Z", "A", "B", "C")
+
+
+def _krl_load(text: str) -> Any:
+    from postprocessors.program import Load
+
+    m = _LOAD.match(text.strip())
+    if m is None:
+        raise InvalidInput(f"cannot read the load {text!r}", field="files")
+    v = [float(x) + 0.0 for x in m.groups()]
+    return Load(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]))
+
+
+def _frame(text: str) -> tuple[float, ...]:
+    a = _agg(text)
+    return tuple(a[k] + 0.0 for k in _FRAME_KEYS)
+
+
+def _krl_header(src: str) -> tuple[tuple[str, str], ...]:
+    """The PROVENANCE fold's ``; key: value`` lines (raw: values may end in spaces)."""
+    out: list[tuple[str, str]] = []
+    inside = False
+    for raw in src.split("\n"):
+        if raw.strip() == ";FOLD PROVENANCE":
+            inside = True
+        elif inside and raw.strip() == ";ENDFOLD":
+            break
+        elif inside and raw.startswith("; "):
+            k, _, v = raw[2:].partition(": ")
+            out.append((k, v))
+    return tuple(out)
+
+
+def _krl_setup(src: str, header: dict[str, str], public: bool, pad: bool) -> tuple[Any, ...]:
+    """(dialect, tool, base) from the main module's INI and TOOL_BASE folds."""
+    from postprocessors.program import BaseSelection, KrlDialect, ToolSelection
+
+    vals: dict[str, Any] = {"advance": 3, "apo_cptp": 20, "apo_cdis": 1.0, "acc": 100.0,
+                            "home": 20.0, "ipo": "#BASE"}
+    tool_index = base_index = None
+    tool_frame = base_frame = load = None
+    pats = ((r"^BAS\(#VEL_PTP,(.+)\)$", "home", float), (r"^BAS\(#ACC_PTP,(.+)\)$", "acc", float),
+            (r"^\$ADVANCE=(\d+)$", "advance", int), (r"^\$APO\.CPTP=(\d+)$", "apo_cptp", int),
+            (r"^\$APO\.CDIS=(.+)$", "apo_cdis", float), (r"^\$IPO_MODE=(#\w+)$", "ipo", str))
+    for raw in src.split("\n"):
+        ln = raw.strip()
+        if ln.startswith(";FOLD HOME"):
+            break
+        for pat, key, conv in pats:
+            m = re.match(pat, ln)
+            if m:
+                vals[key] = conv(m.group(1))
+        if (m := re.match(r"^LOAD_DATA\[\d+\]=(.*)$", ln)) or (m := re.match(
+                r"^\$LOAD=(.*)$", ln)):
+            load = _krl_load(m.group(1))
+        elif m := re.match(r"^BAS\(#TOOL,(\d+)\)$", ln):
+            tool_index = int(m.group(1))
+        elif m := re.match(r"^BAS\(#BASE,(\d+)\)$", ln):
+            base_index = int(m.group(1))
+        elif ln.startswith("$TOOL="):
+            tool_frame = _frame(ln[6:])
+        elif ln.startswith("$BASE="):
+            base_frame = _frame(ln[6:])
+    motion = header.get("motion", "sptp").split(" ")[0]
+    dialect = KrlDialect(motion, vals["advance"], vals["apo_cptp"], vals["apo_cdis"],
+                         vals["acc"], vals["home"], vals["ipo"], public, pad)
+    tool = ToolSelection(header.get("tool", ""), tool_index, tool_frame, load)
+    return dialect, tool, BaseSelection(base_index, base_frame)
+
+
+def _krl_decls(text: str) -> dict[str, tuple[str, dict[str, float]]]:
+    d: dict[str, tuple[str, dict[str, float]]] = {}
+    for ln in _krl_lines(text):
+        m = _DECL.match(ln)
+        if m:
+            d[m.group(2).upper()] = (m.group(1).upper(), _agg(m.group(3)))
+    return d
+
+
+def _krl_target(decl: tuple[str, dict[str, float]], axes: tuple[str, ...],
+                robot_axes: int) -> Any:
+    from postprocessors.program import CartesianTarget, JointTarget
+
+    typ, v = decl
+    if typ in ("E6POS", "POS"):
+        return CartesianTarget(tuple(v[k] + 0.0 for k in _FRAME_KEYS),  # type: ignore[arg-type]
+                               int(v["S"]), int(v["T"]),
+                               tuple(v[a] + 0.0 for a in axes[robot_axes:]))
+    return JointTarget(tuple(v.get(a, 0.0) + 0.0 for a in axes))
+
+
+class _KrlBody:
+    """Walks the motion body (main module and the sub-modules it calls) into blocks."""
+
+    def __init__(self, srcs: dict[str, str], decls: dict[str, Any], axes: tuple[str, ...],
+                 robot_axes: int) -> None:
+        self.srcs, self.decls, self.axes, self.ra = srcs, decls, axes, robot_axes
+        self.blocks: list[Any] = []  # [kind, index, name, items]
+        self.modules: list[tuple[str, int, int]] = []
+        self.pending: str | None = None
+        self.vel: dict[str, float | None] = {"axis": None, "cp": None, "ori": None}
+
+    def _boundary(self, block: int, item: int) -> None:
+        if self.pending is not None:
+            self.modules.append((self.pending, block, item))
+            self.pending = None
+
+    def _move(self, mod: str, m: re.Match[str]) -> Any:
+        from postprocessors.program import CartesianSpeed, JointSpeed, Move
+
+        kw, pt = m.group(1).upper(), m.group(2).upper()
+        sp: Any
+        if kw == "SPTP":
+            sp = JointSpeed(float(m.group(3)))
+        elif kw == "PTP":
+            sp = JointSpeed(float(self.vel["axis"]))  # type: ignore[arg-type]
+        else:
+            sp = CartesianSpeed(float(self.vel["cp"]), float(self.vel["ori"]))  # type: ignore[arg-type]
+        return Move(pt, _krl_target(self.decls[mod][pt], self.axes, self.ra), kw.lower(), sp,
+                    m.group(4) is not None, "parsed")
+
+    def run(self, mod: str) -> None:
+        from postprocessors.program import Wait
+
+        in_seg = False
+        for raw in self.srcs[mod].split("\n"):
+            ln = raw.strip()
+            if ln.startswith(";FOLD "):
+                label = ln[6:]
+                sm = _SEG.match(label)
+                in_seg = label.startswith("SEG ")
+                if sm and not label.endswith(" (cont.)"):
+                    self._boundary(len(self.blocks), -1)
+                    self.blocks.append([sm.group(2).lower(), int(sm.group(1)), sm.group(3),
+                                        []])
+                continue
+            if ln.startswith(";ENDFOLD"):
+                in_seg = False
+                continue
+            if mm := _VEL_AXIS.match(ln):
+                self.vel["axis"] = float(mm.group(1))
+            elif mm := _VEL_CP.match(ln):
+                self.vel["cp"] = float(mm.group(1))
+            elif mm := re.match(rf"^\$VEL\.ORI1\s*=\s*({_num})$", ln):
+                self.vel["ori"] = float(mm.group(1))
+            elif (mm := _CALL.match(ln)) and mm.group(1).upper() in self.srcs:
+                self.pending = mm.group(1).upper()
+                self.run(self.pending)
+            elif in_seg and (mm := _KRL_MOVE.match(ln)):
+                items = self.blocks[-1][3]
+                self._boundary(len(self.blocks) - 1, len(items))
+                items.append(self._move(mod, mm))
+            elif in_seg and (mm := _WAIT.match(ln)):
+                items = self.blocks[-1][3]
+                self._boundary(len(self.blocks) - 1, len(items))
+                items.append(Wait(float(mm.group(1))))
+
+
+def parse_krl_program(files: dict[str, str]) -> Any:
+    """Written KRL files (ours) back into the program model
+    (:class:`postprocessors.program.Program`)."""
+    from postprocessors.program import Block, JointTarget, ModuleBoundary, Program
+
+    srcs = {fn[:-4].upper(): t for fn, t in files.items() if fn.lower().endswith(".src")}
+    dats = {fn[:-4].upper(): t for fn, t in files.items() if fn.lower().endswith(".dat")}
+    if not srcs:
+        raise InvalidInput("no .src file", field="files")
+    decls = {mod: _krl_decls(t) for mod, t in dats.items()}
+    called = {m.group(1).upper() for t in srcs.values() for ln in _krl_lines(t)
+              if (m := re.match(r"^(\w+)\s*\(\s*\)\s*$", ln)) and m.group(1).upper() in srcs}
+    mains = [m for m in srcs if m not in called]
+    if len(mains) != 1:
+        raise InvalidInput(f"cannot tell the main module among {sorted(srcs)}", field="files")
+    main = mains[0]
+    name = next(fn[:-4] for fn in files if fn[:-4].upper() == main and fn.endswith(".src"))
+    header = _krl_header(srcs[main])
+    hd = dict(header)
+    axes = tuple(hd["axes"].split(",")) if "axes" in hd else ()
+    robot_axes = sum(1 for a in axes if a.startswith("A"))
+    main_dat = dats.get(main, "")
+    home_d, start_d = decls[main]["XPHOME"], decls[main]["XPSTART"]
+    pad = any(k.startswith("E") for k in home_d[1])
+    public = bool(re.search(rf"^DEFDAT {re.escape(name)} PUBLIC$", main_dat, re.M))
+    dialect, tool, base = _krl_setup(srcs[main], hd, public, pad)
+    body = _KrlBody(srcs, decls, axes, robot_axes)
+    body.run(main)
+    blocks = tuple(Block(k, i, n, tuple(items)) for k, i, n, items in body.blocks)
+    return Program("kuka_krl", name, axes, robot_axes,
+                   JointTarget(tuple(home_d[1].get(a, 0.0) + 0.0 for a in axes)),
+                   JointTarget(tuple(start_d[1].get(a, 0.0) + 0.0 for a in axes)), blocks,
+                   tool, base, dialect, header,
+                   tuple(ModuleBoundary(n, b, i) for n, b, i in body.modules))
+
+
+def _java_text(s: str) -> str:
+    return s.replace('\\"', '"').replace("\\\\", "\\")
+
+
+def _sunrise_tool(src: str) -> Any:
+    from postprocessors.program import Load, ToolSelection
+
+    if "    private Tool tool;" not in src:
+        return None
+    if m := re.search(r'@Named\("((?:[^"\\]|\\.)*)"\)', src):
+        return ToolSelection(_java_text(m.group(1)), None, None, None)
+    nm = re.search(r'tool = new Tool\("((?:[^"\\]|\\.)*)"', src)
+    fr = re.search(r"Transformation\.ofDeg\(([^)]*)\)", src)
+    load = None
+    if (ms := re.search(rf"load\.setMass\(({_num})\);", src)) and (
+            mc := re.search(rf"load\.setCenterOfMass\(({_num}), ({_num}), ({_num})\);", src)):
+        load = Load(float(ms.group(1)) + 0.0, tuple(float(v) + 0.0 for v in mc.groups()))  # type: ignore[arg-type]
+    frame = tuple(float(v) + 0.0 for v in fr.group(1).split(",")) if fr else None
+    return ToolSelection(_java_text(nm.group(1)) if nm else "", None, frame, load)
+
+
+def _sunrise_header(src: str) -> tuple[tuple[str, str], ...]:
+    out: list[tuple[str, str]] = []
+    m = re.search(r"/\*\*\n \* Generated by [^\n]*\n(.*?)\n \*/", src, re.S)
+    for raw in (m.group(1).split("\n") if m else []):
+        k, _, v = raw[3:].partition(": ")
+        out.append((k, v.replace("* /", "*/")))
+    return tuple(out)
+
+
+def parse_sunrise_program(files: dict[str, str]) -> Any:
+    """A written Sunrise application (ours) back into the program model."""
+    from dataclasses import replace
+
+    from postprocessors.controller_sim import sunrise_groups
+    from postprocessors.program import (
+        Block,
+        JointSpeed,
+        JointTarget,
+        Move,
+        Program,
+        SunriseDialect,
+        Wait,
+    )
+
+    parsed = parse_sunrise(files)  # validates the files, reads the rows' source
+    java = next(fn for fn in files if fn.endswith(".java"))
+    src = files[java]
+    cls = re.search(r"^public class (\w+) extends", src, re.M)
+    if cls is None:
+        raise InvalidInput("no application class", field="files")
+    res = re.search(r"RESOURCE = \"([^\"]+)\"", src)
+    if res:
+        fn = next(f for f in files if f.endswith("/" + res.group(1)) or f == res.group(1))
+        rows = _sunrise_rows(files[fn])
+        per = 0
+    else:
+        chunks = re.findall(r"return new double\[\]\[\] \{(.*?)\};", src, re.S)
+        rows = [r for b in chunks for r in _sunrise_rows(b.replace("}, {", "}\n{"))]
+        per = len(_sunrise_rows(chunks[0].replace("}, {", "}\n{"))) if chunks else 0
+
+    def const(name: str) -> str:
+        m = re.search(rf"{name} = ([^;]+);", src)
+        if m is None:
+            raise InvalidInput(f"no {name} in the application", field="files")
+        return m.group(1)
+
+    dialect = SunriseDialect(
+        str(parsed.structure["package"]), const("USE_SPLINE") == "true",
+        int(const("SPLINE_POINTS")), float(const("BLENDING_REL")) + 0.0,
+        float(const("HOME_VEL")) + 0.0, "resource" if res else "inline", per,
+        "inject" if "@Inject" in src else "lookup", "    private Tool tool;" in src)
+    names = {int(i): (k, n or None) for i, k, n in
+             re.findall(r"^    // segment (\d+): (\w+)(?: (.*))?$", src, re.M)}
+    blocks: list[list[Any]] = []
+    start: tuple[float, ...] = ()
+    k = 0
+    for r in rows:
+        kind = int(r[0])
+        if kind == 3:
+            start = tuple(v + 0.0 for v in r[2:])
+        elif kind == 2:
+            kd, nm = names.get(int(r[1]), ("process", None))
+            blocks.append([kd, int(r[1]), nm, []])
+        elif kind == 1:
+            blocks[-1][3].append(Wait(r[1]))
+        elif kind == 0:
+            k += 1
+            blocks[-1][3].append(Move(f"M{k}", JointTarget(tuple(v + 0.0 for v in r[2:])),
+                                      "ptp", JointSpeed(round(r[1] * 100.0, 4)), True,
+                                      "parsed"))
+    axes = tuple(f"A{i + 1}" for i in range(len(start)))
+    home = JointTarget(tuple(float(v) + 0.0 for v in parsed.home)) if parsed.home is not None \
+        else JointTarget(())
+    prog = Program("kuka_sunrise", cls.group(1), axes, len(axes), home, JointTarget(start),
+                   tuple(Block(kd, i, nm, tuple(items)) for kd, i, nm, items in blocks),
+                   _sunrise_tool(src), None, dialect, _sunrise_header(src))
+    _, approx = sunrise_groups(prog)
+    it = iter(approx)
+    return replace(prog, blocks=tuple(replace(b, items=tuple(
+        replace(x, approximate=next(it)) if isinstance(x, Move) else x for x in b.items))
+        for b in prog.blocks))
