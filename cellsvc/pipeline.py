@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from cellsvc import __version__
 from cellsvc.errors import InvalidInput
@@ -123,10 +123,19 @@ class PipelineSpec(BaseModel):
     targets: list[Literal["kuka_krl", "kuka_sunrise", "csv", "json"]] = Field(
         default_factory=lambda: ["kuka_krl"]
     )
+    # per target its typed options (postprocessors.options: KrlOptions, SunriseOptions, ...),
+    # checked at submission; kept as given (the plan hash is over the given values)
     target_options: dict[str, dict[str, Any]] = Field(default_factory=dict)
     # Pose x tool-spin feasibility map in the report (what integrators look at first).
     feasibility_map: bool = True
     seed: int = 0
+
+    @field_validator("target_options")
+    @classmethod
+    def _target_options(cls, v: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+        from postprocessors.options import check_target_options
+
+        return check_target_options(v)
 
     @model_validator(mode="after")
     def _source(self) -> PipelineSpec:
@@ -206,6 +215,27 @@ def plan_hash(spec: PipelineSpec) -> str:
     return hashlib.sha256(f"{__version__}\n{body}".encode()).hexdigest()
 
 
+@dataclass
+class _Run:
+    """What the pipeline's stages hand on: the path (densified by the stages that repair
+    it), the job's compiled setup, the plan, the trajectory, the summary and the files."""
+
+    spec: PipelineSpec
+    job_id: str | None
+    say: Progress
+    process: ProcessSpec | None
+    digest: str
+    path: ManufacturingPath | None = None
+    mesh: Any = None
+    setup: Any = None
+    options: Any = None
+    res: Any = None
+    traj: Any = None
+    summary: dict[str, Any] = field(default_factory=dict)
+    files: dict[str, bytes] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+
+
 def run_pipeline(
     spec: PipelineSpec,
     *,
@@ -213,142 +243,149 @@ def run_pipeline(
     get_artifact: Callable[[str], bytes] | None = None,
     job_id: str | None = None,
 ) -> PipelineOutput:
-    from cellsvc.planning import plan
-    from cellsvc.planning.options import AutoOptions, parse_planner_options
-    from cellsvc.planning.setup import PlanningSetup
-    from cellsvc.reports import build_report
-    from cellsvc.timing import TimingOptions, time_parametrize
-
-    say = progress or (lambda f, m: None)
+    """Path -> plan (the core's plan contract) -> time -> post-process -> report."""
+    run = _Run(spec, job_id, progress or (lambda f, m: None), spec.process_spec(),
+               plan_hash(spec))
     t0 = time.perf_counter()
-    timings: dict[str, float] = {}
-    process = spec.process_spec()
-    digest = plan_hash(spec)
+    _path_stage(run, get_artifact)
+    run.timings["path_s"] = time.perf_counter() - t0
+    _plan_stage(run)
+    if run.res.ok:
+        _time_stage(run)
+    if run.res.ok and run.traj is not None:
+        _post_stage(run)
+    elif run.res.failure is not None:
+        run.summary["failure"] = run.res.failure.to_dict()
+    limited = _plan_figures(run)
+    _report_stage(run, limited)
+    assert run.path is not None
+    return PipelineOutput(ok=run.res.ok, files=run.files, summary=run.summary, plan=run.res,
+                          trajectory=run.traj, path=run.path)
 
-    # 1. path
-    say(0.02, "preparing path")
-    mesh = None
+
+def _path_stage(run: _Run, get_artifact: Callable[[str], bytes] | None) -> None:
+    """1. The path: given, or a pattern projected onto the workpiece mesh."""
+    spec = run.spec
+    run.say(0.02, "preparing path")
     if spec.path is not None:
-        path = spec.path
-    else:
-        from cellsvc.geometry import project
+        run.path = spec.path
+        return
+    from cellsvc.geometry import project
 
-        assert spec.workpiece is not None and spec.pattern is not None
-        mesh = _load_mesh(spec.workpiece, get_artifact)
-        pattern = _load_pattern(spec.pattern)
-        pr = spec.projection
-        kwargs: dict[str, Any] = dict(pr.options)
-        for k in ("anchor", "direction", "location", "resolution"):
-            if getattr(pr, k) is not None:
-                kwargs[k] = getattr(pr, k)
-        path = project(mesh, pattern, method=pr.method, rotation=pr.rotation, scale=pr.scale,
-                       **kwargs)
-    timings["path_s"] = time.perf_counter() - t0
+    assert spec.workpiece is not None and spec.pattern is not None
+    run.mesh = _load_mesh(spec.workpiece, get_artifact)
+    pattern = _load_pattern(spec.pattern)
+    pr = spec.projection
+    kwargs: dict[str, Any] = dict(pr.options)
+    for k in ("anchor", "direction", "location", "resolution"):
+        if getattr(pr, k) is not None:
+            kwargs[k] = getattr(pr, k)
+    run.path = project(run.mesh, pattern, method=pr.method, rotation=pr.rotation,
+                       scale=pr.scale, **kwargs)
 
-    # 2. plan, on the setup (compiled once) that every later stage takes too
-    say(0.15, f"planning {len(path)} poses ({spec.planner})")
+
+def _plan_stage(run: _Run) -> None:
+    """2. Plan, on the setup (compiled once) that every later stage takes too. The plan has
+    kept the core's plan contract (cellsvc.planning.verified): checked between its poses,
+    densified or refused there; a densified plan carries its path."""
+    from cellsvc.planning import plan
+    from cellsvc.planning.options import parse_planner_options
+    from cellsvc.planning.setup import PlanningSetup
+
+    spec, path = run.spec, run.path
+    assert path is not None
+    run.say(0.15, f"planning {len(path)} poses ({spec.planner})")
     t1 = time.perf_counter()
-    options = parse_planner_options(spec.planner, spec.planner_options)
-    setup = PlanningSetup.build(spec.cell, path, process, seed=spec.seed)
-    res = plan(setup, options)
-    timings["plan_s"] = time.perf_counter() - t1
-    # 2b. task space between the poses (issue 13): verified, densified where it fails
-    from cellsvc.planning import fidelity
-
+    run.options = parse_planner_options(spec.planner, spec.planner_options)
+    run.setup = PlanningSetup.build(spec.cell, path, run.process, seed=spec.seed)
+    run.res = res = plan(run.setup, run.options)
+    run.timings["plan_s"] = time.perf_counter() - t1
     n_input = len(path)
-    t1 = time.perf_counter()
-    path0, setup0 = path, setup
-    res, path, fid_plan = fidelity.check_plan(setup, path, process, res)
-    if (not res.ok and res.failure is not None and res.failure.reason == "tolerance"
-            and str(res.failure.constraint).startswith("between_poses")
-            and isinstance(options, AutoOptions) and res.planner != "optimal"
-            and process is not None):
-        # auto: a stage whose motion leaves the path between the poses has not planned it;
-        # hand on to the optimal stage (its deviations change smoothly from pose to pose)
-        first = res
-        res = plan(setup0, options.optimal)
-        res, path, fid_plan = fidelity.check_plan(setup0, path0, process, res)
-        res.report["auto"] = [
-            *first.report.get("auto", []),
-            {"planner": first.planner, "ok": False, "outcome": "between_poses",
-             "failure": None if first.failure is None else first.failure.to_dict()},
-            {"planner": "optimal", "ok": res.ok, "outcome": "planned" if res.ok else "failed",
-             "failure": None if res.failure is None else res.failure.to_dict()}]
-        fid_plan["auto_handed_on_from"] = first.planner
-    if len(path) != n_input:
-        setup = setup.with_path(path)  # the densified path: later stages see its rows
-    timings["fidelity_s"] = time.perf_counter() - t1
-    robot = setup.robot
-    summary: dict[str, Any] = {
+    if res.path is not None:
+        run.path = res.path
+        run.setup = run.setup.with_path(res.path)  # later stages see the densified rows
+    run.summary.update({
         "program": spec.name,
-        "robot": robot.name,
+        "robot": run.setup.robot.name,
         "planner": res.planner,
         "poses": n_input,
-        "segments": len(path.segments),
+        "segments": len(run.path.segments),
         "plan_ok": res.ok,
-        "plan_hash": digest,
+        "plan_hash": run.digest,
         "cellsvc_version": __version__,
         "seed": spec.seed,
-    }
-    if job_id:
-        summary["job_id"] = job_id
-    if fid_plan:
-        summary["fidelity"] = {"plan": fid_plan}
-    files: dict[str, bytes] = {}
-    traj = None
-    if res.ok:
-        # 3. time
-        say(0.6, "time parametrisation")
-        t2 = time.perf_counter()
-        traj = time_parametrize(setup, res, TimingOptions(mode=spec.timing.mode))
+    })
+    if run.job_id:
+        run.summary["job_id"] = run.job_id
+    if res.verification:
+        run.summary["fidelity"] = {"plan": dict(res.verification)}
 
-        def retime(r: Any, p: ManufacturingPath, tol: float | None) -> Any:
-            return time_parametrize(setup.with_path(p), r,
-                                    TimingOptions(mode=spec.timing.mode, tolerance=tol))
 
-        traj, res, path2, fid_rep, fid_traj = fidelity.check_trajectory(
-            setup, path, process, traj, res, retime)
-        if path2 is not path:
-            path, setup = path2, setup.with_path(path2)
-        summary.setdefault("fidelity", {})["trajectory"] = fid_traj
-        timings["timing_s"] = time.perf_counter() - t2
-        if not fid_rep.ok:
-            res.ok = False
-            res.failure = fid_rep.failure()
-            summary["plan_ok"] = False
-    if res.ok and traj is not None:
-        summary["cycle_time_s"] = round(traj.duration, 3)
-        for k in ("speed_not_held", "utilisation"):
-            if k in traj.report:
-                summary[k] = traj.report[k]
-        # 4. post-process
-        say(0.8, "post-processing " + ", ".join(spec.targets))
-        t3 = time.perf_counter()
-        from postprocessors import render_with_report
+def _time_stage(run: _Run) -> None:
+    """3. Time parametrisation, verified (and repaired) in task space along the spline."""
+    from cellsvc.planning import fidelity
+    from cellsvc.timing import TimingOptions, time_parametrize
 
-        for target in spec.targets:
-            out, rep = render_with_report(target, traj, cell=spec.cell, name=spec.name,
-                                          job_id=job_id or "", plan_hash=digest,
-                                          controller=setup.controller,
-                                          **spec.target_options.get(target, {}))
-            for fname, text in out.items():
-                files[fname] = text.encode() if isinstance(text, str) else text
-            # what the controller model says the cabinet does with the program
-            if rep.get("controller"):
-                summary.setdefault("controller", {})[target] = rep["controller"]
-        timings["postprocess_s"] = time.perf_counter() - t3
-    elif res.failure is not None:
-        summary["failure"] = res.failure.to_dict()
+    spec, setup, res = run.spec, run.setup, run.res
+    run.say(0.6, "time parametrisation")
+    t2 = time.perf_counter()
+    traj = time_parametrize(setup, res, TimingOptions(mode=spec.timing.mode))
+
+    def retime(r: Any, p: ManufacturingPath, tol: float | None) -> Any:
+        return time_parametrize(setup.with_path(p), r,
+                                TimingOptions(mode=spec.timing.mode, tolerance=tol))
+
+    traj, res, path2, fid_rep, fid_traj = fidelity.check_trajectory(
+        setup, run.path, run.process, traj, res, retime)
+    if path2 is not run.path:
+        run.path, run.setup = path2, setup.with_path(path2)
+    run.summary.setdefault("fidelity", {})["trajectory"] = fid_traj
+    run.timings["timing_s"] = time.perf_counter() - t2
+    run.traj, run.res = traj, res
+    if not fid_rep.ok:
+        res.ok = False
+        res.failure = fid_rep.failure()
+        run.summary["plan_ok"] = False
+
+
+def _post_stage(run: _Run) -> None:
+    """4. Post-process: every target's program from the trajectory and the job's controller
+    facts; what the controller model says the cabinet does with it."""
+    from postprocessors import render_with_report
+
+    spec, traj, summary = run.spec, run.traj, run.summary
+    summary["cycle_time_s"] = round(traj.duration, 3)
+    for k in ("speed_not_held", "utilisation"):
+        if k in traj.report:
+            summary[k] = traj.report[k]
+    run.say(0.8, "post-processing " + ", ".join(spec.targets))
+    t3 = time.perf_counter()
+    for target in spec.targets:
+        out, rep = render_with_report(target, traj, cell=spec.cell, name=spec.name,
+                                      job_id=run.job_id or "", plan_hash=run.digest,
+                                      controller=run.setup.controller,
+                                      **spec.target_options.get(target, {}))
+        for fname, text in out.items():
+            run.files[fname] = text.encode() if isinstance(text, str) else text
+        if rep.get("controller"):
+            summary.setdefault("controller", {})[target] = rep["controller"]
+    run.timings["postprocess_s"] = time.perf_counter() - t3
+
+
+def _plan_figures(run: _Run) -> Any:
+    """The plan's figures in the summary; returns the setup with the limits the planner used
+    (the setup's, tightened by the planner's q_min/q_max, on the path as planned)."""
+    res, summary, process, path = run.res, run.summary, run.process, run.path
+    assert path is not None
     if res.deviations is not None and np.size(res.deviations):
         d = np.abs(np.asarray(res.deviations))
         summary["max_position_deviation_mm"] = round(float(d[:, :3].max()) * 1e3, 4)
         summary["max_orientation_deviation_deg"] = round(float(np.degrees(d[:, 3:].max())), 4)
     if res.clearance is not None and np.size(res.clearance):
         summary["min_clearance_mm"] = round(float(np.min(res.clearance)) * 1e3, 2)
-    # the limits the planner used: the setup's, tightened by the planner's q_min/q_max
-    # (on the path as planned: the fidelity check may have densified it)
+    setup = run.setup
     limited = (setup if setup.path is path else setup.with_path(path)).with_joint_limits(
-        getattr(options, "q_min", None), getattr(options, "q_max", None))
+        getattr(run.options, "q_min", None), getattr(run.options, "q_max", None))
     if res.ok:
         # One definition everywhere (report, plan JSON, summary): 1 - max|q_bar| of (3.66).
         from cellsvc.planning.solutions import joint_margin
@@ -360,33 +397,40 @@ def run_pipeline(
 
             _, use = tolerance_use(np.asarray(res.deviations, dtype=float), process, path)
             summary["max_tolerance_use"] = round(float(use.max()), 4)
-    if traj is not None:
+    if run.traj is not None:
         split = {"process": 0.0, "air": 0.0}
-        for s in traj.segments:
-            dt = float(traj.t[min(s.stop, len(traj.t) - 1)] - traj.t[s.start])
+        for s in run.traj.segments:
+            dt = float(run.traj.t[min(s.stop, len(run.traj.t) - 1)] - run.traj.t[s.start])
             split["process" if s.kind == "process" else "air"] += dt
         summary["cycle_time_split_s"] = {k: round(v, 3) for k, v in split.items()}
+    return limited
+
+
+def _report_stage(run: _Run, limited: Any) -> None:
+    """5. The feasibility map, the HTML report and the plan JSON."""
+    from cellsvc.reports import build_report
+
+    spec, res, traj, summary = run.spec, run.res, run.traj, run.summary
     images: list[tuple[str, bytes]] = []
     if spec.feasibility_map:
-        say(0.9, "feasibility map")
+        run.say(0.9, "feasibility map")
         t4 = time.perf_counter()
         images.append(("Feasibility map: pose x rotation about the tool axis",
-                       _feasibility_png(setup, res)))
-        timings["feasibility_map_s"] = time.perf_counter() - t4
-    summary["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
-    say(0.95, "report")
+                       _feasibility_png(run.setup, res)))
+        run.timings["feasibility_map_s"] = time.perf_counter() - t4
+    summary["timings_s"] = {k: round(v, 4) for k, v in run.timings.items()}
+    run.say(0.95, "report")
     limits = (traj.report.get("limits") or {}) if traj is not None else {}
+    robot = run.setup.robot
     report = build_report(title=f"cellsvc plan {spec.name}", summary=summary, plan=res,
-                          traj=traj, files=sorted(files), setup=limited,
+                          traj=traj, files=sorted(run.files), setup=limited,
                           v_max=np.asarray(limits.get("v_max", robot.v_max)),
                           a_max=np.asarray(limits.get("a_max", robot.a_max)),
-                          extra_images=images, process=process, mesh=mesh)
-    files[f"{spec.name}_report.html"] = report.encode()
-    files[f"{spec.name}_plan.json"] = json.dumps(
-        {"summary": summary, "plan": res.to_dict(), "path_report": path.report},
+                          extra_images=images, process=run.process, mesh=run.mesh)
+    run.files[f"{spec.name}_report.html"] = report.encode()
+    run.files[f"{spec.name}_plan.json"] = json.dumps(
+        {"summary": summary, "plan": res.to_dict(), "path_report": run.path.report},
         default=_json_default).encode()
-    return PipelineOutput(ok=res.ok, files=files, summary=summary, plan=res, trajectory=traj,
-                          path=path)
 
 
 def _feasibility_png(setup: Any, res: Any) -> bytes:

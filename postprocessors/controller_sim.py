@@ -251,7 +251,7 @@ def simulate_moves(points: FloatArray, pct: FloatArray, v_max: FloatArray,
 def fit_speeds(points: FloatArray, pct: FloatArray, t_plan: FloatArray, v_max: FloatArray,
                a_max: FloatArray, *, exact_stop: NDArray[np.bool_], advance: int,
                faster: float | FloatArray = 0.0, ipo_s: float = KRC4_IPO_S, acc_pct: float = 100.0,
-               lo: float = 1.0, hi: float = 100.0, iterations: int = 10) -> FloatArray:
+               bounds: tuple[float, float] = (1.0, 100.0), iterations: int = 10) -> FloatArray:
     """Whole-percent speeds such that the controller model takes each move's planned time.
 
     A move's speed is a limit inside it: where the plan accelerates, the controller reaches
@@ -259,7 +259,8 @@ def fit_speeds(points: FloatArray, pct: FloatArray, t_plan: FloatArray, v_max: F
     takes longer than planned. Iterate: simulate, raise the percentage of moves that are
     slower than planned by their time ratio (rounded down), lower moves that got more than
     ``faster`` ahead of the plan. Never leaves a move more than ``faster`` faster than
-    planned (checked by the final simulation)."""
+    planned (checked by the final simulation). ``bounds``: the percentages' range."""
+    lo, hi = bounds
     P = np.asarray(points, float)
     p = np.asarray(pct, float).copy()
     t_plan = np.asarray(t_plan, float)

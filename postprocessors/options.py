@@ -205,6 +205,31 @@ def split_context(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, An
     return opts, ctx
 
 
+def check_target_options(value: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """A pydantic validator of a job's ``target_options`` (the pipeline schema): each target's
+    options against its model, errors located at ``target_options.<target>.<option>``; the
+    value is kept as given (the job's plan hash is over what the client sent)."""
+    from pydantic_core import InitErrorDetails
+
+    errors: list[InitErrorDetails] = []
+    for target, opts in value.items():
+        model = TARGET_OPTIONS.get(target)
+        if model is None or not isinstance(opts, dict):
+            continue
+        try:
+            model.model_validate(opts)
+        except ValidationError as exc:
+            for e in exc.errors():
+                d: InitErrorDetails = {"type": e["type"], "loc": (target, *e["loc"]),
+                                       "input": e.get("input")}
+                if "ctx" in e:
+                    d["ctx"] = e["ctx"]
+                errors.append(d)
+    if errors:
+        raise ValidationError.from_exception_data("target_options", errors)
+    return value
+
+
 def validate_target_options(target_options: dict[str, dict[str, Any]],
                             prefix: str = "target_options") -> None:
     """Check a job's per-target options (the pipeline schema); unknown targets are left to

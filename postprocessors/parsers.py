@@ -84,29 +84,25 @@ def _krl_lines(text: str) -> list[str]:
     return [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith("&")]
 
 
-def parse_krl(files: dict[str, str]) -> ParsedProgram:
+def _krl_modules(files: dict[str, str]) -> tuple[dict[str, str], dict[str, str],
+                                                 dict[str, Any], str]:
+    """(sources, data lists, declarations per module, main module): the main module is the
+    one no other module calls."""
     srcs = {fn[:-4].upper(): t for fn, t in files.items() if fn.lower().endswith(".src")}
     dats = {fn[:-4].upper(): t for fn, t in files.items() if fn.lower().endswith(".dat")}
     if not srcs:
         raise InvalidInput("no .src file", field="files")
-    decls: dict[str, dict[str, tuple[str, dict[str, float]]]] = {}
-    for mod, text in dats.items():
-        d: dict[str, tuple[str, dict[str, float]]] = {}
-        for ln in _krl_lines(text):
-            m = _DECL.match(ln)
-            if m:
-                d[m.group(2).upper()] = (m.group(1).upper(), _agg(m.group(3)))
-        decls[mod] = d
-    called = set()
-    for text in srcs.values():
-        for ln in _krl_lines(text):
-            m = re.match(r"^(\w+)\s*\(\s*\)\s*$", ln)
-            if m and m.group(1).upper() in srcs:
-                called.add(m.group(1).upper())
+    decls = {mod: _krl_decls(t) for mod, t in dats.items()}
+    called = {m.group(1).upper() for t in srcs.values() for ln in _krl_lines(t)
+              if (m := re.match(r"^(\w+)\s*\(\s*\)\s*$", ln)) and m.group(1).upper() in srcs}
     mains = [m for m in srcs if m not in called]
     if len(mains) != 1:
         raise InvalidInput(f"cannot tell the main module among {sorted(srcs)}", field="files")
-    main = mains[0]
+    return srcs, dats, decls, mains[0]
+
+
+def parse_krl(files: dict[str, str]) -> ParsedProgram:
+    srcs, _dats, decls, main = _krl_modules(files)
 
     state: dict[str, Any] = {"vel_axis": None, "vel_cp": None, "advance": 3, "acc": 100.0}
     moves: list[dict[str, Any]] = []
@@ -176,11 +172,20 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
     run(main)
     if not moves or moves[0]["fold"] != "START":
         raise InvalidInput("program has no START move", field="files")
+    return _krl_parsed(files, srcs[main], main, moves, home, segments,
+                       {"lines": lines_per_module, "waits": waits[0], **state})
+
+
+def _krl_parsed(files: dict[str, str], main_src: str, main: str, moves: list[dict[str, Any]],
+                home: list[dict[str, float]], segments: list[dict[str, Any]],
+                st_: dict[str, Any]) -> ParsedProgram:
+    """The ParsedProgram of the walked moves (joint or Cartesian points, speeds, timeline)."""
+    lines_per_module = st_["lines"]
     joint = moves[-1]["type"] in ("E6AXIS", "AXIS") if len(moves) > 1 else True
     first_vals = moves[0]["values"]
     axes = [k for k in first_vals if k.startswith("A")] + sorted(
         [k for k in first_vals if k.startswith("E")], key=lambda s: int(s[1:]))
-    am = re.search(r"^; axes: ([\w,]+)$", srcs[main], re.M)
+    am = re.search(r"^; axes: ([\w,]+)$", main_src, re.M)
     if am:
         axes = am.group(1).split(",")
     st: list[tuple[int, int]] | None = None
@@ -205,12 +210,12 @@ def parse_krl(files: dict[str, str]) -> ParsedProgram:
                  "motion_lines": lines_per_module, "files": sorted(files),
                  "approximated": sum(1 for mv in moves if mv["approx"]),
                  "motion": moves[-1]["kw"].lower() if len(moves) > 1 else None,
-                 "start": start, "advance": state["advance"], "acc_pct": state["acc"],
+                 "start": start, "advance": st_["advance"], "acc_pct": st_["acc"],
                  # per timed move: approximated?, WAIT SEC after it, segment kind
                  "timeline": [{"approx": bool(mv["approx"]), "wait_after": mv["wait_after"],
                                "kind": mv["kind"]} for mv in moves[1:]]}
     return ParsedProgram("kuka_krl", "deg" if joint else "mm_deg", axes, pts, speeds,
-                         home_arr, waits[0], segments, structure, st)
+                         home_arr, st_["waits"], segments, structure, st)
 
 
 # --------------------------------------------------------------------------- Sunrise
@@ -509,17 +514,7 @@ def parse_krl_program(files: dict[str, str]) -> Any:
     (:class:`postprocessors.program.Program`)."""
     from postprocessors.program import Block, JointTarget, ModuleBoundary, Program
 
-    srcs = {fn[:-4].upper(): t for fn, t in files.items() if fn.lower().endswith(".src")}
-    dats = {fn[:-4].upper(): t for fn, t in files.items() if fn.lower().endswith(".dat")}
-    if not srcs:
-        raise InvalidInput("no .src file", field="files")
-    decls = {mod: _krl_decls(t) for mod, t in dats.items()}
-    called = {m.group(1).upper() for t in srcs.values() for ln in _krl_lines(t)
-              if (m := re.match(r"^(\w+)\s*\(\s*\)\s*$", ln)) and m.group(1).upper() in srcs}
-    mains = [m for m in srcs if m not in called]
-    if len(mains) != 1:
-        raise InvalidInput(f"cannot tell the main module among {sorted(srcs)}", field="files")
-    main = mains[0]
+    srcs, dats, decls, main = _krl_modules(files)
     name = next(fn[:-4] for fn in files if fn[:-4].upper() == main and fn.endswith(".src"))
     header = _krl_header(srcs[main])
     hd = dict(header)

@@ -108,6 +108,10 @@ def test_pipeline_job_through_the_queue(tmp_path: Path) -> None:
         with pytest.raises(InvalidInput) as e:
             demo.submit("pipeline", {**payload, "planer": "fast"}, job["resources"])
         assert e.value.field == "payload.planer"
+        with pytest.raises(InvalidInput) as e:  # typed target options (KrlOptions)
+            demo.submit("pipeline", {**payload, "target_options": {"kuka_krl": {"colour": 1}}},
+                        job["resources"])
+        assert e.value.field == "payload.target_options.kuka_krl.colour"
         with pytest.raises(InvalidInput) as e:
             demo.submit("pipeline", payload)  # no cell: neither in the payload nor a resource
         assert e.value.field == "payload.cell"

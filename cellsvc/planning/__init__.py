@@ -16,6 +16,11 @@ builds the setup and the options and calls the same code.
   is the stage whose failure is the most specific (a named cause with a value, e.g. "reach,
   distance_from_base = 1.79 m", beats "no IK ... value None"). ``report['auto']`` lists every
   stage's outcome, ``report['auto_failure_from']`` the stage whose failure is reported.
+
+The plan contract: every ``ok`` plan that leaves this module -- each planner, each stage of
+"auto", the pipeline's and the placement's calls -- has been verified in task space between
+its poses and repaired (densified) or refused by :func:`verified`; a stage of "auto" whose
+plan is refused there (outcome ``"between_poses"``) hands on to the next.
 """
 
 from __future__ import annotations
@@ -42,7 +47,7 @@ if TYPE_CHECKING:
 PLANNERS = ("fast", "graph", "optimal", "auto")
 
 __all__ = ["PLANNERS", "AutoOptions", "FastOptions", "GraphOptions", "OptimalOptions",
-           "PlanFailure", "PlanResult", "build_setup", "plan", "validate_inputs"]
+           "PlanFailure", "PlanResult", "build_setup", "plan", "validate_inputs", "verified"]
 
 
 def validate_inputs(cell: Any, path: Any, process: Any = None) -> Any:
@@ -88,7 +93,37 @@ def _planner_name(planner: str) -> str:
 
 
 def run_planner(setup: PlanningSetup, options: PlannerOptions) -> PlanResult:
-    """Run the planner that ``options`` is for on ``setup``."""
+    """Run the planner that ``options`` is for on ``setup``; every ``ok`` plan it returns
+    has kept the plan contract (:func:`verified`)."""
+    if isinstance(options, AutoOptions):
+        return _auto(setup, options)
+    return verified(setup, _run_stage(setup, options))
+
+
+def verified(setup: PlanningSetup, res: PlanResult) -> PlanResult:
+    """The plan contract: an ``ok`` plan is checked in task space between its poses
+    (:func:`cellsvc.planning.fidelity.check_plan`: the TCP along the joint motion stays
+    within the process tolerances), densified where it is not, and refused (``ok`` False,
+    the failing span named) where densifying does not repair it. A densified plan carries
+    its path (``res.path``: the input poses plus the inserted ones, one per row of ``q``);
+    the check's figures are ``res.verification``."""
+    if not res.ok or setup.path is None:
+        return res
+    from cellsvc.planning import fidelity
+
+    res, path, figures = fidelity.check_plan(setup, setup.path, setup.process, res)
+    res.verification = figures
+    res.path = path if path is not setup.path else None
+    return res
+
+
+def _between_poses(res: PlanResult) -> bool:
+    f = res.failure
+    return (not res.ok and f is not None and f.reason == "tolerance"
+            and str(f.constraint).startswith("between_poses"))
+
+
+def _run_stage(setup: PlanningSetup, options: PlannerOptions) -> PlanResult:
     if isinstance(options, FastOptions):
         from cellsvc.planning.fast import plan_fast_setup
 
@@ -101,8 +136,6 @@ def run_planner(setup: PlanningSetup, options: PlannerOptions) -> PlanResult:
         from cellsvc.planning.optimal import plan_optimal_setup
 
         return plan_optimal_setup(setup, options)
-    if isinstance(options, AutoOptions):
-        return _auto(setup, options)
     raise InvalidInput(f"options must be a planner options model, got {type(options).__name__}",
                        field="options")
 
@@ -158,11 +191,18 @@ def _auto(setup: PlanningSetup, options: AutoOptions) -> PlanResult:
                           "failure": exc.to_dict(), "time_s": time.perf_counter() - t0})
             results.append((stage, None, _stage_limit(stage, exc)))
             continue
-        tried.append({"planner": stage, "ok": res.ok, "outcome": "planned" if res.ok
-                      else "failed", "failure": None if res.failure is None
+        # each stage's plan has kept the contract (run_planner): a stage whose motion leaves
+        # the path between the poses has not planned it, the next one is tried
+        outcome = "planned" if res.ok else "between_poses" if _between_poses(res) \
+            else "failed"
+        tried.append({"planner": stage, "ok": res.ok, "outcome": outcome,
+                      "failure": None if res.failure is None
                       else res.failure.to_dict(), "time_s": time.perf_counter() - t0})
         if res.ok:
             res.report["auto"] = tried
+            refused = [t["planner"] for t in tried if t["outcome"] == "between_poses"]
+            if refused:
+                res.verification["auto_handed_on_from"] = refused[-1]
             return res
         results.append((stage, res, res.failure or PlanFailure(None, "solver", "no plan")))
     # No stage planned: report the most specific failure (ties: the later stage, which

@@ -231,14 +231,17 @@ class OptimalOptions(_Options):
             if v is not None:
                 _positive(v, k, "a positive number")
         if self.chi is not None:
-            from cellsvc.planning.optimal.problem import COST_GROUPS
-
             bad = set(self.chi) - set(COST_GROUPS)
             if bad:
                 raise InvalidInput(f"chi: unknown cost groups {sorted(bad)}; use {COST_GROUPS}",
                                    field="chi")
         return self
 
+
+# Names of the cost groups usable in chi (5.37); here, not in optimal.problem, so that the
+# options (imported by the setup) import no planner (issue 24: no import circle).
+COST_GROUPS = ("position", "orientation_eta", "orientation_eps", "collision", "continuity",
+               "centering")
 
 STAGES: dict[str, type[_Options]] = {"fast": FastOptions, "graph": GraphOptions,
                                      "optimal": OptimalOptions}

@@ -61,6 +61,11 @@ class PlanResult:
     starts: list[dict[str, Any]] = field(default_factory=list)
     report: dict[str, Any] = field(default_factory=dict)
     failure: PlanFailure | None = None
+    # The plan contract (cellsvc.planning.verified): the path as planned when the check
+    # between the poses densified it (q has its rows; None: the input path), and the
+    # check's figures for reports. Not part of to_dict (the plan JSON is unchanged).
+    path: Any = None
+    verification: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         def arr(a: np.ndarray | None) -> Any:

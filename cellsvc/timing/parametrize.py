@@ -285,6 +285,11 @@ def _job_from_arguments(plan_or_q: Any, cell: Cell | None, path: ManufacturingPa
                         process: Any, options: dict[str, Any]) -> _Job:
     """The earlier call form: coerce the arguments, compile the cell's kinematics."""
     q, qname = _joint_path(plan_or_q)
+    # a plan the core densified between its poses (cellsvc.planning.verified) carries the
+    # path it was planned on: one pose per row of q
+    planned = getattr(plan_or_q, "path", None)
+    if planned is not None and (path is None or len(path) != len(q)):
+        path = planned
     o = TimingOptions.parse(options)
     kin = None
     if cell is not None:

@@ -31,10 +31,10 @@ from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.model.cell import CollisionObject
 from cellsvc.model.process import AXES
 from cellsvc.planning.optimal.kin import TcpKinematics
-from cellsvc.planning.optimal.problem import COST_GROUPS, PoseProblem, TermSet, build_terms
+from cellsvc.planning.optimal.problem import PoseProblem, TermSet, build_terms
 from cellsvc.planning.optimal.solver import SQPOptions, solve_sqp
 from cellsvc.planning.optimal.terms import PoseTarget
-from cellsvc.planning.options import OptimalOptions
+from cellsvc.planning.options import COST_GROUPS, OptimalOptions
 from cellsvc.planning.result import PlanFailure, PlanResult
 from cellsvc.planning.setup import Q_DIST, PlanningSetup, resolve_process
 from cellsvc.planning.tolerances import axis_samples as tolerance_samples

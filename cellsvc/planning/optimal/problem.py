@@ -64,10 +64,6 @@ from cellsvc.planning.optimal.terms import (
 
 FloatArray = NDArray[np.float64]
 
-# Names of the cost groups usable in chi (5.37).
-COST_GROUPS = ("position", "orientation_eta", "orientation_eps", "collision", "continuity",
-               "centering")
-
 
 @dataclass
 class TermSet:
