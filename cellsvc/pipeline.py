@@ -408,7 +408,7 @@ def _plan_figures(run: _Run) -> Any:
 
 def _report_stage(run: _Run, limited: Any) -> None:
     """5. The feasibility map, the HTML report and the plan JSON."""
-    from cellsvc.reports import build_report
+    from cellsvc.reports import ReportLimits, ReportScene, build_report
 
     spec, res, traj, summary = run.spec, run.res, run.traj, run.summary
     images: list[tuple[str, bytes]] = []
@@ -422,11 +422,12 @@ def _report_stage(run: _Run, limited: Any) -> None:
     run.say(0.95, "report")
     limits = (traj.report.get("limits") or {}) if traj is not None else {}
     robot = run.setup.robot
-    report = build_report(title=f"cellsvc plan {spec.name}", summary=summary, plan=res,
-                          traj=traj, files=sorted(run.files), setup=limited,
-                          v_max=np.asarray(limits.get("v_max", robot.v_max)),
-                          a_max=np.asarray(limits.get("a_max", robot.a_max)),
-                          extra_images=images, process=run.process, mesh=run.mesh)
+    report = build_report(
+        title=f"cellsvc plan {spec.name}", summary=summary, plan=res, traj=traj,
+        files=sorted(run.files), extra_images=images,
+        limits=ReportLimits(v_max=np.asarray(limits.get("v_max", robot.v_max)),
+                            a_max=np.asarray(limits.get("a_max", robot.a_max))),
+        where=ReportScene(setup=limited, process=run.process, mesh=run.mesh))
     run.files[f"{spec.name}_report.html"] = report.encode()
     run.files[f"{spec.name}_plan.json"] = json.dumps(
         {"summary": summary, "plan": res.to_dict(), "path_report": run.path.report},

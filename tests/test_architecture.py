@@ -165,3 +165,152 @@ def test_mounting_is_read_in_one_module() -> None:
             if re.search(r"\.mounting\b", line.split("#", 1)[0]):
                 reads.append(f"{rel}:{i}")
     assert {r.split(":")[0] for r in reads} <= {"cellsvc/kinematics/cell.py"}, reads
+
+
+# --------------------------------------------------------------------------- issue 24
+
+
+def _with_packages(graph: dict[str, set[str]], prefix: str) -> dict[str, set[str]]:
+    """The import graph inside ``prefix`` with the packages an import runs: importing
+    ``a.b.c`` first runs ``a.b``'s ``__init__`` (a cycle through a package's __init__ is a
+    cycle too); a module's own packages are already running and do not count."""
+
+    def parents(m: str) -> list[str]:
+        p = m.split(".")
+        return [".".join(p[:i]) for i in range(1, len(p))]
+
+    out: dict[str, set[str]] = {}
+    for m, ts in graph.items():
+        if not m.startswith(prefix):
+            continue
+        own = set(parents(m)) | {m}
+        edges = set()
+        for t in ts:
+            if t.startswith(prefix):
+                edges.add(t)
+                edges |= {p for p in parents(t) if p.startswith(prefix) and p not in own}
+        out[m] = edges
+    return out
+
+
+def test_no_import_cycle_inside_planning() -> None:
+    g = _with_packages(import_graph(), "cellsvc.planning")
+    assert len(g) > 20 and "cellsvc.planning.optimal.kin" in g
+    # the detector sees package edges: a planted cycle through a package __init__
+    planted = _with_packages({"p.a": {"p.q.b"}, "p.q": set(), "p.q.b": set(),
+                              "p.q.c": {"p.a"}, "p": set()} | {"p.q": {"p.q.c"}}, "p")
+    assert find_cycle(planted) is not None
+    assert find_cycle(g) is None, " -> ".join(find_cycle(g) or [])
+    # the circle issue 24 named: the options (read by the setup) import no planner
+    assert not {t for t in g["cellsvc.planning.options"] if t.startswith(
+        "cellsvc.planning.optimal")}
+
+
+MAX_LINES = 120
+MAX_PARAMS = 12
+# The functions still over the limits, each with why it is not split (yet). The rule holds
+# for everything else, and for every new function.
+FUNCTION_LIMIT_ALLOWED = {
+    "cellsvc/api/audit.py::search_plans":
+        "FastAPI endpoint: one parameter per documented query parameter (the OpenAPI "
+        "schema); it builds an audit.snapshot.PlanQuery",
+    "cellsvc/planning/graph.py::_dp_threaded":
+        "drives the compiled DP kernel in threads; its parameters are the kernel's arrays "
+        "(to become one named tuple with the kernel)",
+    "cellsvc/planning/optimal/solver.py::solve_sqp":
+        "the SQP loop (175 lines); another engineer owns the optimal solver (issue 24 "
+        "names it)",
+    "cellsvc/geometry/segmentation.py::segment":
+        "segmentation pipeline (136 lines), not touched in issue 24",
+}
+# Modules exempt as a whole while another engineer restructures them.
+MODULE_LIMIT_ALLOWED = {
+    "cellsvc/timing/parametrize.py": "being split along its stages by another engineer "
+                                     "(issue 24 item 4)",
+}
+
+
+def _compiled(fn: ast.FunctionDef | ast.AsyncFunctionDef) -> bool:
+    """A compiled kernel (numba): exempt (kernels may take many arrays)."""
+    return any(re.search(r"\b(n?jit|vectorize|guvectorize|cfunc)\b", ast.unparse(d))
+               for d in fn.decorator_list)
+
+
+def function_limit_offenders(roots: tuple[str, ...] = ("cellsvc", "postprocessors"),
+                             base: Path = ROOT) -> dict[str, str]:
+    """``path::qualname`` -> "N lines, M parameters" for functions over the limits."""
+    out: dict[str, str] = {}
+    for root in roots:
+        for p in sorted((base / root).rglob("*.py")):
+            rel = p.relative_to(base).as_posix()
+            tree = ast.parse(p.read_text(), filename=rel)
+
+            def walk(node: ast.AST, prefix: str, rel: str = rel) -> None:
+                for ch in ast.iter_child_nodes(node):
+                    if isinstance(ch, ast.ClassDef):
+                        walk(ch, f"{prefix}{ch.name}.")
+                    elif isinstance(ch, ast.FunctionDef | ast.AsyncFunctionDef):
+                        a = ch.args
+                        params = [*a.posonlyargs, *a.args, *a.kwonlyargs]
+                        n = len(params) + (a.vararg is not None) + (a.kwarg is not None)
+                        if params and params[0].arg in ("self", "cls"):
+                            n -= 1
+                        lines = (ch.end_lineno or ch.lineno) - ch.lineno + 1
+                        if not _compiled(ch) and (lines > MAX_LINES or n > MAX_PARAMS):
+                            out[f"{rel}::{prefix}{ch.name}"] = f"{lines} lines, {n} parameters"
+                        walk(ch, f"{prefix}{ch.name}.")
+
+            walk(tree, "")
+    return out
+
+
+def test_functions_fit_on_a_screen() -> None:
+    """No function over 120 lines or with more than 12 parameters outside compiled kernels
+    (group parameters in typed values), except the short, named allow-list."""
+    found = function_limit_offenders()
+    new = {k: v for k, v in found.items() if k not in FUNCTION_LIMIT_ALLOWED
+           and k.split("::")[0] not in MODULE_LIMIT_ALLOWED}
+    assert not new, "over the function limits (split, or group parameters):\n" + "\n".join(
+        f"{k}: {v}" for k, v in sorted(new.items()))
+    stale = sorted(set(FUNCTION_LIMIT_ALLOWED) - set(found))
+    assert not stale, f"no longer over the limits, remove from the allow-list: {stale}"
+    assert len(FUNCTION_LIMIT_ALLOWED) <= 6
+
+
+def test_function_limit_check_finds_offenders(tmp_path: Path) -> None:
+    src = "def f(" + ", ".join(f"a{i}" for i in range(13)) + "):\n    return 1\n"
+    src += "def g():\n" + "    x = 1\n" * 121
+    src += "@njit\ndef k(" + ", ".join(f"b{i}" for i in range(20)) + "):\n    return 1\n"
+    src += "class C:\n    def m(self, " + ", ".join(f"c{i}" for i in range(12)) + "):\n"
+    src += "        return 1\n"
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "mod.py").write_text(src)
+    found = function_limit_offenders(("pkg",), base=tmp_path)
+    # f: 13 parameters, g: 122 lines; the kernel k and C.m (12 without self) pass
+    assert set(found) == {"pkg/mod.py::f", "pkg/mod.py::g"}, found
+
+
+def test_plan_verification_lives_in_the_core() -> None:
+    """The plan contract: only cellsvc.planning calls the between-pose check; the planning
+    entry point runs it for every planner (cellsvc.planning.verified), so the pipeline and
+    the placement add no check the library lacks."""
+    callers = []
+    for p in sorted(PKG.rglob("*.py")):
+        rel = p.relative_to(ROOT).as_posix()
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute | ast.Name):
+                name = node.func.attr if isinstance(node.func, ast.Attribute) else node.func.id
+                if name in ("check_plan", "repair_plan"):
+                    callers.append(rel)
+    assert set(callers) <= {"cellsvc/planning/__init__.py", "cellsvc/planning/fidelity.py"}, \
+        callers
+    tree = ast.parse((PKG / "planning" / "__init__.py").read_text())
+    run = next(f for f in tree.body if isinstance(f, ast.FunctionDef)
+               and f.name == "run_planner")
+    calls = {n.func.id for n in ast.walk(run) if isinstance(n, ast.Call)
+             and isinstance(n.func, ast.Name)}
+    assert "verified" in calls and "_auto" in calls
+    auto = next(f for f in tree.body if isinstance(f, ast.FunctionDef) and f.name == "_auto")
+    stage_calls = {n.func.id for n in ast.walk(auto) if isinstance(n, ast.Call)
+                   and isinstance(n.func, ast.Name)}
+    assert "run_planner" in stage_calls  # each stage through the contract

@@ -102,10 +102,9 @@ def search_plans(
     p: Principal = Depends(require("read")), s: Session = SESSION,
 ) -> Any:
     """Past plans of the workspace (jobs with an input snapshot), newest first."""
-    items, nxt = snapshot.search_plans(
-        s, p.workspace, cell=cell, robot=robot, product=product, workpiece=workpiece,
-        since=since, until=until, outcome=outcome, submitted_by=submitted_by, job_type=type,
-        limit=limit, cursor=cursor)
+    items, nxt = snapshot.search_plans(s, p.workspace, snapshot.PlanQuery(
+        cell=cell, robot=robot, product=product, workpiece=workpiece, since=since, until=until,
+        outcome=outcome, submitted_by=submitted_by, job_type=type, limit=limit, cursor=cursor))
     return {"items": items, "next_cursor": nxt}
 
 

@@ -14,6 +14,7 @@ import copy
 import functools
 import importlib.metadata
 import platform
+from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import and_, or_, select
@@ -200,15 +201,34 @@ def _summary(j: Job) -> dict[str, Any]:
                                                    for k in ("type", "message")}}
 
 
-def search_plans(
-    s: Session, workspace_id: str, *, cell: str | None = None, robot: str | None = None,
-    product: str | None = None, workpiece: str | None = None, since: float | None = None,
-    until: float | None = None, outcome: str | None = None, submitted_by: str | None = None,
-    job_type: str | None = None, limit: int = 50, cursor: str | None = None,
-) -> tuple[list[dict[str, Any]], str | None]:
-    """Past plans of a workspace, newest first. ``cell`` matches the cell resource id or the
-    cell's name, ``product`` the program or path name (prefix), ``submitted_by`` a token id
-    or token name."""
+@dataclass(frozen=True)
+class PlanQuery:
+    """A search over past plans: ``cell`` matches the cell resource id or the cell's name,
+    ``product`` the program or path name (prefix), ``workpiece`` the mesh sha256,
+    ``since``/``until`` the submission time (epoch s), ``outcome`` the job state,
+    ``submitted_by`` a token id or token name; ``limit`` and ``cursor`` page."""
+
+    cell: str | None = None
+    robot: str | None = None
+    product: str | None = None
+    workpiece: str | None = None
+    since: float | None = None
+    until: float | None = None
+    outcome: str | None = None
+    submitted_by: str | None = None
+    job_type: str | None = None
+    limit: int = 50
+    cursor: str | None = None
+
+
+def search_plans(s: Session, workspace_id: str, query: PlanQuery | None = None,
+                 **kw: Any) -> tuple[list[dict[str, Any]], str | None]:
+    """Past plans of a workspace, newest first (``query``: :class:`PlanQuery`, or its
+    fields as keywords)."""
+    q = query if query is not None else PlanQuery(**kw)
+    cell, robot, product, workpiece = q.cell, q.robot, q.product, q.workpiece
+    since, until, outcome, submitted_by = q.since, q.until, q.outcome, q.submitted_by
+    job_type, limit, cursor = q.job_type, q.limit, q.cursor
     stmt = (select(JobSnapshot, Job).join(Job, Job.id == JobSnapshot.job_id)
             .where(JobSnapshot.workspace_id == workspace_id))
     if cell:

@@ -12,7 +12,7 @@ f_p (4.4) is maximised with the surrogate optimiser of :mod:`cellsvc.placement.s
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -41,6 +41,7 @@ from cellsvc.planning.options import Q_DIST
 
 __all__ = [
     "THESIS_WEIGHTS",
+    "CommissionOptions",
     "CommissioningReport",
     "Evaluation",
     "Evaluator",
@@ -286,44 +287,78 @@ def _verified(cell: Cell, paths: list[ManufacturingPath], process: Any, opts: di
     return None, None
 
 
-def commission(cell: Cell, paths: list[ManufacturingPath], process: Any = None, *,
-               tcp_bounds: Any = None, tcp_frame: np.ndarray | None = None,
-               base_bounds: Any = None, base_variable: str = "base_xy", budget: int = 60,
-               seed: int = 0, workers: int = 1, evaluator: Evaluator | None = None,
-               map_grid: tuple[int, int] | None = (25, 25), map_budget: int = 2500,
-               out_dir: str | None = None,
-               q_dist: float = Q_DIST, q_min: Any = None, q_max: Any = None,
-               weights: tuple[float, float, float, float] = THESIS_WEIGHTS,
-               executable_bonus: float = 10.0) -> CommissioningReport:
+@dataclass(frozen=True)
+class CommissionOptions:
+    """What :func:`commission` searches and how (one typed value; ``commission``'s keywords
+    build it). ``tcp_bounds``/``tcp_frame``: the TCP search (tool on the flange);
+    ``base_bounds``/``base_variable``: the base search and the before/after maps
+    (``map_grid`` points each, at most ``map_budget`` objective evaluations per map);
+    ``budget``/``seed``/``workers``/``evaluator``: the optimiser; ``q_dist``/``q_min``/
+    ``q_max``/``weights``/``executable_bonus``: the objective; ``out_dir``: write the maps
+    (PNG) and commissioning.html there."""
+
+    tcp_bounds: Any = None
+    tcp_frame: np.ndarray | None = None
+    base_bounds: Any = None
+    base_variable: str = "base_xy"
+    budget: int = 60
+    seed: int = 0
+    workers: int = 1
+    evaluator: Evaluator | None = None
+    map_grid: tuple[int, int] | None = (25, 25)
+    map_budget: int = 2500
+    out_dir: str | None = None
+    q_dist: float = Q_DIST
+    q_min: Any = None
+    q_max: Any = None
+    weights: tuple[float, float, float, float] = THESIS_WEIGHTS
+    executable_bonus: float = 10.0
+
+    @classmethod
+    def parse(cls, options: dict[str, Any]) -> CommissionOptions:
+        known = {f.name for f in fields(cls)}
+        bad = sorted(set(options) - known)
+        if bad:
+            raise InvalidInput(f"unknown commissioning option {bad[0]!r}; known: "
+                               f"{sorted(known)}", field=bad[0])
+        return cls(**options)
+
+
+def commission(cell: Cell, paths: list[ManufacturingPath], process: Any = None,
+               options: CommissionOptions | None = None, **kw: Any) -> CommissioningReport:
     """Commission a product (paths) against a cell: executable as is? If not, propose a TCP
     change and a base change with which every path runs (checked by re-planning), with
-    before/after base maps (needs base_bounds; ``map_grid`` points each, at most
-    ``map_budget`` objective evaluations per map). ``out_dir``: write the maps (PNG) and
-    commissioning.html there."""
+    before/after base maps (needs base_bounds). ``options`` (or its fields as keywords):
+    :class:`CommissionOptions`."""
+    if options is not None and kw:
+        raise InvalidInput("give the options either as CommissionOptions or as keywords",
+                           field="options")
+    o = options if options is not None else CommissionOptions.parse(kw)
     cell, paths = _check(cell, paths)
+    map_grid, base_variable, base_bounds = o.map_grid, o.base_variable, o.base_bounds
     if map_grid is not None:
         if len(map_grid) != 2 or min(map_grid) < 2:
             raise InvalidInput("map_grid must be two sizes >= 2", field="map_grid")
-        if map_grid[0] * map_grid[1] > map_budget:
+        if map_grid[0] * map_grid[1] > o.map_budget:
             raise InvalidInput(f"map_grid {map_grid[0]}x{map_grid[1]} exceeds the map budget of "
-                               f"{map_budget} evaluations", field="map_grid")
-    popts = {"q_dist": q_dist, "q_min": q_min, "q_max": q_max}
-    oopts = {"q_dist": q_dist, "q_min": q_min, "q_max": q_max, "weights": weights,
-             "executable_bonus": executable_bonus}
+                               f"{o.map_budget} evaluations", field="map_grid")
+    popts = {"q_dist": o.q_dist, "q_min": o.q_min, "q_max": o.q_max}
+    oopts = {**popts, "weights": o.weights, "executable_bonus": o.executable_bonus}
+    mopts = {"grid": map_grid, "workers": o.workers, "base_variable": base_variable,
+             "q_dist": o.q_dist, "q_min": o.q_min, "q_max": o.q_max, "weights": o.weights}
     rows = _per_path(cell, paths, process, popts)
     rep = CommissioningReport(rows, all(r["executable"] for r in rows),
                               base_variable=base_variable)
     if map_grid is not None and base_bounds is not None:
         rep.maps["base_before"] = placement_map(cell, paths, over="base", bounds=base_bounds,
-                                                grid=map_grid, workers=workers,
-                                                base_variable=base_variable, q_dist=q_dist,
-                                                q_min=q_min, q_max=q_max, weights=weights)
+                                                **mopts)
     if rep.all_executable:
-        return _images(rep, out_dir, cell, base_variable)
-    common = {"budget": budget, "seed": seed, "workers": workers, "evaluator": evaluator}
+        return _images(rep, o.out_dir, cell, base_variable)
+    common = {"budget": o.budget, "seed": o.seed, "workers": o.workers,
+              "evaluator": o.evaluator}
     if tool_on_flange(cell):
-        var = Variable("tcp", tcp_frame)
-        res = optimize(cell, paths, var, bounds=tcp_bounds, **common, **oopts)
+        var = Variable("tcp", o.tcp_frame)
+        res = optimize(cell, paths, var, bounds=o.tcp_bounds, **common, **oopts)
         obj = PlacementObjective(cell, paths, var, **oopts)
         x, check = _verified(cell, paths, process, popts, obj, res.opt, var)
         rep.tcp_proposal = {"found": x is not None, "x": None if x is None else x.tolist(),
@@ -331,9 +366,7 @@ def commission(cell: Cell, paths: list[ManufacturingPath], process: Any = None, 
                             "verified_paths": check, "optimizer": res.opt.to_dict()}
         if x is not None and map_grid is not None and base_bounds is not None:
             rep.maps["base_after_tcp"] = placement_map(
-                var.apply(cell, x), paths, over="base", bounds=base_bounds, grid=map_grid,
-                workers=workers, base_variable=base_variable, q_dist=q_dist, q_min=q_min,
-                q_max=q_max, weights=weights)
+                var.apply(cell, x), paths, over="base", bounds=base_bounds, **mopts)
     if base_bounds is not None:
         var = Variable(base_variable)  # type: ignore[arg-type]
         res = optimize(cell, paths, var, bounds=base_bounds, **common, **oopts)
@@ -343,7 +376,7 @@ def commission(cell: Cell, paths: list[ManufacturingPath], process: Any = None, 
                              "x": None if x is None else x.tolist(),
                              "base": None if x is None else var.apply(cell, x).base.tolist(),
                              "verified_paths": check, "optimizer": res.opt.to_dict()}
-    return _images(rep, out_dir, cell, base_variable)
+    return _images(rep, o.out_dir, cell, base_variable)
 
 
 def _images(rep: CommissioningReport, out_dir: str | None, cell: Cell, base_variable: str

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import base64
 import html
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -103,6 +104,31 @@ def figures(plan: PlanResult, traj: TimedTrajectory | None, *, path: Manufacturi
     return out
 
 
+@dataclass(frozen=True)
+class ReportLimits:
+    """Joint position limits (rad / m) and the axis speed / acceleration limits the plots
+    compare against; None: the setup's (positions) or none drawn."""
+
+    q_min: np.ndarray | None = None
+    q_max: np.ndarray | None = None
+    v_max: np.ndarray | None = None
+    a_max: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class ReportScene:
+    """What the 3D viewer shows: the plan's ``setup`` (a PlanningSetup: cell, path, process
+    and joint limits), or ``cell`` and ``path``, or a prepared ``scene``; ``mesh`` the
+    workpiece."""
+
+    setup: Any = None
+    cell: Cell | None = None
+    path: ManufacturingPath | None = None
+    process: ProcessSpec | None = None
+    mesh: Any = None
+    scene: dict[str, Any] | None = None
+
+
 def build_report(
     *,
     title: str,
@@ -110,23 +136,20 @@ def build_report(
     plan: PlanResult,
     traj: TimedTrajectory | None = None,
     files: list[str] | None = None,
-    q_min: np.ndarray | None = None,
-    q_max: np.ndarray | None = None,
-    v_max: np.ndarray | None = None,
-    a_max: np.ndarray | None = None,
+    limits: ReportLimits | None = None,
     extra_images: list[tuple[str, bytes]] | None = None,
-    cell: Cell | None = None,
-    path: ManufacturingPath | None = None,
-    process: ProcessSpec | None = None,
-    mesh: Any = None,
-    scene: dict[str, Any] | None = None,
-    setup: Any = None,
+    where: ReportScene | None = None,
 ) -> str:
     """The report as one HTML document (viewer, plots and data inlined).
 
-    With the plan's ``setup`` (a PlanningSetup; or ``cell`` and ``path``, or a prepared
-    ``scene``) the report embeds the 3D viewer; the setup also supplies the path, process
-    and joint limits not given."""
+    With the plan's setup (``where``: :class:`ReportScene`) the report embeds the 3D viewer;
+    the setup also supplies the path, process and joint limits not given (``limits``:
+    :class:`ReportLimits`)."""
+    lim = limits or ReportLimits()
+    w = where or ReportScene()
+    setup, cell, path, process, mesh, scene = (w.setup, w.cell, w.path, w.process, w.mesh,
+                                               w.scene)
+    q_min, q_max, v_max, a_max = lim.q_min, lim.q_max, lim.v_max, lim.a_max
     from cellsvc.viewer import scene_data, scene_for, viewer_html
 
     if setup is not None:

@@ -91,10 +91,14 @@ def test_tighter_joint_limits_option() -> None:
     r = robot_model(KR8)
     q_min = r.q_min.copy()
     q_min[5] = np.deg2rad(0.0)  # forbid the negative A6 variants
-    res = plan(Cell(robot=KR8), path, q_min=q_min)
+    # the fast stage's own plans (the poses sample a joint-linear arc 2 cm apart: the plan
+    # contract of cellsvc.planning.plan refuses the chord deviation between them)
+    from cellsvc.planning.fast import plan_fast
+
+    res = plan_fast(Cell(robot=KR8), path, q_min=q_min)
     assert res.ok
     assert all(np.all(a[:, 5] >= 0) for a in [res.q, *res.alternatives])
-    assert res.report["algorithm1"]["n_continuous"] < plan(Cell(robot=KR8), path).report[
+    assert res.report["algorithm1"]["n_continuous"] < plan_fast(Cell(robot=KR8), path).report[
         "algorithm1"]["n_continuous"]
 
 

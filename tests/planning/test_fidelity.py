@@ -12,6 +12,8 @@ from cellsvc.kinematics import CellKinematics
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec, Tool
 from cellsvc.model.process import PRESET_NAMES
 from cellsvc.planning import fidelity, plan
+from cellsvc.planning.graph import plan_graph
+from cellsvc.planning.optimal import plan_optimal
 from cellsvc.scenarios.drawing import table_5_1_process
 from cellsvc.scenarios.spraying import table_5_2_process
 from cellsvc.transforms import make_transform, rot_y
@@ -71,7 +73,7 @@ def test_graph_swing_on_generated_surface_is_repaired(saddle_line: Manufacturing
                 tool=Tool(name="pen", tcp=make_transform(rot_y(np.pi / 2), [0.15, 0.06, 0])),
                 workpiece_pose=make_transform(None, [0.7, 0.0, 0.1]))
     proc = ProcessSpec.preset("trimming")
-    res = plan(cell, saddle_line, proc, planner="graph")
+    res = plan_graph(cell, saddle_line, proc)
     assert res.ok, res.failure
     before = _tcp_deviation_between_poses(cell, saddle_line, res.q)
     assert np.abs(before).max() > 1.5e-4  # the swing is real (independent measure)
@@ -99,7 +101,7 @@ def test_unrepairable_swing_is_refused_with_span_and_component(
                 tool=Tool(name="pen", tcp=make_transform(None, [0, 0, 0.15])),
                 workpiece_pose=make_transform(None, [0.85, 0.0, -0.2]))
     proc = ProcessSpec.preset("drawing")
-    res = plan(cell, saddle_line, proc, planner="graph")
+    res = plan_graph(cell, saddle_line, proc)
     assert res.ok, res.failure
     assert np.abs(_tcp_deviation_between_poses(cell, saddle_line, res.q)).max() > 2e-3
     res2, _, figs = fidelity.check_plan(cell, saddle_line, proc, res)
@@ -115,8 +117,8 @@ def test_deviation_rate_cap_drops_jumping_edges(saddle_line: ManufacturingPath) 
                 tool=Tool(name="pen", tcp=make_transform(rot_y(np.pi / 2), [0.15, 0.06, 0])),
                 workpiece_pose=make_transform(None, [0.7, 0.0, 0.1]))
     proc = ProcessSpec.preset("trimming")
-    free = plan(cell, saddle_line, proc, planner="graph")
-    capped = plan(cell, saddle_line, proc, planner="graph", max_deviation_rate=1e-3)
+    free = plan_graph(cell, saddle_line, proc)
+    capped = plan_graph(cell, saddle_line, proc, max_deviation_rate=1e-3)
     assert np.abs(np.diff(free.deviations, axis=0)).max() > 0.05  # a 5 deg tilt step
     if capped.ok:  # the cap (1 mrad per m) leaves only constant deviations
         assert np.abs(np.diff(capped.deviations, axis=0)).max() < 1e-9
@@ -175,7 +177,9 @@ def test_drawing_preset_plans_the_drawing_scenario_with_the_box() -> None:
 
     scn = drawing_scenario(n_poses=120)
     proc = ProcessSpec.preset("drawing")
-    res = plan(scn.cell, scn.path, "drawing", planner="optimal", max_starts=2)
+    # the optimal stage's own plan (cellsvc.planning.plan would also check it between the
+    # poses: see tests/planning/test_plan_contract.py)
+    res = plan_optimal(scn.cell, scn.path, "drawing", max_starts=2)
     assert res.ok, res.failure
     cell = scn.cell
     r = CellKinematics(cell).robot
@@ -219,8 +223,8 @@ def test_graph_seeded_optimal_planner_starts_from_the_graph_solution() -> None:
     from cellsvc.scenarios.drawing import drawing_scenario
 
     scn = drawing_scenario(n_poses=60)
-    res = plan(scn.cell, scn.path, scn.process, planner="optimal", max_starts=1,
-               graph_seed=True, keep_paths=True, **scn.options)
+    res = plan_optimal(scn.cell, scn.path, scn.process, max_starts=1,
+                       graph_seed=True, keep_paths=True, **scn.options)
     assert res.report["graph_seed"]["ok"] and res.ok, res.failure
     assert len(res.starts) == 2 and res.starts[0]["ok"]  # the seeded start + the plain one
     # the seeded start is the graph's first node: pose 0 within the Tab. 5.1 bands
@@ -230,7 +234,7 @@ def test_graph_seeded_optimal_planner_starts_from_the_graph_solution() -> None:
     seeded_path = res.report["paths"][0]
     assert len(seeded_path) == len(scn.path)
     with pytest.raises(Exception) as e:
-        plan(scn.cell, scn.path, scn.process, planner="optimal", seed_path=seeded_path[:5])
+        plan_optimal(scn.cell, scn.path, scn.process, seed_path=seeded_path[:5])
     assert getattr(e.value, "field", None) == "seed_path"
 
 

@@ -160,11 +160,11 @@ def test_engines_plan_the_same_series(scenario: str, collision: bool) -> None:
 def test_planning_is_independent_of_workers(engine: str) -> None:
     """workers=2: forked workers inherit the context (compiled) or build their own
     (reference); the plan is the one of workers=1 either way."""
-    from cellsvc.planning import plan
+    from cellsvc.planning.optimal import plan_optimal
 
     scn = _scenario("drawing", 64)
-    res = [plan(scn.cell, scn.path, scn.process, planner="optimal", max_starts=3,
-                workers=w, engine=engine, **scn.options) for w in (1, 2)]
+    res = [plan_optimal(scn.cell, scn.path, scn.process, max_starts=3, workers=w,
+                        engine=engine, **scn.options) for w in (1, 2)]
     assert res[0].ok and res[1].ok
     np.testing.assert_array_equal(res[0].q, res[1].q)
     assert res[0].report["cost"] == res[1].report["cost"]

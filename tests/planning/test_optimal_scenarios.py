@@ -15,7 +15,6 @@ from cellsvc.errors import InvalidInput
 from cellsvc.kinematics import CellKinematics
 from cellsvc.model import ManufacturingPath
 from cellsvc.model.cell import Box, CollisionObject, Cylinder, MeshShape
-from cellsvc.planning import plan
 from cellsvc.planning.optimal import plan_optimal
 from cellsvc.scenarios.drawing import drawing_scenario
 from cellsvc.scenarios.spraying import spraying_scenario
@@ -99,8 +98,9 @@ def _collisions_fcl(scn, Q: np.ndarray, step: float, robot_vs: bool = True,
 @pytest.fixture(scope="module")
 def drawing():
     scn = drawing_scenario(n_poses=150)
-    res = plan(scn.cell, scn.path, scn.process, planner="optimal", max_starts=3,
-               **scn.options)
+    # the optimal stage's own plan at the poses (the plan contract of cellsvc.planning.plan
+    # is tested in test_plan_contract.py)
+    res = plan_optimal(scn.cell, scn.path, scn.process, max_starts=3, **scn.options)
     return scn, res
 
 

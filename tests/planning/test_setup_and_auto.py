@@ -50,7 +50,15 @@ def test_setup_carries_the_compiled_inputs_and_both_call_forms_agree() -> None:
                        setup.machine.fk(np.zeros(6)))
     a = plan(setup, FastOptions())
     b = plan(cell, path, "drawing", planner="fast")
-    assert a.ok and b.ok and np.array_equal(a.q, b.q)
+    # both forms give the same plan and the same verdict of the plan contract: the poses are
+    # 27 mm apart on an arc, the joint motion between them leaves the chord by 0.3 mm
+    # (> the drawing preset's 0.1 mm), too many spans to densify within the growth budget
+    from cellsvc.planning.fast import plan_fast_setup
+
+    assert plan_fast_setup(setup, FastOptions()).ok  # the fast stage itself plans it
+    assert a.ok == b.ok and np.array_equal(a.q, b.q)
+    assert not a.ok and a.failure.to_dict() == b.failure.to_dict()
+    assert a.failure.constraint.startswith("between_poses")
     # Tighter limits give a derived setup whose IK honours them (cached, same value back).
     lo = np.asarray(setup.q_min).copy()
     lo[0] = np.deg2rad(5.0)
