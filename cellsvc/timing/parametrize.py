@@ -277,6 +277,9 @@ def _joint_path(plan_or_q: Any) -> tuple[np.ndarray, str]:
 def _job_from_setup(setup: Any, plan: Any, o: TimingOptions) -> _Job:
     """Resolve the inputs from the job's setup (nothing is rebuilt or re-coerced)."""
     q, qname = _joint_path(plan)
+    planned = getattr(plan, "path", None)  # densified by the plan contract
+    if planned is not None and len(setup.path) != len(q):
+        setup = setup.with_path(planned)
     return _resolve(q, qname, setup.kin, setup.cell.home, setup.path, setup.process, o,
                     setup.q_dist)
 

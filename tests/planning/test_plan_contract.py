@@ -93,3 +93,19 @@ def test_a_single_planner_is_refused_by_the_same_check(line):
     f = res.failure
     assert f.reason == "tolerance" and f.constraint.startswith("between_poses")
     assert f.details["span"][1] == f.details["span"][0] + 1
+
+
+def test_a_densified_plan_is_timed_on_its_path(line):
+    """The densified plan carries its path: both timing call forms take it."""
+    from cellsvc.planning import build_setup
+    from cellsvc.planning.options import AutoOptions
+    from cellsvc.timing import TimingOptions, time_parametrize
+
+    cell = _cell((0.8, 0.1, -0.25))
+    setup = build_setup(cell, line, "drawing")
+    res = plan(setup, AutoOptions.parse({"optimal": {"max_starts": 2}}))
+    assert res.ok and res.path is not None and len(res.q) > len(line)
+    a = time_parametrize(setup, res, TimingOptions())
+    b = time_parametrize(res, cell=cell, path=line, process="drawing")
+    # (the original path would have 42 poses for 70 rows: InvalidInput before issue 24)
+    assert a.duration > 0 and abs(a.duration - b.duration) <= 0.05 * a.duration
