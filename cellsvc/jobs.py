@@ -21,6 +21,7 @@ from cellsvc.naming import safe_name
 from cellsvc.pipeline import MeshInput, PatternInput, PipelineSpec, ProjectionInput
 from cellsvc.queue.registry import register, submission_model, validation_error
 from cellsvc.settings import get_settings
+from postprocessors.options import check_target_options
 
 if TYPE_CHECKING:
     from cellsvc.placement import PlacementObjective
@@ -147,7 +148,8 @@ class PipelineJob(PipelineSpec):
     """The pipeline as a job: PipelineSpec with its free-form options bounded."""
 
     planner_options: BoundedOptions = Field(default_factory=dict)
-    target_options: dict[str, BoundedOptions] = Field(default_factory=dict, max_length=8)
+    target_options: Annotated[dict[str, BoundedOptions], AfterValidator(
+        check_target_options)] = Field(default_factory=dict, max_length=8)
     workpiece: _bounded(MeshInput) | None = None  # type: ignore[valid-type]
     pattern: _bounded(PatternInput) | None = None  # type: ignore[valid-type]
     projection: _bounded(ProjectionInput) = Field(  # type: ignore[valid-type]

@@ -14,15 +14,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from cellsvc import __version__
 from cellsvc.errors import InvalidInput
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.validation import XmlText
+from postprocessors.options import check_target_options
 
 Progress = Callable[[float, str], None]
 
@@ -107,6 +108,11 @@ class ProgramName(str):
             _check_program_name, core_schema.str_schema(min_length=1, max_length=64))
 
 
+# Per target its typed options (postprocessors.options), checked wherever the field goes
+# (the job's submission model copies the field with its validator).
+TargetOptions = Annotated[dict[str, dict[str, Any]], AfterValidator(check_target_options)]
+
+
 class PipelineSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
 
@@ -125,17 +131,10 @@ class PipelineSpec(BaseModel):
     )
     # per target its typed options (postprocessors.options: KrlOptions, SunriseOptions, ...),
     # checked at submission; kept as given (the plan hash is over the given values)
-    target_options: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    target_options: TargetOptions = Field(default_factory=dict)
     # Pose x tool-spin feasibility map in the report (what integrators look at first).
     feasibility_map: bool = True
     seed: int = 0
-
-    @field_validator("target_options")
-    @classmethod
-    def _target_options(cls, v: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
-        from postprocessors.options import check_target_options
-
-        return check_target_options(v)
 
     @model_validator(mode="after")
     def _source(self) -> PipelineSpec:
