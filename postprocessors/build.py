@@ -67,10 +67,11 @@ def stop_reasons(thinned: Thinned, approximate: bool) -> list[Reason]:
 
 
 def blocks_of(thinned: Thinned, *, form: str, targets: Callable[[int], Target],
-              speeds: list[Speed], reasons: list[Reason], point_name: Callable[[int], str]
-              ) -> tuple[Block, ...]:
+              speeds: list[Speed], reasons: list[Reason],
+              point_name: Callable[[int, int], str]) -> tuple[Block, ...]:
     """The model's blocks from the thinned plan: one per trajectory segment, the timed moves
-    (``targets(point index)``, ``speeds``/``reasons`` in move order) and the waits."""
+    (``targets(point index)``, ``speeds``/``reasons`` in move order, ``point_name(point
+    index, move number)``) and the waits."""
     out: list[Block] = []
     k = 0
     for b in thinned.blocks:
@@ -80,7 +81,7 @@ def blocks_of(thinned: Thinned, *, form: str, targets: Callable[[int], Target],
                 items.append(Wait(float(it.seconds)))
                 continue
             r = reasons[k]
-            items.append(Move(point_name(it.point), targets(it.point), form, speeds[k],
+            items.append(Move(point_name(it.point, k + 1), targets(it.point), form, speeds[k],
                               r == "blend", r, float(it.t_plan),
                               int(thinned.knots[it.point])))
             k += 1

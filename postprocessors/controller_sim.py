@@ -327,27 +327,35 @@ def sunrise_groups(program: Program) -> tuple[list[int], list[bool]]:
     before the next wait) and at every wait and the end (sent with ``move``, a stop)."""
     d = program.dialect
     assert isinstance(d, SunriseDialect)
-    items = [it for it in program.items() if isinstance(it, (Move, Wait))]
+    is_move = [isinstance(it, Move) for it in program.items() if isinstance(it, (Move, Wait))]
+    return sunrise_stops(is_move, spline_points=d.spline_points, blending_rel=d.blending_rel,
+                         spline=d.spline)
+
+
+def sunrise_stops(is_move: list[bool], *, spline_points: int, blending_rel: float,
+                  spline: bool) -> tuple[list[int], list[bool]]:
+    """:func:`sunrise_groups` on the sequence of items (True a move, False a wait)."""
     groups: list[int] = []
     approx: list[bool] = []
     group, pending = 0, 0
+    blend = blending_rel > 0.0
 
     def flush(more: bool) -> None:
         nonlocal group, pending
         if pending:
-            approx[-1] = bool(more and d.blending_rel > 0.0)
+            approx[-1] = bool(more and blend)
             group += 1
             pending = 0
 
-    for i, it in enumerate(items):
-        if isinstance(it, Move):
+    n = len(is_move)
+    for i, mv in enumerate(is_move):
+        if mv:
             groups.append(group)
             # inside a spline every point is passed through; in a batch only with blending
-            approx.append(d.spline or d.blending_rel > 0.0)
+            approx.append(spline or blend)
             pending += 1
-            if pending >= d.spline_points:
-                nxt = next((x for x in items[i + 1:]), None)
-                flush(isinstance(nxt, Move))
+            if pending >= spline_points:
+                flush(i + 1 < n and is_move[i + 1])
         else:
             flush(False)
     flush(False)

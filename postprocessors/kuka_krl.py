@@ -326,7 +326,7 @@ def build_krl(traj: TimedTrajectory, cell: Cell, name: str, opts: KrlOptions,
         speeds = _cartesian_speeds(Hs, plan_moves)
         targets = _cartesian_targets(data, thinned, Hs)
     blocks = blocks_of(thinned, form=motion, targets=targets, speeds=speeds, reasons=reasons,
-                       point_name=lambda i: f"XP{i}")
+                       point_name=lambda i, k: f"XP{i}")
     tool, base = tool_base(cell, ctrl, opts.tool_index if "tool_index" in opts.model_fields_set
                            else cell.tool.controller_index,
                            opts.base_index if "base_index" in opts.model_fields_set

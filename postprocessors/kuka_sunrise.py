@@ -39,6 +39,7 @@ from postprocessors._common import (
 )
 from postprocessors._common import Move as PlanMove
 from postprocessors.build import blocks_of
+from postprocessors.controller_sim import sunrise_stops
 from postprocessors.options import SunriseOptions, parse_options, split_context
 from postprocessors.program import (
     JointSpeed,
@@ -134,9 +135,16 @@ def build_sunrise(traj: TimedTrajectory, cell: Cell, name: str, opts: SunriseOpt
     # radians as written (8 decimals): the values the controller and a parser read
     rad_w = [tuple(float(v) + 0.0 for v in (fmt % tuple(r)).split(", ")) for r in rad.tolist()]
     moves = [it for b in thinned.blocks for it in b.items if isinstance(it, PlanMove)]
+    # each move's approximation as the generated run() sends it (spline groups, waits)
+    _, approx = sunrise_stops([isinstance(it, PlanMove) for b in thinned.blocks
+                               for it in b.items], spline_points=int(opts.spline_points),
+                              blending_rel=_q(opts.blending_rel, 4),
+                              spline=opts.motion == "spline")
+    # Sunrise has no point names: moves are numbered M1, M2, ... in execution order
     blocks = blocks_of(thinned, form="ptp", targets=lambda i: JointTarget(rad_w[i]),
                        speeds=[JointSpeed(float(m.pct)) for m in moves],
-                       reasons=["blend"] * len(moves), point_name=lambda i: "")
+                       reasons=["blend" if a else "before_wait" for a in approx],
+                       point_name=lambda i, k: f"M{k}")
     tool = _tool(cell, opts, data.report)
     n_rows = 1 + sum(1 + len(b.items) for b in thinned.blocks)
     storage = opts.points
@@ -160,46 +168,10 @@ def build_sunrise(traj: TimedTrajectory, cell: Cell, name: str, opts: SunriseOpt
                          f"{thinned.replay_duration:.3f} s"))
     home = tuple(_q(v, 8) for v in deg_to_rad(thinned.home).tolist())
     program = Program("kuka_sunrise", java_identifier(name), tuple(data.axis_names), 7,
-                      JointTarget(home), JointTarget(rad_w[0]), _numbered(blocks), tool, None,
+                      JointTarget(home), JointTarget(rad_w[0]), blocks, tool, None,
                       dialect, header)
     unsupported_items(program, "kuka_sunrise")
-    return _with_stops(program), data, thinned
-
-
-def _numbered(blocks: tuple[Any, ...]) -> tuple[Any, ...]:
-    """Sunrise has no point names: moves are numbered M1, M2, ... in execution order."""
-    from dataclasses import replace
-
-    out, k = [], 0
-    for b in blocks:
-        items = []
-        for it in b.items:
-            if isinstance(it, Move):
-                k += 1
-                it = replace(it, point=f"M{k}")
-            items.append(it)
-        out.append(replace(b, items=tuple(items)))
-    return tuple(out)
-
-
-def _with_stops(program: Program) -> Program:
-    """Each move's approximation as the generated run() sends it (spline groups, waits)."""
-    from dataclasses import replace
-
-    from postprocessors.controller_sim import sunrise_groups
-
-    _, approx = sunrise_groups(program)
-    it_a = iter(approx)
-    blocks = []
-    for b in program.blocks:
-        items = []
-        for it in b.items:
-            if isinstance(it, Move):
-                ap = next(it_a)
-                it = replace(it, approximate=ap, reason="blend" if ap else "before_wait")
-            items.append(it)
-        blocks.append(replace(b, items=tuple(items)))
-    return replace(program, blocks=tuple(blocks))
+    return program, data, thinned
 
 
 def _tool(cell: Cell, opts: SunriseOptions, report: dict[str, Any]) -> ToolSelection | None:
