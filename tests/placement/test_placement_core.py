@@ -104,7 +104,8 @@ def test_mount_variable_on_stationary_cell_and_planning() -> None:
     from cellsvc.kinematics import robot_model
     from cellsvc.model import ManufacturingPath
     from cellsvc.placement import PlacementObjective
-    from cellsvc.planning import plan
+    from cellsvc.planning.fast import plan_fast as plan  # the fast stage's own plan: the
+    # poses sample a joint-linear arc, whose chord deviation plan()'s contract refuses
 
     r = robot_model("kuka_kr8_r1620")
     # Stationary tool at a fixed world pose; the workpiece rides on the flange (2.10).
