@@ -55,7 +55,13 @@ def test_tcp_optimiser_makes_all_contours_executable(paths150: list) -> None:
     after = [plan(res.cell, p, q_min=LIMITS[0]) for p in paths150]
     assert all(r.ok for r in after), [r.failure for r in after if not r.ok][:2]
     for r, p in zip(after, paths150, strict=True):
-        H = robot_model("kuka_kr8_r1620").fk_batch(r.q)
+        # the plan contract may have densified the path between the poses: the rows of the
+        # input poses (original_index >= 0) reach them exactly
+        q = r.q
+        if r.path is not None:
+            orig = np.asarray(r.report["original_index"])
+            q = r.q[orig >= 0]
+        H = robot_model("kuka_kr8_r1620").fk_batch(q)
         from cellsvc.kinematics import CellKinematics
 
         assert np.abs(CellKinematics(res.cell).flange_targets(p.poses) - H).max() < 1e-8
