@@ -6,8 +6,9 @@ converts a :class:`TimedTrajectory` (model joint values, SI) with the robot mode
 that works in controller units (degrees for revolute axes, millimetres for linear axes).
 
 :func:`thin` picks which knots become controller points and :func:`build_program` turns the
-kept knots into a target-neutral program model (blocks per trajectory segment, moves with a
-speed percentage, waits) that the KRL and Sunrise writers format.
+kept knots into blocks per trajectory segment (moves with a speed percentage, waits: a
+:class:`Thinned`), from which :mod:`postprocessors.build` and the dialects' builders make
+the immutable program model (:mod:`postprocessors.program`).
 
 Speed rule (thesis Remark 4; the per-target approach of visose/Robots' KRL post): between two
 kept points the controller's synchronous joint interpolation is led by the joint with the

@@ -24,6 +24,10 @@ E6POS of the TCP in the workpiece frame with the S/T bits of the planned joint s
 ``$VEL.CP`` in m/s, ``$VEL.ORI1/2`` in deg/s). Joint-speed percentages are whole percent
 (``$VEL_AXIS`` is an INT on KSS 8), rounded down on process moves and then fitted against the
 controller model (:mod:`postprocessors.controller_sim`), which also judges the result.
+
+:func:`build_krl` makes the program model (:mod:`postprocessors.program`) and decides
+everything; :func:`emit_krl` only spells it; :func:`postprocessors.parsers.parse_krl_program`
+reads the files back into the same value.
 """
 
 from __future__ import annotations
