@@ -4,6 +4,8 @@
 - refuses a path or query string with control characters (``%00``, CR, LF) with a 422
   problem naming the parameter: PostgreSQL cannot compare text with NUL (that was a 500);
 - answers ``HEAD`` wherever ``GET`` exists (the GET handler runs, its body is dropped);
+- runs the request with local file access off (``cellsvc.files``): a cell or job naming a
+  path of the host is refused at creation and submission;
 - turns an unhandled exception into a 500 problem *without* re-raising it, so the server
   keeps the keep-alive connection (Starlette's error middleware re-raises, and uvicorn then
   closes the connection).
@@ -24,6 +26,7 @@ from urllib.parse import parse_qsl
 from cellsvc.api.deps import INVALID_TOKEN, UNAUTHORIZED, bearer_token, resolve_token
 from cellsvc.api.limits import ASGIApp, Message, Receive, Scope, Send
 from cellsvc.api.problems import TITLES, is_db_unavailable
+from cellsvc.files import no_local_files
 from cellsvc.validation import CONTROL_CHARS as _CONTROL
 
 log = logging.getLogger("cellsvc.api")
@@ -87,7 +90,10 @@ class EdgeMiddleware:
             await send(msg)
 
         try:
-            await self.app(scope, receive, wrapped)
+            # Request input names stored resources, never files of the API host (the
+            # context is copied into the thread pool that runs the sync routes).
+            with no_local_files():
+                await self.app(scope, receive, wrapped)
         except Exception as exc:
             if started:
                 raise  # half a response is out: only closing the connection is honest

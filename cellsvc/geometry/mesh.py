@@ -25,6 +25,7 @@ import numpy as np
 import trimesh
 
 from cellsvc.errors import InvalidInput
+from cellsvc.files import check_local_file
 from cellsvc.units import LENGTH_UNITS
 
 MAX_FACES = 2_000_000
@@ -82,6 +83,7 @@ def _read(source: Any, file_type: str | None, step_tol: float = DEFAULT_STEP_TOL
                 return step_to_mesh(bytes(source), step_tol)
             loaded = trimesh.load(io.BytesIO(bytes(source)), file_type=file_type, **kw)
         elif isinstance(source, (str, os.PathLike)):
+            check_local_file("mesh", "a mesh file path")
             p = Path(source)
             try:
                 exists = p.is_file()

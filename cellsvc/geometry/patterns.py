@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellsvc.errors import InvalidInput
+from cellsvc.files import check_local_file
 from cellsvc.units import LENGTH_UNITS
 
 FloatArray = NDArray[np.float64]
@@ -374,6 +375,7 @@ def load_pattern(
         elif st.startswith(("{", "[")):
             kind, text = "json", s
         else:
+            check_local_file("pattern", "a pattern file path")
             p = Path(s)
             if not p.is_file():
                 raise InvalidInput(f"pattern file {s[:200]!r} does not exist", field="pattern")

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from cellsvc.errors import InvalidInput
+from cellsvc.files import check_local_file, local_files_allowed
 from cellsvc.model.path import MAX_PATH_POSES, ManufacturingPath, Segment
 from cellsvc.transforms import make_transform, quat_to_matrix
 from cellsvc.units import LENGTH_UNITS, kuka_frame_to_matrix
@@ -44,8 +45,11 @@ _LEN = {u: LENGTH_UNITS[u] for u in ("m", "mm")}  # pose files: m or mm (cellsvc
 def _read_text(source: Any) -> tuple[str, str | None]:
     if isinstance(source, (bytes, bytearray)):
         return bytes(source).decode("utf-8", errors="replace"), None
+    if isinstance(source, os.PathLike):
+        check_local_file("poses", "a pose file path")
     if isinstance(source, os.PathLike) or (isinstance(source, str) and "\n" not in source
-                                           and len(source) < 4096):
+                                           and len(source) < 4096
+                                           and local_files_allowed()):
         p = Path(source)
         try:
             is_file = p.is_file()

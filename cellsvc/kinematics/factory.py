@@ -11,6 +11,7 @@ import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
 from cellsvc.errors import InvalidInput
+from cellsvc.files import check_local_file
 from cellsvc.kinematics.builtins import (
     BUILTIN_NAMES,
     IIWA_D_BS,
@@ -245,12 +246,16 @@ def robot_model(spec: str | Path | RobotSpec | dict[str, Any]) -> RobotModel:
             parsed = _SPEC_ADAPTER.validate_python(spec)
         except ValidationError as exc:
             raise InvalidInput(f"robot spec invalid: {exc.errors()[0]['msg']}",
-                               field="robot", details=json.loads(exc.json())) from exc
+                               field="robot", details={"errors": exc.errors(
+                                   include_url=False, include_input=False,
+                                   include_context=False)}) from None
         return robot_model(parsed)
     if isinstance(spec, str) and spec in BUILTIN_NAMES:
         return _builtin(spec)
     if isinstance(spec, str | Path):
         p = Path(spec)
+        if p.suffix.lower() in (".urdf", ".json"):
+            check_local_file("robot", "a robot file path")  # before even probing it
         if p.suffix.lower() in (".urdf", ".json") and p.is_file():
             if p.suffix.lower() == ".json":
                 try:

@@ -17,6 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from cellsvc.errors import InvalidInput
+from cellsvc.files import check_local_file
 from cellsvc.model._types import Transform, Vector
 from cellsvc.model.robot import BUILTIN_DOF, BuiltinRobotSpec, DHRobotSpec, RobotSpec
 from cellsvc.validation import MAX_JOINT_ACCEL, MAX_JOINT_JERK, MAX_JOINT_SPEED, check_bounded
@@ -180,6 +181,8 @@ class Cell(BaseModel):
                 raise InvalidInput(f"unknown robot {r!r}; built-in robots: "
                                    f"{sorted(BUILTIN_DOF)} (or a DH/URDF robot spec, or a "
                                    ".urdf/.json file)", field="robot")
+            else:  # a file of this host: the library's user may, a service tenant may not
+                check_local_file("robot", "a robot file path")
         elif isinstance(r, BuiltinRobotSpec):
             if r.name not in BUILTIN_DOF:
                 raise InvalidInput(f"unknown built-in robot {r.name!r}; choose from "

@@ -12,6 +12,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from cellsvc.errors import InvalidInput
+from cellsvc.files import local_files_allowed, urdf_file_references
 from cellsvc.model._types import Transform
 from cellsvc.validation import (
     MAX_JOINT_ACCEL,
@@ -95,6 +96,11 @@ class URDFRobotSpec(BaseModel):
             check_xml(v, "urdf")  # XXE/entity bombs refused at creation, not in the job
         except InvalidInput as exc:
             raise ValueError(exc.message.removeprefix("urdf: ")) from None
+        if not local_files_allowed() and urdf_file_references(v):
+            # package://, file:// and paths resolve on the host that loads the URDF
+            raise ValueError("URDF names mesh files (filename=...); the service reads no "
+                             "files of its host: remove the <mesh> elements (collision "
+                             "geometry is the robot's capsules)")
         return v
 
     @model_validator(mode="after")

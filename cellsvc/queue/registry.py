@@ -67,6 +67,29 @@ def submission_model(model: type[BaseModel], optional: Iterable[str]) -> type[Ba
                         **fields)
 
 
+def _located(model: type[BaseModel], payload: dict[str, object],
+             exc: InvalidInput) -> InvalidInput:
+    """An InvalidInput raised by a nested model's validator names the field relative to
+    that model (``robot``); find the payload field it came from (``payload.cell.robot``)."""
+    from pydantic import TypeAdapter
+
+    for name, f in model.model_fields.items():
+        if name not in payload:
+            continue
+        try:
+            TypeAdapter(f.annotation).validate_python(payload[name])
+        except InvalidInput as inner:
+            sub = f"payload.{name}" + (f".{inner.field}" if inner.field else "")
+            msg = inner.message.removeprefix(f"{inner.field}: ") if inner.field else \
+                inner.message
+            msg = msg if msg.startswith(sub) else f"{sub}: {msg}"
+            return InvalidInput(msg, field=sub, details=inner.details)
+        except (ValidationError, TypeError, ValueError):
+            continue
+    return InvalidInput(exc.message, field=f"payload.{exc.field}" if exc.field else "payload",
+                        details=exc.details)
+
+
 @dataclass(frozen=True)
 class HandlerSpec(Generic[P]):
     job_type: str
@@ -91,6 +114,8 @@ class HandlerSpec(Generic[P]):
             return self.payload.model_validate(payload)
         except ValidationError as exc:
             raise validation_error(exc, prefix="payload.") from None
+        except InvalidInput as exc:
+            raise _located(self.payload, payload, exc) from None
 
     def check_submission(self, payload: dict[str, object], roles: set[str]) -> None:
         self.parse(payload)

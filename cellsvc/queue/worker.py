@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 from pydantic import BaseModel
 
 from cellsvc.errors import CellsvcError
+from cellsvc.files import no_local_files
 from cellsvc.queue.context import (
     JobCancelled,
     JobContext,
@@ -56,6 +57,17 @@ def _jsonable(result: object) -> JsonObject:
     # Round-trip: what is stored is exactly what a client will read back.
     out: JsonObject = json.loads(json.dumps(result, allow_nan=False))
     return out
+
+
+def without_inputs(v: object) -> object:
+    """Error details without pydantic's ``input`` values: an error must not carry back what
+    the input pointed at (a file's content read by a core function, another tenant's
+    data); the field and the message say what is wrong."""
+    if isinstance(v, dict):
+        return {k: without_inputs(x) for k, x in v.items() if k not in ("input", "ctx")}
+    if isinstance(v, list):
+        return [without_inputs(x) for x in v]
+    return v
 
 
 class Worker:
@@ -108,7 +120,8 @@ class Worker:
         outcome: Outcome
         ctx: JobContext | None = None
         try:
-            with lease:
+            # A job's input names stored resources, never files of this host.
+            with lease, no_local_files():
                 try:
                     spec = get_handler(job.type)
                     ctx = JobContext(self, job, lease)
@@ -149,7 +162,7 @@ class Worker:
         if isinstance(exc, CellsvcError):
             err = dict(exc.to_dict())
             err.setdefault("field", None)
-            err.setdefault("details", None)
+            err["details"] = without_inputs(err.get("details"))
         elif isinstance(exc, OverflowError | MemoryError):
             # No input field is known this deep in the core; the payload as a whole.
             err = {"type": type(exc).__name__, "field": "payload",
