@@ -23,6 +23,13 @@ class Settings(BaseSettings):
     api_workers: int = Field(default=1, ge=1, le=64, description="API processes (serve)")
     max_body_bytes: int = Field(default=10_000_000, gt=0, description="JSON request bodies")
     max_upload_bytes: int = Field(default=100_000_000, gt=0, description="mesh uploads")
+    # Uploads over this size are parsed in a child process under an address-space cap
+    # (cellsvc.api.uploads): the API process never holds a parsed mesh.
+    upload_inprocess_bytes: int = Field(default=2_000_000, ge=0, description="uploads up to "
+                                        "this size are checked in the API process")
+    upload_check_memory_mb: int = Field(default=1536, ge=256, description="address-space "
+                                        "cap of the mesh-check child process, MiB")
+    upload_check_timeout_s: float = Field(default=300.0, gt=0)
     lease_seconds: float = Field(default=30.0, gt=0, description="job lease; renewed by heartbeat")
     worker_concurrency: int = Field(default=1, ge=1, le=256)
     poll_interval_s: float = Field(default=0.5, gt=0, description="idle poll of the queue")

@@ -5,6 +5,7 @@ stored normalised (``model_dump(mode="json")``)."""
 from __future__ import annotations
 
 import json
+import os
 from typing import Annotated, Any
 
 from fastapi import (
@@ -260,83 +261,114 @@ def check_mesh_upload(data: bytes, file_type: str, units: str) -> dict[str, Any]
     return check_upload(data, file_type, units)
 
 
-def _read_upload(file: UploadFile, units: str) -> tuple[bytes, str, dict[str, Any]]:
+def _ext(name: str) -> str:
+    return name.rsplit(".", 1)[-1].lower() if "." in name else ""
+
+
+def _settings(request: Request) -> Any:
+    return request.app.state.settings
+
+
+def _store_upload(s: Session, p: Principal, request: Request, file: UploadFile, units: str,
+                  chordal_tolerance_mm: float) -> dict[str, Any]:
+    """Spool, check (bounded memory, cellsvc.api.uploads) and store an upload in chunks,
+    within the workspace's artifact quota. Returns the workpiece body. A STEP upload is
+    tessellated once, here (OpenCASCADE via cascadio, in the check's child process): the
+    workpiece is the resulting mesh (binary STL, metres), so every later plan reads the
+    same triangles; the STEP file itself stays stored and named in ``source``."""
+    from cellsvc.api import uploads
+
     name = file.filename or "mesh"
-    ext = name.rsplit(".", 1)[-1].lower() if "." in name else ""
+    ext = _ext(name)
     if ext not in MESH_TYPES:
         raise InvalidInput(f"mesh file type must be one of {sorted(MESH_TYPES)} (by extension)",
                            field="file")
-    if units not in mesh_units():
+    is_step = ext in STEP_TYPES
+    if not is_step and units not in mesh_units():
         raise InvalidInput(f"units must be one of {list(mesh_units())}", field="units")
-    # Starlette spooled the upload to a temporary file while it streamed in; the bytes are
-    # read once here, for the checks and the database (artifacts live in the database).
-    data = file.file.read()
-    if not data:
-        raise InvalidInput("empty file", field="file")
-    return data, ext, check_mesh_upload(data, ext, units)
-
-
-def _store_step(s: Session, p: Principal, file: UploadFile, units: str,
-                chordal_tolerance_mm: float) -> dict[str, Any]:
-    """A STEP upload is tessellated once, here (OpenCASCADE via cascadio): the workpiece is
-    the resulting mesh (binary STL, metres), so every later plan reads the same triangles;
-    the STEP file itself stays stored and named in ``source``."""
-    import importlib.metadata
-
-    from cellsvc.geometry.mesh import step_to_mesh
-
-    name = file.filename or "part.step"
-    ext = name.rsplit(".", 1)[-1].lower()
-    data = file.file.read()
-    if not data:
-        raise InvalidInput("empty file", field="file")
+    settings = _settings(request)
+    quota = settings.quota_artifact_bytes
+    sp = uploads.spool(file.file, ext)
+    step_out = sp.path + ".stl" if is_step else None
     try:
-        mesh = step_to_mesh(data, chordal_tolerance_mm)
-    except InvalidInput as exc:
-        raise InvalidInput(exc.message, field="chordal_tolerance_mm"
-                           if exc.field == "chordal_tolerance_mm" else "file") from None
-    stl = mesh.export(file_type="stl")
-    stem = name.rsplit(".", 1)[0]
-    src = repo.put_artifact(s, p.workspace, data, name=name, content_type=MESH_TYPES[ext])
-    sha = repo.put_artifact(s, p.workspace, stl, name=f"{stem}.stl", content_type="model/stl")
-    return {"artifact": sha, "file_type": "stl", "filename": f"{stem}.stl", "units": "m",
-            "bytes": len(stl), "stats": check_mesh_upload(stl, "stl", "m"),
-            "source": {"artifact": src, "file_type": ext, "filename": name, "bytes": len(data),
-                       "units": "declared by the STEP file",
-                       "chordal_tolerance_mm": chordal_tolerance_mm,
-                       "reader": f"cascadio {importlib.metadata.version('cascadio')}"}}
+        if sp.size == 0:
+            raise InvalidInput("empty file", field="file")
+        stats = uploads.check(sp, ext, units, settings, chordal_tolerance_mm, step_out)
+        with sp.open() as f:
+            sha = repo.put_artifact_file(s, p.workspace, f, sha=sp.sha256, size=sp.size,
+                                         name=name, content_type=MESH_TYPES[ext],
+                                         quota_bytes=quota)
+        if not is_step:
+            return {"artifact": sha, "file_type": ext, "filename": file.filename,
+                    "units": units, "bytes": sp.size, "stats": stats}
+        assert step_out is not None
+        stl = uploads.spool(open(step_out, "rb"), "stl")
+        try:
+            stem = name.rsplit(".", 1)[0]
+            with stl.open() as f:
+                mesh_sha = repo.put_artifact_file(
+                    s, p.workspace, f, sha=stl.sha256, size=stl.size, name=f"{stem}.stl",
+                    content_type="model/stl", quota_bytes=quota)
+        finally:
+            stl.remove()
+        import importlib.metadata
+
+        return {"artifact": mesh_sha, "file_type": "stl", "filename": f"{stem}.stl",
+                "units": "m", "bytes": stl.size, "stats": stats,
+                "source": {"artifact": sha, "file_type": ext, "filename": name,
+                           "bytes": sp.size, "units": "declared by the STEP file",
+                           "chordal_tolerance_mm": chordal_tolerance_mm,
+                           "reader": f"cascadio {importlib.metadata.version('cascadio')}"}}
+    finally:
+        sp.remove()
+        if step_out is not None and os.path.exists(step_out):
+            os.unlink(step_out)
 
 
-def _store_mesh(s: Session, p: Principal, file: UploadFile, units: str,
-                chordal_tolerance_mm: float = 0.05) -> dict[str, Any]:
-    name = file.filename or ""
-    if "." in name and name.rsplit(".", 1)[-1].lower() in STEP_TYPES:
-        return _store_step(s, p, file, units, chordal_tolerance_mm)
-    data, ext, stats = _read_upload(file, units)
-    sha = repo.put_artifact(s, p.workspace, data, name=file.filename or f"mesh.{ext}",
-                            content_type=MESH_TYPES[ext])
-    return {"artifact": sha, "file_type": ext, "filename": file.filename, "units": units,
-            "bytes": len(data), "stats": stats}
+def _same_upload(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Same content read the same way (bytes, format, units, STEP tolerance)."""
+    def key(x: dict[str, Any]) -> tuple[Any, ...]:
+        src = x.get("source") or {}
+        return (x.get("artifact"), x.get("file_type"), x.get("units"), src.get("artifact"),
+                src.get("chordal_tolerance_mm"))
+    return key(a) == key(b)
 
 
-@router.post("/v1/workpieces", status_code=201, response_model=ResourceOut, tags=["workpieces"])
-def create_workpiece(response: Response, file: UploadFile = File(...),
+@router.post("/v1/workpieces", status_code=201, response_model=ResourceOut, tags=["workpieces"],
+             responses={200: {"description": "the upload matches a workpiece of the same "
+                                             "name: the same content answers that workpiece "
+                                             "(nothing new stored), other content becomes "
+                                             "its next version"}})
+def create_workpiece(request: Request, response: Response, file: UploadFile = File(...),
                      name: SafeText = Form(..., min_length=1, max_length=128),
                      units: str = Form("mm"),
                      chordal_tolerance_mm: float = Form(0.05, gt=0, le=100),
                      p: Principal = Depends(require("submit")),
                      s: Session = SESSION) -> Any:
     """Upload a mesh (STL, OBJ, PLY, GLB) or a STEP file (tessellated with
-    ``chordal_tolerance_mm``)."""
-    body = _store_mesh(s, p, file, units, chordal_tolerance_mm)
-    d = repo.create_resource(s, p.workspace, "workpiece", name, body)
-    repo.audit(s, p.workspace, p.token_id, "workpiece.create", d["id"])
+    ``chordal_tolerance_mm``). Identical content (sha256, units) under a name already
+    used answers the existing workpiece (200); changed content under that name is its
+    next version (200); otherwise a new workpiece (201)."""
+    body = _store_upload(s, p, request, file, units, chordal_tolerance_mm)
+    cur = repo.find_resource_by_name(s, p.workspace, "workpiece", name)
+    if cur is not None and _same_upload(cur["body"], body):
+        response.status_code = 200
+        d = cur
+    elif cur is not None:
+        response.status_code = 200
+        d = repo.update_resource(s, p.workspace, "workpiece", cur["id"], name, body)
+        repo.audit(s, p.workspace, p.token_id, "workpiece.update", f"{cur['id']}@{d['version']}")
+    else:
+        d = repo.create_resource(s, p.workspace, "workpiece", name, body)
+        repo.audit(s, p.workspace, p.token_id, "workpiece.create", d["id"])
     response.headers["Location"] = f"/v1/workpieces/{d['id']}"
+    response.headers["ETag"] = f'"{d["version"]}"'
     return _out(d)
 
 
 @router.put("/v1/workpieces/{rid}", response_model=ResourceOut, tags=["workpieces"])
-def update_workpiece(rid: Rid, response: Response, file: UploadFile = File(...),
+def update_workpiece(rid: Rid, request: Request, response: Response,
+                     file: UploadFile = File(...),
                      name: SafeText | None = Form(None, max_length=128), units: str = Form("mm"),
                      chordal_tolerance_mm: float = Form(0.05, gt=0, le=100),
                      if_match: str | None = Header(None),
@@ -347,7 +379,7 @@ def update_workpiece(rid: Rid, response: Response, file: UploadFile = File(...),
     if expected is not None and expected != cur["latest_version"]:
         raise Conflict(f"If-Match names version {expected}, the current version is "
                        f"{cur['latest_version']}", field="If-Match")
-    body = _store_mesh(s, p, file, units, chordal_tolerance_mm)
+    body = _store_upload(s, p, request, file, units, chordal_tolerance_mm)
     d = repo.update_resource(s, p.workspace, "workpiece", rid, name, body,
                              expected_version=expected)
     repo.audit(s, p.workspace, p.token_id, "workpiece.update", f"{rid}@{d['version']}")

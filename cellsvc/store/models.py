@@ -88,8 +88,20 @@ class Artifact(Base):
     __tablename__ = "artifacts"
     sha256: Mapped[str] = mapped_column(String(64), primary_key=True)
     size: Mapped[int] = mapped_column(Integer, nullable=False)
-    data: Mapped[bytes] = mapped_column(LargeBinary, nullable=False)
+    # NULL: the bytes are in ``artifact_chunks`` (uploads, written in pieces so that the API
+    # never holds a whole upload, nor the driver's escaped copy of it, in memory).
+    data: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
     created_at: Mapped[float] = mapped_column(Float, nullable=False)
+
+
+class ArtifactChunk(Base):
+    """One piece (``seq`` from 0) of a chunked artifact; deleted with the artifact."""
+
+    __tablename__ = "artifact_chunks"
+    sha256: Mapped[str] = mapped_column(
+        String(64), ForeignKey("artifacts.sha256", ondelete="CASCADE"), primary_key=True)
+    seq: Mapped[int] = mapped_column(Integer, primary_key=True)
+    data: Mapped[bytes] = mapped_column(LargeBinary, nullable=False)
 
 
 class ArtifactLink(Base):

@@ -11,9 +11,9 @@ import hashlib
 import json
 import secrets
 import uuid
-from typing import Any
+from typing import Any, BinaryIO
 
-from sqlalchemy import Text, and_, cast, delete, func, or_, select, update
+from sqlalchemy import Text, and_, cast, delete, func, insert, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -23,6 +23,7 @@ from cellsvc.store.db import now
 from cellsvc.store.models import (
     ApiToken,
     Artifact,
+    ArtifactChunk,
     ArtifactLink,
     AuditEvent,
     Job,
@@ -264,6 +265,18 @@ def list_resources(
     return [_resource_dict(r, v) for r, v in rows[:limit]], nxt
 
 
+def find_resource_by_name(s: Session, workspace_id: str, kind: str, name: str
+                          ) -> dict[str, Any] | None:
+    """The newest live resource of that kind and name (latest version), or None."""
+    r = s.scalar(select(Resource).where(
+        Resource.workspace_id == workspace_id, Resource.kind == kind, Resource.name == name,
+        ~Resource.deleted).order_by(Resource.created_at.desc(), Resource.id.desc()).limit(1))
+    if r is None:
+        return None
+    v = s.get(ResourceVersion, (r.id, r.latest_version))
+    return None if v is None else _resource_dict(r, v)
+
+
 def list_versions(s: Session, workspace_id: str, kind: str, rid: str) -> list[dict[str, Any]]:
     r = _get_res(s, workspace_id, kind, rid)
     vs = s.scalars(
@@ -321,15 +334,7 @@ def put_artifact(
                 return sha  # a retried statement: same name, same content
             raise InvalidInput(f"artifact name {name!r} was already written by this job "
                                "with other content; names are unique per job", field="name")
-    linked = s.scalar(select(ArtifactLink.id).where(
-        ArtifactLink.workspace_id == workspace_id, ArtifactLink.sha256 == sha).limit(1))
-    if quota_bytes is not None and linked is None:
-        used = artifact_bytes_used(s, workspace_id)
-        if used + len(data) > quota_bytes:
-            raise QuotaExceeded(
-                f"artifact storage quota of workspace {workspace_id!r} exceeded "
-                f"({used} + {len(data)} > {quota_bytes} bytes)", field="artifacts",
-                details={"quota": "artifact_bytes", "limit": quota_bytes, "used": used})
+    _check_artifact_quota(s, workspace_id, sha, len(data), quota_bytes)
     # Existence check by key only: do not load a possibly large blob.
     if s.scalar(select(Artifact.sha256).where(Artifact.sha256 == sha)) is None:
         try:
@@ -337,6 +342,29 @@ def put_artifact(
                 s.add(Artifact(sha256=sha, size=len(data), data=data, created_at=now()))
         except IntegrityError:
             pass  # another writer stored the same content: content-addressed, so fine
+    return _link(s, workspace_id, sha, name, content_type, job_id, attempt)
+
+
+def _check_artifact_quota(s: Session, workspace_id: str, sha: str, size: int,
+                          quota_bytes: int | None) -> None:
+    """QuotaExceeded (429) unless the workspace may store ``size`` more bytes (content it
+    already links to costs nothing)."""
+    if quota_bytes is None:
+        return
+    linked = s.scalar(select(ArtifactLink.id).where(
+        ArtifactLink.workspace_id == workspace_id, ArtifactLink.sha256 == sha).limit(1))
+    if linked is not None:
+        return
+    used = artifact_bytes_used(s, workspace_id)
+    if used + size > quota_bytes:
+        raise QuotaExceeded(
+            f"artifact storage quota of workspace {workspace_id!r} exceeded "
+            f"({used} + {size} > {quota_bytes} bytes)", field="artifacts",
+            details={"quota": "artifact_bytes", "limit": quota_bytes, "used": used})
+
+
+def _link(s: Session, workspace_id: str, sha: str, name: str, content_type: str,
+          job_id: str | None, attempt: int | None) -> str:
     if job_id is None:
         existing = s.scalar(select(ArtifactLink.id).where(
             ArtifactLink.workspace_id == workspace_id, ArtifactLink.sha256 == sha,
@@ -348,6 +376,38 @@ def put_artifact(
                        created_at=now()))
     s.flush()
     return sha
+
+
+CHUNK_BYTES = 4 * 1024 * 1024
+
+
+def put_artifact_file(
+    s: Session, workspace_id: str, f: BinaryIO, *, sha: str, size: int, name: str,
+    content_type: str, quota_bytes: int | None = None,
+) -> str:
+    """Store an upload from a file (hashed while it was spooled: ``sha``, ``size``) in
+    ``CHUNK_BYTES`` pieces and link it to the workspace, visible at once. Memory: one chunk
+    (and the driver's copy of it), whatever the size. The pieces are hashed again as they
+    are written: a file that changed in between is refused, nothing stored."""
+    name = safe_name(name)
+    _check_artifact_quota(s, workspace_id, sha, size, quota_bytes)
+    if s.scalar(select(Artifact.sha256).where(Artifact.sha256 == sha)) is None:
+        try:
+            with s.begin_nested():
+                s.add(Artifact(sha256=sha, size=size, data=None, created_at=now()))
+                s.flush()
+                f.seek(0)
+                h, seq, n = hashlib.sha256(), 0, 0
+                while chunk := f.read(CHUNK_BYTES):
+                    h.update(chunk)
+                    n += len(chunk)
+                    s.execute(insert(ArtifactChunk).values(sha256=sha, seq=seq, data=chunk))
+                    seq += 1
+                if h.hexdigest() != sha or n != size:
+                    raise ArtifactCorrupt("upload changed while it was stored", field="file")
+        except IntegrityError:
+            pass  # another writer stored the same content
+    return _link(s, workspace_id, sha, name, content_type, None, None)
 
 
 def publish_artifacts(s: Session, job_id: str, attempt: int) -> None:
@@ -371,7 +431,12 @@ def get_artifact_bytes(s: Session, sha: str) -> bytes:
     a = s.get(Artifact, sha)
     if a is None:
         raise NotFound(f"artifact {sha} not found", field="sha256")
-    data = bytes(a.data)
+    if a.data is None:  # chunked (uploads)
+        data = b"".join(bytes(c) for c in s.scalars(
+            select(ArtifactChunk.data).where(ArtifactChunk.sha256 == sha)
+            .order_by(ArtifactChunk.seq)))
+    else:
+        data = bytes(a.data)
     if hashlib.sha256(data).hexdigest() != sha:
         raise ArtifactCorrupt(f"artifact {sha} failed its hash check", field="sha256")
     return data
