@@ -268,7 +268,7 @@ class PlacementEvalPayload(BaseModel):
     x: list[Annotated[float, Field(allow_inf_nan=False)]] = Field(min_length=1, max_length=32)
 
 
-@register("placement_eval", payload=PlacementEvalPayload, max_attempts=3)
+@register("placement_eval", payload=PlacementEvalPayload, max_attempts=3, internal=True)
 def placement_eval_job(ctx: JobContext, payload: PlacementEvalPayload) -> dict[str, Any]:
     obj = _objective_from_artifact(ctx, payload.objective)
     ev = obj.details(np.asarray(payload.x, dtype=float))
@@ -364,7 +364,7 @@ def _rerun_validate(payload: dict[str, Any], roles: set[str]) -> None:
     validate(payload, roles)
 
 
-@register("rerun", max_attempts=2, validate=_rerun_validate)
+@register("rerun", max_attempts=2, validate=_rerun_validate, internal=True)
 def rerun_job(ctx: Any, payload: dict[str, Any]) -> dict[str, Any]:
     """Re-plan a past pipeline/commission job from its input snapshot; compare the bytes."""
     from cellsvc.audit.rerun import rerun

@@ -57,7 +57,9 @@ def check_text(value: str, field: str) -> str:
 
 # The same rule as a regular expression: in the OpenAPI document (clients and fuzzers see
 # it) and for path/query parameters.
-SAFE_TEXT_PATTERN = r"^[^\x00-\x1f\x7f]*$"
+# No control characters, no bidirectional overrides/isolates/marks (a name that displays
+# as "gnp.stl" but is "lts.png": Trojan-Source style spoofing in lists and downloads).
+SAFE_TEXT_PATTERN = r"^[^\x00-\x1f\x7f\u061c\u200e\u200f\u202a-\u202e\u2066-\u2069]*$"
 # pydantic field type for names: the error names the field like any other validation error.
 SafeText = Annotated[str, StringConstraints(pattern=SAFE_TEXT_PATTERN)]
 

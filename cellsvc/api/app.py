@@ -34,6 +34,7 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
     for name in ("HTTPValidationError", "ValidationError"):
         comps.pop(name, None)
     _typed_resource_bodies(doc, comps)
+    _server_bounds(comps, app.state.settings)
     for path, ops_ in doc.get("paths", {}).items():
         for method, op in ops_.items():
             resp = op.setdefault("responses", {})
@@ -52,6 +53,15 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
                     resp[str(st)] = {**d, "description": cur["description"]}
     app.openapi_schema = doc
     return doc
+
+
+def _server_bounds(comps: dict[str, Any], settings: Settings) -> None:
+    """Bounds the server enforces from its settings, in the document too (the model's
+    static bound is only the settings' own upper limit)."""
+    ma = comps.get("JobIn", {}).get("properties", {}).get("max_attempts", {})
+    for alt in ma.get("anyOf", [ma]):
+        if alt.get("type") == "integer":
+            alt["maximum"] = settings.max_job_attempts
 
 
 def _typed_resource_bodies(doc: dict[str, Any], comps: dict[str, Any]) -> None:

@@ -93,8 +93,10 @@ def search_plans(
                                 description="program or path name (prefix)"),
     workpiece: str | None = Query(None, pattern="^[0-9a-fA-F]{64}$",
                                   description="mesh sha256"),
-    since: float | None = Query(None, description="submitted at or after (epoch s)"),
-    until: float | None = Query(None, description="submitted before (epoch s)"),
+    since: float | None = Query(None, allow_inf_nan=False,
+                                description="submitted at or after (epoch s)"),
+    until: float | None = Query(None, allow_inf_nan=False,
+                                description="submitted before (epoch s)"),
     outcome: str | None = Query(None, pattern=STATE_RE),
     submitted_by: str | None = Query(None, max_length=128, description="token id or name"),
     type: str | None = Query(None, max_length=64),
@@ -132,6 +134,11 @@ def plan_record(job_id: str, p: Principal = Depends(require("read")),
                 s: Session = SESSION) -> Any:
     """Everything a job used (snapshot) and produced (outcome, result, artifact hashes)."""
     rec = snapshot.plan_record(s, p.workspace, job_id)
+    summ = (rec.get("result") or {}).get("summary") or {}
+    # the same figures the search shows (they live in the result's summary)
+    rec.setdefault("plan_hash", summ.get("plan_hash"))
+    rec["plan_hash"] = rec["plan_hash"] or summ.get("plan_hash")
+    rec["cycle_time_s"] = rec.get("cycle_time_s") or summ.get("cycle_time_s")
     if rec["job_type"] == "commission" and rec["result"]:
         rec["commissioning"] = commission_record(rec["result"])
     return rec
@@ -163,7 +170,8 @@ def audit_events(
                                description="e.g. job.submit, or job for every job action"),
     subject: str | None = Query(None, max_length=128),
     token_id: str | None = Query(None, max_length=32),
-    since: float | None = None, until: float | None = None,
+    since: float | None = Query(None, allow_inf_nan=False),
+    until: float | None = Query(None, allow_inf_nan=False),
     limit: int = Query(100, ge=1, le=500), cursor: str | None = None,
     p: Principal = Depends(require("admin")), s: Session = SESSION,
 ) -> Any:

@@ -51,12 +51,18 @@ TOKEN_CACHE_S = 1.0
 
 class TokenCache:
     """sha256(token) → (expiry, Principal | None): saves a query and a thread hop per
-    request. Bounded; entries expire after TOKEN_CACHE_S."""
+    request. Bounded; entries expire after TOKEN_CACHE_S.
+
+    Versioned: a look-up notes ``generation`` before it reads the database and ``put``
+    drops its answer if the cache was invalidated meanwhile. The revoking request
+    invalidates AFTER its commit, so no look-up that read the token as still valid can
+    cache it once the revoke has answered."""
 
     def __init__(self, max_entries: int = 10_000, ttl_s: float = TOKEN_CACHE_S) -> None:
         self._d: dict[str, tuple[float, Principal | None]] = {}
         self._max = max_entries
         self._ttl = ttl_s
+        self.generation = 0
 
     def get(self, key: str) -> tuple[bool, Principal | None]:
         hit = self._d.get(key)
@@ -64,12 +70,16 @@ class TokenCache:
             return False, None
         return True, hit[1]
 
-    def put(self, key: str, p: Principal | None) -> None:
+    def put(self, key: str, p: Principal | None, generation: int | None = None) -> None:
+        if generation is not None and generation != self.generation:
+            return  # read before an invalidation: may be stale
         if len(self._d) >= self._max:
             self._d.clear()
         self._d[key] = (time.monotonic() + self._ttl, p)
 
     def clear(self) -> None:
+        """Invalidate: every entry, and every look-up still in flight."""
+        self.generation += 1
         self._d.clear()
 
 
@@ -96,8 +106,9 @@ async def resolve_token(app_state: Any, token: str) -> Principal | None:
     key = hashlib.sha256(token.encode()).hexdigest()
     found, p = cache.get(key)
     if not found:
+        gen = cache.generation
         p = await run_in_threadpool(_lookup, app_state.queue, token)
-        cache.put(key, p)
+        cache.put(key, p, gen)
     return p
 
 
@@ -128,6 +139,7 @@ def require(scope: str) -> Callable[..., Any]:
             raise HTTPException(403, f"token lacks the '{scope}' scope")
         return p
 
+    dep.required_scope = scope  # type: ignore[attr-defined]  # read by the auth gate
     return dep
 
 

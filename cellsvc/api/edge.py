@@ -11,7 +11,8 @@
   closes the connection).
 
 ``AuthGateMiddleware``: a request with a body (POST/PUT/PATCH/DELETE under /v1/) must carry
-a valid bearer token before a single body byte is read; the resolved principal goes into
+a valid bearer token, with the scope the route requires, before a single body byte is
+read; the resolved principal goes into
 ``scope["state"]`` for the route's dependency. An anonymous 100 MB upload costs one
 header check and a 401, not 100 MB of spooling.
 """
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Iterator
 from typing import Any
 from urllib.parse import parse_qsl
 
@@ -106,6 +108,38 @@ class EdgeMiddleware:
             await send_problem(send, 500, "internal error", instance=scope.get("path"))
 
 
+def _required_scope(dependant: Any) -> str | None:
+    """The scope a route's ``require(scope)`` dependency asks for (searched recursively)."""
+    for d in getattr(dependant, "dependencies", ()):
+        sc = getattr(d.call, "required_scope", None)
+        if isinstance(sc, str):
+            return sc
+        sc = _required_scope(d)
+        if sc is not None:
+            return sc
+    return None
+
+
+def _leaf_routes(routes: Any) -> Iterator[Any]:
+    for r in routes:
+        inner = getattr(r, "original_router", None)  # FastAPI's included routers
+        if inner is not None:
+            yield from _leaf_routes(inner.routes)
+        else:
+            yield r
+
+
+def route_scope(app: Any, scope: Scope) -> str | None:
+    """The scope the route matching this request requires (None: no route or none)."""
+    from starlette.routing import Match
+
+    for route in _leaf_routes(getattr(app, "routes", ())):
+        match, _ = route.matches(scope)
+        if match == Match.FULL:
+            return _required_scope(getattr(route, "dependant", None))
+    return None
+
+
 class AuthGateMiddleware:
     def __init__(self, app: ASGIApp, *, prefix: str = "/v1/") -> None:
         self.app = app
@@ -140,6 +174,12 @@ class AuthGateMiddleware:
         if p is None:
             await send_problem(send, 401, "invalid, expired or revoked token",
                                headers={**INVALID_TOKEN, **close}, instance=scope.get("path"))
+            return
+        # The route's scope too, before the body: a read token's 95 MB upload is one 403.
+        need = route_scope(scope["app"], scope)
+        if need is not None and not p.has(need):
+            await send_problem(send, 403, f"token lacks the '{need}' scope",
+                               headers=close, instance=scope.get("path"))
             return
         scope.setdefault("state", {})["principal"] = p
         await self.app(scope, receive, send)

@@ -11,7 +11,7 @@ from sqlalchemy.orm import Session
 
 from cellsvc.api.deps import SESSION, Principal, get_queue, require
 from cellsvc.audit.snapshot import record_submission
-from cellsvc.errors import NotFound
+from cellsvc.errors import InvalidInput, NotFound
 from cellsvc.naming import safe_name
 from cellsvc.queue.core import Queue
 from cellsvc.store import repo
@@ -40,7 +40,8 @@ class JobIn(BaseModel):
                                               description="role -> resource reference")
     # strict: a number is a number (not true, not "5"), as the OpenAPI document says
     priority: int = Field(default=0, ge=-1000, le=1000, strict=True)
-    max_attempts: int | None = Field(default=None, ge=1, le=20, strict=True)
+    # the server's bound is CELLSVC_MAX_JOB_ATTEMPTS (the OpenAPI document states it)
+    max_attempts: int | None = Field(default=None, ge=1, le=100, strict=True)
 
     @field_validator("payload")
     @classmethod
@@ -122,6 +123,12 @@ def submit_job(data: JobIn, response: Response,
                idempotency_key: str | None = Header(None, max_length=255),
                p: Principal = Depends(require("submit")), s: Session = SESSION,
                q: Queue = Depends(get_queue)) -> Any:
+    from cellsvc.queue.registry import get_handler
+
+    if get_handler(data.type).internal:
+        raise InvalidInput(f"job type {data.type!r} is internal (spawned by the service: "
+                           "child jobs, POST /v1/jobs/{id}/rerun); it cannot be submitted",
+                           field="type")
     job, created = q.submit(
         s, p.workspace, data.type, data.payload,
         resources={k: v.model_dump() for k, v in data.resources.items()},
@@ -165,8 +172,15 @@ def cancel_job(job_id: JobId, p: Principal = Depends(require("submit")),
 @router.post("/v1/jobs/{job_id}/retry", response_model=JobOut, status_code=202)
 def retry_job(job_id: JobId, p: Principal = Depends(require("submit")),
               s: Session = SESSION, q: Queue = Depends(get_queue)) -> Any:
+    before = repo.get_job(s, p.workspace, job_id)  # 404 first, like the retry itself
+    # The run being replaced stays in the audit trail: its outcome, attempts and artifact
+    # hashes (the retry drops its artifact links; a job's artifacts are its last run's).
+    previous = {k: before[k] for k in ("state", "attempts", "error", "result", "started_at",
+                                       "finished_at")}
+    previous["artifacts"] = [{"name": a["name"], "sha256": a["sha256"], "size": a["size"]}
+                             for a in repo.list_job_artifacts(s, job_id)]
     j = q.retry(s, p.workspace, job_id)  # re-queues and NOTIFYs the workers
-    repo.audit(s, p.workspace, p.token_id, "job.retry", job_id)
+    repo.audit(s, p.workspace, p.token_id, "job.retry", job_id, {"previous": previous})
     return redact(j.to_dict(), p)
 
 

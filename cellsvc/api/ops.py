@@ -84,8 +84,9 @@ class TokenIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
     scopes: list[Literal["read", "submit", "admin"]] = Field(min_length=1, max_length=3)
     name: SafeText | None = Field(default=None, max_length=128)
-    expires_in_s: float | None = Field(default=None, gt=0, le=10 * 365 * 86400, strict=True,
-                                       description="lifetime in seconds; none: until revoked")
+    expires_in_s: float | None = Field(default=None, ge=1, le=10 * 365 * 86400, strict=True,
+                                       description="lifetime in seconds (at least 1); none: "
+                                                   "until revoked")
 
 
 class TokenOut(BaseModel):
@@ -143,6 +144,9 @@ def revoke_token(token_id: Annotated[str, Path(max_length=32, pattern=SAFE_TEXT_
         raise HTTPException(403, "token lacks the 'admin' scope")
     t = tokens.revoke_token(s, token_id, p.workspace)
     repo.audit(s, p.workspace, p.token_id, "token.revoke", token_id)
+    # Commit first, then invalidate: a look-up racing with us either started after the
+    # invalidation (and reads the committed revoke) or its answer is dropped (TokenCache).
+    s.commit()
     request.app.state.token_cache.clear()
     return t
 

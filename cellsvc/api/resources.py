@@ -27,6 +27,7 @@ from cellsvc.api.deps import SESSION, Principal, require
 from cellsvc.api.problems import validation_problem
 from cellsvc.errors import Conflict, InvalidInput, NotFound
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec, RobotSpec, Tool
+from cellsvc.naming import safe_name
 from cellsvc.store import repo
 from cellsvc.validation import MAX_INT32, SAFE_TEXT_PATTERN, SafeText, check_json
 
@@ -299,7 +300,7 @@ def _store_upload(s: Session, p: Principal, request: Request, file: UploadFile, 
                                          name=name, content_type=MESH_TYPES[ext],
                                          quota_bytes=quota)
         if not is_step:
-            return {"artifact": sha, "file_type": ext, "filename": file.filename,
+            return {"artifact": sha, "file_type": ext, "filename": safe_name(name),
                     "units": units, "bytes": sp.size, "stats": stats}
         assert step_out is not None
         stl = uploads.spool(open(step_out, "rb"), "stl")
@@ -340,7 +341,8 @@ def _same_upload(a: dict[str, Any], b: dict[str, Any]) -> bool:
                                              "(nothing new stored), other content becomes "
                                              "its next version"}})
 def create_workpiece(request: Request, response: Response, file: UploadFile = File(...),
-                     name: SafeText = Form(..., min_length=1, max_length=128),
+                     name: SafeText = Form(..., min_length=1, max_length=128,
+                                          pattern=SAFE_TEXT_PATTERN),
                      units: str = Form("mm"),
                      chordal_tolerance_mm: float = Form(0.05, gt=0, le=100),
                      p: Principal = Depends(require("submit")),
@@ -369,7 +371,8 @@ def create_workpiece(request: Request, response: Response, file: UploadFile = Fi
 @router.put("/v1/workpieces/{rid}", response_model=ResourceOut, tags=["workpieces"])
 def update_workpiece(rid: Rid, request: Request, response: Response,
                      file: UploadFile = File(...),
-                     name: SafeText | None = Form(None, max_length=128), units: str = Form("mm"),
+                     name: SafeText | None = Form(None, max_length=128, pattern=SAFE_TEXT_PATTERN),
+                     units: str = Form("mm"),
                      chordal_tolerance_mm: float = Form(0.05, gt=0, le=100),
                      if_match: str | None = Header(None),
                      p: Principal = Depends(require("submit")),

@@ -150,6 +150,11 @@ class Limits(BaseModel):
         return self
 
 
+# Far beyond any joint range, but above 360 so that a home given in degrees still reaches
+# the check that says "degrees?" with the axis (cellsvc.timing); 1e9 is refused here.
+MAX_HOME_RAD = 1000.0
+
+
 class Cell(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
 
@@ -172,6 +177,10 @@ class Cell(BaseModel):
         """Unknown robot names and wrong joint-vector lengths fail here, naming the field
         (not later, in a job). Raises InvalidInput (not a pydantic error) so the field name
         survives nesting; the API answers 422 with ``field`` = body.<field>."""
+        if self.home is not None and not np.all(np.abs(np.asarray(self.home)) <= MAX_HOME_RAD):
+            # finite is not enough: 1e9 rad passes isfinite and no robot has that joint
+            raise InvalidInput(f"home values must be within +-{MAX_HOME_RAD:g} rad",
+                               field="home")
         dof: int | None = None
         r = self.robot
         if isinstance(r, str):

@@ -62,6 +62,7 @@ from cellsvc.store.db import (
     session_scope,
 )
 from cellsvc.store.models import Job as JobRow
+from cellsvc.store.models import Workspace
 
 log = logging.getLogger("cellsvc.queue")
 NOTIFY_CHANNEL = "cellsvc_jobs"
@@ -285,6 +286,7 @@ class Queue:
                 max_attempts, int) or not 1 <= max_attempts <= cap):
             raise InvalidInput(f"max_attempts must be an integer in [1, {cap}]",
                                field="max_attempts")
+        spec.check_roles(resources or {})
         spec.check_submission(payload, set(resources or {}))
         req = {"type": job_type, "payload": payload, "resources": resources or {},
                "priority": priority, "max_attempts": max_attempts, "parent_id": parent_id}
@@ -326,7 +328,12 @@ class Queue:
         return Job.from_row(repo.job_dict(j)), True
 
     def _check_queued_quota(self, s: Session, workspace_id: str) -> None:
+        """Count and insert in one critical section per workspace: the workspace row is
+        locked until the submitting transaction commits (PostgreSQL ``FOR UPDATE``;
+        SQLite's write transaction holds the database lock already), so 12 concurrent
+        submitters cannot all see "2 queued" and overshoot the quota."""
         limit = self.settings.quota_queued_jobs
+        s.execute(select(Workspace.id).where(Workspace.id == workspace_id).with_for_update())
         n = s.scalar(select(func.count()).select_from(JobRow).where(
             JobRow.workspace_id == workspace_id, JobRow.state == _Q,
             JobRow.parent_id.is_(None))) or 0

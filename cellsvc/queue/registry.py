@@ -103,6 +103,28 @@ class HandlerSpec(Generic[P]):
     # resource fields must be present in the payload or as a role
     full_model: type[BaseModel] | None = None
     validate: Validator | None = None
+    # Spawned by the service itself (child jobs, the rerun route): not submittable through
+    # POST /v1/jobs, whose checks they would skip.
+    internal: bool = False
+
+    def check_roles(self, resources: Mapping[str, Mapping[str, object]]) -> None:
+        """Resource roles the handler declares (``resource_fields``), each of its kind
+        (role ``cell`` → kind cell, ``paths.<i>`` → path); InvalidInput naming
+        ``resources.<role>``. Handlers that declare none take any (legacy)."""
+        if not self.resource_fields:
+            return
+        declared = set(self.resource_fields.values())
+        for role, ref in resources.items():
+            base, _, idx = role.partition(".")
+            if base not in declared or (idx and not idx.isdigit()):
+                raise InvalidInput(f"resources.{role}: unknown role for a {self.job_type!r} "
+                                   f"job; roles: {sorted(declared)} (list roles as "
+                                   "<role>.<i>)", field=f"resources.{role}")
+            want = base[:-1] if idx else base  # a list role: "paths.<i>" holds paths
+            if isinstance(ref, Mapping) and want in _KINDS and ref.get("kind") != want:
+                raise InvalidInput(f"resources.{role}.kind: the {role!r} role takes a "
+                                   f"{want!r} resource, got {ref.get('kind')!r}",
+                                   field=f"resources.{role}.kind")
 
     def parse(self, payload: object) -> P:
         """The typed payload, or InvalidInput naming ``payload.<field>``."""
@@ -132,6 +154,7 @@ class HandlerSpec(Generic[P]):
                                    f"{role!r} resource)", field=f"payload.{name}")
 
 
+_KINDS = ("robot", "tool", "workpiece", "cell", "path", "process")  # store.repo's kinds
 _REGISTRY: dict[str, HandlerSpec[Any]] = {}
 APP_HANDLERS_MODULE = "cellsvc.jobs"
 
@@ -140,6 +163,7 @@ def register(
     job_type: str, *, payload: type[P] | None = None, max_attempts: int = 3,
     timeout_s: float | None = None, resource_fields: Mapping[str, str] | None = None,
     full_model: type[BaseModel] | None = None, validate: Validator | None = None,
+    internal: bool = False,
 ) -> Callable[[Handler[P]], Handler[P]]:
     if not job_type or len(job_type) > 64:
         raise ValueError("job type must be 1..64 characters")
@@ -150,7 +174,7 @@ def register(
         # Re-registration (module re-import) replaces the entry; last one wins.
         _REGISTRY[job_type] = HandlerSpec(
             job_type, fn, payload or RawPayload, max_attempts,  # type: ignore[arg-type]
-            timeout_s, dict(resource_fields or {}), full_model, validate)
+            timeout_s, dict(resource_fields or {}), full_model, validate, internal)
         return fn
 
     return deco

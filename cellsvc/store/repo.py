@@ -76,8 +76,8 @@ def create_token(
     if bad or not scopes:
         raise InvalidInput(f"scopes must be a non-empty subset of {SCOPES}", field="scopes")
     ensure_workspace(s, workspace_id)
-    if expires_in_s is not None and not 0 < expires_in_s <= 10 * 365 * 86400:
-        raise InvalidInput("expires_in_s must be in (0, 10 years]", field="expires_in_s")
+    if expires_in_s is not None and not 1 <= expires_in_s <= 10 * 365 * 86400:
+        raise InvalidInput("expires_in_s must be in [1 s, 10 years]", field="expires_in_s")
     expires_at = None if expires_in_s is None else now() + expires_in_s
     tid = secrets.token_hex(8)
     secret = f"csv_{tid}_{secrets.token_urlsafe(32)}"
@@ -278,7 +278,11 @@ def find_resource_by_name(s: Session, workspace_id: str, kind: str, name: str
 
 
 def list_versions(s: Session, workspace_id: str, kind: str, rid: str) -> list[dict[str, Any]]:
+    """A live resource's versions; a deleted one's list is 404 like the resource itself
+    (an explicit ``get_resource(..., version=n)`` stays readable for audits)."""
     r = _get_res(s, workspace_id, kind, rid)
+    if r.deleted:
+        raise NotFound(f"{kind} {rid} not found", field="id")
     vs = s.scalars(
         select(ResourceVersion).where(ResourceVersion.resource_id == r.id)
         .order_by(ResourceVersion.version)
