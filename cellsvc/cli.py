@@ -104,6 +104,8 @@ def cmd_db(args: argparse.Namespace) -> int:
     from cellsvc.store.db import make_engine
 
     s = _settings(args)
+    if args.db_cmd == "wait":
+        return _db_wait(s.database_url, args.timeout, args.interval)
     # Exit codes (the systemd units rely on them): 0 at head, 1 not migrated, 2 the
     # database cannot be reached (or another error).
     try:
@@ -121,6 +123,46 @@ def cmd_db(args: argparse.Namespace) -> int:
     if cur != head:
         print("not migrated: run `cellsvc db upgrade`", file=sys.stderr)
         return 1
+    return 0
+
+
+def _db_wait(url: str, timeout: float, interval: float) -> int:
+    """Poll the schema revision until it is this code's head (the API's own start check)."""
+    import time
+
+    from cellsvc.store import migrate
+    from cellsvc.store.db import make_engine
+
+    head = migrate.head_revision()
+    t0 = time.monotonic()
+    cur: str | None = None
+    while True:
+        eng = make_engine(url)
+        try:
+            cur = migrate.current_revision(eng)
+        except Exception as exc:  # database not reachable yet: keep waiting
+            cur = f"unreachable ({type(exc).__name__})"
+        finally:
+            eng.dispose()
+        if cur == head:
+            print(f"database at head {head}")
+            return 0
+        if time.monotonic() - t0 > timeout:
+            return _die(f"database revision {cur} is not the code's head {head} after "
+                        f"{timeout:g} s: run the migration (cellsvc db upgrade)", 1)
+        time.sleep(interval)
+
+
+def cmd_alive(args: argparse.Namespace) -> int:
+    import os
+    import time
+
+    try:
+        age = time.time() - os.stat(args.file).st_mtime
+    except OSError:
+        return _die(f"no alive file {args.file}", 1)
+    if age > args.max_age:
+        return _die(f"alive file {age:.0f} s old (max {args.max_age:g} s)", 1)
     return 0
 
 
@@ -256,7 +298,19 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--revision", default="head")
     cur = dsub.add_parser("current", help="show the schema revision")
     db_flag(cur)
+    wt = dsub.add_parser("wait", help="wait until the schema is at this code's head "
+                                      "(an init container: new pods start only after the "
+                                      "release's migration)")
+    db_flag(wt)
+    wt.add_argument("--timeout", type=float, default=600.0, help="seconds (exit 1 after)")
+    wt.add_argument("--interval", type=float, default=5.0)
     sp.set_defaults(fn=cmd_db)
+
+    sp = sub.add_parser("alive", help="liveness of a worker: its alive file was touched "
+                                      "within --max-age seconds (exit 0) or not (exit 1)")
+    sp.add_argument("--file", required=True)
+    sp.add_argument("--max-age", type=float, default=120.0)
+    sp.set_defaults(fn=cmd_alive)
 
     sp = sub.add_parser("token", help="API tokens")
     tsub = sp.add_subparsers(dest="token_cmd", required=True)

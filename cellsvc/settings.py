@@ -30,6 +30,13 @@ class Settings(BaseSettings):
     upload_check_memory_mb: int = Field(default=1536, ge=256, description="address-space "
                                         "cap of the mesh-check child process, MiB")
     upload_check_timeout_s: float = Field(default=300.0, gt=0)
+    # /metrics: scraped with this bearer token (unset: /metrics answers 401 to everyone);
+    # the database is queried at most once per metrics_cache_s per API process.
+    metrics_token: str | None = Field(default=None, min_length=16, repr=False)
+    metrics_cache_s: float = Field(default=10.0, ge=0)
+    # Touched by each worker's loop and by the lease heartbeat of a running job: the
+    # liveness probe (`cellsvc alive --file`) sees a worker that stopped making progress.
+    worker_alive_file: str | None = None
     lease_seconds: float = Field(default=30.0, gt=0, description="job lease; renewed by heartbeat")
     worker_concurrency: int = Field(default=1, ge=1, le=256)
     poll_interval_s: float = Field(default=0.5, gt=0, description="idle poll of the queue")

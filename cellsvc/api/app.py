@@ -18,7 +18,8 @@ from cellsvc.queue.registry import load_handlers
 from cellsvc.settings import Settings, get_settings
 from cellsvc.store.migrate import ensure_migrated
 
-PUBLIC_PATHS = ("/healthz", "/metrics")
+PUBLIC_PATHS = ("/healthz", "/livez")
+METRICS_PATH = "/metrics"  # the operator's scraper token (CELLSVC_METRICS_TOKEN)
 
 
 def _openapi(app: FastAPI) -> dict[str, Any]:
@@ -41,6 +42,13 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
             statuses = dict(problems.COMMON_ERRORS)
             if path in PUBLIC_PATHS:
                 statuses = {k: v for k, v in statuses.items() if k in (405, 422, 503)}
+            elif path == METRICS_PATH:
+                statuses = {k: v for k, v in statuses.items() if k in (401, 405, 503)}
+                op["security"] = [{"metricsToken": []}]
+                doc["components"].setdefault("securitySchemes", {})["metricsToken"] = {
+                    "type": "http", "scheme": "bearer",
+                    "description": "CELLSVC_METRICS_TOKEN (the operator's scraper, not an "
+                                   "API token)"}
             if method in ("post", "put", "delete"):
                 statuses.update(problems.EXTRA_ERRORS)
             else:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import hmac
 import logging
+import threading
+import time
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Path, Request
@@ -12,7 +15,7 @@ from sqlalchemy import case, func, select, text
 from sqlalchemy.orm import Session
 from starlette.exceptions import HTTPException
 
-from cellsvc.api.deps import SESSION, Principal, require
+from cellsvc.api.deps import SESSION, Principal, bearer_token, require
 from cellsvc.store import repo, tokens
 from cellsvc.store.migrate import current_revision, head_revision
 from cellsvc.store.models import Job
@@ -28,6 +31,13 @@ class Health(BaseModel):
     revision: str | None = None
     head: str | None = None
     detail: str | None = None
+
+
+@router.get("/livez", tags=["ops"], response_model=Health)
+async def livez() -> Any:
+    """Liveness: answered ON the event loop (an async route, no thread pool, no database),
+    so a stuck loop fails the probe while a database outage does not restart the pod."""
+    return {"status": "ok"}
 
 
 @router.get("/healthz", tags=["ops"], response_model=Health,
@@ -50,12 +60,48 @@ def healthz(request: Request) -> Any:
                          "head": head}, status_code=200 if ok else 503)
 
 
+_METRICS_CACHE: dict[int, tuple[float, str]] = {}
+_METRICS_LOCK = threading.Lock()
+
+
+def _metrics_auth(request: Request) -> None:
+    """/metrics is for the operator's scraper: ``Authorization: Bearer
+    $CELLSVC_METRICS_TOKEN`` (constant-time compare). Not an API token: the figures span
+    every workspace."""
+    want = request.app.state.settings.metrics_token
+    got = bearer_token(request.headers.get("authorization"))
+    if not want or got is None or not hmac.compare_digest(got.encode(), want.encode()):
+        raise HTTPException(401, "metrics need the bearer token CELLSVC_METRICS_TOKEN",
+                            headers={"WWW-Authenticate": 'Bearer realm="cellsvc-metrics"'})
+
+
 @router.get("/metrics", tags=["ops"], response_class=PlainTextResponse)
-def metrics(s: Session = SESSION) -> PlainTextResponse:
-    lines = ["# HELP cellsvc_jobs Jobs by state and type.", "# TYPE cellsvc_jobs gauge"]
+def metrics(request: Request) -> PlainTextResponse:
+    """Prometheus text. Job gauges are database-wide, the same on every API pod: aggregate
+    them with ``max``, never ``sum`` (the scalers use the database itself, deploy/k8s).
+    Cached per process for ``CELLSVC_METRICS_CACHE_S``: scrapes cost no query each."""
+    _metrics_auth(request)
+    ttl = request.app.state.settings.metrics_cache_s
+    key = id(request.app)
+    with _METRICS_LOCK:
+        hit = _METRICS_CACHE.get(key)
+        if hit is None or time.monotonic() - hit[0] >= ttl:
+            with request.app.state.queue.read_session() as s:
+                hit = (time.monotonic(), _metrics_text(s))
+            _METRICS_CACHE[key] = hit
+    return PlainTextResponse(hit[1], media_type="text/plain; version=0.0.4; charset=utf-8")
+
+
+def _metrics_text(s: Session) -> str:
+    lines = ["# HELP cellsvc_jobs Jobs by state and type (database-wide: aggregate with max).",
+             "# TYPE cellsvc_jobs gauge"]
     rows = s.execute(select(Job.state, Job.type, func.count()).group_by(Job.state, Job.type))
+    queued = 0
     for state, jt, n in rows:
         lines.append(f'cellsvc_jobs{{state="{state}",type="{_esc(jt)}"}} {n}')
+        queued += n if state == "queued" else 0
+    lines += ["# HELP cellsvc_queue_depth Queued jobs, database-wide (the same on every pod).",
+              "# TYPE cellsvc_queue_depth gauge", f"cellsvc_queue_depth {queued}"]
     dur = Job.finished_at - Job.started_at
     cols = [func.sum(case((dur <= b, 1), else_=0)) for b in DURATION_BUCKETS]
     lines += ["# HELP cellsvc_job_duration_seconds Run time of the last attempt of finished "
@@ -72,8 +118,7 @@ def metrics(s: Session = SESSION) -> PlainTextResponse:
                      f"{count}")
         lines.append(f'cellsvc_job_duration_seconds_sum{{type="{_esc(jt)}"}} {float(total or 0)}')
         lines.append(f'cellsvc_job_duration_seconds_count{{type="{_esc(jt)}"}} {count}')
-    return PlainTextResponse("\n".join(lines) + "\n",
-                             media_type="text/plain; version=0.0.4; charset=utf-8")
+    return "\n".join(lines) + "\n"
 
 
 def _esc(v: str) -> str:

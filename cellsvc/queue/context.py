@@ -16,10 +16,11 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import threading
 import time
 from types import TracebackType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from cellsvc.errors import CellsvcError, InvalidInput, TransientError
 from cellsvc.queue.job import Job, JobState, JsonObject, ResourcePin
@@ -60,6 +61,17 @@ def role_resources(pins: dict[str, ResourcePin]) -> dict[str, ResourcePin]:
     return {k: v for k, v in pins.items() if not k.startswith("payload.")}
 
 
+def touch_alive(settings: Any) -> None:
+    """Mark this worker alive (``settings.worker_alive_file``); never fails the caller."""
+    path = settings.worker_alive_file
+    if path:
+        try:
+            with open(path, "a"):
+                os.utime(path, None)
+        except OSError:
+            pass
+
+
 class Lease:
     """Heartbeat thread: renews the lease every lease/3 s and picks up cancel requests."""
 
@@ -84,6 +96,7 @@ class Lease:
     def _run(self) -> None:
         period = max(0.05, self.worker.queue.settings.lease_seconds / 3)
         while not self._stop.wait(period):
+            touch_alive(self.worker.queue.settings)  # alive while a long job runs
             try:
                 # Queue.renew retries a lost connection itself (settings.db_retry_s).
                 r = self.worker.queue.renew(self.job, self.worker.worker_id)

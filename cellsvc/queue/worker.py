@@ -36,6 +36,7 @@ from cellsvc.queue.context import (
     JobTimeout,
     Lease,
     LeaseLost,
+    touch_alive,
 )
 from cellsvc.queue.core import NOTIFY_CHANNEL, Outcome, Queue
 from cellsvc.queue.job import Job, JobState, JsonObject
@@ -181,6 +182,7 @@ class Worker:
     def run_once(self) -> bool:
         t = time.monotonic()
         settings = self.queue.settings
+        touch_alive(settings)
         if t - self._last_reap > min(1.0, settings.lease_seconds / 2):
             self._last_reap = t
             try:

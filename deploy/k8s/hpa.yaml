@@ -1,7 +1,9 @@
-# Scale workers on queue depth: the API's /metrics exports cellsvc_jobs{state="queued"}.
-# Needs an external-metrics adapter (e.g. prometheus-adapter) that serves the Prometheus
-# series sum(cellsvc_jobs{state="queued"}) as the external metric cellsvc_jobs_queued.
-# keda-scaledobject.yaml is the alternative with KEDA (use one of the two, not both).
+# Alternative to keda-scaledobject.yaml (use one of the two, not both): a plain HPA on an
+# external metric served by an adapter (e.g. prometheus-adapter) from ONE value of the
+# database-wide gauge: every API pod exports the same cellsvc_queue_depth, so the adapter
+# rule must aggregate with max, never sum:
+#   metricsQuery: max(cellsvc_queue_depth)   (exposed as external metric cellsvc_queue_depth)
+# Scraping /metrics needs the bearer token CELLSVC_METRICS_TOKEN (Secret cellsvc-metrics).
 apiVersion: autoscaling/v2
 kind: HorizontalPodAutoscaler
 metadata:
@@ -9,13 +11,13 @@ metadata:
   namespace: cellsvc
 spec:
   scaleTargetRef: {apiVersion: apps/v1, kind: Deployment, name: cellsvc-worker}
-  minReplicas: 1
+  minReplicas: 2  # = worker.yaml's replicas
   maxReplicas: 16
   metrics:
     - type: External
       external:
         metric:
-          name: cellsvc_jobs_queued
+          name: cellsvc_queue_depth
         target:
           type: AverageValue
           averageValue: "4"  # about 4 queued jobs per worker pod

@@ -39,8 +39,9 @@ def _commands(docs: list[tuple[str, dict[str, Any]]]) -> list[list[str]]:
     for _, d in docs:
         spec = d.get("spec", {})
         pod = spec.get("template", {}).get("spec", {})
-        for c in pod.get("containers", []):
-            cmds.append(c["command"])
+        for c in pod.get("containers", []) + pod.get("initContainers", []):
+            if c["command"][0] == "cellsvc":
+                cmds.append(c["command"])
     return cmds
 
 
@@ -53,7 +54,7 @@ def test_kubernetes_manifests_validate_offline_and_strict() -> None:
     docs = _k8s_docs()
     kinds = {(d["kind"], d["metadata"]["name"]) for _, d in docs}
     assert {("Deployment", "cellsvc-api"), ("Service", "cellsvc-api"),
-            ("Deployment", "cellsvc-worker"), ("Job", "cellsvc-migrate"),
+            ("Deployment", "cellsvc-worker"), ("Job", "cellsvc-migrate-0-1-0"),
             ("HorizontalPodAutoscaler", "cellsvc-worker"),
             ("ScaledObject", "cellsvc-worker")} <= kinds
     for _, d in docs:
@@ -78,7 +79,8 @@ def test_kubernetes_wiring_probes_and_scaler() -> None:
     api = docs[("Deployment", "cellsvc-api")]["spec"]["template"]
     c = api["spec"]["containers"][0]
     assert c["readinessProbe"]["httpGet"]["path"] == "/healthz"
-    assert "tcpSocket" in c["livenessProbe"]  # a DB outage must not restart the API
+    # a DB outage must not restart the API: liveness is the event loop's own /livez
+    assert c["livenessProbe"]["httpGet"]["path"] == "/livez"
     svc = docs[("Service", "cellsvc-api")]["spec"]
     assert svc["selector"].items() <= api["metadata"]["labels"].items()
     worker = docs[("Deployment", "cellsvc-worker")]
@@ -87,9 +89,8 @@ def test_kubernetes_wiring_probes_and_scaler() -> None:
     assert hpa["scaleTargetRef"]["name"] == "cellsvc-worker"
     so = docs[("ScaledObject", "cellsvc-worker")]["spec"]
     assert so["scaleTargetRef"]["name"] == "cellsvc-worker"
-    trig = so["triggers"][0]
-    assert trig["type"] == "prometheus" and 'cellsvc_jobs{state="queued"}' in trig["metadata"][
-        "query"]
+    trig = so["triggers"][0]  # the database is the one source of the queue depth
+    assert trig["type"] == "postgresql" and "state = 'queued'" in trig["metadata"]["query"]
     for argv in _commands(list(((k[0], d) for k, d in docs.items()))):
         _parses(argv)
 
@@ -105,13 +106,16 @@ def test_queue_depth_series_the_scalers_use_is_exported(tmp_path: Path) -> None:
 
     url = f"sqlite:///{tmp_path / 'm.db'}"
     upgrade(url)
-    app = create_app(Settings(database_url=url, load_app_handlers=False))
+    app = create_app(Settings(database_url=url, load_app_handlers=False,
+                              metrics_token="scraper-token-0123456789"))
     with app.state.queue.session() as s:
         tok = repo.create_token(s, "w", ["submit"])["token"]
     with TestClient(app) as c:
         assert c.post("/v1/jobs", json={"type": "echo"},
                       headers={"Authorization": f"Bearer {tok}"}).status_code == 201
-        assert 'cellsvc_jobs{state="queued",type="echo"} 1' in c.get("/metrics").text
+        m = c.get("/metrics", headers={"Authorization": "Bearer scraper-token-0123456789"})
+        assert 'cellsvc_jobs{state="queued",type="echo"} 1' in m.text
+        assert "cellsvc_queue_depth 1" in m.text
     app.state.queue.engine.dispose()
 
 
@@ -178,7 +182,7 @@ def test_compiled_kernels_are_cached_where_the_service_can_write() -> None:
     docs = list(yaml.safe_load_all((DEPLOY / "k8s" / "worker.yaml").read_text()))
     pod = next(d for d in docs if d and d.get("kind") == "Deployment")["spec"]["template"][
         "spec"]
-    init = pod["initContainers"][0]
+    init = next(c for c in pod["initContainers"] if c["name"] == "kernels")
     assert init["command"][-2:] == ["/opt/cellsvc/numba-cache/.", "/tmp/numba-cache/"]
     cfg = next(d for d in yaml.safe_load_all((DEPLOY / "k8s" / "config.yaml").read_text())
                if d and d.get("kind") == "ConfigMap")

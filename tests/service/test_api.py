@@ -42,7 +42,12 @@ def _hdr(t: dict[str, Any]) -> dict[str, str]:
     return {"Authorization": f"Bearer {t['token']}"}
 
 
+METRICS_TOKEN = "metrics-token-of-the-tests"
+
+
 def _make(url: str, **kw: Any) -> Iterator[Api]:
+    kw.setdefault("metrics_token", METRICS_TOKEN)
+    kw.setdefault("metrics_cache_s", 0.0)
     app = create_app(settings(url, **kw))
     q: Queue = app.state.queue
     with q.session() as s:
@@ -257,11 +262,14 @@ def test_metrics_healthz_openapi(api: Api) -> None:
     api.run_jobs()
     c.post("/v1/jobs", json={"type": "echo"}, headers=h)
     assert c.get("/healthz").json()["status"] == "ok"
-    m = c.get("/metrics")
+    assert c.get("/metrics").status_code == 401  # the scraper's token, not an API token
+    assert c.get("/metrics", headers=h).status_code == 401
+    m = c.get("/metrics", headers={"Authorization": f"Bearer {METRICS_TOKEN}"})
     assert m.headers["content-type"].startswith("text/plain")
     assert 'cellsvc_jobs{state="succeeded",type="echo"} 1' in m.text
     assert 'cellsvc_jobs{state="queued",type="echo"} 1' in m.text
     assert 'cellsvc_job_duration_seconds_count{type="echo"} 1' in m.text
+    assert "cellsvc_queue_depth 1" in m.text
     paths = c.get("/v1/openapi.json").json()["paths"]
     assert "/v1/jobs" in paths and "/v1/workpieces" in paths
 

@@ -166,9 +166,9 @@ def test_db_unavailable_is_503_and_keeps_the_connection(sqlite_url: str, caplog:
     s.bind(("127.0.0.1", 0))
     dead_port = s.getsockname()[1]
     s.close()
-    app = create_app(settings(f"postgresql+psycopg://cellsvc@127.0.0.1:{dead_port}/nodb"),
-                     check_migrations=False)
-    tok = {"Authorization": "Bearer csv_0_x"}
+    app = create_app(settings(f"postgresql+psycopg://cellsvc@127.0.0.1:{dead_port}/nodb",
+                              metrics_token="csv_0_x_metrics_too"), check_migrations=False)
+    tok = {"Authorization": "Bearer csv_0_x_metrics_too"}
     with _Server(app) as srv, socket.create_connection(("127.0.0.1", srv.port)) as sock:
         for method, path, body in (("GET", "/v1/jobs", b""), ("GET", "/v1/cells", b""),
                                    ("POST", "/v1/jobs", b'{"type": "echo"}'),
@@ -527,7 +527,10 @@ def test_openapi_declares_security_typed_bodies_and_errors(api: Api) -> None:
     for path, ops in doc["paths"].items():
         for method, op in ops.items():
             where = f"{method.upper()} {path}"
-            if path not in ("/healthz", "/metrics"):
+            if path == "/metrics":  # the scraper's own token (CELLSVC_METRICS_TOKEN)
+                assert op["security"] == [{"metricsToken": []}], where
+                assert PROBLEM in op["responses"]["401"]["content"], where
+            elif path != "/healthz":
                 assert op.get("security"), where
                 for st_ in ("401", "403", "404", "422"):
                     assert PROBLEM in op["responses"][st_]["content"], where
