@@ -32,9 +32,18 @@ bench: $(STAMP)
 	bench/run
 
 # schemathesis, every operation, --checks all, bounded examples (README "API fuzzing").
+# `make fuzz` runs on SQLite (seed 1); `make fuzz-pg` on a scratch database of the
+# PostgreSQL server FUZZ_PG_URL with a second seed (CI's scheduled run: README).
 FUZZ_EXAMPLES ?= 50
+FUZZ_SEED ?= 1
+FUZZ_PG_SEED ?= 2
+FUZZ_PG_URL ?= $(or $(CELLSVC_TEST_PG_URL),postgresql+psycopg://postgres@127.0.0.1:5432/test)
+.PHONY: fuzz-pg
 fuzz: $(STAMP)
-	$(BIN)/python tests/service/fuzz_api.py --max-examples $(FUZZ_EXAMPLES) $(FUZZ_ARGS)
+	$(BIN)/python tests/service/fuzz_api.py --max-examples $(FUZZ_EXAMPLES) --seed $(FUZZ_SEED) $(FUZZ_ARGS)
+
+fuzz-pg: $(STAMP)
+	$(BIN)/python tests/service/fuzz_api.py --max-examples $(FUZZ_EXAMPLES) --seed $(FUZZ_PG_SEED) --pg $(FUZZ_PG_URL) $(FUZZ_ARGS)
 
 # The wheel in a fresh venv: cellsvc db upgrade && cellsvc demo (deploy/wheel-smoke.sh).
 wheel-smoke: $(STAMP)

@@ -54,7 +54,9 @@ def serve(url: str, migrate: bool = True) -> Iterator[tuple[str, str]]:
         tok = repo.create_token(s, "fuzz", ["admin"], "fuzz")["token"]
     q.engine.dispose()
     port = _free_port()
-    env = {**os.environ, "CELLSVC_DATABASE_URL": url, "CELLSVC_LOG_LEVEL": "WARNING"}
+    # /metrics takes the scraper's token: the fuzzer's own token here, so it is fuzzed too
+    env = {**os.environ, "CELLSVC_DATABASE_URL": url, "CELLSVC_LOG_LEVEL": "WARNING",
+           "CELLSVC_METRICS_TOKEN": tok}
     proc = subprocess.Popen([str(BIN / "cellsvc"), "serve", "--port", str(port)], env=env,
                             cwd=ROOT)
     base = f"http://127.0.0.1:{port}"
