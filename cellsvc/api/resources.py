@@ -136,6 +136,12 @@ def _out(d: dict[str, Any]) -> dict[str, Any]:
 
 
 def _validated(kind: str, body: dict[str, Any], request: Request) -> Any:
+    if set(body) == {"name", "body"} and isinstance(body["body"], dict):
+        # A resource file as in examples/ ({"name", "body"}) wrapped once more: say so
+        # (issue 25: a client that wraps the file again got "body.robot: Field required").
+        raise InvalidInput(f"body is itself a resource document {{name, body}}: send that "
+                           f"file as the request body of POST {request.url.path} unchanged",
+                           field="body")
     try:
         return validate_body(kind, body)
     except ValidationError as exc:

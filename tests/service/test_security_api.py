@@ -277,3 +277,16 @@ def test_retry_keeps_the_first_outcome_in_the_audit_trail(api: Api) -> None:
     assert prev["finished_at"] == first["finished_at"]
 
 
+
+
+def test_double_wrapped_resource_file_is_explained(api: Api) -> None:
+    import json
+    from pathlib import Path
+
+    doc = json.loads((Path(__file__).resolve().parents[2] / "examples" / "cells" /
+                      "kr8_pen.json").read_text())
+    r = api.client.post("/v1/cells", json=doc, headers=api.admin)  # the file as is: works
+    assert r.status_code == 201, r.text
+    p = _problem(api.client.post("/v1/cells", json={"name": "x", "body": doc},
+                                 headers=api.admin), 422)
+    assert p["field"] == "body" and "unchanged" in p["detail"], p
