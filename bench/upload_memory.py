@@ -53,7 +53,7 @@ def main() -> int:
                             binary_stl(f, (mb * 1_000_000 - 84) // 50, seed=run)
                         else:
                             comment_obj(f, mb - 0.001 * run)
-                        r, peak, s = srv.peak_above_idle(f, name=f.stem)
+                        r, peak, s = srv.peak_above_idle(f, name=f.name)
                         peaks.append(peak / MB)
                         secs.append(s)
                         codes.append(r.status_code)

@@ -309,7 +309,8 @@ def _store_upload(s: Session, p: Principal, request: Request, file: UploadFile, 
             return {"artifact": sha, "file_type": ext, "filename": safe_name(name),
                     "units": units, "bytes": sp.size, "stats": stats}
         assert step_out is not None
-        stl = uploads.spool(open(step_out, "rb"), "stl")
+        with open(step_out, "rb") as fh:
+            stl = uploads.spool(fh, "stl")
         try:
             stem = name.rsplit(".", 1)[0]
             with stl.open() as f:
