@@ -290,3 +290,21 @@ def test_double_wrapped_resource_file_is_explained(api: Api) -> None:
     p = _problem(api.client.post("/v1/cells", json={"name": "x", "body": doc},
                                  headers=api.admin), 422)
     assert p["field"] == "body" and "unchanged" in p["detail"], p
+
+
+def test_plan_record_shows_the_plan_hash_the_search_shows(api: Api) -> None:
+    from sqlalchemy import update
+
+    from cellsvc.store.models import Job
+
+    c = api.client
+    jid = c.post("/v1/jobs", json={"type": "echo"}, headers=api.admin).json()["id"]
+    with api.queue.session() as s:  # as a finished pipeline job leaves it
+        s.execute(update(Job).where(Job.id == jid).values(
+            state="succeeded", finished_at=1.0,
+            result={"summary": {"plan_hash": "ab" * 32, "cycle_time_s": 8.1}}))
+    found = [i for i in c.get("/v1/plans", headers=api.admin).json()["items"]
+             if i["job_id"] == jid]
+    assert found and found[0]["plan_hash"] == "ab" * 32
+    rec = c.get(f"/v1/plans/{jid}", headers=api.admin).json()
+    assert rec["plan_hash"] == "ab" * 32 and rec["cycle_time_s"] == 8.1
