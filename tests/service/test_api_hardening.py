@@ -530,7 +530,7 @@ def test_openapi_declares_security_typed_bodies_and_errors(api: Api) -> None:
             if path == "/metrics":  # the scraper's own token (CELLSVC_METRICS_TOKEN)
                 assert op["security"] == [{"metricsToken": []}], where
                 assert PROBLEM in op["responses"]["401"]["content"], where
-            elif path != "/healthz":
+            elif path not in ("/healthz", "/livez"):  # public probes
                 assert op.get("security"), where
                 for st_ in ("401", "403", "404", "422"):
                     assert PROBLEM in op["responses"][st_]["content"], where
