@@ -4,12 +4,15 @@
 - refuses a path or query string with control characters (``%00``, CR, LF) with a 422
   problem naming the parameter: PostgreSQL cannot compare text with NUL (that was a 500);
 - answers ``HEAD`` wherever ``GET`` exists (the GET handler runs, its body is dropped);
+- runs the request with local file access off (``cellsvc.files``): a cell or job naming a
+  path of the host is refused at creation and submission;
 - turns an unhandled exception into a 500 problem *without* re-raising it, so the server
   keeps the keep-alive connection (Starlette's error middleware re-raises, and uvicorn then
   closes the connection).
 
 ``AuthGateMiddleware``: a request with a body (POST/PUT/PATCH/DELETE under /v1/) must carry
-a valid bearer token before a single body byte is read; the resolved principal goes into
+a valid bearer token, with the scope the route requires, before a single body byte is
+read; the resolved principal goes into
 ``scope["state"]`` for the route's dependency. An anonymous 100 MB upload costs one
 header check and a 401, not 100 MB of spooling.
 """
@@ -18,12 +21,14 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Iterator
 from typing import Any
 from urllib.parse import parse_qsl
 
 from cellsvc.api.deps import INVALID_TOKEN, UNAUTHORIZED, bearer_token, resolve_token
 from cellsvc.api.limits import ASGIApp, Message, Receive, Scope, Send
 from cellsvc.api.problems import TITLES, is_db_unavailable
+from cellsvc.files import no_local_files
 from cellsvc.validation import CONTROL_CHARS as _CONTROL
 
 log = logging.getLogger("cellsvc.api")
@@ -87,7 +92,10 @@ class EdgeMiddleware:
             await send(msg)
 
         try:
-            await self.app(scope, receive, wrapped)
+            # Request input names stored resources, never files of the API host (the
+            # context is copied into the thread pool that runs the sync routes).
+            with no_local_files():
+                await self.app(scope, receive, wrapped)
         except Exception as exc:
             if started:
                 raise  # half a response is out: only closing the connection is honest
@@ -98,6 +106,38 @@ class EdgeMiddleware:
                 return
             log.exception("unhandled error on %s %s", scope["method"], scope.get("path"))
             await send_problem(send, 500, "internal error", instance=scope.get("path"))
+
+
+def _required_scope(dependant: Any) -> str | None:
+    """The scope a route's ``require(scope)`` dependency asks for (searched recursively)."""
+    for d in getattr(dependant, "dependencies", ()):
+        sc = getattr(d.call, "required_scope", None)
+        if isinstance(sc, str):
+            return sc
+        sc = _required_scope(d)
+        if sc is not None:
+            return sc
+    return None
+
+
+def _leaf_routes(routes: Any) -> Iterator[Any]:
+    for r in routes:
+        inner = getattr(r, "original_router", None)  # FastAPI's included routers
+        if inner is not None:
+            yield from _leaf_routes(inner.routes)
+        else:
+            yield r
+
+
+def route_scope(app: Any, scope: Scope) -> str | None:
+    """The scope the route matching this request requires (None: no route or none)."""
+    from starlette.routing import Match
+
+    for route in _leaf_routes(getattr(app, "routes", ())):
+        match, _ = route.matches(scope)
+        if match == Match.FULL:
+            return _required_scope(getattr(route, "dependant", None))
+    return None
 
 
 class AuthGateMiddleware:
@@ -134,6 +174,12 @@ class AuthGateMiddleware:
         if p is None:
             await send_problem(send, 401, "invalid, expired or revoked token",
                                headers={**INVALID_TOKEN, **close}, instance=scope.get("path"))
+            return
+        # The route's scope too, before the body: a read token's 95 MB upload is one 403.
+        need = route_scope(scope["app"], scope)
+        if need is not None and not p.has(need):
+            await send_problem(send, 403, f"token lacks the '{need}' scope",
+                               headers=close, instance=scope.get("path"))
             return
         scope.setdefault("state", {})["principal"] = p
         await self.app(scope, receive, send)

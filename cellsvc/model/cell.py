@@ -17,6 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from cellsvc.errors import InvalidInput
+from cellsvc.files import check_local_file
 from cellsvc.model._types import Transform, Vector
 from cellsvc.model.robot import BUILTIN_DOF, BuiltinRobotSpec, DHRobotSpec, RobotSpec
 from cellsvc.validation import MAX_JOINT_ACCEL, MAX_JOINT_JERK, MAX_JOINT_SPEED, check_bounded
@@ -162,6 +163,11 @@ class Limits(BaseModel):
         return self
 
 
+# Far beyond any joint range, but above 360 so that a home given in degrees still reaches
+# the check that says "degrees?" with the axis (cellsvc.timing); 1e9 is refused here.
+MAX_HOME_RAD = 1000.0
+
+
 class Cell(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
 
@@ -184,6 +190,10 @@ class Cell(BaseModel):
         """Unknown robot names and wrong joint-vector lengths fail here, naming the field
         (not later, in a job). Raises InvalidInput (not a pydantic error) so the field name
         survives nesting; the API answers 422 with ``field`` = body.<field>."""
+        if self.home is not None and not np.all(np.abs(np.asarray(self.home)) <= MAX_HOME_RAD):
+            # finite is not enough: 1e9 rad passes isfinite and no robot has that joint
+            raise InvalidInput(f"home values must be within +-{MAX_HOME_RAD:g} rad",
+                               field="home")
         dof: int | None = None
         r = self.robot
         if isinstance(r, str):
@@ -193,6 +203,8 @@ class Cell(BaseModel):
                 raise InvalidInput(f"unknown robot {r!r}; built-in robots: "
                                    f"{sorted(BUILTIN_DOF)} (or a DH/URDF robot spec, or a "
                                    ".urdf/.json file)", field="robot")
+            else:  # a file of this host: the library's user may, a service tenant may not
+                check_local_file("robot", "a robot file path")
         elif isinstance(r, BuiltinRobotSpec):
             if r.name not in BUILTIN_DOF:
                 raise InvalidInput(f"unknown built-in robot {r.name!r}; choose from "
