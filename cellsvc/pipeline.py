@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from cellsvc import __version__
-from cellsvc.errors import InvalidInput
+from cellsvc.errors import Infeasible, InvalidInput
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.validation import XmlText
 
@@ -127,6 +127,9 @@ class PipelineSpec(BaseModel):
     # Pose x tool-spin feasibility map in the report (what integrators look at first).
     feasibility_map: bool = True
     seed: int = 0
+    # stroke order (issue 22): "keep" the given order, or "optimise" order and direction of
+    # the strokes for the least estimated free-move time (cellsvc.planning.connect)
+    order: Literal["keep", "optimise"] = "keep"
 
     @model_validator(mode="after")
     def _source(self) -> PipelineSpec:
@@ -250,7 +253,10 @@ def run_pipeline(
     t1 = time.perf_counter()
     options = parse_planner_options(spec.planner, spec.planner_options)
     setup = PlanningSetup.build(spec.cell, path, process, seed=spec.seed)
-    res = plan(setup, options)
+    from cellsvc.planning.connect import plan_ordered
+
+    setup, res = plan_ordered(setup, options, spec.order, plan)
+    path = setup.path
     timings["plan_s"] = time.perf_counter() - t1
     # 2b. task space between the poses (issue 13): verified, densified where it fails
     from cellsvc.planning import fidelity
@@ -292,6 +298,8 @@ def run_pipeline(
     }
     if job_id:
         summary["job_id"] = job_id
+    if res.report.get("order"):
+        summary["order"] = res.report["order"]
     if fid_plan:
         summary["fidelity"] = {"plan": fid_plan}
     files: dict[str, bytes] = {}
@@ -300,22 +308,44 @@ def run_pipeline(
         # 3. time
         say(0.6, "time parametrisation")
         t2 = time.perf_counter()
-        traj = time_parametrize(setup, res, TimingOptions(mode=spec.timing.mode))
+        from cellsvc.timing.collision import collision_refusal
 
         def retime(r: Any, p: ManufacturingPath, tol: float | None) -> Any:
             return time_parametrize(setup.with_path(p), r,
                                     TimingOptions(mode=spec.timing.mode, tolerance=tol))
 
-        traj, res, path2, fid_rep, fid_traj = fidelity.check_trajectory(
-            setup, path, process, traj, res, retime)
+        try:
+            traj = time_parametrize(setup, res, TimingOptions(mode=spec.timing.mode))
+            traj, res, path2, fid_rep, fid_traj = fidelity.check_trajectory(
+                setup, path, process, traj, res, retime)
+        except Infeasible as exc:
+            # a free move without a clear path, or a program that violates the safety
+            # distance: a failed plan (with the move, the pair, the depth), no program
+            if collision_refusal(exc) is None:
+                raise
+            traj, fid_rep, fid_traj, path2 = None, None, {}, path
+            res.ok, res.failure = False, collision_refusal(exc)
+            summary["plan_ok"] = False
         if path2 is not path:
             path, setup = path2, setup.with_path(path2)
         summary.setdefault("fidelity", {})["trajectory"] = fid_traj
         timings["timing_s"] = time.perf_counter() - t2
-        if not fid_rep.ok:
+        if fid_rep is not None and not fid_rep.ok:
             res.ok = False
             res.failure = fid_rep.failure()
             summary["plan_ok"] = False
+    if traj is not None and traj.report.get("clearance"):
+        c = traj.report["clearance"]
+        summary["program_clearance"] = {
+            "min_clearance_mm": round(c["min_clearance_m"] * 1e3, 2),
+            "guaranteed_mm": round(c["guaranteed_m"] * 1e3, 2),
+            "safety_distance_mm": round(c["safety_distance_m"] * 1e3, 2),
+            "samples": c["samples"], "check_s": round(c["check_s"], 4),
+            "free_moves": [{"move": m["move"], "direct": m["direct"], "knots": m["knots"],
+                            "min_clearance_mm": round(m["timed_min_clearance_m"] * 1e3, 2)
+                            if m.get("timed_min_clearance_m") is not None else None,
+                            "plan_s": round(m["plan_s"], 4)}
+                           for m in traj.report.get("free_moves", [])]}
     if res.ok and traj is not None:
         summary["cycle_time_s"] = round(traj.duration, 3)
         for k in ("speed_not_held", "utilisation"):
@@ -337,6 +367,17 @@ def run_pipeline(
             if rep.get("controller"):
                 summary.setdefault("controller", {})[target] = rep["controller"]
         timings["postprocess_s"] = time.perf_counter() - t3
+        # what was written, replayed joint-linearly between its points, against the cell
+        from cellsvc.timing.collision import verify_written
+
+        t3 = time.perf_counter()
+        written_fail = verify_written(setup, spec.targets, files, summary)
+        timings["written_check_s"] = time.perf_counter() - t3
+        if written_fail is not None:
+            files = {}
+            res.ok, res.failure = False, written_fail
+            summary["plan_ok"] = False
+            summary["failure"] = written_fail.to_dict()
     elif res.failure is not None:
         summary["failure"] = res.failure.to_dict()
     if res.deviations is not None and np.size(res.deviations):

@@ -70,14 +70,19 @@ def plan(cell: Any, path: Any = None, process: Any = None, planner: str | None =
         if path is not None and (options or planner is not None):
             raise InvalidInput("give options either as a model or as keywords",
                                field="options")
-        return run_planner(cell, opts)
+        from cellsvc.planning.connect import plan_groups
+
+        # separate segments (free boundaries) are planned each on their own (issue 22)
+        return plan_groups(cell, opts, run_planner)
     name = _planner_name(planner or "fast")
     cell, path, process = validate_inputs(cell, path, process)
     if name == "optimal" and process is None:
         raise InvalidInput("the optimal planner needs a process (ProcessSpec or preset name)",
                            field="process")
     opts = parse_planner_options(name, options)
-    return run_planner(PlanningSetup.build(cell, path, process), opts)
+    from cellsvc.planning.connect import plan_groups
+
+    return plan_groups(PlanningSetup.build(cell, path, process), opts, run_planner)
 
 
 def _planner_name(planner: str) -> str:

@@ -38,7 +38,7 @@ from cellsvc.timing.smoothing import (
 )
 from cellsvc.timing.toppra_path import ChainTiming, SpeedRange, TcpSpeedFn, toppra_chain
 from cellsvc.timing.trajectory import TimedSegment, TimedTrajectory
-from cellsvc.timing.transitions import ruckig_move
+from cellsvc.timing.transitions import ruckig_move, ruckig_polyline
 from cellsvc.timing.verify import hermite_extrema, verify_trajectory
 
 Mode = Literal["time_optimal", "process_speed"]
@@ -182,6 +182,10 @@ class _Job:
     max_joint_step: float
     o: TimingOptions
     tcp_batch: Callable[[np.ndarray], np.ndarray] | None = None  # H_P_T(Q), for task_tolerance
+    # with a setup whose cell has obstacles: free moves planned around them, the whole
+    # program collision-verified (cellsvc.timing.collision)
+    free: Any = None
+    free_rows: frozenset[int] = frozenset()  # rows that start a separately planned group
 
 
 @dataclass
@@ -276,9 +280,14 @@ def _joint_path(plan_or_q: Any) -> tuple[np.ndarray, str]:
 
 def _job_from_setup(setup: Any, plan: Any, o: TimingOptions) -> _Job:
     """Resolve the inputs from the job's setup (nothing is rebuilt or re-coerced)."""
+    from cellsvc.timing.collision import free_context, free_rows
+
     q, qname = _joint_path(plan)
-    return _resolve(q, qname, setup.kin, setup.cell.home, setup.path, setup.process, o,
-                    setup.q_dist)
+    job = _resolve(q, qname, setup.kin, setup.cell.home, setup.path, setup.process, o,
+                   setup.q_dist)
+    job.free = free_context(setup, job.q_lo, job.q_hi)
+    job.free_rows = free_rows(setup.path, plan)
+    return job
 
 
 def _job_from_arguments(plan_or_q: Any, cell: Cell | None, path: ManufacturingPath | None,
@@ -387,7 +396,8 @@ def _time(job: _Job) -> TimedTrajectory:
     warnings: list[str] = []
     o = job.o
     chains, breaks = _split_chains(job.q, job.segs, job.tol, job.max_joint_step,
-                                   o.corner_angle, warnings, o.free_transitions)
+                                   o.corner_angle, warnings, o.free_transitions,
+                                   job.free_rows)
     stats = _Stats()
     timed: list[_Piece] = []
     chain_reports: list[dict[str, Any]] = []
@@ -401,6 +411,10 @@ def _time(job: _Job) -> TimedTrajectory:
     pieces = _with_free_moves(job, timed, breaks, stats)
     traj, waypoint_t = _assemble(pieces, len(job.q), job.qname, job.robot_name)
     traj.report = _verify_and_report(job, traj, chain_reports, stats, waypoint_t, warnings)
+    if job.free is not None:
+        from cellsvc.timing.collision import verify_program
+
+        verify_program(job.free, traj)  # raises Infeasible: time, move, pair, depth
     traj.report["compute_s"] = time.perf_counter() - t_start
     return traj
 
@@ -415,11 +429,19 @@ def _with_free_moves(job: _Job, timed: list[_Piece],
     pieces: list[_Piece] = []
 
     def add_move(q0: np.ndarray, q1: np.ndarray, kind: str, name: str | None,
-                 path_segment: int | None = None) -> None:
+                 path_segment: int | None = None, move: str = "") -> None:
         if np.max(np.abs(q1 - q0)) <= 1e-12:
             return
         t0 = time.perf_counter()
-        mv = ruckig_move(q0, q1, v_plan, a_plan, j_plan)
+        if job.free is not None:
+            # planned around the obstacles; straight (phase-synchronised) Ruckig moves
+            # between the knots, at rest at each knot: the motion is the checked polyline
+            from cellsvc.timing.collision import plan_move
+
+            knots = plan_move(job.free, q0, q1, move or kind, len(pieces))
+            mv = ruckig_polyline(knots, v_plan, a_plan, j_plan)
+        else:
+            mv = ruckig_move(q0, q1, v_plan, a_plan, j_plan)
         stats.ruckig_s += time.perf_counter() - t0
         stats.n_moves += 1
         seg = TimedSegment(kind=kind, start=0, stop=0, name=name,  # type: ignore[arg-type]
@@ -427,16 +449,27 @@ def _with_free_moves(job: _Job, timed: list[_Piece],
         pieces.append(_Piece(mv.t, mv.q, mv.qd, mv.qdd, [(seg, 0, len(mv.t) - 1)]))
 
     if job.q_home is not None:
-        add_move(job.q_home, timed[0].q[0], "home", "home")
+        add_move(job.q_home, timed[0].q[0], "home", "home", move="home -> start")
     for ci, piece in enumerate(timed):
         prev = pieces[-1].q[-1] if pieces else None
         if prev is not None and np.max(np.abs(piece.q[0] - prev)) > 1e-6:
             label = breaks[ci - 1] if ci > 0 else None
-            add_move(prev, piece.q[0], "transition", *(label or (None, None)))
+            add_move(prev, piece.q[0], "transition", *(label or (None, None)),
+                     move=_move_label(job, timed[ci - 1], piece))
         pieces.append(piece)
     if job.q_home is not None:
-        add_move(pieces[-1].q[-1], job.q_home, "home", "home")
+        add_move(pieces[-1].q[-1], job.q_home, "home", "home", move="end -> home")
     return pieces
+
+
+def _move_label(job: _Job, before: _Piece, after: _Piece) -> str:
+    """'segment i -> j (rows a -> b)' of the free move between two timed chains."""
+    ra = max(before.rows) if before.rows else None
+    rb = min(after.rows) if after.rows else None
+    if ra is None or rb is None:
+        return "transition"
+    seg_of = {r: i for i, (a, b, _, _) in enumerate(job.segs) for r in range(a, b)}
+    return f"segment {seg_of.get(ra)} -> {seg_of.get(rb)} (rows {ra} -> {rb})"
 
 
 def _assemble(pieces: list[_Piece], n: int, qname: str, robot_name: str
@@ -619,7 +652,7 @@ def _interior_corners(q: np.ndarray, segs: list[tuple[int, int, str, str | None]
 
 def _split_chains(q: np.ndarray, segs: list[tuple[int, int, str, str | None]], tol: float,
                   max_step: float, corner: float, warnings: list[str],
-                  free_transitions: bool = False
+                  free_transitions: bool = False, free_rows: frozenset[int] = frozenset()
                   ) -> tuple[list[_Chain], list[tuple[str, int | None] | None]]:
     """Cut the rows into TOPPRA chains; returns the chains and, per break, None (the chains
     share a stop) or (name, path segment) of the free move that joins them."""
@@ -659,8 +692,8 @@ def _split_chains(q: np.ndarray, segs: list[tuple[int, int, str, str | None]], t
         step = float(steps[k])
         si, sj = seg_of[k], seg_of[b]
         boundary = si != sj
-        if step > max_step or (boundary and segs[si][2] == "retract"
-                               and segs[sj][2] == "approach"):
+        if step > max_step or b in free_rows or (boundary and segs[si][2] == "retract"
+                                                  and segs[sj][2] == "approach"):
             if step > max_step and not boundary:
                 warnings.append(f"joint step {step:.3f} rad inside segment {si} between rows "
                                 f"{k} and {b}: joined by a free move")

@@ -13,7 +13,7 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import InputParameter, Result, Ruckig, Trajectory
+from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from cellsvc.errors import Infeasible
 
@@ -33,11 +33,14 @@ class Move:
 def ruckig_move(q0: np.ndarray, q1: np.ndarray, v_max: np.ndarray, a_max: np.ndarray,
                 j_max: np.ndarray, *, v0: np.ndarray | None = None,
                 v1: np.ndarray | None = None, a0: np.ndarray | None = None,
-                a1: np.ndarray | None = None, max_knot_dt: float = 0.01) -> Move:
+                a1: np.ndarray | None = None, max_knot_dt: float = 0.01,
+                straight: bool = False) -> Move:
     """Time-optimal jerk-limited move from state (q0, v0, a0) to (q1, v1, a1).
 
     Knots: all phase switch times, refined so no knot interval exceeds ``max_knot_dt`` (the
-    refinement is not needed for exactness, it keeps sampled views smooth).
+    refinement is not needed for exactness, it keeps sampled views smooth). ``straight``:
+    phase synchronisation (every joint on the same normalised profile), so a rest-to-rest
+    move stays on the joint-space line q0 -> q1 (the line a free-move check verified).
     """
     dof = len(q0)
     z = np.zeros(dof)
@@ -51,6 +54,8 @@ def ruckig_move(q0: np.ndarray, q1: np.ndarray, v_max: np.ndarray, a_max: np.nda
     inp.max_velocity = np.asarray(v_max, float).tolist()
     inp.max_acceleration = np.asarray(a_max, float).tolist()
     inp.max_jerk = np.asarray(j_max, float).tolist()
+    if straight:
+        inp.synchronization = Synchronization.Phase
     traj = Trajectory(dof)
     try:
         res = Ruckig(dof).calculate(inp, traj)
@@ -92,3 +97,29 @@ def ruckig_move(q0: np.ndarray, q1: np.ndarray, v_max: np.ndarray, a_max: np.nda
     qdd[0] = z if a0 is None else a0
     qdd[-1] = z if a1 is None else a1
     return Move(ts, q, qd, qdd)
+
+
+def ruckig_polyline(knots: np.ndarray, v_max: np.ndarray, a_max: np.ndarray,
+                    j_max: np.ndarray) -> Move:
+    """Rest-to-rest straight Ruckig moves through the rows of ``knots`` (K >= 2), joined:
+    the robot stops at every intermediate knot and moves on the joint-space line between
+    consecutive knots (a planned free move's polyline, exactly)."""
+    parts: list[Move] = []
+    for a, b in itertools.pairwise(np.asarray(knots, float)):
+        if np.max(np.abs(b - a)) <= 1e-12:
+            continue
+        parts.append(ruckig_move(a, b, v_max, a_max, j_max, straight=True))
+    if not parts:
+        z = np.zeros((1, knots.shape[1]))
+        return Move(np.zeros(1), np.asarray(knots[-1:], float), z, z.copy())
+    t_list, q_list, qd_list, qdd_list = [parts[0].t], [parts[0].q], [parts[0].qd], \
+        [parts[0].qdd]
+    off = parts[0].duration
+    for mv in parts[1:]:
+        t_list.append(mv.t[1:] + off)
+        q_list.append(mv.q[1:])
+        qd_list.append(mv.qd[1:])
+        qdd_list.append(mv.qdd[1:])
+        off += mv.duration
+    return Move(np.concatenate(t_list), np.concatenate(q_list), np.concatenate(qd_list),
+                np.concatenate(qdd_list))
