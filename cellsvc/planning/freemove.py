@@ -35,6 +35,7 @@ from cellsvc.planning import motion_check as mc
 
 DEFAULT_MARGIN = 0.01  # m above the safety distance at planned states
 DEFAULT_BUDGET_S = 5.0  # per move
+_EDGE_CAP = 0.05  # m: edge checks compute distances exactly up to the threshold + this
 _OMPL_LOCK = threading.Lock()  # OMPL's seed is process-global: one planned move at a time
 
 
@@ -141,7 +142,7 @@ class _Validity:
         return np.array([st[i] for i in range(self.dof)])
 
     def state(self, st: Any) -> bool:
-        d, k = mc.lower_bound(self.checker, self.vec(st), self.thr_state)
+        d, k = mc.lower_bound(self.checker, self.vec(st), self.thr_state, 0.0)
         self.queries += 1
         if d < self.thr_state and d < self.worst[0]:
             self.worst = (d, k)
@@ -151,10 +152,18 @@ class _Validity:
         qa, qb = self.vec(a), self.vec(b)
         dq = qb - qa
         D = float(mc.displacement(dq, self.reach))
+        # most rejected edges collide inside: a few bisection points first (cheap checks
+        # against the threshold only), then the proof by advancement
+        for f in (0.5, 0.25, 0.75):
+            if D * min(f, 1 - f) > 4 * self.floor:
+                self.queries += 1
+                if mc.lower_bound(self.checker, qa + f * dq, self.thr_edge, 0.0)[0] \
+                        < self.thr_edge:
+                    return False
         x = 0.0
         while True:
             q = qa + (x / D) * dq if D > 0 else qa
-            d, _ = mc.lower_bound(self.checker, q, self.thr_edge)
+            d, _ = mc.lower_bound(self.checker, q, self.thr_edge, _EDGE_CAP)
             self.queries += 1
             if d < self.thr_edge:
                 return False
@@ -224,9 +233,8 @@ def _ompl_path(checker: Any, q0: np.ndarray, q1: np.ndarray, s: FreeMoveSettings
         simp = og.PathSimplifier(si)
         t1 = time.perf_counter()
         # a fixed amount of work (deterministic): vertex reduction and shortcutting
-        for _ in range(3):
-            simp.reduceVertices(path, 0, 0, 0.33)
-            simp.partialShortcutPath(path, 0, 0, 0.33, 0.005)
+        simp.reduceVertices(path, 0, 0, 0.33)
+        simp.partialShortcutPath(path, 0, 0, 0.33, 0.005)
         simp.reduceVertices(path, 0, 0, 1.0)
         simp.collapseCloseVertices(path, 0, 0)
         simp_s = time.perf_counter() - t1

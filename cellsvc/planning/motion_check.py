@@ -65,14 +65,15 @@ def displacement(dq: FloatArray, reach: FloatArray) -> FloatArray:
     return np.abs(np.asarray(dq, float)) @ reach
 
 
-def lower_bound(checker: Any, q: FloatArray, threshold: float) -> tuple[float, int]:
+def lower_bound(checker: Any, q: FloatArray, threshold: float, cap: float = _CAP
+                ) -> tuple[float, int]:
     """(d, pair index): a lower bound of the smallest signed distance at q, exact when it is
-    below ``threshold + _CAP``; pair -1 when no pair is checked."""
+    below ``threshold + cap``; pair -1 when no pair is checked."""
     checker._update(np.asarray(q, float))
     if checker._compiled():
-        d, _, _ = checker._narrow(threshold + _CAP, witness=False)
+        d, _, _ = checker._narrow(threshold + cap, witness=False)
     else:
-        d, _ = checker._compute(threshold + _CAP)
+        d, _ = checker._compute(threshold + cap)
     if not len(d):
         return float("inf"), -1
     k = int(np.argmin(d))

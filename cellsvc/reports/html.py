@@ -165,6 +165,9 @@ def build_report(
         parts.append(viewer_html(scene))
     parts.append("<h2>Summary</h2>")
     parts.append(summary_table(summary))
+    from cellsvc.reports.clearance import free_moves_section
+
+    parts.append(free_moves_section(traj, summary))
     if files:
         parts.append("<h2>Programs and files</h2><ul class='files'>")
         parts.extend(f"<li>{html.escape(n)}</li>" for n in files)

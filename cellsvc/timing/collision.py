@@ -116,9 +116,10 @@ def verify_written(setup: Any, targets: list[str], files: dict[str, bytes],
     for target in targets:
         if target not in WRITTEN_TARGETS:
             continue
-        ext = (".src", ".dat") if target == "kuka_krl" else (".java",)
-        texts = {n: b.decode() for n, b in files.items() if n.endswith(ext)}
-        if not texts:
+        key = ".src" if target == "kuka_krl" else ".java"
+        texts = {n: b.decode() for n, b in files.items()
+                 if not n.endswith((".html", ".png", ".json"))}  # programs and resources
+        if not any(n.endswith(key) for n in texts):
             continue
         Q, kinds = written_motion(target, texts, setup.machine)
         rep = check_points(Q, checker, safety, kinds, reach)
