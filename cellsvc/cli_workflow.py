@@ -86,6 +86,8 @@ def build_payload(args: argparse.Namespace) -> dict[str, Any]:
     payload: dict[str, Any] = {"name": args.name, "process": _process(args.process),
                                "planner": args.planner, "targets": args.target or ["kuka_krl"],
                                "timing": {"mode": args.timing}, "seed": args.seed}
+    if getattr(args, "order", None):
+        payload["order"] = args.order
     if args.projection:
         payload["projection"] = {"method": args.projection}
     if args.pattern is not None:
@@ -371,6 +373,8 @@ def _plan_flags(sp: argparse.ArgumentParser) -> None:
                     help="output target (repeat; default kuka_krl)")
     sp.add_argument("--name", default="PART_1", help="program name")
     sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--order", choices=("keep", "optimise"),
+                    help="stroke order: keep (default) or optimise order and direction")
     sp.add_argument("--no-map", action="store_true", help="skip the feasibility map")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
 

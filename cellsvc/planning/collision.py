@@ -645,6 +645,38 @@ class CollisionChecker:
                     st[k] = 0
         return d, st, wit
 
+    def lower_bound(self, q: FloatArray, margin: float) -> tuple[float, int]:
+        """(d, pair): the smallest signed distance at q over all checked pairs -- exact when
+        it is below ``margin``, else a lower bound of it -- and its pair index (-1: none).
+        The cheap query of the motion checks (:mod:`cellsvc.planning.motion_check`): forward
+        kinematics only, no Jacobians, no witnesses, buffers reused."""
+        P = len(self.pairs)
+        if not P:
+            return float("inf"), -1
+        if not self._compiled():
+            self._update(np.asarray(q, float))
+            d, _ = self._compute_reference(margin)
+            k = int(np.argmin(d))
+            return float(d[k]), k
+        pin.forwardKinematics(self.model, self.data, np.asarray(q, float))
+        self._oMi, self._kin, self._jcache = self.data.oMi, None, {}
+        buf = self.__dict__.get("_lb_buf")
+        if buf is None or len(buf[0]) != P:
+            buf = (np.empty(P), np.empty((P, 9)))
+            self._lb_buf = buf
+        d, wit = buf
+        Rs, ts = self._joint_views()
+        st, cidx, HR, Ht = self._k_status, self._k_cidx, self._k_HR, self._k_Ht
+        n_coal = _ck.narrow_phase(Rs, ts, self._k_bodyf, self._k_bodyi, self._k_pairi,
+                                  self._k_pairf, self._k_boxi, self._k_boxf, float(margin),
+                                  HR, Ht, d, wit, st, cidx)
+        if n_coal:
+            posed: set[int] = set()
+            for k in cidx[:n_coal].tolist():
+                d[k] = self._coal_pair(k, posed)
+        k = int(d.argmin())
+        return float(d[k]), k
+
     def _coal_pair(self, k: int, posed: set[int]) -> float:
         """coal's distance of pair k at the kernel's body poses (HR, Ht of the last
         narrow_phase); moving bodies are posed once per configuration (``posed``); the

@@ -69,15 +69,7 @@ def lower_bound(checker: Any, q: FloatArray, threshold: float, cap: float = _CAP
                 ) -> tuple[float, int]:
     """(d, pair index): a lower bound of the smallest signed distance at q, exact when it is
     below ``threshold + cap``; pair -1 when no pair is checked."""
-    checker._update(np.asarray(q, float))
-    if checker._compiled():
-        d, _, _ = checker._narrow(threshold + cap, witness=False)
-    else:
-        d, _ = checker._compute(threshold + cap)
-    if not len(d):
-        return float("inf"), -1
-    k = int(np.argmin(d))
-    return float(d[k]), k
+    return checker.lower_bound(q, threshold + cap)  # type: ignore[no-any-return]
 
 
 def pair_names(checker: Any, k: int) -> tuple[str, str] | None:
@@ -165,8 +157,57 @@ def linear_grid(Q: FloatArray, reach: FloatArray, floor: float
 
 
 def check_linear(checker: Any, Q: FloatArray, reach: FloatArray, threshold: float,
-                 floor: float) -> MotionClearance:
+                 floor: float, *, stop_at_first: bool = True, cap: float = 0.1
+                 ) -> MotionClearance:
     """Clearance of the joint-linear motion through the rows of Q (e.g. a planned path or
-    the points a controller moves between on their chords)."""
-    grid, steps, _ = linear_grid(Q, reach, floor)
-    return check_grid(checker, grid, steps, threshold, floor)
+    the points a controller moves between on their chords): advancement along each chord
+    by its exact displacement bound (no grid). ``at`` / ``sample_index`` count rows of Q
+    (the chord a sample lies on)."""
+    Q = np.asarray(Q, float)
+    pos: list[float] = []  # cumulative displacement bound of every sample
+    dist: list[float] = []
+    row: list[int] = []
+    bad = -1
+    base = 0.0
+    for k in range(max(len(Q) - 1, 1)):
+        q0 = Q[k]
+        dq = Q[k + 1] - q0 if len(Q) > 1 else np.zeros_like(q0)
+        D = float(displacement(dq, reach))
+        x = 0.0 if k == 0 else None  # the chord's start is the previous chord's end
+        if x is None:
+            x = min(D, max(dist[-1] - threshold, floor) if dist[-1] >= threshold else floor)
+        while True:
+            d, _ = lower_bound(checker, q0 + (x / D) * dq if D > 0 else q0, threshold, cap)
+            pos.append(base + x)
+            dist.append(d)
+            row.append(k)
+            if d < threshold and bad < 0:
+                bad = len(dist) - 1
+                if stop_at_first:
+                    break
+            if x >= D:
+                break
+            x = min(D, x + (max(d - threshold, floor) if d >= threshold else floor))
+        if bad >= 0 and stop_at_first:
+            break
+        base += D
+    da = np.asarray(dist)
+    pa = np.asarray(pos)
+    m = int(np.argmin(da))
+    if len(da) > 1:
+        gap = np.diff(pa)
+        lb = np.minimum(np.minimum(da[:-1], da[1:]), 0.5 * (da[:-1] + da[1:] - gap))
+        guaranteed = float(min(lb.min(), da.min()))
+    else:
+        guaranteed = float(da.min())
+    ra = np.asarray(row, dtype=np.int64)
+    k_min = int(ra[m])
+    # the pair at the smallest sample (re-evaluated there)
+    seg_start = float(np.sum(displacement(np.diff(Q[:k_min + 1], axis=0), reach))) \
+        if k_min > 0 else 0.0
+    dq = Q[k_min + 1] - Q[k_min] if len(Q) > 1 else np.zeros(Q.shape[1])
+    D = float(displacement(dq, reach))
+    qm = Q[k_min] + ((pa[m] - seg_start) / D) * dq if D > 0 else Q[k_min]
+    pair = pair_names(checker, lower_bound(checker, qm, threshold, cap)[1])
+    return MotionClearance(bad < 0, float(da[m]), guaranteed, pair,
+                           int(ra[m]) if bad < 0 else int(ra[bad]), len(da), ra, da)

@@ -61,44 +61,53 @@ class ProgramClearance:
                 "clearance_m": [round(float(min(d, cap)), 5) for d in self.sample_d]}
 
 
-def _hermite_acc_bound(traj: TimedTrajectory) -> np.ndarray:
-    """(M-1, dof) max |q''| on each knot interval (linear in time: the larger end)."""
+def speed_bounds(traj: TimedTrajectory, reach: np.ndarray) -> np.ndarray:
+    """(M-1,) W_k: a bound of the body-point speed on knot interval k, sum_j r_j max|q_j'|
+    (the Hermite derivative is quadratic in time: its maximum is at an end or its vertex)."""
     t, q, qd = traj.t, traj.q, traj.qd
     h = np.diff(t)[:, None]
     p0, p1, m0, m1 = q[:-1], q[1:], qd[:-1] * h, qd[1:] * h
-    a0 = (-6 * p0 - 4 * m0 + 6 * p1 - 2 * m1) / (h * h)
-    a1 = (6 * p0 + 2 * m0 - 6 * p1 + 4 * m1) / (h * h)
-    return np.maximum(np.abs(a0), np.abs(a1))
+    a = (6 * p0 + 3 * m0 - 6 * p1 + 3 * m1) / h
+    b = (-6 * p0 - 4 * m0 + 6 * p1 - 2 * m1) / h
+    c = m0 / h
+    vmax = np.maximum(np.abs(c), np.abs(a + b + c))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sv = np.where(np.abs(a) > 1e-300, -b / (2 * a), -1.0)
+    inside = (sv > 0) & (sv < 1)
+    vv = np.abs(a * sv * sv + b * sv + c)
+    vmax = np.where(inside, np.maximum(vmax, vv), vmax)
+    return vmax @ reach
 
 
-def timed_grid(traj: TimedTrajectory, reach: np.ndarray, spacing: float
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(times (G,), configurations (G, dof), interval displacement bounds (G-1,))."""
-    if len(traj.t) < 2:
-        return traj.t.copy(), traj.q.copy(), np.zeros(0)
-    A = _hermite_acc_bound(traj)
-    h = np.diff(traj.t)
-    D = mc.displacement(np.diff(traj.q, axis=0), reach) + (A * (h * h)[:, None] / 4) @ reach
-    m = np.maximum(1, np.ceil(D / spacing).astype(int))
-    # the spline may bulge beyond its chord within an interval: refine until the bound of
-    # every sub-interval is below the spacing (the h^2 term shrinks with the sub-interval)
-    for _ in range(4):
-        hs = h / m
-        Ds = (mc.displacement(np.diff(traj.q, axis=0), reach) / m
-              + (A * (hs * hs)[:, None] / 4) @ reach) * 2.0  # 2x: the chord is not uniform
-        more = Ds > spacing
-        if not more.any():
+def _timed_walk(traj: TimedTrajectory, checker: Any, safety: float, reach: np.ndarray,
+                floor: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Conservative advancement along the timed trajectory: (sample times, clearances,
+    displacement bound between consecutive samples). Within knot interval k body points
+    move at most W_k per second, so the displacement bound S(t) is piecewise linear."""
+    T = traj.t
+    if len(T) < 2:
+        d, _ = mc.lower_bound(checker, traj.q[0], safety)
+        return T.copy(), np.array([d]), np.zeros(0)
+    W = speed_bounds(traj, reach)
+    Sk = np.concatenate([[0.0], np.cumsum(W * np.diff(T))])
+    total = float(Sk[-1])
+    ts: list[float] = []
+    ds: list[float] = []
+    ss: list[float] = []
+    sigma = 0.0
+    while True:
+        k = int(np.clip(np.searchsorted(Sk, sigma, side="right") - 1, 0, len(W) - 1))
+        t = float(T[k] + (sigma - Sk[k]) / W[k]) if W[k] > 0 else float(T[k])
+        t = min(t, float(T[-1]))
+        q, _, _ = traj.evaluate(np.array([t]))
+        d, _ = mc.lower_bound(checker, q[0], safety)
+        ts.append(t)
+        ds.append(d)
+        ss.append(sigma)
+        if sigma >= total:
             break
-        m = np.where(more, m * 2, m)
-    ts = np.concatenate([traj.t[:1]] + [np.linspace(a, b, k + 1)[1:] for a, b, k in
-                                        zip(traj.t[:-1], traj.t[1:], m, strict=True)])
-    Q, _, _ = traj.evaluate(ts)
-    Q[np.searchsorted(ts, traj.t)] = traj.q  # knots exactly
-    k_of = np.clip(np.searchsorted(traj.t, ts[1:], side="left") - 1, 0, len(h) - 1)
-    hs = np.diff(ts)
-    steps = mc.displacement(np.diff(Q, axis=0), reach) + (A[k_of] * (hs * hs)[:, None] / 4
-                                                         ) @ reach
-    return ts, Q, steps
+        sigma = min(total, sigma + (max(d - safety, floor) if d >= safety else floor))
+    return np.asarray(ts), np.asarray(ds), np.diff(np.asarray(ss))
 
 
 def _segment_at(traj: TimedTrajectory, t: float) -> tuple[int, str]:
@@ -123,30 +132,35 @@ def check_timed(traj: TimedTrajectory, checker: Any, safety: float,
     t0 = time.perf_counter()
     r = mc.body_reach(checker) if reach is None else reach
     floor = max(0.5 * safety, 5e-4)
-    ts, Q, steps = timed_grid(traj, r, 0.5 * floor)
-    res = mc.check_grid(checker, Q, steps, safety, floor, stop_at_first=False)
-    st = ts[res.sample_index]
+    st, sd, gap = _timed_walk(traj, checker, safety, r, floor)
+    m = int(np.argmin(sd))
+    if len(sd) > 1:
+        lb = np.minimum(np.minimum(sd[:-1], sd[1:]), 0.5 * (sd[:-1] + sd[1:] - gap))
+        guaranteed = float(min(lb.min(), sd.min()))
+    else:
+        guaranteed = float(sd.min())
+    q_of = traj.evaluate(st)[0]
     per: list[dict[str, Any]] = []
     for i, s in enumerate(traj.segments):
         a, b = traj.t[s.start], traj.t[min(s.stop, len(traj.t) - 1)]
         inside = (st >= a - 1e-12) & (st <= b + 1e-12)
-        dmin = float(res.sample_distance[inside].min()) if inside.any() else float("inf")
+        dmin = float(sd[inside].min()) if inside.any() else float("inf")
         per.append({"segment": i, "kind": s.kind, "name": s.name, "method": s.method,
                     "t0_s": float(a), "t1_s": float(b), "min_clearance_m": dmin,
                     "move": describe_segment(traj, i)})
+    ok = bool(np.all(sd >= safety))
     first = None
-    if not res.ok:
-        bad = res.sample_distance < safety
-        k = int(np.argmax(bad))
+    if not ok:
+        k = int(np.argmax(sd < safety))
         tb = float(st[k])
         i_seg, what = _segment_at(traj, tb)
-        d_k, p_k = mc.lower_bound(checker, Q[res.sample_index[k]], safety)
+        d_k, p_k = mc.lower_bound(checker, q_of[k], safety)
         first = {"t_s": tb, "segment": i_seg, "move": what,
                  "pair": mc.pair_names(checker, p_k), "clearance_m": d_k,
                  "depth_m": float(safety - d_k)}
-    return ProgramClearance(res.ok, safety, res.min_distance, res.guaranteed, res.pair,
-                            res.samples, len(ts), time.perf_counter() - t0, per, first,
-                            st, res.sample_distance)
+    pair = mc.pair_names(checker, mc.lower_bound(checker, q_of[m], safety)[1])
+    return ProgramClearance(ok, safety, float(sd[m]), guaranteed, pair, len(sd), len(traj.t),
+                            time.perf_counter() - t0, per, first, st, sd)
 
 
 def refusal(rep: ProgramClearance, source: str) -> Infeasible:
@@ -173,20 +187,27 @@ def check_points(points_rad: np.ndarray, checker: Any, safety: float,
     t0 = time.perf_counter()
     r = mc.body_reach(checker) if reach is None else reach
     floor = max(0.5 * safety, 5e-4)
-    grid, steps, rows = mc.linear_grid(np.asarray(points_rad, float), r, 0.5 * floor)
-    res = mc.check_grid(checker, grid, steps, safety, floor, stop_at_first=False)
+    Q = np.asarray(points_rad, float)
+    res = mc.check_linear(checker, Q, r, safety, floor, stop_at_first=False)
     first = None
     if not res.ok:
         bad = res.sample_distance < safety
-        g = int(res.sample_index[int(np.argmax(bad))])
-        k = int(np.searchsorted(rows, g, side="right")) - 1
-        d_k, p_k = mc.lower_bound(checker, grid[g], safety)
-        kind = kinds[min(k, len(kinds) - 1)] if kinds else "motion"
+        k = int(res.sample_index[int(np.argmax(bad))])
+        kind = kinds[min(k + 1, len(kinds) - 1)] if kinds else "motion"
+        d_k = float(res.sample_distance[int(np.argmax(bad))])
         first = {"point": k, "move": f"the {kind} move into point {k + 1}",
-                 "pair": mc.pair_names(checker, p_k), "clearance_m": d_k,
+                 "pair": _pair_on_chord(checker, Q, k, r, safety), "clearance_m": d_k,
                  "depth_m": float(safety - d_k)}
     return ProgramClearance(res.ok, safety, res.min_distance, res.guaranteed, res.pair,
-                            res.samples, len(grid), time.perf_counter() - t0, [], first)
+                            res.samples, len(Q), time.perf_counter() - t0, [], first)
+
+
+def _pair_on_chord(checker: Any, Q: np.ndarray, k: int, reach: np.ndarray, safety: float
+                   ) -> tuple[str, str] | None:
+    """The pair closest along the chord Q[k] -> Q[k+1] (its worst sample)."""
+    rep = mc.check_linear(checker, Q[k:k + 2], reach, safety, max(0.5 * safety, 5e-4),
+                          stop_at_first=False)
+    return rep.pair
 
 
 def written_motion(target: str, files: dict[str, str], robot: Any) -> tuple[np.ndarray,
