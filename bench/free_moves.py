@@ -12,6 +12,10 @@
   of motion, and as % of the job's planning time (plan + time parametrisation with its free
   moves, the check excluded).
 
+Times are CPU seconds of this process (``time.process_time``; the 2-core box is shared and
+wall time depends on the load, printed first); the wall median of planned moves is given
+too.
+
 Usage: .venv/bin/python bench/free_moves.py [--seeds 10] [--quick]
 Ends with one JSON line of the figures.
 """
@@ -37,6 +41,7 @@ from cellsvc.planning import build_setup, plan
 from cellsvc.planning.connect import free_boundaries, plan_ordered
 from cellsvc.planning.freemove import plan_free_move
 from cellsvc.planning.options import FastOptions
+from cellsvc.planning.program_check import check_timed
 from cellsvc.timing import TimingOptions, time_parametrize
 from cellsvc.timing.collision import free_context
 from cellsvc.transforms import make_transform, rot_x
@@ -62,14 +67,16 @@ def _moves_of(setup: Any, q: np.ndarray) -> list[tuple[str, np.ndarray, np.ndarr
 def bench_moves(seeds: int) -> dict[str, Any]:
     direct: list[float] = []
     planned: list[float] = []
+    direct_wall: list[float] = []
+    planned_wall: list[float] = []
     per_cell: dict[str, Any] = {}
     verify: list[dict[str, float]] = []
     for name in CELLS:
         cell, path = getattr(fc, name)()
         setup = build_setup(cell, path, "drawing", seed=0)
-        t0 = time.perf_counter()
+        c0 = time.process_time()
         res = plan(setup, FastOptions())
-        plan_s = time.perf_counter() - t0
+        plan_s = time.process_time() - c0
         assert res.ok, (name, res.failure)
         ctx = free_context(setup, None, None)
         assert ctx is not None
@@ -77,16 +84,21 @@ def bench_moves(seeds: int) -> dict[str, Any]:
         n_direct = 0
         for label, q0, q1 in _moves_of(setup, res.q):
             for seed in range(seeds):
+                c0 = time.process_time()  # CPU: the box is shared, wall time is noisy
                 mv = plan_free_move(ctx.checker, q0, q1, ctx.settings, label, seed, ctx.reach)
-                (direct if mv.direct else planned).append(mv.plan_s)
+                cpu = time.process_time() - c0
+                (direct if mv.direct else planned).append(cpu)
+                (direct_wall if mv.direct else planned_wall).append(mv.plan_s)
                 n_direct += int(mv.direct)
                 if not mv.direct:
-                    times.append(mv.plan_s)
-        t0 = time.perf_counter()
+                    times.append(cpu)
+        c0 = time.process_time()
         tr = time_parametrize(setup, res, TimingOptions(mode="process_speed"))
-        timing_s = time.perf_counter() - t0
+        timing_s = time.process_time() - c0
         chk = tr.report["clearance"]
-        check_s = float(chk["check_s"])
+        c0 = time.process_time()
+        check_timed(tr, ctx.checker, ctx.settings.safety, ctx.reach)
+        check_s = time.process_time() - c0
         verify.append({"check_s": check_s, "motion_s": tr.duration,
                        "job_s": plan_s + timing_s - check_s})
         per_cell[name] = {"planned_median_ms": 1e3 * statistics.median(times) if times
@@ -97,10 +109,11 @@ def bench_moves(seeds: int) -> dict[str, Any]:
         print(f"{name}: {per_cell[name]}")
     v_per_s = statistics.median(v["check_s"] / v["motion_s"] for v in verify)
     v_pct = statistics.median(100 * v["check_s"] / v["job_s"] for v in verify)
-    return {"planned_move_ms_median": 1e3 * statistics.median(planned),
-            "planned_move_ms_p95": 1e3 * _p95(planned),
-            "direct_move_ms_median": 1e3 * statistics.median(direct),
-            "direct_move_ms_p95": 1e3 * _p95(direct),
+    return {"planned_move_cpu_ms_median": 1e3 * statistics.median(planned),
+            "planned_move_cpu_ms_p95": 1e3 * _p95(planned),
+            "planned_move_wall_ms_median": 1e3 * statistics.median(planned_wall),
+            "direct_move_cpu_ms_median": 1e3 * statistics.median(direct),
+            "direct_move_cpu_ms_p95": 1e3 * _p95(direct),
             "planned_moves_n": len(planned), "direct_moves_n": len(direct),
             "verify_ms_per_motion_s_median": 1e3 * v_per_s,
             "verify_pct_of_planning_median": v_pct}

@@ -172,6 +172,25 @@ class _Validity:
             x = min(D, x + max(d - self.thr_edge, self.floor))
 
 
+_MOTION_CLASS: Any = None
+
+
+def _motion_validator(si: Any, val: _Validity) -> Any:
+    """Our MotionValidator (the class is made once: a nanobind subclass per call is slow)."""
+    global _MOTION_CLASS
+    if _MOTION_CLASS is None:
+        from ompl import base as ob
+
+        class _Motion(ob.MotionValidator):  # type: ignore[misc]
+            def checkMotion(self, a: Any, b: Any) -> bool:
+                return bool(self.val.motion(a, b))
+
+        _MOTION_CLASS = _Motion
+    mv = _MOTION_CLASS(si)
+    mv.val = val
+    return mv
+
+
 def _ompl_path(checker: Any, q0: np.ndarray, q1: np.ndarray, s: FreeMoveSettings,
                reach: np.ndarray, index: int, label: str, direct: mc.MotionClearance
                ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -183,10 +202,6 @@ def _ompl_path(checker: Any, q0: np.ndarray, q1: np.ndarray, s: FreeMoveSettings
     dof = len(q0)
     val = _Validity(checker, reach, s.safety + s.margin, s.safety + 0.5 * s.margin,
                     0.5 * s.margin, dof)
-
-    class _Motion(ob.MotionValidator):  # type: ignore[misc]
-        def checkMotion(self, a: Any, b: Any) -> bool:
-            return val.motion(a, b)
 
     with _OMPL_LOCK:
         # one seed per move: the job's seed and the move's index (0 is not a valid seed)
@@ -200,7 +215,7 @@ def _ompl_path(checker: Any, q0: np.ndarray, q1: np.ndarray, s: FreeMoveSettings
         ss = og.SimpleSetup(space)
         si = ss.getSpaceInformation()
         ss.setStateValidityChecker(val.state)
-        motion = _Motion(si)
+        motion = _motion_validator(si, val)
         si.setMotionValidator(motion)
         a, b = space.allocState(), space.allocState()
         a[0:dof] = [float(v) for v in q0]

@@ -171,6 +171,27 @@ def test_reach_bound_holds_on_random_motions() -> None:
         assert moved <= mc.displacement(q1 - q0, r) + 1e-12
 
 
+def test_timed_speed_bound_holds_between_knots() -> None:
+    """W_k bounds the body-point speed of the Hermite spline on every knot interval."""
+    from cellsvc.planning.program_check import speed_bounds
+
+    cell, path = fc.return_sphere_cell()
+    out = _Lib(cell, path, "kuka_krl")
+    tr = out.trajectory
+    setup = build_setup(cell, path, "drawing")
+    r = mc.body_reach(setup.collision_checker())
+    W = speed_bounds(tr, r)
+    ts = np.linspace(0, tr.duration, 20001)
+    q = tr.evaluate(ts)[0]
+    k = np.clip(np.searchsorted(tr.t, ts[:-1], side="right") - 1, 0, len(W) - 1)
+    k1 = np.clip(np.searchsorted(tr.t, ts[1:], side="left") - 1, 0, len(W) - 1)
+    same = k == k1
+    moved = mc.displacement(np.diff(q, axis=0), r)
+    assert np.all(moved[same] <= W[k[same]] * np.diff(ts)[same] * (1 + 1e-9) + 1e-12)
+    rep = tr.report["clearance"]
+    assert rep["ok"] and rep["guaranteed_m"] > 0.5 * SAFETY
+
+
 def test_linear_check_finds_an_obstacle_between_sparse_points() -> None:
     cell, path = fc.home_sphere_cell()
     setup = build_setup(cell, path, "drawing")
