@@ -231,6 +231,7 @@ def scene_data(setup: Any, plan: Any = None, traj: Any = None, mesh: Any = None,
                           "t1": float(traj.t[min(s.stop, len(traj.t) - 1)]), "name": s.name}
                          for s in traj.segments],
         }
+        _clearance_data(scene["trajectory"], traj, ts)
     else:
         q_show = home
         if plan is not None and np.size(plan.q):
@@ -238,3 +239,17 @@ def scene_data(setup: Any, plan: Any = None, traj: Any = None, mesh: Any = None,
             q_show = np.asarray(plan.q)[min(fi, len(plan.q) - 1)]
         scene["static_q"] = _r(q_show, 6)
     return scene
+
+
+def _clearance_data(out: dict[str, Any], traj: Any, ts: np.ndarray) -> None:
+    """Issue 22: the checked clearance (m) at the viewer's samples, interpolated between the
+    verification's own samples, and per segment whether it is a planned detour."""
+    rep = getattr(traj, "report", None) or {}
+    view = (rep.get("clearance") or {}).get("viewer")
+    if not view or not view.get("t"):
+        return
+    out["clearance_m"] = _r(np.interp(ts, view["t"], view["clearance_m"]), 5)
+    detour = {m.get("segment"): not m.get("direct") for m in rep.get("free_moves", [])}
+    for i, seg in enumerate(out["segments"]):
+        if i in detour:
+            seg["detour"] = bool(detour[i])

@@ -20,6 +20,14 @@ def test_sphere_on_home_move_is_avoided_in_the_written_krl() -> None:
     assert pc["min_clearance_mm"] >= 2.0 and pc["free_moves"][0]["move"] == "home -> start"
     html = out.files["FM_report.html"].decode()
     assert "Free moves" in html and "detour" in html
+    # per-sample clearance for the viewer, the detour marked on its segment
+    from cellsvc.planning import build_setup
+    from cellsvc.viewer import scene_data
+
+    scene = scene_data(build_setup(cell, path, "drawing"), out.plan, out.trajectory)
+    tr = scene["trajectory"]
+    assert len(tr["clearance_m"]) == len(tr["t"]) and min(tr["clearance_m"]) >= SAFETY
+    assert tr["segments"][0]["detour"] is True
 
 
 def test_no_free_path_fails_naming_move_and_pair_and_writes_no_program() -> None:
