@@ -336,14 +336,16 @@ def run_pipeline(
             summary["plan_ok"] = False
     if traj is not None and traj.report.get("clearance"):
         c = traj.report["clearance"]
+
+        def mm(v: Any) -> float | None:
+            return None if v is None or not np.isfinite(v) else round(float(v) * 1e3, 2)
+
         summary["program_clearance"] = {
-            "min_clearance_mm": round(c["min_clearance_m"] * 1e3, 2),
-            "guaranteed_mm": round(c["guaranteed_m"] * 1e3, 2),
-            "safety_distance_mm": round(c["safety_distance_m"] * 1e3, 2),
+            "min_clearance_mm": mm(c["min_clearance_m"]), "guaranteed_mm": mm(c["guaranteed_m"]),
+            "safety_distance_mm": mm(c["safety_distance_m"]),
             "samples": c["samples"], "check_s": round(c["check_s"], 4),
             "free_moves": [{"move": m["move"], "direct": m["direct"], "knots": m["knots"],
-                            "min_clearance_mm": round(m["timed_min_clearance_m"] * 1e3, 2)
-                            if m.get("timed_min_clearance_m") is not None else None,
+                            "min_clearance_mm": mm(m.get("timed_min_clearance_m")),
                             "plan_s": round(m["plan_s"], 4)}
                            for m in traj.report.get("free_moves", [])]}
     if res.ok and traj is not None:

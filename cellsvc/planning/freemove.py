@@ -73,9 +73,12 @@ class FreeMove:
     details: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        def fin(x: float) -> float | None:
+            return float(x) if np.isfinite(x) else None
+
         return {"move": self.label, "direct": self.direct, "knots": len(self.knots),
-                "min_clearance_m": self.min_clearance,
-                "direct_clearance_m": self.direct_clearance,
+                "min_clearance_m": fin(self.min_clearance),
+                "direct_clearance_m": fin(self.direct_clearance),
                 "direct_pair": list(self.direct_pair) if self.direct_pair else None,
                 "plan_s": self.plan_s, **self.details}
 
@@ -222,7 +225,9 @@ def _ompl_path(checker: Any, q0: np.ndarray, q1: np.ndarray, s: FreeMoveSettings
         b[0:dof] = [float(v) for v in q1]
         # the ends hold the safety distance (checked) but may be closer than the margin
         # (a process start near a fixture): plan from / to the nearest states that hold it
-        ends = [_escape(val, q, reach, s) for q in (q0, q1)]
+        # (a fitted chain end may lie up to the fit tolerance past a limit: OMPL's states
+        # must be inside the bounds)
+        ends = [_escape(val, np.clip(q, s.q_min, s.q_max), reach, s) for q in (q0, q1)]
         if ends[0] is None or ends[1] is None:
             raise _infeasible(label, "no configuration near its "
                               f"{'start' if ends[0] is None else 'end'} keeps the planning "

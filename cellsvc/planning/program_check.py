@@ -50,7 +50,8 @@ class ProgramClearance:
 
     def to_dict(self) -> dict[str, Any]:
         return {"ok": self.ok, "safety_distance_m": self.safety_m,
-                "min_clearance_m": self.min_clearance_m, "guaranteed_m": self.guaranteed_m,
+                "min_clearance_m": _finite(self.min_clearance_m),
+                "guaranteed_m": _finite(self.guaranteed_m),
                 "pair": list(self.pair) if self.pair else None, "samples": self.samples,
                 "grid_points": self.grid, "check_s": self.check_s,
                 "segments": self.per_segment, "first_violation": self.first_violation}
@@ -59,6 +60,10 @@ class ProgramClearance:
         """Sampled clearance over time (m, capped: beyond ``cap`` the value is a bound)."""
         return {"t": [round(float(t), 4) for t in self.sample_t],
                 "clearance_m": [round(float(min(d, cap)), 5) for d in self.sample_d]}
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None  # JSON: no pair checked -> None
 
 
 def speed_bounds(traj: TimedTrajectory, reach: np.ndarray) -> np.ndarray:
@@ -143,10 +148,14 @@ def check_timed(traj: TimedTrajectory, checker: Any, safety: float,
     per: list[dict[str, Any]] = []
     for i, s in enumerate(traj.segments):
         a, b = traj.t[s.start], traj.t[min(s.stop, len(traj.t) - 1)]
-        inside = (st >= a - 1e-12) & (st <= b + 1e-12)
-        dmin = float(sd[inside].min()) if inside.any() else float("inf")
+        # the samples inside the segment and the two that bracket it (a segment shorter
+        # than one advancement step lies between two samples)
+        lo = max(int(np.searchsorted(st, a - 1e-12, side="right")) - 1, 0)
+        hi = min(int(np.searchsorted(st, b + 1e-12, side="left")), len(st) - 1)
+        dmin = float(sd[lo:hi + 1].min())
         per.append({"segment": i, "kind": s.kind, "name": s.name, "method": s.method,
-                    "t0_s": float(a), "t1_s": float(b), "min_clearance_m": dmin,
+                    "t0_s": float(a), "t1_s": float(b),
+                    "min_clearance_m": dmin if np.isfinite(dmin) else None,
                     "move": describe_segment(traj, i)})
     ok = bool(np.all(sd >= safety))
     first = None

@@ -29,7 +29,7 @@ def free_moves_section(traj: Any, summary: dict[str, Any]) -> str:
             "<th>direct move would come to</th><th>planning</th></tr>")
     written = summary.get("written_clearance") or {}
     wtxt = "; ".join(f"{html.escape(t)}: {'clear' if w['ok'] else 'VIOLATES'}, min "
-                     f"{w['min_clearance_mm']:.1f} mm over {w['points']} points"
+                     f"{w['min_clearance_mm']} mm over {w['points']} points"
                      for t, w in written.items())
     return (
         "<h2>Free moves and clearance</h2>"

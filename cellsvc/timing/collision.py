@@ -100,6 +100,11 @@ def collision_refusal(exc: Exception) -> Any:
 WRITTEN_TARGETS = ("kuka_krl", "kuka_sunrise")
 
 
+def fin(v: float) -> float | None:
+    """m -> mm for JSON (None when no pair was checked)."""
+    return round(float(v) * 1e3, 2) if np.isfinite(v) else None
+
+
 def verify_written(setup: Any, targets: list[str], files: dict[str, bytes],
                    summary: dict[str, Any]) -> Any:
     """Replay the written KRL / Sunrise programs joint-linearly between their points
@@ -124,8 +129,8 @@ def verify_written(setup: Any, targets: list[str], files: dict[str, bytes],
         Q, kinds = written_motion(target, texts, setup.machine)
         rep = check_points(Q, checker, safety, kinds, reach)
         out[target] = {"ok": rep.ok, "points": len(Q),
-                       "min_clearance_mm": round(rep.min_clearance_m * 1e3, 2),
-                       "guaranteed_mm": round(rep.guaranteed_m * 1e3, 2),
+                       "min_clearance_mm": fin(rep.min_clearance_m),
+                       "guaranteed_mm": fin(rep.guaranteed_m),
                        "samples": rep.samples, "check_s": round(rep.check_s, 4)}
         if not rep.ok:
             summary["written_clearance"] = out
