@@ -10,7 +10,10 @@
   outlines come): timed air time (everything but process) kept vs optimised.
 - Cost of the whole-program verification (``program_check.check_timed``): seconds per second
   of motion, and as % of the job's planning time (plan + time parametrisation with its free
-  moves, the check excluded).
+  moves, the check excluded), on the small cells above (whose planning takes tens of ms)
+  and on a realistic job (the demo's iiwa job through the pipeline: a logo on a free-form
+  part next to a fixture, optimal planner; wall-clock timings of the pipeline, with the
+  check of the written Sunrise program).
 
 Times are CPU seconds of this process (``time.process_time``; the 2-core box is shared and
 wall time depends on the load, printed first); the wall median of planned moves is given
@@ -165,6 +168,33 @@ def bench_order() -> dict[str, Any]:
             "cycle_keep_s": out["cycle_keep_s"], "cycle_optimise_s": out["cycle_optimise_s"]}
 
 
+def bench_job() -> dict[str, Any]:
+    """A realistic job: the demo's iiwa job (a logo projected on a free-form part next to a
+    fixture, optimal planner, Sunrise) through the pipeline; its own timings."""
+    from cellsvc.demo import demo_jobs
+    from cellsvc.pipeline import MeshInput, PipelineSpec, run_pipeline
+
+    job = demo_jobs()[1]
+    res = job["resources"]
+    payload = {**job["payload"], "cell": res["cell"]["body"], "feasibility_map": False,
+               "workpiece": MeshInput(artifact="0" * 64, file_type="stl", units="mm")}
+    spec = PipelineSpec.model_validate(payload)
+    out = run_pipeline(spec, get_artifact=lambda _: res["workpiece"]["data"])
+    assert out.ok, out.summary.get("failure")
+    t = out.summary["timings_s"]
+    pc = out.summary["program_clearance"]
+    planning = t["plan_s"] + t["fidelity_s"] + t["timing_s"]
+    o = {"job_planning_s": planning, "job_verify_s": pc["check_s"],
+         "job_written_check_s": t.get("written_check_s", 0.0),
+         "job_motion_s": out.summary["cycle_time_s"], "job_verify_samples": pc["samples"],
+         "job_min_clearance_mm": pc["min_clearance_mm"],
+         "job_verify_pct_of_planning": 100 * (pc["check_s"] + t.get("written_check_s", 0.0))
+         / planning, "job_free_moves": [m["direct"] for m in pc["free_moves"]]}
+    print(f"job: {o}")
+    o.pop("job_free_moves")
+    return o
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=10)
@@ -176,6 +206,7 @@ def main() -> None:
           f"{platform.python_version()}, load {load:.2f}")
     figs = bench_moves(seeds)
     figs.update(bench_order())
+    figs.update(bench_job())
     figs["load_1min"] = load
     print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in figs.items()}))
 

@@ -18,7 +18,9 @@ Deterministic: OMPL's random seed is process-global; every planned move reseeds 
 the job seed and the move's index (``seed``), and the termination is the first solution
 within the time budget (RRT-Connect stops at its first connection; the simplifier runs a
 fixed amount of work, not a time). A move without a path within the budget raises
-:class:`~cellsvc.errors.Infeasible` naming the move, the blocking pair and its clearance.
+:class:`~cellsvc.errors.Infeasible` naming the move, the blocking pair (the deepest point of
+the direct move) and its clearance -- unless every sample of the direct move holds the
+safety distance (then it is used: the whole-program check's criterion is met).
 """
 
 from __future__ import annotations
@@ -97,7 +99,10 @@ def plan_free_move(checker: Any, q0: np.ndarray, q1: np.ndarray, settings: FreeM
     q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
     r = mc.body_reach(checker) if reach is None else reach
     s = settings
-    direct = mc.check_linear(checker, np.stack([q0, q1]), r, s.safety, s.floor)
+    # the whole direct move (not only up to its first violation): its deepest point and
+    # pair are what the report and a refusal name
+    direct = mc.check_linear(checker, np.stack([q0, q1]), r, s.safety, s.floor,
+                             stop_at_first=False)
     # the ends are where the process starts or ends: they must hold the safety distance
     for q, what in ((q0, "start"), (q1, "end")):
         d, k = mc.lower_bound(checker, q, s.safety)
@@ -108,7 +113,15 @@ def plan_free_move(checker: Any, q0: np.ndarray, q1: np.ndarray, settings: FreeM
     if direct.ok and direct.guaranteed >= s.safety:
         return FreeMove(label, np.stack([q0, q1]), True, direct.guaranteed,
                         direct.min_distance, direct.pair, time.perf_counter() - t0)
-    knots, info = _ompl_path(checker, q0, q1, s, r, index, label, direct)
+    try:
+        knots, info = _ompl_path(checker, q0, q1, s, r, index, label, direct)
+    except Infeasible:
+        if direct.ok:  # every sample of the direct move holds the safety distance: use it
+            return FreeMove(label, np.stack([q0, q1]), True, direct.guaranteed,
+                            direct.min_distance, direct.pair, time.perf_counter() - t0,
+                            {"note": "no path keeping the planning margin; the direct "
+                             "move's samples all hold the safety distance"})
+        raise
     final = mc.check_linear(checker, knots, r, s.safety, s.floor)
     if not final.ok or final.guaranteed < s.safety:  # cannot happen with a sound validator
         raise _infeasible(label, "the planned path does not keep the safety distance "

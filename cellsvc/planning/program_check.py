@@ -20,6 +20,7 @@ point), the move, the pair and the depth below the safety distance.
 
 from __future__ import annotations
 
+import bisect
 import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -84,6 +85,16 @@ def speed_bounds(traj: TimedTrajectory, reach: np.ndarray) -> np.ndarray:
     return vmax @ reach
 
 
+def _hermite_at(traj: TimedTrajectory, k: int, t: float) -> np.ndarray:
+    """q(t) on knot interval k (TimedTrajectory.evaluate for one time, without its array
+    overhead: the walk evaluates one configuration at a time)."""
+    h = float(traj.t[k + 1] - traj.t[k])
+    u = (t - float(traj.t[k])) / h
+    u2, u3 = u * u, u * u * u
+    return ((2 * u3 - 3 * u2 + 1) * traj.q[k] + (u3 - 2 * u2 + u) * h * traj.qd[k]
+            + (-2 * u3 + 3 * u2) * traj.q[k + 1] + (u3 - u2) * h * traj.qd[k + 1])
+
+
 def _timed_walk(traj: TimedTrajectory, checker: Any, safety: float, reach: np.ndarray,
                 floor: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Conservative advancement along the timed trajectory: (sample times, clearances,
@@ -94,18 +105,20 @@ def _timed_walk(traj: TimedTrajectory, checker: Any, safety: float, reach: np.nd
         d, _ = mc.lower_bound(checker, traj.q[0], safety)
         return T.copy(), np.array([d]), np.zeros(0)
     W = speed_bounds(traj, reach)
-    Sk = np.concatenate([[0.0], np.cumsum(W * np.diff(T))])
-    total = float(Sk[-1])
+    Sk_arr = np.concatenate([[0.0], np.cumsum(W * np.diff(T))])
+    total = float(Sk_arr[-1])
+    # plain Python scalars in the loop (numpy scalar calls cost more than the distance)
+    Sk, Wl, Tl = Sk_arr.tolist(), W.tolist(), T.tolist()
+    last = len(Wl) - 1
     ts: list[float] = []
     ds: list[float] = []
     ss: list[float] = []
     sigma = 0.0
     while True:
-        k = int(np.clip(np.searchsorted(Sk, sigma, side="right") - 1, 0, len(W) - 1))
-        t = float(T[k] + (sigma - Sk[k]) / W[k]) if W[k] > 0 else float(T[k])
-        t = min(t, float(T[-1]))
-        q, _, _ = traj.evaluate(np.array([t]))
-        d, _ = mc.lower_bound(checker, q[0], safety)
+        k = min(max(bisect.bisect_right(Sk, sigma) - 1, 0), last)
+        t = Tl[k] + (sigma - Sk[k]) / Wl[k] if Wl[k] > 0 else Tl[k]
+        t = min(t, Tl[-1])
+        d, _ = mc.lower_bound(checker, _hermite_at(traj, k, t), safety)
         ts.append(t)
         ds.append(d)
         ss.append(sigma)
