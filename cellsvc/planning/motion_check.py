@@ -156,6 +156,15 @@ def linear_grid(Q: FloatArray, reach: FloatArray, floor: float
     return grid, steps, np.asarray(rows, dtype=np.int64)
 
 
+def _advance(d: float, threshold: float, floor: float) -> float:
+    """Step after a sample with clearance d: what it proves clear (at least ``floor``); in a
+    violation (already refused) half the depth, so the walk through it stays short while
+    its deepest sample is still found to within that."""
+    if d >= threshold:
+        return max(d - threshold, floor)
+    return max(floor, 0.5 * (threshold - d))
+
+
 def check_linear(checker: Any, Q: FloatArray, reach: FloatArray, threshold: float,
                  floor: float, *, stop_at_first: bool = True, cap: float = 0.1
                  ) -> MotionClearance:
@@ -175,7 +184,7 @@ def check_linear(checker: Any, Q: FloatArray, reach: FloatArray, threshold: floa
         D = float(displacement(dq, reach))
         x = 0.0 if k == 0 else None  # the chord's start is the previous chord's end
         if x is None:
-            x = min(D, max(dist[-1] - threshold, floor) if dist[-1] >= threshold else floor)
+            x = min(D, _advance(dist[-1], threshold, floor))
         while True:
             d, _ = lower_bound(checker, q0 + (x / D) * dq if D > 0 else q0, threshold, cap)
             pos.append(base + x)
@@ -187,7 +196,7 @@ def check_linear(checker: Any, Q: FloatArray, reach: FloatArray, threshold: floa
                     break
             if x >= D:
                 break
-            x = min(D, x + (max(d - threshold, floor) if d >= threshold else floor))
+            x = min(D, x + _advance(d, threshold, floor))
         if bad >= 0 and stop_at_first:
             break
         base += D
