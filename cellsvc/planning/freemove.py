@@ -38,6 +38,7 @@ from cellsvc.planning import motion_check as mc
 DEFAULT_MARGIN = 0.01  # m above the safety distance at planned states
 DEFAULT_BUDGET_S = 5.0  # per move
 _EDGE_CAP = 0.05  # m: edge checks compute distances exactly up to the threshold + this
+_RANGE = 0.2  # RRT-Connect step, fraction of the joint-space diagonal (fastest on the bench)
 _OMPL_LOCK = threading.Lock()  # OMPL's seed is process-global: one planned move at a time
 
 
@@ -250,7 +251,7 @@ def _ompl_path(checker: Any, q0: np.ndarray, q1: np.ndarray, s: FreeMoveSettings
         ss.setStartAndGoalStates(a, b)
         planner = og.RRTConnect(si)
         # range: long edges are fine, the validator checks them by advancement
-        planner.setRange(float(np.linalg.norm(s.q_max - s.q_min)) * 0.1)
+        planner.setRange(float(np.linalg.norm(s.q_max - s.q_min)) * _RANGE)
         ss.setPlanner(planner)
         t0 = time.perf_counter()
         status = ss.solve(float(s.budget_s))
