@@ -255,3 +255,14 @@ def test_contiguous_segments_stay_one_group() -> None:
     poses = fc.line(-0.05, 0.05, 0.0, n=30)
     path = fc.strokes_path([poses[:15], poses[15:]])
     assert free_boundaries(path) == []
+
+
+def test_cli_plan_passes_the_order() -> None:
+    from cellsvc.cli import build_parser
+    from cellsvc.cli_workflow import build_payload
+
+    args = build_parser().parse_args(["plan", "cell.yaml", "--poses", "p.csv",
+                                      "--order", "optimise"])
+    assert build_payload(args)["order"] == "optimise"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["plan", "cell.yaml", "--poses", "p.csv", "--order", "tsp"])
