@@ -541,7 +541,7 @@ def check_plan(cell: Any, path: ManufacturingPath, process: ProcessSpec | None, 
     out: dict[str, Any] = {"before_repair": history[0], **rep.summary()}
     if dens is not None:
         # re-check the repaired motion for collisions (it left the joint-linear segments)
-        hit, clearance = _collision_after_repair(_cell(cell), ck, process, dens.q)
+        hit, clearance = _collision_after_repair(_cell(cell), ck, process, dens.q, dens.path)
         if hit is not None:
             res.ok = False
             res.failure = hit
@@ -568,7 +568,8 @@ def _densified_spans(orig: np.ndarray) -> list[int]:
 
 
 def _collision_after_repair(cell: Any, ck: Any, process: ProcessSpec | None,
-                            q: np.ndarray) -> tuple[Any, np.ndarray | None]:
+                            q: np.ndarray, path: ManufacturingPath | None = None
+                            ) -> tuple[Any, np.ndarray | None]:
     if not cell.obstacles:
         return None, None
     from cellsvc.planning.feasibility import collision_checker
@@ -578,15 +579,24 @@ def _collision_after_repair(cell: Any, ck: Any, process: ProcessSpec | None,
     checker = collision_checker(cell, ck.robot, proc, None)
     if checker is None:
         return None, None
-    rep = checker.check_path(q, step=proc.collision.interpolation_step,
-                             min_distance=proc.collision.hard_min_distance)
-    clearance = np.asarray(rep.clearance)
-    if rep.first_collision is None:
+    # each separately planned group on its own: the jump between groups is a free move,
+    # planned and checked by the timing (cellsvc.planning.connect)
+    from cellsvc.planning.connect import groups_of
+
+    spans = groups_of(path) if path is not None else [(0, len(q))]
+    hit_k, pair, dist, parts = None, None, None, []
+    for a, b in spans:
+        rep = checker.check_path(q[a:b], step=proc.collision.interpolation_step,
+                                 min_distance=proc.collision.hard_min_distance)
+        parts.append(np.asarray(rep.clearance))
+        if rep.first_collision is not None and hit_k is None:
+            hit_k, pair, dist = a + int(rep.first_collision), rep.pair, rep.distance
+    clearance = np.concatenate(parts)
+    if hit_k is None:
         return None, clearance
-    k = int(rep.first_collision)
-    return PlanFailure(k, "collision", f"the densified motion collides near pose {k} "
-                       f"({rep.pair})", constraint="min_distance",
-                       value=None if rep.distance is None else float(rep.distance)), clearance
+    return PlanFailure(hit_k, "collision", f"the densified motion collides near pose {hit_k} "
+                       f"({pair})", constraint="min_distance",
+                       value=None if dist is None else float(dist)), clearance
 
 
 def check_trajectory(cell: Any, path: ManufacturingPath, process: ProcessSpec | None,

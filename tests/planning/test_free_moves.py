@@ -266,3 +266,18 @@ def test_cli_plan_passes_the_order() -> None:
     assert build_payload(args)["order"] == "optimise"
     with pytest.raises(SystemExit):
         build_parser().parse_args(["plan", "cell.yaml", "--poses", "p.csv", "--order", "tsp"])
+
+
+def test_densify_recheck_skips_the_jump_between_groups() -> None:
+    """After a fidelity repair the re-check of the densified plan checks each separately
+    planned group on its own (the jump between them is a planned free move)."""
+    from cellsvc.planning.fidelity import _collision_after_repair
+
+    cell, path = fc.plate_cell()
+    setup = build_setup(cell, path, "drawing")
+    res = plan(setup, FastOptions())
+    assert res.ok
+    hit, clearance = _collision_after_repair(cell, setup.kin, setup.process, res.q, path)
+    assert hit is None and clearance is not None and len(clearance) == len(path)
+    hit, _ = _collision_after_repair(cell, setup.kin, setup.process, res.q)  # as one path
+    assert hit is not None and hit.reason == "collision"
