@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from cellsvc import __version__
-from cellsvc.errors import InvalidInput
+from cellsvc.errors import Infeasible, InvalidInput
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.validation import XmlText
 from postprocessors.options import check_target_options
@@ -135,6 +135,9 @@ class PipelineSpec(BaseModel):
     # Pose x tool-spin feasibility map in the report (what integrators look at first).
     feasibility_map: bool = True
     seed: int = 0
+    # stroke order (issue 22): "keep" the given order, or "optimise" order and direction of
+    # the strokes for the least estimated free-move time (cellsvc.planning.connect)
+    order: Literal["keep", "optimise"] = "keep"
 
     @model_validator(mode="after")
     def _source(self) -> PipelineSpec:
@@ -312,8 +315,13 @@ def _plan_stage(run: _Run) -> None:
     run.say(0.15, f"planning {len(path)} poses ({spec.planner})")
     t1 = time.perf_counter()
     run.options = parse_planner_options(spec.planner, spec.planner_options)
-    run.setup = PlanningSetup.build(spec.cell, path, run.process, seed=spec.seed)
-    run.res = res = plan(run.setup, run.options)
+    from cellsvc.planning.connect import plan_ordered
+
+    setup = PlanningSetup.build(spec.cell, path, run.process, seed=spec.seed)
+    # issue 22: separate strokes planned each on their own, in the order asked for
+    run.setup, res = plan_ordered(setup, run.options, spec.order, plan)
+    run.res = res
+    run.path = run.setup.path
     run.timings["plan_s"] = time.perf_counter() - t1
     n_input = len(path)
     if res.path is not None:
@@ -332,6 +340,8 @@ def _plan_stage(run: _Run) -> None:
     })
     if run.job_id:
         run.summary["job_id"] = run.job_id
+    if res.report.get("order"):
+        run.summary["order"] = res.report["order"]
     if res.verification:
         run.summary["fidelity"] = {"plan": dict(res.verification)}
 
@@ -340,27 +350,56 @@ def _time_stage(run: _Run) -> None:
     """3. Time parametrisation, verified (and repaired) in task space along the spline."""
     from cellsvc.planning import fidelity
     from cellsvc.timing import TimingOptions, time_parametrize
+    from cellsvc.timing.collision import collision_refusal
 
     spec, setup, res = run.spec, run.setup, run.res
     run.say(0.6, "time parametrisation")
     t2 = time.perf_counter()
-    traj = time_parametrize(setup, res, TimingOptions(mode=spec.timing.mode))
-
     def retime(r: Any, p: ManufacturingPath, tol: float | None) -> Any:
         return time_parametrize(setup.with_path(p), r,
                                 TimingOptions(mode=spec.timing.mode, tolerance=tol))
 
-    traj, res, path2, fid_rep, fid_traj = fidelity.check_trajectory(
-        setup, run.path, run.process, traj, res, retime)
+    try:
+        traj = time_parametrize(setup, res, TimingOptions(mode=spec.timing.mode))
+        traj, res, path2, fid_rep, fid_traj = fidelity.check_trajectory(
+            setup, run.path, run.process, traj, res, retime)
+    except Infeasible as exc:
+        # issue 22: a free move without a clear path, or a program that violates the safety
+        # distance: a failed plan (with the move, the pair, the depth), no program
+        refusal = collision_refusal(exc)
+        if refusal is None:
+            raise
+        traj, fid_rep, fid_traj, path2 = None, None, {}, run.path
+        res.ok, res.failure = False, refusal
+        run.summary["plan_ok"] = False
     if path2 is not run.path:
         run.path, run.setup = path2, setup.with_path(path2)
     run.summary.setdefault("fidelity", {})["trajectory"] = fid_traj
     run.timings["timing_s"] = time.perf_counter() - t2
     run.traj, run.res = traj, res
-    if not fid_rep.ok:
+    if fid_rep is not None and not fid_rep.ok:
         res.ok = False
         res.failure = fid_rep.failure()
         run.summary["plan_ok"] = False
+    if traj is not None and traj.report.get("clearance"):
+        run.summary["program_clearance"] = _clearance_summary(traj.report)
+
+
+def _mm(v: Any) -> float | None:
+    return None if v is None or not np.isfinite(v) else round(float(v) * 1e3, 2)
+
+
+def _clearance_summary(report: dict[str, Any]) -> dict[str, Any]:
+    """Issue 22: the whole-program clearance figures of the timed trajectory, in mm."""
+    c = report["clearance"]
+    return {
+        "min_clearance_mm": _mm(c["min_clearance_m"]), "guaranteed_mm": _mm(c["guaranteed_m"]),
+        "safety_distance_mm": _mm(c["safety_distance_m"]),
+        "samples": c["samples"], "check_s": round(c["check_s"], 4),
+        "free_moves": [{"move": m["move"], "direct": m["direct"], "knots": m["knots"],
+                        "min_clearance_mm": _mm(m.get("timed_min_clearance_m")),
+                        "plan_s": round(m["plan_s"], 4)}
+                       for m in report.get("free_moves", [])]}
 
 
 def _post_stage(run: _Run) -> None:
@@ -388,6 +427,17 @@ def _post_stage(run: _Run) -> None:
         if rep.get("controller"):
             summary.setdefault("controller", {})[target] = rep["controller"]
     run.timings["postprocess_s"] = time.perf_counter() - t3
+    # issue 22: what was written, replayed joint-linearly between its points, against the cell
+    from cellsvc.timing.collision import verify_written
+
+    t3 = time.perf_counter()
+    written_fail = verify_written(run.setup, spec.targets, run.files, summary)
+    run.timings["written_check_s"] = time.perf_counter() - t3
+    if written_fail is not None:
+        run.files = {}
+        run.res.ok, run.res.failure = False, written_fail
+        summary["plan_ok"] = False
+        summary["failure"] = written_fail.to_dict()
 
 
 def _contact_stage(run: _Run) -> dict[str, Any]:
