@@ -131,6 +131,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     cell = read_cell(args.cell)
     payload = build_payload(args)
     payload["cell"] = cell
+    if getattr(args, "strict_margin", False):
+        payload["cell"] = {**cell, "strict_margin": True}
     blobs: dict[str, bytes] = {}
     if args.poses is not None:
         payload["path"] = _poses(args).model_dump(mode="json")
@@ -177,6 +179,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     print(f"{spec.name}: {s['poses']} poses, planner {s['planner']}, cycle "
           f"{s.get('cycle_time_s')} s, min joint margin {s.get('min_joint_margin')}, plan "
           f"{s['plan_hash'][:12]} -> {len(out.files)} files in {dest}")
+    if s.get("joint_margin_warning"):  # amber: planned, but near a limit (strict refuses)
+        print(f"cellsvc: warning: low joint margin: {s['joint_margin_warning']} (no planner "
+              "found a path that keeps clear; set strict_margin on the cell to refuse)",
+              file=sys.stderr)
     return 0
 
 
@@ -354,7 +360,7 @@ def cmd_job_rerun(args: argparse.Namespace) -> int:
 
 def _plan_flags(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--workpiece", help="mesh file: STL, OBJ, PLY, GLB or STEP (.step/.stp)")
-    sp.add_argument("--units", default="mm", choices=("mm", "m"),
+    sp.add_argument("--units", default="mm", choices=("mm", "m", "cm", "in"),
                     help="units of the mesh file (STEP files declare their own)")
     sp.add_argument("--chordal-tolerance", type=float, default=0.05, metavar="MM",
                     help="STEP tessellation: max distance of a triangle from the surface")
@@ -372,6 +378,9 @@ def _plan_flags(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--name", default="PART_1", help="program name")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--no-map", action="store_true", help="skip the feasibility map")
+    sp.add_argument("--strict-margin", action="store_true",
+                    help="refuse a plan nearer to a joint limit than the cell's "
+                         "joint_margin_threshold (default: plan it, flagged)")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
 
 

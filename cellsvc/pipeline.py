@@ -34,7 +34,7 @@ class MeshInput(BaseModel):
     model_config = ConfigDict(extra="forbid")
     artifact: str | None = Field(default=None, pattern=r"^[0-9a-f]{64}$")
     file_type: str | None = Field(default=None, description="stl, obj, ply, glb")
-    units: Literal["mm", "m"] = "mm"
+    units: Literal["mm", "m", "cm", "in"] = "mm"  # cellsvc.units.LENGTH_UNITS
     # confirms a mesh whose size is implausible in ``units`` (1 mm .. 5 m); see load_mesh
     force: bool = False
     generate: str | None = None
@@ -355,6 +355,13 @@ def run_pipeline(
 
         summary["min_joint_margin"] = round(float(joint_margin(res.q, limited.q_min,
                                                                limited.q_max).min()), 4)
+        # the joint-margin policy's verdict on the final plan (cellsvc.planning.margin)
+        from cellsvc.planning.solutions import margin_check
+
+        mc = margin_check(res.q, limited.q_min, limited.q_max, spec.cell.joint_margin_threshold)
+        summary["min_limit_distance_deg"] = round(float(np.degrees(mc.distance)), 3)
+        if mc.low:
+            summary["joint_margin_warning"] = mc.message()
         if res.deviations is not None and np.size(res.deviations):
             from cellsvc.viewer import tolerance_use
 

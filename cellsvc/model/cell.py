@@ -165,6 +165,11 @@ class Cell(BaseModel):
     limits: Limits = Field(default_factory=Limits)
     home: Vector | None = Field(default=None, description="home configuration, rad")
     base_controller_index: int | None = Field(default=None, ge=1, le=32)
+    # Joint margin policy (cellsvc.planning.margin): a plan nearer than this to a joint limit
+    # (rad; m for a prismatic joint) is re-planned away from the limits, flagged amber when
+    # no planner finds one that keeps clear, and refused when ``strict_margin`` is set.
+    joint_margin_threshold: float = Field(default=0.05, ge=0.0, le=0.5)
+    strict_margin: bool = False
 
     @model_validator(mode="after")
     def _robot_and_vectors(self) -> Cell:

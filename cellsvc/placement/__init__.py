@@ -263,10 +263,12 @@ def _per_path(cell: Cell, paths: list[ManufacturingPath], process: Any, opts: di
     out = []
     for i, p in enumerate(paths):
         r = plan(setup.with_path(p), options)
-        a1 = r.report["algorithm1"]
+        first = r.report.get("first_report") or r.report  # the cell's own limits
+        a1 = first["algorithm1"]
         out.append({"path": i, "executable": bool(a1["n_continuous"] > 0),
-                    "n_continuous": a1["n_continuous"], "graph_found": r.report["graph"]["found"],
+                    "n_continuous": a1["n_continuous"], "graph_found": first["graph"]["found"],
                     "min_joint_margin": r.report.get("min_joint_margin"),
+                    "margin": r.report.get("margin"),  # joint-margin verdict (amber if low)
                     "failure": None if r.failure is None else r.failure.to_dict()})
     return out
 

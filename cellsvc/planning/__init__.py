@@ -88,7 +88,15 @@ def _planner_name(planner: str) -> str:
 
 
 def run_planner(setup: PlanningSetup, options: PlannerOptions) -> PlanResult:
-    """Run the planner that ``options`` is for on ``setup``."""
+    """Run the planner that ``options`` is for on ``setup``, under the joint-margin policy
+    (:mod:`cellsvc.planning.margin`: re-planned away from the limits, flagged or refused)."""
+    from cellsvc.planning.margin import prefer_margin
+
+    return prefer_margin(setup, options, run_one)
+
+
+def run_one(setup: PlanningSetup, options: PlannerOptions) -> PlanResult:
+    """Run the planner that ``options`` is for on ``setup`` (no margin policy)."""
     if isinstance(options, FastOptions):
         from cellsvc.planning.fast import plan_fast_setup
 
@@ -143,7 +151,7 @@ def _auto(setup: PlanningSetup, options: AutoOptions) -> PlanResult:
         t0 = time.perf_counter()
         res: PlanResult | None = None
         try:
-            res = run_planner(setup, opts)
+            res = run_one(setup, opts)
         except LadderLimit as exc:  # the ladder is too large as configured: hand on
             fail = _stage_limit(stage, exc)
             tried.append({"planner": stage, "ok": False, "outcome": "limit",

@@ -61,6 +61,57 @@ def joint_margin(Q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray) -> np.ndar
     return 1.0 - np.max(np.abs(qbar), axis=-1)
 
 
+MARGIN_THRESHOLD = 0.05  # rad (m for a prismatic joint): Cell.joint_margin_threshold default
+
+
+def limit_distance(Q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray) -> np.ndarray:
+    """Distance of the nearest joint to its nearer limit (rad; m for a prismatic joint),
+    min over the joints; works on (..., dof). What a software limit switch sees: the joint
+    margin policy's threshold applies to this (the selection criterion is ``joint_margin``)."""
+    return np.minimum(Q - q_min, q_max - Q).min(axis=-1)
+
+
+@dataclass
+class MarginCheck:
+    """The joint-margin verdict of a joint path: its closest approach to a joint limit
+    (``distance``, rad / m, at ``pose`` on ``joint``, 0-based) against ``threshold``."""
+
+    distance: float
+    pose: int
+    joint: int
+    threshold: float
+    normalised: float  # min over the path of joint_margin (3.66), 1 centred, 0 at a limit
+
+    @property
+    def low(self) -> bool:
+        return self.distance < self.threshold
+
+    def message(self) -> str:
+        d = np.degrees(self.distance)
+        return (f"A{self.joint + 1} comes within {d:.2f}° ({self.distance:.4f} rad) of its "
+                f"limit at pose {self.pose}, under the cell's joint margin threshold "
+                f"{self.threshold:.3f} rad: a part tolerance may stop the program on a "
+                "software limit switch")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"distance_rad": float(self.distance), "pose": int(self.pose),
+                "joint": int(self.joint), "threshold_rad": float(self.threshold),
+                "min_joint_margin": float(self.normalised), "low": bool(self.low),
+                "message": self.message() if self.low else ""}
+
+
+def margin_check(q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
+                 threshold: float = MARGIN_THRESHOLD) -> MarginCheck:
+    """The joint-margin verdict of one joint path q (N, dof); the one definition the
+    planners, the summary, the report and the commissioning table use."""
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    lo, hi = np.asarray(q_min, dtype=float), np.asarray(q_max, dtype=float)
+    per = np.minimum(q - lo, hi - q)  # (N, dof)
+    k, j = np.unravel_index(int(np.argmin(per)), per.shape)
+    return MarginCheck(float(per[k, j]), int(k), int(j), float(threshold),
+                       float(joint_margin(q, lo, hi).min()))
+
+
 def normalized_joints(Q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray) -> np.ndarray:
     """q_bar of (3.66)."""
     return (2.0 * Q - (q_max + q_min)) / (q_max - q_min)

@@ -236,6 +236,15 @@
     fd.append("file", file); for (const k in extra) fd.append(k, extra[k]);
     return (await api(path, { method: "POST", body: fd })).json();
   }
+  // A cell file is either a resource as README's examples/cells hold it ({name, body: the
+  // cell}) or a bare cell: wrap only the bare one (wrapping a resource again made its cell
+  // the body's "body" and the API answered "body.robot: Field required").
+  function cellResource(doc, filename) {
+    const isResource = doc && typeof doc === "object" && doc.body && typeof doc.body === "object"
+      && !("robot" in doc);
+    if (isResource) return { name: doc.name || doc.body.name || filename.replace(/\.json$/i, ""), body: doc.body };
+    return { name: (doc && doc.name) || filename.replace(/\.json$/i, ""), body: doc };
+  }
   $("#submit-form").addEventListener("submit", async e => {
     e.preventDefault();
     const f = e.target, msg = $("#submit-msg");
@@ -243,9 +252,9 @@
     try {
       let cellId = f.cell.value;
       if (f.cell_file.files[0]) {
-        const body = JSON.parse(await f.cell_file.files[0].text());
         const r = await api("/v1/cells", { method: "POST", headers: { "Content-Type": "application/json" },
-          body: JSON.stringify({ name: body.name || f.cell_file.files[0].name.replace(/\.json$/i, ""), body }) });
+          body: JSON.stringify(cellResource(JSON.parse(await f.cell_file.files[0].text()),
+            f.cell_file.files[0].name)) });
         cellId = (await r.json()).id;
       }
       let wpId = f.workpiece.value;
