@@ -28,6 +28,7 @@ EXTRA_CSS = """
 table.grid{border-collapse:collapse;margin:.4em 0}table.grid th,table.grid td{border:1px solid
 #e1e4e8;padding:3px 9px;text-align:right;font-variant-numeric:tabular-nums}
 table.grid th{background:#f4f6f8}table.grid td.l{text-align:left}
+.amber{background:#fff0c2;color:#7a5200;font-weight:600}
 .y{color:#145c25;font-weight:600}.n{color:#8a1010;font-weight:600}.na{color:#888}
 code.krl{display:block;background:#f4f6f8;padding:.5em .8em;border-radius:4px;
 font:13px ui-monospace,monospace;white-space:pre}
@@ -96,11 +97,21 @@ def build_commission_report(rep: Any, cell: Cell, figures: dict[str, bytes] | No
     for p in rep.paths:
         i = p["path"]
         m = p.get("min_joint_margin")
+        mc = p.get("margin") or {}
+        low = bool(p["executable"] and mc.get("low"))
         why = ((p.get("failure") or {}).get("message") or "") if not p["executable"] else ""
+        if low:
+            why = mc.get("message") or "low joint margin"
+        as_is = ("<td class='amber' title='executable, but near a joint limit'>yes, low "
+                 "margin</td>" if low else _yes(p["executable"]))
+        dist = mc.get("distance_rad")
+        marg = "–" if m is None else f"{m:.3f}"
+        if dist is not None:
+            marg += f" ({np.degrees(dist):.1f}° to A{int(mc.get('joint', 0)) + 1}'s limit)"
         parts.append(
-            f"<tr><td>{i}</td>{_yes(p['executable'])}{_yes(after_tcp.get(i))}"
-            f"{_yes(after_base.get(i))}<td>{'–' if m is None else f'{m:.3f}'}</td>"
-            f"<td class='l'>{html.escape(why[:160])}</td></tr>")
+            f"<tr><td>{i}</td>{as_is}{_yes(after_tcp.get(i))}"
+            f"{_yes(after_base.get(i))}<td{' class=amber' if low else ''}>{marg}</td>"
+            f"<td class='l'>{html.escape(why[:200])}</td></tr>")
     parts.append("</table>")
     if tcp:
         tcp_after = sum(bool(v) for v in after_tcp.values())

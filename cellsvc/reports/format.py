@@ -28,6 +28,8 @@ LABELS: dict[str, tuple[str, str]] = {
     "max_tolerance_use": ("Largest share of a tolerance band used", "pct"),
     "min_clearance_mm": ("Smallest clearance to an obstacle", "mm"),
     "min_joint_margin": ("Smallest joint margin (1 = centred, 0 = at a limit)", "ratio"),
+    "min_limit_distance_deg": ("Closest approach to a joint limit", "deg"),
+    "joint_margin_warning": ("Joint margin", "str"),
     "cycle_time_split_s": ("Cycle time split", "split"),
     "timings_s": ("Compute time", "timings"),
 }
@@ -128,10 +130,116 @@ def value(key: str, v: Any) -> str:
     return _generic(v)
 
 
+# --------------------------------------------------------------------------- tables
+FIDELITY_COLUMNS = (("samples", "samples", "int"), ("max_x_mm", "x (mm)", "num"),
+                    ("max_y_mm", "y (mm)", "num"), ("max_z_mm", "z (mm)", "num"),
+                    ("max_rx_deg", "rx (°)", "num"), ("max_ry_deg", "ry (°)", "num"),
+                    ("max_rz_deg", "rz (°)", "num"), ("violating_spans", "spans outside", "int"),
+                    ("ok", "within the bands", "bool"))
+FIDELITY_STAGES = (("plan", "Joint path (between the poses)"),
+                   ("trajectory", "Timed trajectory (what the controller interpolates)"))
+CONTROLLER_ROWS: dict[str, tuple[str, str]] = {
+    "model": ("Controller model", "str"),
+    "ipo_s": ("Interpolation cycle", "ms"),
+    "planned_duration_s": ("Cycle time, planned", "s"),
+    "simulated_duration_s": ("Cycle time, controller-simulated", "s"),
+    "duration_ratio": ("Simulated / planned cycle", "ratio_pct"),
+    "moves": ("Motion instructions", "int"),
+    "process_moves": ("Process motion instructions", "int"),
+    "process_duration_ratio": ("Simulated / planned process time", "ratio_pct"),
+    "process_speed_ratio_min": ("Process speed, simulated / planned, min", "ratio_pct"),
+    "process_speed_ratio_max": ("Process speed, simulated / planned, max", "ratio_pct"),
+    "process_tcp_speed_planned_mm_s_median": ("Process TCP speed planned, median", "mm_s"),
+    "process_tcp_speed_simulated_mm_s_median": ("Process TCP speed simulated, median", "mm_s"),
+    "process_tcp_speed_simulated_mm_s_max": ("Process TCP speed simulated, max", "mm_s"),
+    "process_stops": ("Unplanned stops on process moves", "int"),
+    "process_planned_stops": ("Planned stops on process moves (corners)", "int"),
+    "process_slowdowns": ("Process moves slowed down", "int"),
+    "min_move_s": ("Shortest motion instruction", "ms"),
+    "min_process_move_s": ("Shortest process motion instruction", "ms"),
+    "advance": ("Advance run ($ADVANCE)", "int"),
+}
+
+
+def cell_value(v: Any, kind: str) -> str:
+    """One table cell: numbers with their unit, '–' for missing."""
+    if v is None:
+        return "–"
+    try:
+        if kind == "bool":
+            return "yes" if v else "no"
+        if kind == "int":
+            return f"{int(v):,}"
+        if kind == "s":
+            return f"{float(v):.3f} s"
+        if kind == "ms":
+            return f"{float(v) * 1e3:.1f} ms"
+        if kind == "mm_s":
+            return f"{float(v):.1f} mm/s"
+        if kind == "ratio_pct":
+            return f"{float(v):.1%}"
+        if kind == "num":
+            return num(float(v))
+    except (TypeError, ValueError):
+        pass
+    return _generic(v)
+
+
+def fidelity_table(fid: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """(header, rows): per stage (joint path, trajectory) before and after the repair, the
+    largest deviation from the path between the poses per component."""
+    header = ["check", *(c[1] for c in FIDELITY_COLUMNS)]
+    out: list[list[str]] = []
+    for key, name in FIDELITY_STAGES:
+        st = fid.get(key)
+        if not isinstance(st, dict):
+            continue
+        before = st.get("before_repair")
+        if not (st.get("inserted_poses") or st.get("rounds")):
+            before = None  # nothing repaired: the check as it stands is the one row
+        if isinstance(before, dict):
+            out.append([f"{name}: before the repair",
+                        *(cell_value(before.get(c), k) for c, _, k in FIDELITY_COLUMNS)])
+        extra = []
+        if st.get("inserted_poses"):
+            extra.append(f"{st['inserted_poses']} poses inserted")
+        if st.get("rounds"):
+            extra.append(f"{st['rounds']} round(s)")
+        label_ = name + (": after the repair" if before else "")
+        if extra:
+            label_ += f" ({', '.join(extra)})"
+        out.append([label_, *(cell_value(st.get(c), k) for c, _, k in FIDELITY_COLUMNS)])
+    return header, out
+
+
+def controller_table(ctl: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """(header, rows): per controller figure (labelled, with units), one column per target;
+    figures not named in CONTROLLER_ROWS follow with their key as label."""
+    targets = [t for t, v in ctl.items() if isinstance(v, dict)]
+    keys = [k for k in CONTROLLER_ROWS if any(k in ctl[t] for t in targets)]
+    keys += sorted({k for t in targets for k in ctl[t]} - set(CONTROLLER_ROWS)
+                   - {"first_stops", "first_slowdowns"})
+    rows_ = []
+    for k in keys:
+        lab, kind = CONTROLLER_ROWS.get(k, (label(k), "generic"))
+        rows_.append([lab, *(cell_value(ctl[t].get(k), kind) for t in targets)])
+    for k, lab in (("first_stops", "First unplanned stops (motion no.)"),
+                   ("first_slowdowns", "First slowed-down moves (motion no.)")):
+        if any(ctl[t].get(k) for t in targets):
+            rows_.append([lab, *(index_list(list(ctl[t].get(k) or [])) for t in targets)])
+    return ["figure", *targets], rows_
+
+
+TABLES = {"fidelity": fidelity_table, "controller": controller_table}
+
+
 def rows(summary: dict[str, Any]) -> list[tuple[str, str, str]]:
-    """(label, formatted value, raw value as a tooltip) per summary entry."""
+    """(label, formatted value, raw value as a tooltip) per summary entry (entries shown as
+    their own tables, ``TABLES``, are left out)."""
     out = []
     for k, v in summary.items():
+        if k in TABLES and isinstance(v, dict):
+            continue
         raw = str(v) if not isinstance(v, list | dict) or len(str(v)) < 300 else ""
         out.append((label(k), value(k, v), raw))
     return out

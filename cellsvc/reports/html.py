@@ -37,6 +37,11 @@ figure{margin:.6em 0 1.2em}figure img{max-width:100%;border:1px solid #eceef1;
 background:#fff}figcaption{color:#555;font-size:.9em}
 .files li{font-family:ui-monospace,monospace}
 .note{color:#555;font-size:.92em}
+.amber{background:#fff0c2;color:#7a5200}
+.amberbox{border-left:4px solid #e0a000;background:#fff8e1;padding:.6em 1em;margin:.8em 0}
+table.grid{border-collapse:collapse;margin:.4em 0}table.grid th,table.grid td{border:1px solid
+#e1e4e8;padding:3px 9px;text-align:right;font-variant-numeric:tabular-nums}
+table.grid th{background:#f4f6f8}table.grid td.l{text-align:left}
 """
 
 
@@ -57,12 +62,67 @@ def summary_table(summary: dict[str, Any]) -> str:
     return f"<table class='kv'>{cells}</table>"
 
 
+def grid_table(header: list[str], rows: list[list[str]], cls: str = "") -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(
+        f"<td{' class=l' if i == 0 else ''}>{html.escape(c)}</td>" for i, c in enumerate(r))
+        + "</tr>" for r in rows)
+    return f"<table class='grid {cls}'><tr>{head}</tr>{body}</table>"
+
+
+TABLE_TITLES = {
+    "fidelity": ("Fidelity between the poses",
+                 "Largest deviation of the TCP from the path between the poses, per component, "
+                 "as the joint path and as the timed trajectory move (where a check failed, "
+                 "poses were inserted and the check repeated)."),
+    "controller": ("Controller simulation",
+                   "What the controller model does with the written program: its own cycle "
+                   "time beside the planned one, process speed held or not."),
+}
+
+
+def summary_tables(summary: dict[str, Any]) -> str:
+    """The summary entries that are tables (fidelity, controller), each with a heading."""
+    out = []
+    for key, build in fmt.TABLES.items():
+        v = summary.get(key)
+        if not isinstance(v, dict) or not v:
+            continue
+        header, rows = build(v)
+        if rows:
+            title, note = TABLE_TITLES[key]
+            out.append(f"<h3>{html.escape(title)}</h3><p class='note'>{html.escape(note)}</p>"
+                       + grid_table(header, rows, key))
+    return "".join(out)
+
+
+def cycle_line(summary: dict[str, Any]) -> str:
+    """Planned cycle time and, beside it, the controller-simulated one per target."""
+    if summary.get("cycle_time_s") is None:
+        return ""
+    bits = [f"cycle {float(summary['cycle_time_s']):.2f} s planned"]
+    for t, c in (summary.get("controller") or {}).items():
+        if isinstance(c, dict) and c.get("simulated_duration_s") is not None:
+            sim = float(c["simulated_duration_s"])
+            plan = float(c.get("planned_duration_s") or summary["cycle_time_s"])
+            bits.append(f"{sim:.2f} s controller-simulated ({t}, {sim / plan - 1:+.1%})")
+    return "<p class='cycle'>" + html.escape(" · ".join(bits)) + "</p>"
+
+
+def margin_box(summary: dict[str, Any]) -> str:
+    w = summary.get("joint_margin_warning")
+    if not w:
+        return ""
+    return (f"<div class='amberbox'><b>Low joint margin</b>: {html.escape(str(w))}. No "
+            "planner found a path that keeps the cell's threshold from every limit.</div>")
+
+
 def figures(plan: PlanResult, traj: TimedTrajectory | None, *, path: ManufacturingPath | None,
             process: ProcessSpec | None, q_min: np.ndarray | None, q_max: np.ndarray | None,
             v_max: np.ndarray | None, a_max: np.ndarray | None
             ) -> list[tuple[str, bytes, str]]:
     """(title, png, caption) of every plot the data allows."""
-    from cellsvc.planning.fast import joint_margin
+    from cellsvc.planning.solutions import joint_margin
 
     process = process or ProcessSpec()
     out: list[tuple[str, bytes, str]] = []
@@ -85,10 +145,11 @@ def figures(plan: PlanResult, traj: TimedTrajectory | None, *, path: Manufacturi
                     "Margin = 1 − max |normalised joint| (the same definition as in the "
                     "summary and the plan JSON)."))
     if traj is not None and len(traj.t) > 1 and v_max is not None:
+        am = None if a_max is None else np.asarray(a_max)
         out.append(("Joint velocity and acceleration against their limits",
-                    plots.limits_utilisation(traj, np.asarray(v_max),
-                                             None if a_max is None else np.asarray(a_max)),
-                    "1.0 is the limit; the timing keeps every joint below it."))
+                    plots.limits_utilisation(traj, np.asarray(v_max), am),
+                    plots.utilisation_caption(plots.utilisation_peaks(traj, np.asarray(v_max),
+                                                                      am))))
     dev = plan.deviations
     if dev is not None and np.size(dev) and path is not None and len(dev) == len(path):
         out.append(("Deviations used, inside their tolerance bands",
@@ -139,14 +200,17 @@ def build_report(
     elif scene is None and cell is not None and path is not None:
         scene = scene_for(cell, path, plan, traj, process, mesh, q_min=q_min, q_max=q_max,
                           title=title)
-    status = ("<span class='badge ok'>executable</span>" if plan.ok
-              else "<span class='badge fail'>FAILED</span>")
+    status = ("<span class='badge fail'>FAILED</span>" if not plan.ok else
+              "<span class='badge amber'>executable, low joint margin</span>"
+              if summary.get("joint_margin_warning") else
+              "<span class='badge ok'>executable</span>")
     parts = [
         "<!doctype html><html lang='en'><head><meta charset='utf-8'>",
         "<meta name='viewport' content='width=device-width,initial-scale=1'>",
         f"<title>{html.escape(title)}</title><style>{CSS}</style></head><body><main>",
         f"<h1>{html.escape(title)}</h1>",
         f"<p>Plan status: {status} · planner {html.escape(plan.planner)}</p>",
+        cycle_line(summary), margin_box(summary),
     ]
     if plan.failure is not None:
         f = plan.failure
@@ -165,6 +229,7 @@ def build_report(
         parts.append(viewer_html(scene))
     parts.append("<h2>Summary</h2>")
     parts.append(summary_table(summary))
+    parts.append(summary_tables(summary))
     if files:
         parts.append("<h2>Programs and files</h2><ul class='files'>")
         parts.extend(f"<li>{html.escape(n)}</li>" for n in files)

@@ -103,28 +103,69 @@ def joint_margin_plot(margin: np.ndarray, path: ManufacturingPath | None = None)
     return png(fig)
 
 
-def limits_utilisation(traj: Any, v_max: np.ndarray, a_max: np.ndarray | None) -> bytes:
-    """|qd| / v_max and |qdd| / a_max per joint over time, with the 1.0 line."""
-    plt = _plt()
-    rows = 2 if a_max is not None else 1
-    fig, axs = plt.subplots(rows, 1, figsize=(8.5, 2.3 * rows + 0.6), sharex=True)
-    axs = np.atleast_1d(axs)
-    series = [(np.abs(traj.qd) / v_max, "velocity / limit")]
+def utilisation_series(traj: Any, v_max: np.ndarray, a_max: np.ndarray | None
+                       ) -> tuple[np.ndarray, list[tuple[np.ndarray, str]]]:
+    """(interval start times, [(ratio (M-1, dof), name)]): per interval of the trajectory the
+    largest |qd| / v_max and |qdd| / a_max of the cubic Hermite spline the trajectory IS
+    (``timing.verify.hermite_extrema``: the measure the timing verification and the summary's
+    utilisation use; the accelerations stored at the knots are not what moves)."""
+    from cellsvc.timing.verify import hermite_extrema
+
+    vmax_i, amax_i = hermite_extrema(np.asarray(traj.t), np.asarray(traj.q),
+                                     np.asarray(traj.qd))
+    out = [(vmax_i / v_max, "velocity")]
     if a_max is not None:
-        series.append((np.abs(traj.qdd) / a_max, "acceleration / limit"))
-    for ax, (u, lab) in zip(axs, series, strict=True):
+        out.append((amax_i / a_max, "acceleration"))
+    return np.asarray(traj.t)[:-1], out
+
+
+def utilisation_peaks(traj: Any, v_max: np.ndarray, a_max: np.ndarray | None
+                      ) -> dict[str, tuple[float, int]]:
+    """name -> (peak share of the limit, joint index): the one source of the plot's title,
+    its caption and the summary line."""
+    _, series = utilisation_series(traj, v_max, a_max)
+    out = {}
+    for u, name in series:
+        if u.size:
+            k, j = np.unravel_index(int(np.nanargmax(u)), u.shape)
+            out[name] = (float(u[k, j]), int(j))
+    return out
+
+
+def limits_utilisation(traj: Any, v_max: np.ndarray, a_max: np.ndarray | None) -> bytes:
+    """|qd| / v_max and |qdd| / a_max per joint over time (per interval, the spline's
+    maximum), with the 1.0 line; titles from :func:`utilisation_peaks`."""
+    plt = _plt()
+    t0, series = utilisation_series(traj, v_max, a_max)
+    peaks = utilisation_peaks(traj, v_max, a_max)
+    fig, axs = plt.subplots(len(series), 1, figsize=(8.5, 2.3 * len(series) + 0.6),
+                            sharex=True)
+    axs = np.atleast_1d(axs)
+    for ax, (u, name) in zip(axs, series, strict=True):
+        lab = f"{name} / limit"
         _shade_traj(ax, traj)
         for j in range(u.shape[1]):
-            ax.plot(traj.t, u[:, j], lw=1.0, label=f"A{j + 1}")
+            ax.step(t0, u[:, j], where="post", lw=1.0, label=f"A{j + 1}")
         ax.axhline(1.0, color="#c00", lw=1.2, ls="--", label="limit (1.0)")
         ax.set_ylim(0, max(1.1, float(np.nanmax(u)) * 1.05) if u.size else 1.1)
         ax.set_ylabel(lab, fontsize=8)
         ax.grid(alpha=0.3)
-        peak = float(np.nanmax(u)) if u.size else 0.0
-        ax.set_title(f"{lab}: peak {peak:.0%} of the limit", fontsize=9, loc="left")
+        peak, pj = peaks.get(name, (0.0, 0))
+        ax.set_title(f"{lab}: peak {peak:.0%} of the limit (A{pj + 1})", fontsize=9,
+                     loc="left")
     axs[-1].set_xlabel("time (s)")
     _shade_note(axs[-1])
     return png(fig)
+
+
+def utilisation_caption(peaks: dict[str, tuple[float, int]], tol: float = 1e-3) -> str:
+    """The caption, from the same peaks as the titles."""
+    bits = [f"{n} peak {p:.0%} (A{j + 1})" for n, (p, j) in peaks.items()]
+    over = [n for n, (p, _) in peaks.items() if p > 1.0 + tol]
+    verdict = ("every joint stays within its limits" if not over else
+               f"the {' and '.join(over)} limit is exceeded")
+    return ("1.0 is the limit; per interval the largest value of the spline the controller "
+            f"is given: {', '.join(bits)}: {verdict}.")
 
 
 def deviations_vs_tolerance(dev: np.ndarray, process: ProcessSpec,

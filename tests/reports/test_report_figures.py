@@ -1,0 +1,103 @@
+"""Honest report figures: the Fidelity and Controller summaries as tables with units, the
+controller-simulated cycle beside the planned one, one source for every utilisation
+percentage (plot title, caption, summary), the amber joint-margin flag."""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import numpy as np
+import pytest
+
+from cellsvc.demo import demo_jobs
+from cellsvc.geometry import generate
+from cellsvc.model import Cell
+from cellsvc.planning import FastOptions, build_setup, plan
+from cellsvc.reports import build_report, plots
+
+FIDELITY = {"plan": {"before_repair": {"round": 0, "poses": 90, "ok": True, "samples": 399,
+                                       "max_x_mm": 0.0613, "violating_spans": 0},
+                     "ok": True, "samples": 399, "max_x_mm": 0.0613, "violating_spans": 0},
+            "trajectory": {"before_repair": {"ok": False, "samples": 2290, "max_x_mm": 0.2184,
+                                             "violating_spans": 4},
+                           "rounds": 1, "inserted_poses": 36, "ok": True, "samples": 2450,
+                           "max_x_mm": 0.0504, "violating_spans": 0}}
+CONTROLLER = {"kuka_krl": {"model": "krc4-spline-lookahead", "ipo_s": 0.012, "moves": 143,
+                           "planned_duration_s": 6.6198, "simulated_duration_s": 7.1105,
+                           "duration_ratio": 1.0741, "first_slowdowns": [25, 26],
+                           "process_tcp_speed_planned_mm_s_median": 49.94}}
+
+
+@pytest.fixture(scope="module")
+def timed() -> tuple[Any, Any, Any]:
+    from cellsvc.timing import TimingOptions, time_parametrize
+
+    cell = Cell.model_validate(demo_jobs()[0]["resources"]["cell"]["body"])
+    setup = build_setup(cell, generate.planar_path(generate.circle(radius=0.04), z=0.0),
+                        "drawing")
+    res = plan(setup, FastOptions())
+    traj = time_parametrize(setup, res, TimingOptions(mode="time_optimal"))
+    return setup, res, traj
+
+
+def _text(html: str) -> str:
+    return re.sub(r"<[^>]+>", " ", html)
+
+
+def test_fidelity_and_controller_are_tables_with_units(timed: tuple[Any, Any, Any]) -> None:
+    setup, res, _traj = timed
+    summary = {"plan_ok": True, "cycle_time_s": 6.62, "fidelity": FIDELITY,
+               "controller": CONTROLLER}
+    html = build_report(title="t", summary=summary, plan=res, traj=None, setup=setup)
+    text = _text(html)
+    assert "Before repair: Round" not in text and "Process tcp speed planned" not in text
+    fid = re.search(r"<table class='grid fidelity'>(.*?)</table>", html, re.S)
+    ctl = re.search(r"<table class='grid controller'>(.*?)</table>", html, re.S)
+    assert fid and ctl
+    assert fid.group(1).count("<tr>") == 1 + 3  # header, plan, trajectory before + after
+    assert "x (mm)" in fid.group(1) and "36 poses inserted" in fid.group(1)
+    assert ">0.2184<" in fid.group(1) and ">4<" in fid.group(1)
+    c = _text(ctl.group(1))
+    assert "Cycle time, controller-simulated" in c and "7.111 s" in c and "12.0 ms" in c
+    assert "49.9 mm/s" in c and "25, 26" in c
+    # the simulated cycle beside the planned one, at the top
+    assert re.search(r"cycle 6\.62 s planned · 7\.11 s controller-simulated \(kuka_krl, "
+                     r"\+7\.4%\)", text)
+
+
+def test_utilisation_percentages_have_one_source(timed: tuple[Any, Any, Any]) -> None:
+    setup, res, traj = timed
+    lim = traj.report["limits"]
+    v_max, a_max = np.asarray(lim["v_max"]), np.asarray(lim["a_max"])
+    peaks = plots.utilisation_peaks(traj, v_max, a_max)
+    # the summary's figures are the timing verification's: the same numbers
+    assert peaks["acceleration"][0] == pytest.approx(max(traj.report["utilisation"]
+                                                         ["acceleration"]), rel=1e-9)
+    assert peaks["velocity"][0] == pytest.approx(max(traj.report["utilisation"]["velocity"]),
+                                                 rel=1e-9)
+    html = build_report(title="t", summary={"utilisation": traj.report["utilisation"]},
+                        plan=res, traj=traj, setup=setup, v_max=v_max, a_max=a_max)
+    cap = re.search(r"<figcaption>(1\.0 is the limit[^<]*)</figcaption>", html)
+    assert cap
+    pct = f"{peaks['acceleration'][0]:.0%}"
+    assert f"acceleration peak {pct}" in cap.group(1)
+    assert f"acceleration {pct}" in _text(html)  # the summary row says the same
+    verdict = "within its limits" if peaks["acceleration"][0] <= 1.001 else "exceeded"
+    assert verdict in cap.group(1)
+
+
+def test_caption_says_when_a_limit_is_exceeded() -> None:
+    cap = plots.utilisation_caption({"velocity": (0.5, 0), "acceleration": (1.12, 3)})
+    assert "acceleration peak 112% (A4)" in cap and "acceleration limit is exceeded" in cap
+
+
+def test_low_margin_is_amber_in_the_report(timed: tuple[Any, Any, Any]) -> None:
+    setup, res, _traj = timed
+    html = build_report(title="t", summary={"plan_ok": True, "joint_margin_warning":
+                                            "A4 comes within 0.27° of its limit"},
+                        plan=res, setup=setup)
+    assert "badge amber" in html and "<div class='amberbox'>" in html
+    assert "badge ok" not in html
+    ok = build_report(title="t", summary={"plan_ok": True}, plan=res, setup=setup)
+    assert "badge ok" in ok and "<div class='amberbox'>" not in ok
