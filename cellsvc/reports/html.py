@@ -195,8 +195,10 @@ def build_report(
         process = process if process is not None else setup.process
         q_min = q_min if q_min is not None else setup.q_min
         q_max = q_max if q_max is not None else setup.q_max
+    sim = {t: float(c["simulated_duration_s"]) for t, c in (summary.get("controller") or {})
+           .items() if isinstance(c, dict) and c.get("simulated_duration_s") is not None}
     if scene is None and setup is not None:
-        scene = scene_data(setup, plan, traj, mesh, title=title)
+        scene = scene_data(setup, plan, traj, mesh, title=title, controller_cycle=sim)
     elif scene is None and cell is not None and path is not None:
         scene = scene_for(cell, path, plan, traj, process, mesh, q_min=q_min, q_max=q_max,
                           title=title)

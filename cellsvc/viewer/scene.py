@@ -154,6 +154,76 @@ def pose_measures(setup: Any, plan: Any) -> dict[str, Any]:
     return out
 
 
+def _entity(body: Any) -> tuple[str, str, int]:
+    """(entity name, kind, link) of a collision body, as the viewer colours it."""
+    if body.group == "robot":
+        return f"link{body.link}", "link", int(body.link)
+    if body.group == "tool":
+        return "tool", "tool", -1
+    if body.group == "workpiece":
+        return "workpiece", "workpiece", -1
+    return str(body.owner), "obstacle", -1
+
+
+def contact_data(setup: Any, q: np.ndarray, ts: np.ndarray) -> dict[str, Any] | None:
+    """Per trajectory sample and per entity (robot link, tool, obstacle) the smallest signed
+    distance (mm) over the checked pairs it is in, by the planner's own collision checker
+    (python-fcl/coal): the viewer colours links, tool and obstacles red at contact (at or
+    under the process's hard minimum distance) and amber inside the safety distance, along
+    the timeline. None without obstacles."""
+    if not setup.cell.obstacles:
+        return None
+    checker = setup.collision_world()
+    bodies = {b.name: b for b in checker.bodies}
+    names: list[str] = []
+    meta: list[dict[str, Any]] = []
+    index: dict[str, int] = {}
+    for b in checker.bodies:
+        name, kind, link = _entity(b)
+        if name not in index:
+            index[name] = len(names)
+            names.append(name)
+            meta.append({"name": name, "kind": kind, "link": link})
+    D = np.full((len(q), len(names)), np.inf)
+    for i, qi in enumerate(q):
+        for pr in checker.distance_and_witness(qi):
+            for bn in (pr.a, pr.b):
+                e = index[_entity(bodies[bn])[0]]
+                D[i, e] = min(D[i, e], pr.distance)
+    cspec = setup.process_or_default.collision
+    keep = np.isfinite(D).any(axis=0)
+    return {"t": _r(ts, 5), "entities": [m for m, k in zip(meta, keep, strict=True) if k],
+            "distance_mm": _r(np.round(D[:, keep] * 1e3, 2), 2),
+            "hard_mm": float(cspec.hard_min_distance * 1e3),
+            "safety_mm": float(cspec.soft_activation_distance * 1e3)}
+
+
+def process_flags(path: Any, traj: Any, ts: np.ndarray) -> list[int]:
+    """1 where the tool is at work (pen down) at sample time ts: between two poses of one
+    process segment of the path -- corner stops inside a process segment included (the
+    timing splits the segment there, the tool stays on the part) -- by the poses' times
+    (``traj.report['waypoint_t']``); without them, by the trajectory's segment kinds."""
+    wt = (getattr(traj, "report", None) or {}).get("waypoint_t")
+    if path is not None and wt and len(wt) == len(path) and all(w is not None for w in wt):
+        w = np.asarray(wt, dtype=float)
+        seg = np.full(len(path), -1)
+        for si, sg in enumerate(path.segments):
+            if sg.kind == "process":
+                seg[sg.start:sg.stop] = si
+        k = np.clip(np.searchsorted(w, ts, side="right") - 1, 0, len(w) - 1)
+        k1 = np.minimum(k + 1, len(w) - 1)
+        inside = (ts >= w[0] - 1e-9) & (ts <= w[-1] + 1e-9)
+        on = inside & (seg[k] >= 0) & ((seg[k] == seg[k1]) | (np.abs(ts - w[k]) < 1e-9))
+        return [int(x) for x in on]
+    knot_kind = np.empty(len(traj.t), dtype=object)
+    knot_kind[:] = "air"
+    for s in traj.segments:
+        if s.kind == "process":
+            knot_kind[s.start:s.stop + 1] = "process"
+    idx = np.clip(np.searchsorted(traj.t, ts, side="right") - 1, 0, len(traj.t) - 1)
+    return [1 if knot_kind[i] == "process" else 0 for i in idx]
+
+
 def _tcp_world(ck: Any, Q: np.ndarray) -> np.ndarray:
     """World positions of the TCP along Q (N, 3) by pinocchio FK."""
     H = ck.robot.fk_batch(Q)
@@ -163,12 +233,17 @@ def _tcp_world(ck: Any, Q: np.ndarray) -> np.ndarray:
 
 
 def scene_data(setup: Any, plan: Any = None, traj: Any = None, mesh: Any = None, *,
-               max_samples: int = MAX_SAMPLES, title: str = "") -> dict[str, Any]:
+               max_samples: int = MAX_SAMPLES, title: str = "",
+               controller_cycle: dict[str, Any] | None = None,
+               contacts_on: bool = True) -> dict[str, Any]:
     """Everything the viewer draws and plays, as a JSON-ready dict (SI units).
 
     ``setup``: the PlanningSetup of the plan (cell, path, process, robot with the effective
     limits, frame chain); ``plan``/``traj``: its PlanResult and TimedTrajectory, if any;
-    ``mesh``: the workpiece (trimesh) in the workpiece frame P."""
+    ``mesh``: the workpiece (trimesh) in the workpiece frame P; ``controller_cycle``: per
+    target the controller-simulated cycle time (s), shown beside the planned one;
+    ``contacts_on``: per-sample distances of links, tool and obstacles (cells with
+    obstacles) for the collision / near-miss highlighting."""
     from cellsvc.kinematics.robot import Capsule
 
     cell, path = setup.cell, setup.path
@@ -216,21 +291,19 @@ def scene_data(setup: Any, plan: Any = None, traj: Any = None, mesh: Any = None,
         # TCP speed from the Jacobian of the TCP relative to the part: what the process sees
         v = np.array([np.linalg.norm(ck.jacobian_tcp(a)[:3] @ b) for a, b in zip(q, qd,
                                                                                  strict=True)])
-        knot_kind = np.empty(len(traj.t), dtype=object)
-        knot_kind[:] = "air"
-        for s in traj.segments:
-            if s.kind == "process":
-                knot_kind[s.start:s.stop + 1] = "process"
-        idx = np.clip(np.searchsorted(traj.t, ts, side="right") - 1, 0, len(traj.t) - 1)
-        kinds = [str(knot_kind[i]) for i in idx]
         scene["trajectory"] = {
             "t": _r(ts, 5), "q": _r(q, 6), "tcp_speed": _r(v, 5),
-            "process": [1 if x == "process" else 0 for x in kinds],
+            "process": process_flags(path, traj, ts),
             "tcp_world": _r(_tcp_world(ck, q), 5), "duration": float(traj.duration),
             "segments": [{"kind": s.kind, "t0": float(traj.t[s.start]),
                           "t1": float(traj.t[min(s.stop, len(traj.t) - 1)]), "name": s.name}
                          for s in traj.segments],
         }
+        if controller_cycle:
+            scene["trajectory"]["controller"] = controller_cycle
+        contacts = contact_data(setup, q, ts) if contacts_on else None
+        if contacts is not None:
+            scene["contacts"] = contacts
     else:
         q_show = home
         if plan is not None and np.size(plan.q):

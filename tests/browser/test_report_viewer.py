@@ -73,6 +73,7 @@ def test_report_opens_offline_clean_with_a_drawn_cell(page: tuple[Any, Console],
     assert abs(plan["summary"]["min_joint_margin"]
                - min(plan["plan"]["report"]["joint_margin"])) < 1e-4
     # the joint timeline seeks where it is clicked
+    pg.locator(".cv-timeline").scroll_into_view_if_needed()
     box = pg.locator(".cv-timeline").bounding_box()
     pg.mouse.click(box["x"] + 30 + 0.5 * (box["width"] - 36), box["y"] + box["height"] / 2)
     st = pg.evaluate("window.cellsvcViewer.state()")

@@ -117,7 +117,18 @@
     const fk = makeFK(scene);
     const traj = scene.trajectory || null;
     const dof = scene.dof;
-    const state = { t: 0, playing: false, speed: 1, measure: "segment", q: null, pose: null };
+    const state = { t: 0, playing: false, speed: 1, measure: "segment", q: null, pose: null,
+      fit: "cell", highlight: {} };
+    // per trajectory sample and entity (link, tool, obstacle): the smallest distance in mm,
+    // computed by the planner's collision checker (cellsvc.viewer.scene.contact_data)
+    const contacts = traj && scene.contacts ? scene.contacts : null;
+    if (contacts) contacts.worst = contacts.distance_mm.map(row => Math.min(...row.map(
+      v => (v === null ? Infinity : v))));
+    function contactState(d) {
+      if (!contacts || d === null || d === undefined || !Number.isFinite(d)) return "clear";
+      if (d <= contacts.hard_mm + 1e-6) return "contact";
+      return d < contacts.safety_mm ? "near" : "clear";
+    }
     let needsRender = true;
 
     // --- WebGL, or an honest message without it (the hook still works: FK is plain JS)
@@ -157,13 +168,16 @@
     label("B (base)", baseAxes);
 
     // --- robot: a group per link, posed each frame from FK
-    const linkMat = new THREE.MeshStandardMaterial({ color: 0xf08c00, roughness: 0.55,
-      metalness: 0.1 });
-    const linkGroups = [];
+    // one material per link, tool and obstacle: each turns red (contact) or yellow (inside
+    // the safety distance) by itself, from the shipped per-sample distances (scene.contacts)
+    const LINK_COLOUR = 0xf08c00, TOOL_COLOUR = 0x3b4a5a, OBS_COLOUR = 0x7d8ea3;
+    const linkGroups = [], linkMats = [];
     for (let i = 0; i < scene.chain.joints.length; i++) {
       const g = new THREE.Group(); g.matrixAutoUpdate = false; world.add(g); linkGroups.push(g);
+      linkMats.push(new THREE.MeshStandardMaterial({ color: LINK_COLOUR, roughness: 0.55,
+        metalness: 0.1 }));
     }
-    for (const c of scene.capsules) linkGroups[c.link].add(capsuleMesh(c, linkMat));
+    for (const c of scene.capsules) linkGroups[c.link].add(capsuleMesh(c, linkMats[c.link]));
     const pedestal = new THREE.Mesh(new THREE.CylinderGeometry(0.13, 0.15, 0.12, 32),
       new THREE.MeshStandardMaterial({ color: 0x555a63 }));
     pedestal.rotateX(Math.PI / 2); pedestal.position.set(0, 0, 0.06);
@@ -171,7 +185,7 @@
     baseGroup.matrix.copy(m4(scene.base)); baseGroup.add(pedestal); world.add(baseGroup);
 
     // --- tool on the flange (or fixed in the world) and the TCP frame
-    const toolMat = new THREE.MeshStandardMaterial({ color: 0x3b4a5a, roughness: 0.4 });
+    const toolMat = new THREE.MeshStandardMaterial({ color: TOOL_COLOUR, roughness: 0.4 });
     const flangeGroup = new THREE.Group(); flangeGroup.matrixAutoUpdate = false;
     world.add(flangeGroup);
     const toolGroup = scene.mounting === "flange" ? flangeGroup : world;
@@ -187,10 +201,12 @@
     label("TCP", tcpAxes, null, "cv-tcp");
 
     // --- obstacles
-    const obsMat = new THREE.MeshStandardMaterial({ color: 0xa83a3a, transparent: true,
-      opacity: 0.55, roughness: 0.8 });
+    // neutral, translucent: red only where the shipped distances say contact
+    const obsMats = {};
     for (const s of scene.obstacles) {
-      const m = shapeMesh(s, obsMat);
+      const mat = obsMats[s.name] || (obsMats[s.name] = new THREE.MeshStandardMaterial({
+        color: OBS_COLOUR, transparent: true, opacity: 0.5, roughness: 0.8 }));
+      const m = shapeMesh(s, mat);
       if (m) { world.add(m); label(s.name, m, null, "cv-obs"); }
     }
 
@@ -289,7 +305,47 @@
       target.copy(sphere.center);
       const r = Math.max(sphere.radius + 0.25, 0.4);
       orbit.r = r / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2)) * 0.9;
+      camera.up.set(0, 0, 1);
       placeCamera();
+      state.fit = "cell";
+    }
+    // Fit to the part: look along the mean tool axis of the path frames (onto the pattern),
+    // at the distance where the farthest path point sits at 94 % of the half view.
+    function fitPart() {
+      if (!scene.path || !scene.path.positions.length) return fitCamera();
+      world.updateMatrixWorld(true);
+      const M = part.matrixWorld;
+      const pts = scene.path.positions.map(p => new THREE.Vector3(p[0], p[1], p[2])
+        .applyMatrix4(M));
+      const box = new THREE.Box3().setFromPoints(pts);
+      const c = box.getCenter(new THREE.Vector3());
+      const dir = new THREE.Vector3();
+      const R = new THREE.Matrix3().setFromMatrix4(M);
+      for (const f of scene.path.frames) {
+        const H = f.H; dir.add(new THREE.Vector3(H[0][2], H[1][2], H[2][2]).applyMatrix3(R));
+      }
+      if (dir.lengthSq() < 1e-9) dir.set(0, 0, -1);
+      dir.normalize(); // tool z points into the part: the camera looks along it
+      // a little off-axis so depth still reads; then solve the distance exactly
+      const view = dir.clone().add(new THREE.Vector3(0.12, -0.2, 0).applyMatrix3(R)).normalize();
+      const up = Math.abs(view.z) > 0.95 ? new THREE.Vector3(0, 1, 0) : new THREE.Vector3(0, 0, 1);
+      const right = new THREE.Vector3().crossVectors(view, up).normalize();
+      const upv = new THREE.Vector3().crossVectors(right, view).normalize();
+      const tv = Math.tan(THREE.MathUtils.degToRad(camera.fov / 2)), th = tv * camera.aspect;
+      let d = 0.05;
+      for (const p of pts) {
+        const o = p.clone().sub(c);
+        const depth = o.dot(view);
+        d = Math.max(d, depth + Math.abs(o.dot(right)) / (0.94 * th),
+          depth + Math.abs(o.dot(upv)) / (0.94 * tv));
+      }
+      target.copy(c);
+      orbit.r = d;
+      orbit.el = Math.asin(Math.max(-1, Math.min(1, -view.z)));
+      orbit.az = Math.atan2(-view.y, -view.x);
+      camera.up.copy(up);
+      placeCamera();
+      state.fit = "part";
     }
     function placeCamera() {
       camera.position.set(
@@ -370,6 +426,13 @@
       if (s === 1) o.selected = true;
     }
     const timeOut = el("span", { class: "cv-time" }, bar);
+    const fitPartBtn = el("button", { type: "button", class: "cv-fit-part",
+      title: "frame the path" }, bar, "Fit to part");
+    const fitCellBtn = el("button", { type: "button", class: "cv-fit-cell",
+      title: "frame the robot, the part and the obstacles" }, bar, "Fit to cell");
+    fitPartBtn.addEventListener("click", () => fitPart());
+    fitCellBtn.addEventListener("click", () => fitCamera());
+    if (!scene.path) fitPartBtn.disabled = true;
     const row2 = el("div", { class: "cv-bar" }, panel);
     el("label", {}, row2, "Colour path by ");
     const measSel = el("select", { class: "cv-measure", "aria-label": "colour path by" }, row2);
@@ -379,23 +442,53 @@
     const readout = el("div", { class: "cv-readout" }, panel);
     // timeline: every joint normalised to its limits (3.66) over time, limits at +-1,
     // process/air shaded, the current time as a cursor; click or drag to seek
-    const tl = traj ? el("canvas", { class: "cv-timeline", height: "110",
-      title: "joints normalised to their limits (±1 = limit); click to jump" }, panel) : null;
+    const TL_H = 132, AXIS_H = 18, LANE_H = contacts ? 8 : 0;
+    const tl = traj ? el("canvas", { class: "cv-timeline", height: String(TL_H),
+      title: "joints normalised to their limits (±1 = limit) over time (s)" +
+        (contacts ? "; top lane: red contact, yellow inside the safety distance" : "") +
+        "; click to jump" }, panel) : null;
+    const ticks = [];
+    function niceStep(span, n) {
+      const raw = span / Math.max(n, 1), p = Math.pow(10, Math.floor(Math.log10(raw)));
+      for (const m of [1, 2, 5, 10]) if (m * p >= raw) return m * p;
+      return 10 * p;
+    }
     const JOINT_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
       "#e377c2", "#7f7f7f", "#bcbd22"];
     function drawTimeline() {
       if (!tl) return;
-      const w = tl.clientWidth || 600, h = 110;
+      const w = tl.clientWidth || 600, H = TL_H, h = H - AXIS_H;
       if (tl.width !== w) tl.width = w;
       const g = tl.getContext("2d");
-      g.clearRect(0, 0, w, h);
+      g.clearRect(0, 0, w, H);
       const X = t => 30 + (w - 36) * t / Math.max(duration, 1e-9);
-      const Y = v => 8 + (h - 16) * (1 - (v + 1.1) / 2.2);
+      const Y = v => LANE_H + 8 + (h - LANE_H - 16) * (1 - (v + 1.1) / 2.2);
       const T = traj.t;
       for (let i = 0; i < T.length - 1; i++) {
         g.fillStyle = traj.process[i] ? "#dbe8f8" : "#fbe7c8";
-        g.fillRect(X(T[i]), 0, Math.max(1, X(T[i + 1]) - X(T[i])), h);
+        g.fillRect(X(T[i]), LANE_H, Math.max(1, X(T[i + 1]) - X(T[i])), h - LANE_H);
       }
+      if (contacts) { // worst state over all entities per sample
+        const C = contacts.t;
+        for (let i = 0; i < C.length - 1; i++) {
+          const st = contactState(contacts.worst[i]);
+          if (st === "clear") continue;
+          g.fillStyle = st === "contact" ? "#d00000" : "#f2c200";
+          g.fillRect(X(C[i]), 0, Math.max(2, X(C[i + 1]) - X(C[i])), LANE_H);
+        }
+      }
+      // time axis: ticks with numbers, the unit at the end
+      ticks.length = 0;
+      g.strokeStyle = "#888"; g.fillStyle = "#333"; g.font = "10px sans-serif";
+      g.beginPath(); g.moveTo(30, h); g.lineTo(w - 6, h); g.stroke();
+      const st = niceStep(duration, Math.max(2, Math.floor((w - 36) / 70)));
+      for (let t = 0; t <= duration + 1e-9; t += st) {
+        const x = X(t), lab = st < 1 ? t.toFixed(st < 0.1 ? 2 : 1) : String(Math.round(t));
+        g.beginPath(); g.moveTo(x, h); g.lineTo(x, h + 4); g.stroke();
+        g.textAlign = "center"; g.fillText(lab, x, h + 14);
+        ticks.push(lab);
+      }
+      g.textAlign = "right"; g.fillText("time (s)", w - 6, h + 14 - 0); g.textAlign = "left";
       g.strokeStyle = "#c00"; g.setLineDash([4, 3]); g.lineWidth = 1;
       for (const v of [-1, 1]) { g.beginPath(); g.moveTo(30, Y(v)); g.lineTo(w - 6, Y(v)); g.stroke(); }
       g.setLineDash([]);
@@ -414,12 +507,14 @@
       }
       g.strokeStyle = "#111"; g.lineWidth = 1.5;
       g.beginPath(); g.moveTo(X(state.t), 0); g.lineTo(X(state.t), h); g.stroke();
+      g.lineWidth = 1;
     }
     if (tl) {
       let scrubbing = false;
       const seekAt = e => {
         const r = tl.getBoundingClientRect();
         pause(); seek(duration * Math.min(1, Math.max(0, (e.clientX - r.left - 30) / (r.width - 36))));
+        announce();
       };
       tl.addEventListener("pointerdown", e => { scrubbing = true; tl.setPointerCapture(e.pointerId); seekAt(e); });
       tl.addEventListener("pointermove", e => { if (scrubbing) seekAt(e); });
@@ -452,6 +547,78 @@
         el("span", {}, legend, ` · worst ${fmt(worst, 3)}${u}`);
       }
     }
+
+    // --- collision / near-miss colours at time t (the sample at or before t)
+    const HL = { contact: [0xe00000, 0x700000], near: [0xffd000, 0x403000] };
+    function paint(mat, base, st, translucent) {
+      if (st === "clear") { mat.color.setHex(base); mat.emissive.setHex(0); }
+      else { mat.color.setHex(HL[st][0]); mat.emissive.setHex(HL[st][1]); }
+      if (translucent) mat.opacity = st === "clear" ? 0.5 : 0.85;
+    }
+    function sampleIndex(T, t) {
+      let lo = 0, hi = T.length - 1;
+      if (t <= T[0]) return 0;
+      if (t >= T[hi]) return hi;
+      while (hi - lo > 1) { const mid = (lo + hi) >> 1; if (T[mid] <= t) lo = mid; else hi = mid; }
+      return t - T[lo] <= T[hi] - t ? lo : hi;
+    }
+    function applyContacts(t) {
+      if (!contacts) return null;
+      const i = sampleIndex(contacts.t, t), row = contacts.distance_mm[i];
+      const hl = {};
+      let closest = null;
+      contacts.entities.forEach((e, k) => {
+        const d = row[k] === null ? Infinity : row[k], st = contactState(d);
+        hl[e.name] = st;
+        if (!closest || d < closest.d) closest = { name: e.name, d };
+        if (e.kind === "link" && linkMats[e.link]) paint(linkMats[e.link], LINK_COLOUR, st);
+        else if (e.kind === "tool") paint(toolMat, TOOL_COLOUR, st);
+        else if (e.kind === "obstacle" && obsMats[e.name]) paint(obsMats[e.name], OBS_COLOUR, st,
+          true);
+      });
+      state.highlight = hl;
+      return closest;
+    }
+
+    // --- talking to the page that embeds the report (the web UI): the frame's height, the
+    // time shown, and "show the pose of this program line" (joint values of a point)
+    const embedded = window.parent !== window;
+    function post(msg) { if (embedded) window.parent.postMessage(msg, "*"); }
+    function postHeight() {
+      post({ type: "cellsvc-report-height",
+        height: Math.ceil(document.documentElement.scrollHeight) });
+    }
+    function axisValue(q, j) {
+      const a = ctl.sign[j] * q + ctl.offset[j];
+      return ctl.prismatic.includes(j) ? a * 1000 : a * 180 / Math.PI;
+    }
+    let lastAnnounce = 0;
+    function announce(force) {
+      const now = performance.now();
+      if (!force && now - lastAnnounce < 100) return;
+      lastAnnounce = now;
+      post({ type: "cellsvc-time", t: state.t, axes: state.q.map((q, j) => axisValue(q, j)) });
+    }
+    // the trajectory time whose joints are nearest to controller axis values (deg / mm)
+    function timeOfAxes(axes) {
+      if (!traj) return 0;
+      const q = axes.map((a, j) => ((ctl.prismatic.includes(j) ? a / 1000 : a * Math.PI / 180)
+        - ctl.offset[j]) / ctl.sign[j]);
+      let best = 0, bd = Infinity;
+      for (let i = 0; i < traj.q.length; i++) {
+        let d = 0;
+        for (let j = 0; j < q.length; j++) { const e = traj.q[i][j] - q[j]; d += e * e; }
+        if (d < bd) { bd = d; best = i; }
+      }
+      return traj.t[best];
+    }
+    window.addEventListener("message", e => {
+      if (!embedded || e.source !== window.parent) return;
+      const m = e.data || {};
+      if (m.type === "cellsvc-seek-axes" && Array.isArray(m.axes) && m.axes.length === dof) {
+        pause(); seek(timeOfAxes(m.axes.map(Number))); render();
+      } else if (m.type === "cellsvc-seek" && Number.isFinite(m.t)) { pause(); seek(m.t); render(); }
+    });
 
     // --- playback state
     function qAt(t) {
@@ -503,11 +670,22 @@
         const v = sampleAt(traj.tcp_speed, state.t) * 1000;
         const proc = traj.process[Math.min(traj.t.length - 1,
           Math.round(state.t / Math.max(duration, 1e-9) * (traj.t.length - 1)))];
-        extra = `<td>TCP speed ${fmt(v, 1)} mm/s</td><td>${proc ? "process" : "air move"}</td>`;
+        const stop = proc && v < 1.0;
+        extra = `<td>TCP speed ${fmt(v, 1)} mm/s</td><td>${proc ? (stop
+          ? "process · corner stop (tool on the part)" : "process") : "air move"}</td>`;
+        const closest = applyContacts(state.t);
+        if (closest) {
+          const st = contactState(closest.d);
+          extra += `<td class="${st === "clear" ? "" : "cv-warn"}">closest: ${closest.name} ` +
+            `${fmt(closest.d, 1)} mm${st === "contact" ? " · CONTACT" : st === "near"
+              ? " · inside the safety distance" : ""}</td>`;
+        }
       }
       readout.innerHTML = `<table><tr>${cells}${extra}</tr></table>`;
       drawTimeline();
-      timeOut.textContent = traj ? `${fmt(state.t, 2)} s / ${fmt(duration, 2)} s`
+      timeOut.textContent = traj ? `${fmt(state.t, 2)} s / ${fmt(duration, 2)} s planned` +
+        Object.entries(traj.controller || {}).map(([k, v]) =>
+          ` · ${fmt(v, 2)} s controller-simulated (${k})`).join("")
         : (scene.failure ? "plan failed: no motion to play" : "no trajectory");
       needsRender = true;
     }
@@ -516,9 +694,14 @@
       if (state.t >= duration) seek(0);
       state.playing = true; playBtn.textContent = "❚❚ Pause"; last = null;
     }
-    function pause() { state.playing = false; playBtn.textContent = "▶ Play"; }
+    function pause() {
+      if (state.playing) announce(true);
+      state.playing = false; playBtn.textContent = "▶ Play";
+    }
     playBtn.addEventListener("click", () => (state.playing ? pause() : play()));
-    slider.addEventListener("input", () => { pause(); seek(duration * slider.value / 1000); });
+    slider.addEventListener("input", () => {
+      pause(); seek(duration * slider.value / 1000); announce();
+    });
     speedSel.addEventListener("change", () => { state.speed = Number(speedSel.value); });
     measSel.addEventListener("change", () => colourBy(measSel.value));
 
@@ -536,18 +719,31 @@
       world.updateMatrixWorld(true);
       renderer.render(world, camera);
       const w = renderer.domElement.clientWidth, h = renderer.domElement.clientHeight;
+      // labels at their frames' origins, pushed down where they would cover one already
+      // placed (W under B, TCP over P share a point in many cells)
+      const placed = [];
       for (const L of labels) {
         tmp.setFromMatrixPosition(L.obj.matrixWorld).project(camera);
         const vis = tmp.z < 1 && Math.abs(tmp.x) < 1.05 && Math.abs(tmp.y) < 1.05;
         L.d.style.display = vis ? "" : "none";
-        L.d.style.transform = `translate(${(tmp.x + 1) / 2 * w}px, ${(1 - tmp.y) / 2 * h}px)`;
+        if (!vis) continue;
+        const x = (tmp.x + 1) / 2 * w, bw = L.d.offsetWidth + 2, bh = L.d.offsetHeight + 1;
+        let y = (1 - tmp.y) / 2 * h;
+        for (let k = 0; k < 30; k++) {
+          const hit = placed.find(b => x < b.x + b.w && b.x < x + bw && y < b.y + b.h &&
+            b.y < y + bh);
+          if (!hit) break;
+          y = hit.y + hit.h;
+        }
+        placed.push({ x, y, w: bw, h: bh });
+        L.d.style.transform = `translate(${x}px, ${y}px)`;
       }
     }
     function frame(now) {
       if (state.playing) {
         if (last !== null) {
           const t = state.t + (now - last) / 1000 * state.speed;
-          seek(t);
+          seek(t); announce();
           if (t >= duration) pause();
         }
         last = now;
@@ -555,13 +751,17 @@
       if (needsRender) { needsRender = false; render(); }
       requestAnimationFrame(frame);
     }
-    if (typeof ResizeObserver !== "undefined") new ResizeObserver(resize).observe(stage);
+    if (typeof ResizeObserver !== "undefined") {
+      new ResizeObserver(resize).observe(stage);
+      if (embedded) new ResizeObserver(postHeight).observe(document.documentElement);
+    }
     resize();
     colourBy("segment");
     seek(0);
     fitCamera();
     render();
     requestAnimationFrame(frame);
+    postHeight();
 
     const api = {
       ready: true,
@@ -569,6 +769,14 @@
       webgl: !!renderer,
       duration,
       seek(t) { pause(); seek(t); render(); return api.state(); },
+      fit(which) { if (which === "part") fitPart(); else fitCamera(); render(); return state.fit; },
+      timeOfAxes,
+      timelineTicks: () => ticks.slice(),
+      // page rectangles of the visible frame labels (for overlap checks)
+      labelBoxes: () => labels.filter(L => L.d.style.display !== "none").map(L => {
+        const r = L.d.getBoundingClientRect();
+        return { text: L.d.textContent, x: r.left, y: r.top, w: r.width, h: r.height };
+      }),
       play, pause,
       setSpeed(s) { state.speed = s; speedSel.value = String(s); },
       colourBy(name) { colourBy(name); measSel.value = state.measure; render(); },
@@ -584,7 +792,8 @@
       },
       state() {
         return { t: state.t, duration, playing: state.playing, speed: state.speed,
-          measure: state.measure, q: state.q.slice(),
+          measure: state.measure, q: state.q.slice(), fit: state.fit,
+          highlight: Object.assign({}, state.highlight),
           links: state.pose.links.map(rowMajor), flange: rowMajor(state.pose.flange),
           part: rowMajor(part.matrix),
           tcp: rowMajor(scene.mounting === "flange"
