@@ -127,6 +127,9 @@ class PipelineSpec(BaseModel):
     # Pose x tool-spin feasibility map in the report (what integrators look at first).
     feasibility_map: bool = True
     seed: int = 0
+    # joint-margin policy: refuse a plan nearer to a limit than the cell's threshold
+    # (None: the cell's own strict_margin; cellsvc.planning.margin)
+    strict_margin: bool | None = None
 
     @model_validator(mode="after")
     def _source(self) -> PipelineSpec:
@@ -249,7 +252,9 @@ def run_pipeline(
     say(0.15, f"planning {len(path)} poses ({spec.planner})")
     t1 = time.perf_counter()
     options = parse_planner_options(spec.planner, spec.planner_options)
-    setup = PlanningSetup.build(spec.cell, path, process, seed=spec.seed)
+    cell = spec.cell if spec.strict_margin is None else spec.cell.model_copy(
+        update={"strict_margin": spec.strict_margin})
+    setup = PlanningSetup.build(cell, path, process, seed=spec.seed)
     res = plan(setup, options)
     timings["plan_s"] = time.perf_counter() - t1
     # 2b. task space between the poses (issue 13): verified, densified where it fails

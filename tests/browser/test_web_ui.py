@@ -5,11 +5,14 @@ included) and its program; submit a job from uploaded files; docs render offline
 from __future__ import annotations
 
 import json
+import re
 import time
 from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
+import pytest
 
 from cellsvc.demo import demo_jobs
 from tests.browser.conftest import Console, LiveService, canvas_variance, wait_js
@@ -39,6 +42,12 @@ def _submit_over_api(svc: LiveService) -> tuple[str, str, str]:
     return jid, cell["id"], part["id"]
 
 
+@pytest.fixture(scope="module")
+def api_job(live_service: LiveService) -> tuple[str, str, str]:
+    """One pipeline job submitted over the API, shared by the tests that only read it."""
+    return _submit_over_api(live_service)
+
+
 def _login(pg: Any, svc: LiveService) -> None:
     pg.goto(svc.url + "/")
     pg.fill("#token", svc.token)
@@ -47,10 +56,10 @@ def _login(pg: Any, svc: LiveService) -> None:
 
 
 def test_ui_lists_an_api_job_and_opens_its_report_and_program(
-        page: tuple[Any, Console], live_service: LiveService, tmp_path: Path) -> None:
+        page: tuple[Any, Console], live_service: LiveService, api_job: Any) -> None:
     pg, con = page
     svc = live_service
-    jid, _, _ = _submit_over_api(svc)
+    jid, _, _ = api_job
     requests: list[str] = []
     pg.on("request", lambda r: requests.append(r.url))
     _login(pg, svc)
@@ -72,7 +81,7 @@ def test_ui_lists_an_api_job_and_opens_its_report_and_program(
     assert frame.evaluate("window.cellsvcViewer.webgl") is True
     assert frame.evaluate("window.cellsvcViewer.duration") > 0
     pg.wait_for_timeout(300)
-    assert canvas_variance(pg.locator("iframe.report").screenshot()) > 50.0
+    assert canvas_variance(frame.locator(".cv-stage canvas").screenshot()) > 50.0
     # the report's scripts cannot reach the token (opaque origin)
     assert frame.evaluate("(() => { try { return sessionStorage.length; }"
                           " catch (e) { return 'denied'; } })()") == "denied"
@@ -148,3 +157,164 @@ def test_ui_pages_have_no_data_and_a_strict_policy(live_service: LiveService) ->
     assert httpx.get(live_service.url + "/v1/docs/static/../app.py").status_code == 404
     # the API itself still wants the token
     assert httpx.get(live_service.url + "/v1/jobs").status_code == 401
+
+
+# ---------------------------------------------------------------- issue 25: the integrator
+
+README_CELL = Path(__file__).resolve().parents[2] / "examples" / "cells" / "kr8_pen.json"
+
+
+def _wait_job(svc: LiveService, jid: str, timeout: float = 120) -> dict[str, Any]:
+    t0 = time.monotonic()
+    while True:
+        j = httpx.get(f"{svc.url}/v1/jobs/{jid}", headers=svc.headers).json()
+        if j["state"] in ("succeeded", "failed", "cancelled"):
+            return j
+        assert time.monotonic() - t0 < timeout, j
+        time.sleep(0.2)
+
+
+def test_ui_takes_the_readme_cell_cm_mesh_placement_and_post_options(
+        page: tuple[Any, Console], live_service: LiveService, tmp_path: Path) -> None:
+    from cellsvc.geometry import generate
+
+    pg, con = page
+    svc = live_service
+    (tmp_path / "part_cm.stl").write_bytes(
+        generate.blob().copy().apply_scale(100.0).export(file_type="stl"))
+    (tmp_path / "plate.svg").write_text(  # 80 x 50 mm
+        "<svg xmlns='http://www.w3.org/2000/svg' width='80mm' height='50mm' "
+        "viewBox='0 0 80 50'><path d='M 5 5 L 75 5 L 75 45 L 5 45 Z'/></svg>")
+    _login(pg, svc)
+    pg.fill("input[name=name]", "README_CELL")
+    pg.set_input_files("input[name=cell_file]", str(README_CELL))
+    pg.select_option("select[name=units]", "cm")
+    pg.set_input_files("input[name=mesh_file]", str(tmp_path / "part_cm.stl"))
+    pg.set_input_files("input[name=svg_file]", str(tmp_path / "plate.svg"))
+    wait_js(pg, "!!window.cellsvcUI.placement()")
+    box = pg.evaluate("window.cellsvcUI.placement()")
+    assert abs(box["w"] - 70) < 1.5 and abs(box["h"] - 40) < 1.5  # the outline, in mm
+    pg.fill("input[name=rotation]", "90")
+    pg.fill("input[name=scale]", "0.5")
+    wait_js(pg, "window.cellsvcUI.placement() && window.cellsvcUI.placement().w < 21")
+    box = pg.evaluate("window.cellsvcUI.placement()")
+    assert abs(box["w"] - 20) < 1.0 and abs(box["h"] - 35) < 1.0  # rotated and scaled
+    pg.fill("input[name=loc_x]", "10")
+    pg.select_option("select[name=timing]", "time_optimal")
+    pg.select_option("select[name=krl_motion]", "slin")
+    pg.fill("input[name=tool_index]", "3")
+    pg.fill("input[name=base_index]", "2")
+    pg.check("input[name=strict_margin]")
+    pg.select_option("select[name=planner]", "fast")
+    pg.click("#submit-form button[type=submit]")
+    wait_js(pg, "document.querySelector('#submit-msg').textContent.startsWith('submitted')",
+            timeout=30)
+    assert "422" not in pg.inner_text("#submit-msg")
+    jobs = httpx.get(f"{svc.url}/v1/jobs", headers=svc.headers).json()["items"]
+    j = next(x for x in jobs if x["payload"].get("name") == "README_CELL")
+    p = j["payload"]
+    assert abs(p["projection"]["rotation"] - np.pi / 2) < 1e-9 and p["projection"]["scale"] == 0.5
+    assert p["projection"]["location"] == [0.01, 0.0]
+    assert p["timing"]["mode"] == "time_optimal" and p["strict_margin"] is True
+    assert p["target_options"]["kuka_krl"] == {"motion": "slin", "tool_index": 3,
+                                               "base_index": 2}
+    cells = httpx.get(f"{svc.url}/v1/cells", headers=svc.headers).json()["items"]
+    cell = next(c for c in cells if c["id"] == j["resources"]["cell"]["id"])
+    readme = json.loads(README_CELL.read_text())
+    assert cell["name"] == readme["name"] and cell["body"]["robot"] == readme["body"]["robot"]
+    wps = httpx.get(f"{svc.url}/v1/workpieces", headers=svc.headers).json()["items"]
+    wp = next(w for w in wps if w["id"] == j["resources"]["workpiece"]["id"])
+    assert wp["body"]["units"] == "cm"
+    ext = np.asarray(wp["body"]["stats"]["extent_m"])
+    assert np.allclose(ext, generate.blob().extents, rtol=1e-3)  # cm read as cm
+    httpx.post(f"{svc.url}/v1/jobs/{j['id']}/cancel", headers=svc.headers)
+    assert con.errors == [] and con.external == []
+
+
+def test_ui_failed_and_amber_jobs_say_what_they_are(page: tuple[Any, Console],
+                                                     live_service: LiveService,
+                                                     api_job: Any) -> None:
+    pg, con = page
+    svc = live_service
+    jid, cell_id, part_id = api_job
+    plan = httpx.get(f"{svc.url}/v1/jobs/{jid}/artifacts/UI_KR8_plan.json",
+                     headers=svc.headers).json()
+    q = np.asarray(plan["plan"]["q"])
+    job = demo_jobs()[0]
+    base = {**job["payload"], "planner": "fast", "feasibility_map": False,
+            "pattern": {"generate": "circle", "params": {"radius": 0.02}}}
+    res = {"cell": {"kind": "cell", "id": cell_id},
+           "workpiece": {"kind": "workpiece", "id": part_id}}
+    # A1's upper limit 0.01 rad above the plan: no path keeps 0.05 rad clear -> amber
+    hi = (np.radians([170, 65, 156, 185, 120, 350])).tolist()
+    hi[0] = float(q[:, 0].max() + 0.01)
+    amber = httpx.post(f"{svc.url}/v1/jobs", headers=svc.headers, json={
+        "type": "pipeline", "resources": res,
+        "payload": {**base, "name": "AMBER", "planner_options": {"q_max": hi}}}).json()["id"]
+    # unreachable: the part 3 m away -> fails
+    far = {**job["resources"]["cell"]["body"], "workpiece_pose":
+           [[1, 0, 0, 3.0], [0, 1, 0, 0], [0, 0, 1, 0.3], [0, 0, 0, 1]]}
+    fcell = httpx.post(f"{svc.url}/v1/cells", headers=svc.headers,
+                       json={"name": "far", "body": far}).json()["id"]
+    failed = httpx.post(f"{svc.url}/v1/jobs", headers=svc.headers, json={
+        "type": "pipeline", "payload": {**base, "name": "FAR"},
+        "resources": {**res, "cell": {"kind": "cell", "id": fcell}}}).json()["id"]
+    ja, jf = _wait_job(svc, amber), _wait_job(svc, failed)
+    assert ja["state"] == "succeeded" and "A1" in ja["result"]["summary"]["joint_margin_warning"]
+    assert jf["state"] == "failed"
+    _login(pg, svc)
+    row_f = pg.locator(f"#jobs tr[data-id='{failed}']")
+    row_f.wait_for()
+    assert row_f.locator("progress").count() == 0 and "%" not in row_f.inner_text()
+    assert "failed" in row_f.inner_text()
+    row_a = pg.locator(f"#jobs tr[data-id='{amber}']")
+    assert row_a.locator(".state.s-amber").count() == 1
+    assert "low joint margin" in row_a.inner_text()
+    row_a.click()
+    pg.wait_for_selector("#job-info .margin-warn")
+    assert "A1" in pg.inner_text("#job-info .margin-warn")
+    assert con.errors == [] and con.external == []
+
+
+def test_ui_report_fits_its_frame_and_program_lines_seek_the_viewer(
+        page: tuple[Any, Console], live_service: LiveService, api_job: Any) -> None:
+    pg, con = page
+    svc = live_service
+    jid, _, _ = api_job
+    _login(pg, svc)
+    pg.locator(f"#jobs tr[data-id='{jid}']").click()
+    pg.wait_for_selector("iframe.report")
+    frame = next(f for f in pg.frames if f.url.startswith("blob:"))
+    wait_js(frame, "!!(window.cellsvcViewer && window.cellsvcViewer.ready)")
+    # the frame grows to the report: nothing scrolls inside it (player, timeline visible)
+    wait_js(pg, "document.querySelector('iframe.report').clientHeight > 1000")
+    inner = frame.evaluate("document.documentElement.scrollHeight")
+    outer = pg.evaluate("document.querySelector('iframe.report').clientHeight")
+    assert outer >= inner - 2, (outer, inner)
+    assert "controller-simulated" in pg.inner_text("#job-info")
+    # program beside the report; a motion line moves the viewer to that point's joints
+    pg.locator("#artifacts tr", has_text="UI_KR8.src").locator("button[data-view]").click()
+    pg.wait_for_selector("#program pre.code .ln.mv")
+    assert pg.locator("iframe.report").count() == 1  # the report stays
+    lines = pg.evaluate("window.cellsvcProgram.lines()")
+    assert len(lines) > 20
+    target = pg.locator(f"#program .ln[data-i='{lines[len(lines) // 2]}']")
+    axes = [float(v) for v in re.findall(r"A\d (-?[\d.]+)", _dat_line(pg, svc, jid, target))]
+    target.click()
+    wait_js(frame, "window.cellsvcViewer.state().t > 0")
+    q = np.degrees(np.asarray(frame.evaluate("window.cellsvcViewer.state().q")))
+    assert np.max(np.abs(q - np.asarray(axes))) < 0.5, (q, axes)  # KR8: signs 1, offsets 0
+    # and back: scrubbing the viewer marks the line of the nearest point
+    frame.evaluate("(() => { const s = document.querySelector('.cv-scrub'); s.value = '300';"
+                   " s.dispatchEvent(new Event('input')); })()")
+    wait_js(pg, f"window.cellsvcProgram.current() !== {lines[len(lines) // 2]}")
+    cur = pg.evaluate("window.cellsvcProgram.current()")
+    assert cur in lines and pg.locator("#program .ln.cur").count() == 1
+    assert con.errors == [] and con.external == []
+
+
+def _dat_line(pg: Any, svc: LiveService, jid: str, line: Any) -> str:
+    """The .dat declaration of the point a KRL motion line moves to."""
+    name = re.search(r"\b(XP\d+)\b", line.inner_text()).group(1)
+    dat = httpx.get(f"{svc.url}/v1/jobs/{jid}/artifacts/UI_KR8.dat", headers=svc.headers).text
+    return next(ln for ln in dat.splitlines() if f" {name}=" in ln)
