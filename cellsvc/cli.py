@@ -56,6 +56,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     s = _settings(args, host=args.host, port=args.port, api_workers=args.workers)
     logging.basicConfig(level=s.log_level, format="%(asctime)s %(levelname)s %(message)s")
+    if not args.no_warm_up:
+        # the API plans nothing itself: fill the kernel cache beside it (a worker on this
+        # machine then loads instead of compiling), without delaying the port
+        import threading
+
+        from cellsvc.planning.warmup import warm_up_at_start
+
+        threading.Thread(target=warm_up_at_start, args=("serve",), daemon=True,
+                         name="cellsvc-warm-up").start()
     workers = s.api_workers
     if workers == 1:
         from cellsvc.api.app import create_app
@@ -94,6 +103,11 @@ def cmd_worker(args: argparse.Namespace) -> int:
         ensure_migrated(eng)
     finally:
         eng.dispose()
+    if not args.no_warm_up:
+        # before claiming a job (forked workers inherit the loaded kernels)
+        from cellsvc.planning.warmup import warm_up_at_start
+
+        warm_up_at_start("worker")
     return run_workers(s, s.worker_concurrency)
 
 
@@ -177,6 +191,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     out = Path(args.out)
+    if not args.no_warm_up:
+        from cellsvc.planning.warmup import warm_up_at_start
+
+        warm_up_at_start("demo", sys.stdout)  # not inside the first job
     demo = EmbeddedService(out, args.db)
     print(f"cellsvc demo: database {demo.settings.database_url}\n"
           f"job types: {', '.join(demo.types)}\nworkspace 'demo', admin token: "
@@ -241,12 +259,16 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--access-log", action="store_true")
     sp.add_argument("--workers", type=int, default=None,
                     help="API processes (uvicorn workers; default CELLSVC_API_WORKERS or 1)")
+    sp.add_argument("--no-warm-up", action="store_true",
+                    help="skip loading/compiling the planners' kernels at start")
     sp.set_defaults(fn=cmd_serve)
 
     sp = sub.add_parser("worker", help="run N worker processes")
     db_flag(sp)
     sp.add_argument("--concurrency", "-c", type=int)
     sp.add_argument("--lease-seconds", type=float)
+    sp.add_argument("--no-warm-up", action="store_true",
+                    help="skip loading/compiling the planners' kernels at start")
     sp.set_defaults(fn=cmd_worker)
 
     sp = sub.add_parser("db", help="database migrations")
@@ -292,6 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("demo", help="run the main job end to end on embedded SQLite")
     sp.add_argument("--out", default="demo-out")
     sp.add_argument("--db", help="database URL (default: SQLite file in --out)")
+    sp.add_argument("--no-warm-up", action="store_true",
+                    help="skip loading/compiling the planners' kernels at start")
     sp.set_defaults(fn=cmd_demo)
 
     from cellsvc.cli_workflow import register

@@ -8,7 +8,9 @@ starts), so no job pays the compilation."""
 
 from __future__ import annotations
 
+import sys
 import time
+from typing import TextIO
 
 import numpy as np
 
@@ -31,6 +33,19 @@ def _collision() -> None:
     checker.check_path(np.stack([q, q + 0.05]))
 
 
+def _ik() -> None:
+    """The analytic IK kernels (spherical-wrist turn variants) through a tiny fast plan."""
+    from cellsvc.model import Cell, ManufacturingPath
+    from cellsvc.planning import FastOptions, plan
+    from cellsvc.planning.setup import PlanningSetup
+    from cellsvc.transforms import make_transform, rot_y
+
+    poses = np.stack([make_transform(rot_y(np.pi), [0.02 * i, 0.0, 0.0]) for i in range(3)])
+    cell = Cell(robot="kuka_kr8_r1620", workpiece_pose=make_transform(None, [0.9, 0.0, 0.3]))
+    plan(PlanningSetup.build(cell, ManufacturingPath.from_poses(poses), "drawing"),
+         FastOptions(diagnose=False))
+
+
 def warm_up_all() -> dict[str, float]:
     """Seconds per kernel group (compiled or loaded from the cache)."""
     from cellsvc.planning.graph import warm_up_kernels
@@ -38,8 +53,23 @@ def warm_up_all() -> dict[str, float]:
 
     out: dict[str, float] = {}
     for name, fn in (("optimal", warm_up), ("graph", warm_up_kernels),
-                     ("collision", _collision)):
+                     ("collision", _collision), ("ik", _ik)):
         t0 = time.perf_counter()
         fn()
         out[name] = time.perf_counter() - t0
     return out
+
+
+def warm_up_at_start(who: str, out: TextIO | None = None) -> dict[str, float]:
+    """What ``cellsvc serve`` / ``worker`` / ``demo`` do once at start (the worker before it
+    claims a job): every kernel compiled or loaded, with a progress line before and after,
+    so the first job plans as fast as the second."""
+    out = out or sys.stderr
+    print(f"cellsvc {who}: loading the planners' compiled kernels (the first start after an "
+          "install compiles them, 1-3 min; later starts load them in seconds) ...",
+          file=out, flush=True)
+    t0 = time.perf_counter()
+    times = warm_up_all()
+    print(f"cellsvc {who}: kernels ready in {time.perf_counter() - t0:.1f} s ("
+          + ", ".join(f"{k} {v:.1f} s" for k, v in times.items()) + ")", file=out, flush=True)
+    return times
