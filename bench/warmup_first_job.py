@@ -69,7 +69,8 @@ def main() -> None:
         print("rerun:", rerun, flush=True)
         wall, line = _run(["-m", "cellsvc.cli", "warm-up"], cache)
         out["warm_up_warm_cache_s"] = round(wall, 2)
-    out.update({"first_plan_s": round(first["plan_s"], 2), "rerun_plan_s": round(rerun["plan_s"], 2),
+    out.update({"first_plan_s": round(first["plan_s"], 2),
+                "rerun_plan_s": round(rerun["plan_s"], 2),
                 "first_job_s": round(first["job_s"], 2), "rerun_job_s": round(rerun["job_s"], 2),
                 "first_over_rerun_plan": round(first["plan_s"] / rerun["plan_s"], 3),
                 "jobs_ok": bool(first["ok"] and rerun["ok"])})
