@@ -229,7 +229,9 @@ class CommissioningReport:
         var = Variable(self.base_variable)  # type: ignore[arg-type]
         cur = var.current(cell)
         prop = (self.base_proposal or {}).get("x")
-        frame = {"base_w_in_b": "W in B"}.get(self.base_variable, "B in W")
+        # the axes say which frame they measure, in the words of the report's instruction
+        frame = {"base_w_in_b": "the world origin W seen from the robot base B"}.get(
+            self.base_variable, "the robot base B in the world W")
         out = {}
         for name, m in self.maps.items():
             out[name] = m.to_png(

@@ -114,14 +114,20 @@ class PlacementMap:
                         handles.append(Line2D([], [], color=c, ls=ls, lw=1.6,
                                               label=txt if self.n_paths > 1
                                               else "boundary: path executable or not"))
+            shown = [P[..., 0].min(), P[..., 0].max(), P[..., 1].min(), P[..., 1].max()]
             if mark is not None:
                 m = np.asarray(mark, dtype=float)[:2] * 1e3
-                ax.plot(m[0], m[1], "o", ms=11, mfc="white", mec="black", mew=2)
+                shown += [m[0], m[0], m[1], m[1]]
+                ax.plot(m[0], m[1], "o", ms=11, mfc="white", mec="black", mew=2,
+                        clip_on=False, zorder=5)
                 handles.append(Line2D([], [], marker="o", ls="", ms=9, mfc="white",
                                       mec="black", mew=2, label="current placement"))
             if proposed is not None:
                 m = np.asarray(proposed, dtype=float)[:2] * 1e3
-                ax.plot(m[0], m[1], "*", ms=18, mfc="#ff3b30", mec="black", mew=1)
+                shown += [m[0], m[0], m[1], m[1]]
+                # a proposal on the search box's edge is whole, not half clipped
+                ax.plot(m[0], m[1], "*", ms=18, mfc="#ff3b30", mec="black", mew=1,
+                        clip_on=False, zorder=6)
                 handles.append(Line2D([], [], marker="*", ls="", ms=13, mfc="#ff3b30",
                                       mec="black", label="proposed placement"))
             if handles:
@@ -131,6 +137,12 @@ class PlacementMap:
             f = f" of {frame}" if frame else ""
             ax.set_xlabel(f"{self.axes[0]}{f} (mm)")
             ax.set_ylabel(f"{self.axes[1]}{f} (mm)")
+            # the search box plus a margin: markers on its edge stay inside the axes
+            x0, x1 = min(shown[0::4] + shown[1::4]), max(shown[0::4] + shown[1::4])
+            y0, y1 = min(shown[2::4] + shown[3::4]), max(shown[2::4] + shown[3::4])
+            pad = 0.06 * max(x1 - x0, y1 - y0, 1.0)
+            ax.set_xlim(x0 - pad, x1 + pad)
+            ax.set_ylim(y0 - pad, y1 + pad)
             ax.set_aspect("equal")
         else:
             fig = plt.figure(figsize=(6.5, 5.4), dpi=100)

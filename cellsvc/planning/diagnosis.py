@@ -84,6 +84,24 @@ def reach_sphere(robot: Any) -> tuple[np.ndarray, float] | None:
     return np.array(model.jointPlacements[1].translation, dtype=float), radius
 
 
+def _constraint_text(u: dict[str, Any]) -> str:
+    """', name = value unit' of an unreachable pose; for reach, the arm's reach beside it."""
+    c, v = u.get("constraint"), u.get("value")
+    if not c or v is None:
+        return ""
+    if c == "distance_from_base":
+        out = f", flange target {v:.3f} m from the robot base"
+        if "reach_m" in u:
+            out += (f", {u['shoulder_m']:.3f} m from the shoulder (A2), beyond the arm's reach "
+                    f"of {u['reach_m']:.3f} m" if u["shoulder_m"] > u["reach_m"] else
+                    f", {u['shoulder_m']:.3f} m from the shoulder (A2), within the arm's reach "
+                    f"of {u['reach_m']:.3f} m but not in this orientation")
+        return out
+    if c.startswith("q") and c[1:].isdigit():
+        return f", A{c[1:]} would need {np.degrees(v):.2f}°"
+    return f", {c} = {v:.3f}"
+
+
 def classify_unreachable(robot: Any, H_B_E: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
                          seeds: list[np.ndarray] | None = None, seed: int = 0
                          ) -> dict[str, Any]:
@@ -92,9 +110,12 @@ def classify_unreachable(robot: Any, H_B_E: np.ndarray, q_min: np.ndarray, q_max
     sphere = reach_sphere(robot)
     # Beyond the reach sphere by more than the IK's acceptance (1e-4 m) no seed can converge:
     # the answer is 'reach' without the damped-least-squares runs (unreachable maps: 95 s -> ms).
-    if sphere is not None and np.linalg.norm(H_B_E[:3, 3] - sphere[0]) > sphere[1] + 2e-4:
+    reach = ({} if sphere is None else  # the figures an integrator compares (m)
+             {"shoulder_m": float(np.linalg.norm(H_B_E[:3, 3] - sphere[0])),
+              "reach_m": float(sphere[1])})
+    if sphere is not None and reach["shoulder_m"] > sphere[1] + 2e-4:
         return {"reason": "reach", "constraint": "distance_from_base",
-                "value": float(np.linalg.norm(H_B_E[:3, 3])), "q": None}
+                "value": float(np.linalg.norm(H_B_E[:3, 3])), "q": None, **reach}
     for s in _seeds(robot, q_min, q_max, seeds or [], seed):
         q, ok = unconstrained_ik(robot, H_B_E, s)
         if ok:
@@ -107,7 +128,8 @@ def classify_unreachable(robot: Any, H_B_E: np.ndarray, q_min: np.ndarray, q_max
             return {"reason": "joint_limit", "constraint": f"q{j + 1}", "value": float(q[j]),
                     "q": q}
     dist = float(np.linalg.norm(H_B_E[:3, 3]))
-    return {"reason": "reach", "constraint": "distance_from_base", "value": dist, "q": None}
+    return {"reason": "reach", "constraint": "distance_from_base", "value": dist, "q": None,
+            **reach}
 
 
 def _wrap_into(q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray) -> np.ndarray:
@@ -151,15 +173,15 @@ def diagnose_failure(ck: Any, poses: np.ndarray, sol: Any, q_min: np.ndarray, q_
         seeds = [sol.Q[j, 0] for j in (k - 1, k + 1) if 0 <= j < N and counts[j]]
         c = classify_unreachable(robot, H[k], q_min, q_max, seeds, seed)
         unreached.append({"pose": int(k), "reason": c["reason"], "constraint": c["constraint"],
-                          "value": c["value"]})
+                          "value": c["value"], **{x: c[x] for x in ("reach_m", "shoulder_m")
+                                                  if x in c}})
     details["no_ik"] = unreached
     if len(no_ik):
         u = unreached[0]
         return PlanFailure(int(no_ik[0]), u["reason"],
                            f"{len(no_ik)} of {N} poses have no IK solution within the joint "
                            f"limits; first at pose {int(no_ik[0])} ({u['reason']}"
-                           + (f", {u['constraint']} = {u['value']:.3f}" if u["constraint"] else "")
-                           + ")",
+                           + _constraint_text(u) + ")",
                            constraint=u["constraint"], value=u["value"], details=details)
     R = forward_reach(sol.Q, valid, q_dist)
     alive = R.any(axis=1)

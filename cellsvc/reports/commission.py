@@ -144,6 +144,14 @@ def build_commission_report(rep: Any, cell: Cell, figures: dict[str, bytes] | No
             new = kuka_literal("BASE_DATA", idx, base_data(cell, H_W_B))
             old = kuka_literal("BASE_DATA", idx, base_data(cell, cell.base))
             parts.append(f"<code class='krl'>{html.escape(new)}\n; was {html.escape(old)}</code>")
+            xv = base.get("x")
+            if base_variable == "base_w_in_b" and xv is not None and len(xv) >= 2:
+                # the maps are over x_B^W (the world origin seen from the base): say where
+                # the same proposal sits on them, so map and instruction agree
+                parts.append(f"<p class='note'>On the base maps below (axes: the world origin "
+                             f"W seen from the robot base B) this proposal is the star at x "
+                             f"{xv[0] * 1e3:.1f}, y {xv[1] * 1e3:.1f} mm: the same placement "
+                             f"as the base at X {x:.1f}, Y {y:.1f} mm in the world.</p>")
             parts.append("<p class='note'>BASE_DATA assumes $WORLD = $ROBROOT. The new robot "
                          "base in the world, H_W_B:</p>" + _matrix(H_W_B))
         else:

@@ -130,6 +130,21 @@ def value(key: str, v: Any) -> str:
     return _generic(v)
 
 
+def constraint_value(constraint: str, v: float) -> str:
+    """A failure's constraint and value with its unit (the plan JSON keeps SI)."""
+    import math
+
+    if constraint == "distance_from_base":
+        return f"flange target {v:.3f} m from the robot base"
+    if constraint in ("min_distance", "clearance"):
+        return f"{constraint.replace('_', ' ')} {v * 1e3:.1f} mm"
+    if constraint == "joint_margin":
+        return f"{math.degrees(v):.2f}° ({v:.4f} rad) from a joint limit"
+    if len(constraint) > 1 and constraint[0] == "q" and constraint[1:].isdigit():
+        return f"A{constraint[1:]} = {math.degrees(v):.2f}°"
+    return f"{constraint} = {num(v)}"
+
+
 # --------------------------------------------------------------------------- tables
 FIDELITY_COLUMNS = (("samples", "samples", "int"), ("max_x_mm", "x (mm)", "num"),
                     ("max_y_mm", "y (mm)", "num"), ("max_z_mm", "z (mm)", "num"),

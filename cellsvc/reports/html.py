@@ -217,7 +217,7 @@ def build_report(
     if plan.failure is not None:
         f = plan.failure
         where = f"pose {f.pose_index}" if f.pose_index is not None else "the path"
-        cons = (f" ({html.escape(str(f.constraint))} = {fmt.num(float(f.value))})"
+        cons = (f" ({html.escape(fmt.constraint_value(str(f.constraint), float(f.value)))})"
                 if f.constraint and f.value is not None else "")
         parts.append(f"<div class='failbox'><b>Fails at {where}: {html.escape(f.reason)}"
                      f"{cons}</b><br>{html.escape(f.message)}<br><span class='note'>The "

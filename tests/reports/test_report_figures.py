@@ -101,3 +101,47 @@ def test_low_margin_is_amber_in_the_report(timed: tuple[Any, Any, Any]) -> None:
     assert "badge ok" not in html
     ok = build_report(title="t", summary={"plan_ok": True}, plan=res, setup=setup)
     assert "badge ok" in ok and "<div class='amberbox'>" not in ok
+
+
+def test_base_map_shows_a_proposal_on_the_box_edge_whole_and_names_the_frame() -> None:
+    import io
+
+    from PIL import Image
+
+    from cellsvc.kinematics import robot_model
+    from cellsvc.placement import placement_map
+    from cellsvc.scenarios.trim import BASE_BOUNDS_THESIS, trim_cell, trim_joint_limits, trim_paths
+
+    lim = trim_joint_limits(robot_model("kuka_kr8_r1620"))
+    m = placement_map(trim_cell(), trim_paths(n_paths=1, n_poses=30), over="base",
+                      bounds=BASE_BOUNDS_THESIS, grid=(4, 4), base_variable="base_w_in_b",
+                      q_min=lim[0], q_max=lim[1])
+    lo, hi = (np.asarray(b, dtype=float) for b in BASE_BOUNDS_THESIS)  # (x, y) min, max
+
+    def star_pixels(at: np.ndarray) -> int:
+        png = m.to_png(title="t", proposed=at, frame="the world origin W seen from B")
+        im = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+        return int(((np.abs(im[..., 0] - 255) < 20) & (np.abs(im[..., 1] - 59) < 25)
+                    & (np.abs(im[..., 2] - 48) < 25)).sum())
+
+    inside = star_pixels((lo + hi) / 2)
+    corner = star_pixels(np.array([hi[0], lo[1]]))
+    assert inside > 50 and corner >= 0.85 * inside, (inside, corner)
+
+
+def test_unreachable_failure_states_units_and_the_reach() -> None:
+    """A part 3 m away: the failure says metres and what the arm reaches (not a bare
+    'distance_from_base = 2.562')."""
+    body = {**demo_jobs()[0]["resources"]["cell"]["body"],
+            "workpiece_pose": [[1, 0, 0, 3.0], [0, 1, 0, 0], [0, 0, 1, 0.3], [0, 0, 0, 1]]}
+    setup = build_setup(Cell.model_validate(body),
+                        generate.planar_path(generate.circle(radius=0.02), z=0.0), "drawing")
+    res = plan(setup, FastOptions())
+    assert not res.ok and res.failure is not None and res.failure.reason == "reach"
+    msg = res.failure.message
+    m = re.search(r"flange target (\d+\.\d+) m from the robot base, (\d+\.\d+) m from the "
+                  r"shoulder \(A2\), beyond the arm's reach of (\d+\.\d+) m", msg)
+    assert m, msg
+    assert float(m.group(2)) > float(m.group(3)) > 1.0
+    html = build_report(title="t", summary={"plan_ok": False}, plan=res, setup=setup)
+    assert "flange target" in _text(html) and "distance_from_base =" not in _text(html)
