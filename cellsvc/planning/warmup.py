@@ -16,8 +16,9 @@ import numpy as np
 
 
 def _collision() -> None:
-    """The collision kernels through a real checker (KR8 + a box): near pairs, minima, a
-    path check."""
+    """The collision kernels through a real checker (a box): near pairs, minima, a path
+    check -- for a 6- and a 7-axis robot, since the narrow phase compiles per number of
+    joints (the iiwa's first job compiled it inside the job: 40 s vs 7 s planning)."""
     from cellsvc.model import Cell, ManufacturingPath
     from cellsvc.planning.setup import PlanningSetup
     from cellsvc.transforms import make_transform
@@ -25,12 +26,13 @@ def _collision() -> None:
     box = {"name": "box", "shape": {"type": "box", "size": [0.2, 0.2, 0.2]},
            "pose": make_transform(None, [1.2, 0.0, 0.1])}
     path = ManufacturingPath.from_poses(np.stack([make_transform(None, [1.0, 0.0, 0.5])] * 2))
-    checker = PlanningSetup.build(Cell(robot="kuka_kr8_r1620", obstacles=[box]), path,
-                                  "drawing").collision_checker(True)
-    q = np.zeros(6)
-    checker.near_pairs(q, 0.3)
-    checker.min_distance(q)
-    checker.check_path(np.stack([q, q + 0.05]))
+    for robot in ("kuka_kr8_r1620", "kuka_lbr_iiwa14_r820"):
+        checker = PlanningSetup.build(Cell(robot=robot, obstacles=[box]), path,
+                                      "drawing").collision_checker(True)
+        q = np.zeros(checker.robot.dof)
+        checker.near_pairs(q, 0.3)
+        checker.min_distance(q)
+        checker.check_path(np.stack([q, q + 0.05]))
 
 
 def _ik() -> None:

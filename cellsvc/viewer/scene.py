@@ -167,7 +167,8 @@ def _entity(body: Any) -> tuple[str, str, int]:
 
 def contact_data(setup: Any, q: np.ndarray, ts: np.ndarray) -> dict[str, Any] | None:
     """Per trajectory sample and per entity (robot link, tool, obstacle) the smallest signed
-    distance (mm) over the checked pairs it is in, by the planner's own collision checker
+    distance (mm) over the checked pairs it is in (null: farther than ``reach_mm`` from
+    everything), by the planner's own collision checker
     (python-fcl/coal): the viewer colours links, tool and obstacles red at contact (at or
     under the process's hard minimum distance) and amber inside the safety distance, along
     the timeline. None without obstacles."""
@@ -184,17 +185,18 @@ def contact_data(setup: Any, q: np.ndarray, ts: np.ndarray) -> dict[str, Any] | 
             index[name] = len(names)
             names.append(name)
             meta.append({"name": name, "kind": kind, "link": link})
+    cspec = setup.process_or_default.collision
+    # exact distances of the pairs within `reach` of each other (the checker's near pairs,
+    # bounded by its broad phase); farther entities are clear (null in the JSON)
+    reach = max(2.0 * cspec.soft_activation_distance, 0.1)
     D = np.full((len(q), len(names)), np.inf)
     for i, qi in enumerate(q):
-        for pr in checker.distance_and_witness(qi):
+        for pr in checker.near_pairs(qi, reach):
             for bn in (pr.a, pr.b):
                 e = index[_entity(bodies[bn])[0]]
                 D[i, e] = min(D[i, e], pr.distance)
-    cspec = setup.process_or_default.collision
-    keep = np.isfinite(D).any(axis=0)
-    return {"t": _r(ts, 5), "entities": [m for m, k in zip(meta, keep, strict=True) if k],
-            "distance_mm": _r(np.round(D[:, keep] * 1e3, 2), 2),
-            "hard_mm": float(cspec.hard_min_distance * 1e3),
+    return {"t": _r(ts, 5), "entities": meta, "distance_mm": _r(np.round(D * 1e3, 2), 2),
+            "reach_mm": float(reach * 1e3), "hard_mm": float(cspec.hard_min_distance * 1e3),
             "safety_mm": float(cspec.soft_activation_distance * 1e3)}
 
 

@@ -676,9 +676,10 @@
         const closest = applyContacts(state.t);
         if (closest) {
           const st = contactState(closest.d);
-          extra += `<td class="${st === "clear" ? "" : "cv-warn"}">closest: ${closest.name} ` +
-            `${fmt(closest.d, 1)} mm${st === "contact" ? " · CONTACT" : st === "near"
-              ? " · inside the safety distance" : ""}</td>`;
+          extra += `<td class="${st === "clear" ? "" : "cv-warn"}">` + (Number.isFinite(closest.d)
+            ? `closest: ${closest.name} ${fmt(closest.d, 1)} mm${st === "contact" ? " · CONTACT"
+              : st === "near" ? " · inside the safety distance" : ""}`
+            : `clearance > ${fmt(contacts.reach_mm, 0)} mm`) + "</td>";
         }
       }
       readout.innerHTML = `<table><tr>${cells}${extra}</tr></table>`;
