@@ -90,13 +90,13 @@ def _constraint_text(u: dict[str, Any]) -> str:
     if not c or v is None:
         return ""
     if c == "distance_from_base":
-        out = f", flange target {v:.3f} m from the robot base"
+        out = f", distance_from_base = {v:.3f} m (the flange target"
         if "reach_m" in u:
-            out += (f", {u['shoulder_m']:.3f} m from the shoulder (A2), beyond the arm's reach "
-                    f"of {u['reach_m']:.3f} m" if u["shoulder_m"] > u["reach_m"] else
-                    f", {u['shoulder_m']:.3f} m from the shoulder (A2), within the arm's reach "
-                    f"of {u['reach_m']:.3f} m but not in this orientation")
-        return out
+            out += (f" is {u['shoulder_m']:.3f} m from the shoulder (A2), beyond the arm's "
+                    f"reach of {u['reach_m']:.3f} m" if u["shoulder_m"] > u["reach_m"] else
+                    f" is {u['shoulder_m']:.3f} m from the shoulder (A2), within the arm's "
+                    f"reach of {u['reach_m']:.3f} m, but not in this orientation")
+        return out + ")"
     if c.startswith("q") and c[1:].isdigit():
         return f", A{c[1:]} would need {np.degrees(v):.2f}°"
     return f", {c} = {v:.3f}"

@@ -139,9 +139,11 @@ def test_unreachable_failure_states_units_and_the_reach() -> None:
     res = plan(setup, FastOptions())
     assert not res.ok and res.failure is not None and res.failure.reason == "reach"
     msg = res.failure.message
-    m = re.search(r"flange target (\d+\.\d+) m from the robot base, (\d+\.\d+) m from the "
-                  r"shoulder \(A2\), beyond the arm's reach of (\d+\.\d+) m", msg)
+    m = re.search(r"distance_from_base = (\d+\.\d+) m \(the flange target is (\d+\.\d+) m "
+                  r"from the shoulder \(A2\), beyond the arm's reach of (\d+\.\d+) m\)", msg)
     assert m, msg
     assert float(m.group(2)) > float(m.group(3)) > 1.0
     html = build_report(title="t", summary={"plan_ok": False}, plan=res, setup=setup)
-    assert "flange target" in _text(html) and "distance_from_base =" not in _text(html)
+    # the failure box: the constraint with its unit, not a bare number
+    assert "flange target 3.0" in _text(html) and " m from the robot base" in _text(html)
+    assert not re.search(r"distance_from_base = \d+\.\d+\)", _text(html))
