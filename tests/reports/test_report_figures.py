@@ -147,3 +147,23 @@ def test_unreachable_failure_states_units_and_the_reach() -> None:
     # the failure box: the constraint with its unit, not a bare number
     assert "flange target 3.0" in _text(html) and " m from the robot base" in _text(html)
     assert not re.search(r"distance_from_base = \d+\.\d+\)", _text(html))
+
+
+def test_commissioning_table_flags_a_low_margin_path_amber() -> None:
+    from types import SimpleNamespace
+
+    from cellsvc.reports.commission import build_commission_report
+
+    cell = Cell.model_validate(demo_jobs()[0]["resources"]["cell"]["body"])
+    low = {"low": True, "distance_rad": 0.0047, "joint": 3,
+           "message": "A4 comes within 0.27° (0.0047 rad) of its limit at pose 12"}
+    rep = SimpleNamespace(all_executable=True, tcp_proposal=None, base_proposal=None, paths=[
+        {"path": 0, "executable": True, "min_joint_margin": 0.0015, "margin": low},
+        {"path": 1, "executable": True, "min_joint_margin": 0.27,
+         "margin": {"low": False, "distance_rad": 0.9, "joint": 1}}])
+    html = build_commission_report(rep, cell)
+    rows = re.findall(r"<tr><td>(\d)</td>(.*?)</tr>", html, re.S)
+    assert len(rows) == 2
+    assert "class='amber'" in rows[0][1] and "yes, low margin" in rows[0][1]
+    assert "0.3° to A4" in rows[0][1] and "A4 comes within 0.27°" in rows[0][1]
+    assert "class='y'>yes<" in rows[1][1] and "amber" not in rows[1][1]

@@ -168,7 +168,9 @@
     const r = j.result;
     if (r && Array.isArray(r.paths)) {  // a commissioning result
       const ok = r.paths.filter(p => p.executable).length;
+      const low = r.paths.filter(p => p.executable && p.margin && p.margin.low).length;
       const prop = (x, what) => x ? `${what} ${x.found ? "found" : "not found"}` : "";
+      if (low) info += `<div class="margin-warn"><b>Low joint margin</b> on ${low} of the executable paths (see the table).</div>`;
       info += `<p class="muted">${ok} of ${r.paths.length} paths executable as is · ` +
         `${[prop(r.tcp_proposal, "TCP change"), prop(r.base_proposal, "base change")].filter(Boolean).join(" · ")}</p>`;
     }
