@@ -1,4 +1,5 @@
-"""Plan report with the 3D viewer for a ~1,000-pose plan: size (budget 3 MB) and the time
+"""Plan report with the 3D viewer for a ~1,000-pose plan (a fixture beside the part, so the
+per-sample contact distances are in it): size (budget 3 MB) and the time
 headless chromium needs to open it from disk until the viewer is ready and has drawn
 (budget 2 s). Medians of a few opens; machine load printed.
 
@@ -35,7 +36,12 @@ def main() -> None:
         "cell": {"robot": "kuka_kr8_r1620",
                  "tool": {"name": "pen", "tcp": make_transform(rot_y(np.pi / 2), [0.15, 0, 0])},
                  "workpiece_pose": make_transform(None, [0.9, 0.0, 0.3]),
-                 "home": np.radians([0.0, -90.0, 90.0, 0.0, 45.0, 0.0])},
+                 "home": np.radians([0.0, -90.0, 90.0, 0.0, 45.0, 0.0]),
+                 # a fixture beside the part: the report carries the per-sample distances
+                 # of links, tool and obstacle (collision / near-miss highlighting)
+                 "obstacles": [{"name": "fixture", "shape": {"type": "box",
+                                                             "size": [0.2, 0.3, 0.25]},
+                                "pose": make_transform(None, [0.9, -0.45, 0.125])}]},
         "workpiece": {"generate": "blob"},
         "pattern": {"generate": "meander", "params": {"width": 0.08, "height": 0.06,
                                                       "spacing": 0.012}},
