@@ -23,9 +23,16 @@ RERUNNABLE = ("pipeline", "commission")
 
 
 def validate(payload: dict[str, Any], roles: set[str]) -> None:
-    """Submission check of a rerun payload."""
-    if set(payload) != {"of"} or not isinstance(payload.get("of"), str):
-        raise InvalidInput("rerun payload is {\"of\": <job id>}", field="payload.of")
+    """Submission check of a rerun payload: ``{"of"}``, or after a calibration
+    ``{"of", "cell", "calibration"}`` (the measured cell body replaces the snapshot's cell;
+    ``calibration`` says where it came from: cellsvc.api.calibration)."""
+    keys = set(payload)
+    if keys not in ({"of"}, {"of", "cell", "calibration"}) or \
+            not isinstance(payload.get("of"), str):
+        raise InvalidInput("rerun payload is {\"of\": <job id>} (+ \"cell\", "
+                           "\"calibration\" after a calibration)", field="payload.of")
+    if "cell" in keys and not isinstance(payload["cell"], dict):
+        raise InvalidInput("rerun payload.cell must be a cell body", field="payload.cell")
 
 
 def _load_original(ctx: Any, job_id: str) -> tuple[dict[str, Any], dict[str, Any],
@@ -69,13 +76,30 @@ def rerun(ctx: Any, payload: dict[str, Any], *, commission: Any) -> dict[str, An
     software = {"original": env_orig, "rerun": env_now,
                 "same_version": env_orig.get("cellsvc") == env_now["cellsvc"],
                 "same_libraries": env_orig.get("libraries") == env_now["libraries"]}
+    if "cell" in payload:
+        if kind != "pipeline":
+            raise InvalidInput(f"job {of} is a {kind!r} job; a calibrated rerun re-plans a "
+                               "pipeline job", field="payload.of")
+        # The measured cell in place of the snapshot's: same path, process, options.
+        snap = {**snap, "inputs": {**snap["inputs"], "cell": payload["cell"]}}
     if kind == "commission":
         return _rerun_commission(ctx, of, snap, orig_result, software, commission)
-    return _rerun_pipeline(ctx, of, snap, orig, orig_files, software)
+    kept: list[Any] = []
+    out = _rerun_pipeline(ctx, of, snap, orig, orig_files, software, kept)
+    if "calibration" in payload:
+        from cellsvc.audit.calibrated import commissioning
+
+        out["comparison"]["calibration"] = payload["calibration"]
+        orig_snap = _load_original(ctx, of)[0]
+        figs = commissioning(ctx, orig_snap, payload["cell"], kept[0], payload["calibration"])
+        out["commissioning"] = {"robustness": figs["robustness"]}
+        out["artifacts"].append(figs["artifact"])
+    return out
 
 
 def _rerun_pipeline(ctx: Any, of: str, snap: dict[str, Any], orig: dict[str, Any],
-                    orig_files: dict[str, str], software: dict[str, Any]) -> dict[str, Any]:
+                    orig_files: dict[str, str], software: dict[str, Any],
+                    kept: list[Any] | None = None) -> dict[str, Any]:
     from pydantic import ValidationError
 
     from cellsvc.pipeline import PipelineSpec, content_type, run_pipeline
@@ -89,6 +113,8 @@ def _rerun_pipeline(ctx: Any, of: str, snap: dict[str, Any], orig: dict[str, Any
                            f"{e.get('msg')}", field=f"snapshot.inputs.{loc}") from None
     # The original job id as provenance: a reproduction of job X writes X's programs.
     out = run_pipeline(spec, progress=ctx.progress, get_artifact=ctx.get_artifact, job_id=of)
+    if kept is not None:
+        kept.append(out)
     artifacts = []
     for path_name, data in sorted(out.files.items()):
         name = path_name.rsplit("/", 1)[-1]

@@ -150,6 +150,13 @@ def figures(plan: PlanResult, traj: TimedTrajectory | None, *, path: Manufacturi
                     plots.limits_utilisation(traj, np.asarray(v_max), am),
                     plots.utilisation_caption(plots.utilisation_peaks(traj, np.asarray(v_max),
                                                                       am))))
+    torque = (traj.report or {}).get("torque") if traj is not None else None
+    if torque:  # issue 27: torque-limited timing, verified by RNEA
+        from cellsvc.reports.dynamics_plots import torque_use
+
+        out.append(("Joint torque against its limit", torque_use(traj, torque),
+                    "RNEA on the timed samples with the tool load; 1.0 is the joint's "
+                    "published torque limit."))
     dev = plan.deviations
     if dev is not None and np.size(dev) and path is not None and len(dev) == len(path):
         out.append(("Deviations used, inside their tolerance bands",
