@@ -84,7 +84,9 @@ class MarginCheck:
 
     @property
     def low(self) -> bool:
-        return self.distance < self.threshold
+        # 1e-6 rad: a plan re-made with the limits pulled in by the threshold may sit on
+        # those limits within the solvers' tolerance; that plan keeps the threshold
+        return self.distance < self.threshold - 1e-6
 
     def message(self) -> str:
         d = np.degrees(self.distance)

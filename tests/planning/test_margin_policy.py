@@ -78,3 +78,26 @@ def test_low_margin_without_alternative_is_flagged_or_refused(
                         setup.path, "drawing")
     r3 = plan(loose, FastOptions(q_min=lo, q_max=hi))
     assert r3.ok and not r3.report["margin"]["low"] and "replanned" not in r3.report["margin"]
+
+
+def test_cli_warns_amber_and_strict_margin_refuses(tmp_path: Any,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """A tool spun 699.5° about its axis along a 140 mm line: A6 (±350°) must come within
+    0.25° of a limit, whatever the fast planner picks -> exit 0 with an amber warning; with
+    --strict-margin exit 1, reason joint_limit."""
+    from pathlib import Path
+
+    from cellsvc.cli import main
+
+    csv = tmp_path / "spin.csv"
+    csv.write_text("x,y,z,a,b,c\n" + "".join(
+        f"{i:.3f},0,0,{-349.75 + 699.5 * i / 139:.4f},0,180\n" for i in range(140)))
+    cell = Path(__file__).resolve().parents[2] / "examples" / "cells" / "kr8_pen.yaml"
+    args = ["plan", str(cell), "--poses", str(csv), "--convention", "kuka", "--planner", "fast",
+            "--timing", "time_optimal", "--no-map", "-q"]
+    assert main([*args, "-o", str(tmp_path / "a")]) == 0
+    err = capsys.readouterr().err
+    assert "cellsvc: warning: low joint margin: A6 comes within 0.25°" in err, err
+    assert main([*args, "--strict-margin", "-o", str(tmp_path / "b")]) == 1
+    err = capsys.readouterr().err
+    assert "plan failed at pose 0: joint_limit: A6" in err and "strict_margin" in err, err
