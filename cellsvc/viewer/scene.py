@@ -66,6 +66,64 @@ def chain_data(robot: Any) -> dict[str, Any]:
             "flange_placement": _r(fr.placement.homogeneous, 7)}
 
 
+def _urdf_origin(el: Any) -> np.ndarray:
+    """4x4 of a URDF <origin xyz rpy> (fixed-axis roll, pitch, yaw: R = Rz Ry Rx)."""
+    from cellsvc.transforms import make_transform
+
+    xyz = [float(v) for v in (el.get("xyz", "0 0 0") if el is not None else "0 0 0").split()]
+    r, p, y = [float(v) for v in (el.get("rpy", "0 0 0") if el is not None else "0 0 0")
+               .split()]
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    R = np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                  [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                  [-sp, cp * sr, cp * cr]])
+    return make_transform(R, xyz)
+
+
+def urdf_visuals(cell: Any, robot: Any) -> tuple[list[dict[str, Any]], int]:
+    """The <visual> primitives (box, cylinder, sphere) of a URDF robot's links, each in its
+    joint's frame (``link``: the viewer's link index, -1 = the base), and the number of
+    visuals left out (mesh files: a URDF robot is uploaded without them)."""
+    import re
+    import xml.etree.ElementTree as ET
+
+    spec = cell.robot
+    if getattr(spec, "kind", None) != "urdf":
+        return [], 0
+    # the text passed check_xml when the cell was created (no entities, no DTD)
+    root = ET.fromstring(re.sub(r"^\s*<\?xml[^>]*\?>", "", spec.urdf))
+    model = robot.model
+    out: list[dict[str, Any]] = []
+    skipped = 0
+    for link in root.findall("link"):
+        name = link.get("name") or ""
+        vis = link.findall("visual")
+        if not vis:
+            continue
+        if not model.existFrame(name):
+            skipped += len(vis)
+            continue
+        fr = model.frames[model.getFrameId(name)]
+        for v in vis:
+            g = v.find("geometry")
+            prim = None if g is None else next(iter(g), None)
+            H = fr.placement.homogeneous @ _urdf_origin(v.find("origin"))
+            shape: dict[str, Any] = {"name": name, "pose": _r(H, 7),
+                                     "link": int(fr.parentJoint) - 1}
+            if prim is not None and prim.tag == "box":
+                shape.update(type="box", size=[float(x) for x in prim.get("size", "").split()])
+            elif prim is not None and prim.tag == "cylinder":
+                shape.update(type="cylinder", radius=float(prim.get("radius", 0)),
+                             length=float(prim.get("length", 0)))
+            elif prim is not None and prim.tag == "sphere":
+                shape.update(type="sphere", radius=float(prim.get("radius", 0)))
+            else:
+                skipped += 1
+                continue
+            out.append(shape)
+    return out, skipped
+
+
 def _shape(obj: Any) -> dict[str, Any] | None:
     s = obj.shape
     out: dict[str, Any] = {"name": obj.name, "pose": _r(obj.pose), "type": s.type}
@@ -267,6 +325,10 @@ def scene_data(setup: Any, plan: Any = None, traj: Any = None, mesh: Any = None,
         "controller": {"sign": _r(robot.controller_sign), "offset": _r(robot.controller_offset),
                        "prismatic": list(robot.prismatic)},
     }
+    visuals, skipped = urdf_visuals(cell, robot)
+    if visuals or skipped:
+        scene["visuals"] = visuals
+        scene["visuals_skipped"] = skipped
     if mesh is not None:
         scene["workpiece"] = mesh_data(mesh)
     if path is not None:

@@ -177,3 +177,53 @@ def test_corner_stops_inside_a_process_segment_are_process() -> None:
     assert stop.any() and proc[stop].all()
     assert not proc[ts < t[10] - 1e-6].any() and not proc[ts > t[50] + 1e-6].any()
     assert proc[(ts > t[12]) & (ts < t[48])].all()
+
+
+def test_urdf_visual_primitives_ride_on_their_links(page: tuple[Any, Console],
+                                                    tmp_path: Path) -> None:
+    """A URDF robot's <visual> boxes/cylinders are drawn on their links, posed by the same
+    FK as pinocchio's frames; mesh visuals (files not uploaded) are counted as left out."""
+    from cellsvc.kinematics import CellKinematics
+    from cellsvc.kinematics.builtins import KR8_DH, KR8_Q_MAX, KR8_Q_MIN, KR8_V_MAX
+    from cellsvc.kinematics.dh import dh_to_urdf
+
+    urdf = dh_to_urdf(KR8_DH, KR8_Q_MIN, KR8_Q_MAX, KR8_V_MAX, "kr8_vis")
+    vis = ("<visual><origin xyz='0.1 0.02 -0.03' rpy='0.3 -0.2 0.5'/><geometry>"
+           "<box size='0.3 0.08 0.06'/></geometry></visual>"
+           "<visual><geometry><mesh filename='package://kr8/link3.stl'/></geometry></visual>")
+    urdf = urdf.replace('<link name="link_3"/>', f'<link name="link_3">{vis}</link>')
+    urdf = urdf.replace('<link name="base_link"/>', "<link name='base_link'><visual><geometry>"
+                        "<cylinder radius='0.15' length='0.1'/></geometry></visual></link>")
+    cell = Cell.model_validate({"robot": {"kind": "urdf", "name": "kr8_vis", "urdf": urdf,
+                                          "tip_link": "flange"}})
+    ck = CellKinematics(cell)
+    q0 = np.radians([10.0, -80.0, 95.0, 30.0, 20.0, 40.0])
+    t = np.linspace(0.0, 2.0, 20)
+    q = q0 + np.outer(t, np.radians([10, 5, -5, 20, 10, 30]))
+    qd = np.gradient(q, t, axis=0)
+    traj = TimedTrajectory(t, q, qd, np.gradient(qd, t, axis=0),
+                           [TimedSegment("process", 0, 19)], "kr8_vis")
+    path = ManufacturingPath.from_poses(np.stack([make_transform(None, [0.002 * i, 0, 0])
+                                                  for i in range(5)]))
+    scene = scene_for(cell, path, None, traj, contacts_on=False)
+    assert len(scene["visuals"]) == 2 and scene["visuals_skipped"] == 1
+    box = next(v for v in scene["visuals"] if v["type"] == "box")
+    pg, con = page
+    _open(pg, _page(tmp_path / "urdf.html", scene))
+    model = ck.robot.model
+    fr = model.frames[model.getFrameId("link_3")]
+    import pinocchio as pin
+
+    for tt in (0.0, 1.3):
+        st = pg.evaluate(f"window.cellsvcViewer.seek({tt})")
+        qq = np.asarray(st["q"])
+        data = model.createData()
+        pin.framesForwardKinematics(model, data, qq)
+        ref = ck.H_W_B @ data.oMf[model.getFrameId("link_3")].homogeneous \
+            @ np.linalg.inv(fr.placement.homogeneous) @ np.asarray(box["pose"])
+        got = [np.asarray(m).reshape(4, 4) for m in st["visuals"]]
+        assert min(np.abs(g - ref).max() for g in got) < 1e-5
+    # the base cylinder sits on the base, not on a moving link
+    assert any(np.abs(np.asarray(m).reshape(4, 4) - ck.H_W_B).max() < 1e-9
+               for m in pg.evaluate("window.cellsvcViewer.state().visuals"))
+    assert con.errors == []

@@ -178,11 +178,26 @@
         metalness: 0.1 }));
     }
     for (const c of scene.capsules) linkGroups[c.link].add(capsuleMesh(c, linkMats[c.link]));
+    // URDF <visual> primitives on their links; the capsules (what the planner checks) turn
+    // translucent around them
+    const visualMeshes = [];
+    if (scene.visuals && scene.visuals.length) {
+      const visMat = new THREE.MeshStandardMaterial({ color: 0xb8bcc4, roughness: 0.5 });
+      for (const v of scene.visuals) {
+        const m = shapeMesh(v, visMat);
+        if (!m) continue;
+        (v.link >= 0 ? linkGroups[v.link] : world).add(m);  // base ones move below
+        if (v.link < 0) m.userData.base = true;
+        visualMeshes.push(m);
+      }
+      for (const mat of linkMats) { mat.transparent = true; mat.opacity = 0.35; }
+    }
     const pedestal = new THREE.Mesh(new THREE.CylinderGeometry(0.13, 0.15, 0.12, 32),
       new THREE.MeshStandardMaterial({ color: 0x555a63 }));
     pedestal.rotateX(Math.PI / 2); pedestal.position.set(0, 0, 0.06);
     const baseGroup = new THREE.Group(); baseGroup.matrixAutoUpdate = false;
     baseGroup.matrix.copy(m4(scene.base)); baseGroup.add(pedestal); world.add(baseGroup);
+    for (const m of visualMeshes) if (m.userData.base) { world.remove(m); baseGroup.add(m); }
 
     // --- tool on the flange (or fixed in the world) and the TCP frame
     const toolMat = new THREE.MeshStandardMaterial({ color: TOOL_COLOUR, roughness: 0.4 });
@@ -795,6 +810,7 @@
         return { t: state.t, duration, playing: state.playing, speed: state.speed,
           measure: state.measure, q: state.q.slice(), fit: state.fit,
           highlight: Object.assign({}, state.highlight),
+          visuals: (world.updateMatrixWorld(true), visualMeshes.map(m => rowMajor(m.matrixWorld))),
           links: state.pose.links.map(rowMajor), flange: rowMajor(state.pose.flange),
           part: rowMajor(part.matrix),
           tcp: rowMajor(scene.mounting === "flange"
