@@ -35,7 +35,7 @@ class MeshInput(BaseModel):
     model_config = ConfigDict(extra="forbid")
     artifact: str | None = Field(default=None, pattern=r"^[0-9a-f]{64}$")
     file_type: str | None = Field(default=None, description="stl, obj, ply, glb")
-    units: Literal["mm", "m"] = "mm"
+    units: Literal["mm", "m", "cm", "in"] = "mm"  # cellsvc.units.LENGTH_UNITS
     # confirms a mesh whose size is implausible in ``units`` (1 mm .. 5 m); see load_mesh
     force: bool = False
     generate: str | None = None
@@ -138,6 +138,9 @@ class PipelineSpec(BaseModel):
     # stroke order (issue 22): "keep" the given order, or "optimise" order and direction of
     # the strokes for the least estimated free-move time (cellsvc.planning.connect)
     order: Literal["keep", "optimise"] = "keep"
+    # joint-margin policy: refuse a plan nearer to a limit than the cell's threshold
+    # (None: the cell's own strict_margin; cellsvc.planning.margin)
+    strict_margin: bool | None = None
 
     @model_validator(mode="after")
     def _source(self) -> PipelineSpec:
@@ -317,7 +320,9 @@ def _plan_stage(run: _Run) -> None:
     run.options = parse_planner_options(spec.planner, spec.planner_options)
     from cellsvc.planning.connect import plan_ordered
 
-    setup = PlanningSetup.build(spec.cell, path, run.process, seed=spec.seed)
+    cell = spec.cell if spec.strict_margin is None else spec.cell.model_copy(
+        update={"strict_margin": spec.strict_margin})
+    setup = PlanningSetup.build(cell, path, run.process, seed=spec.seed)
     # issue 22: separate strokes planned each on their own, in the order asked for
     run.setup, res = plan_ordered(setup, run.options, spec.order, plan)
     run.res = res
@@ -475,6 +480,13 @@ def _plan_figures(run: _Run) -> Any:
 
         summary["min_joint_margin"] = round(float(joint_margin(res.q, limited.q_min,
                                                                limited.q_max).min()), 4)
+        # the joint-margin policy's verdict on the final plan (cellsvc.planning.margin)
+        from cellsvc.planning.solutions import margin_check
+
+        mc = margin_check(res.q, limited.q_min, limited.q_max, run.spec.cell.joint_margin_threshold)
+        summary["min_limit_distance_deg"] = round(float(np.degrees(mc.distance)), 3)
+        if mc.low:
+            summary["joint_margin_warning"] = mc.message()
         if res.deviations is not None and np.size(res.deviations):
             from cellsvc.viewer import tolerance_use
 

@@ -230,7 +230,9 @@ class CommissioningReport:
         var = Variable(self.base_variable)  # type: ignore[arg-type]
         cur = var.current(cell)
         prop = (self.base_proposal or {}).get("x")
-        frame = {"base_w_in_b": "W in B"}.get(self.base_variable, "B in W")
+        # the axes say which frame they measure, in the words of the report's instruction
+        frame = {"base_w_in_b": "the world origin W seen from the robot base B"}.get(
+            self.base_variable, "the robot base B in the world W")
         out = {}
         for name, m in self.maps.items():
             out[name] = m.to_png(
@@ -264,10 +266,12 @@ def _per_path(cell: Cell, paths: list[ManufacturingPath], process: Any, opts: di
     out = []
     for i, p in enumerate(paths):
         r = plan(setup.with_path(p), options)
-        a1 = r.report["algorithm1"]
+        first = r.report.get("first_report") or r.report  # the cell's own limits
+        a1 = first["algorithm1"]
         out.append({"path": i, "executable": bool(a1["n_continuous"] > 0),
-                    "n_continuous": a1["n_continuous"], "graph_found": r.report["graph"]["found"],
+                    "n_continuous": a1["n_continuous"], "graph_found": first["graph"]["found"],
                     "min_joint_margin": r.report.get("min_joint_margin"),
+                    "margin": r.report.get("margin"),  # joint-margin verdict (amber if low)
                     "failure": None if r.failure is None else r.failure.to_dict()})
     return out
 

@@ -98,8 +98,17 @@ def _planner_name(planner: str) -> str:
 
 
 def run_planner(setup: PlanningSetup, options: PlannerOptions) -> PlanResult:
-    """Run the planner that ``options`` is for on ``setup``; every ``ok`` plan it returns
-    has kept the plan contract (:func:`verified`)."""
+    """Run the planner that ``options`` is for on ``setup``, under the joint-margin policy
+    (:mod:`cellsvc.planning.margin`: re-planned away from the limits, flagged or refused);
+    every ``ok`` plan it returns has kept the plan contract (:func:`verified`)."""
+    from cellsvc.planning.margin import prefer_margin
+
+    return prefer_margin(setup, options, run_one)
+
+
+def run_one(setup: PlanningSetup, options: PlannerOptions) -> PlanResult:
+    """Run the planner that ``options`` is for on ``setup`` (no margin policy); an ``ok``
+    plan has kept the plan contract (each stage of ``auto`` too)."""
     if isinstance(options, AutoOptions):
         return _auto(setup, options)
     return verified(setup, _run_stage(setup, options))
@@ -181,7 +190,7 @@ def _auto(setup: PlanningSetup, options: AutoOptions) -> PlanResult:
         t0 = time.perf_counter()
         res: PlanResult | None = None
         try:
-            res = run_planner(setup, opts)
+            res = run_one(setup, opts)
         except LadderLimit as exc:  # the ladder is too large as configured: hand on
             fail = _stage_limit(stage, exc)
             tried.append({"planner": stage, "ok": False, "outcome": "limit",
