@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
-from cellsvc.errors import Infeasible
+from cellsvc.errors import Infeasible, InvalidInput
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.model._types import Transform
 from cellsvc.naming import safe_name
@@ -210,45 +210,94 @@ def _objective_spec(obj: PlacementObjective) -> dict[str, Any]:
     }
 
 
-_OBJECTIVES: dict[str, PlacementObjective] = {}  # per process: spec sha -> objective
+_OBJECTIVES: dict[str, PlacementObjective] = {}  # legacy path: one objective per process
 
 
-def _objective_from_artifact(ctx: JobContext, sha: str) -> PlacementObjective:
+def _build_objective(ctx: JobContext, sha: str) -> PlacementObjective:
     from cellsvc.model import Cell, ManufacturingPath
     from cellsvc.placement import PlacementObjective, Variable
 
+    d = json.loads(ctx.get_artifact(sha))
+    v = d["variable"]
+    var = Variable(v["kind"], None if v["frame"] is None else np.asarray(v["frame"]))
+    o = dict(d["options"])
+    o["weights"] = tuple(o["weights"])
+    return PlacementObjective(Cell.model_validate(d["cell"]),
+                              [ManufacturingPath.model_validate(p) for p in d["paths"]],
+                              var, **o)
+
+
+def _objective_from_artifact(ctx: JobContext, sha: str, cache: bool = True
+                             ) -> tuple[PlacementObjective, bool]:
+    """The objective of artifact ``sha`` and whether it was compiled now. ``cache``: the
+    per-process LRU (cellsvc.placement.cache, keyed by the sha — cell, paths, variable,
+    options — and the code version); else the earlier single slot."""
+    if cache:
+        from cellsvc.placement.cache import objective_cache
+
+        return objective_cache.get(("objective", sha), lambda: _build_objective(ctx, sha))
     if sha not in _OBJECTIVES:
-        d = json.loads(ctx.get_artifact(sha))
-        v = d["variable"]
-        var = Variable(v["kind"], None if v["frame"] is None else np.asarray(v["frame"]))
-        o = dict(d["options"])
-        o["weights"] = tuple(o["weights"])
         _OBJECTIVES.clear()  # one optimisation at a time per process is the common case
-        _OBJECTIVES[sha] = PlacementObjective(
-            Cell.model_validate(d["cell"]),
-            [ManufacturingPath.model_validate(p) for p in d["paths"]], var, **o)
-    return _OBJECTIVES[sha]
+        _OBJECTIVES[sha] = _build_objective(ctx, sha)
+        return _OBJECTIVES[sha], True
+    return _OBJECTIVES[sha], False
+
+
+def _chunks(xs: list[list[float]], batch: int, spread: int) -> list[list[list[float]]]:
+    """Candidates per child job: at most ``batch``, and at least ``spread`` child jobs when
+    there are that many candidates. Depends on the batch only (not on the workers)."""
+    if batch <= 1:
+        return [[x] for x in xs]
+    size = max(1, min(batch, math.ceil(len(xs) / max(spread, 1))))
+    return [xs[i:i + size] for i in range(0, len(xs), size)]
 
 
 class QueueEvaluator:
     """Evaluates a batch of placement candidates as child jobs, so the workers of several
-    machines share one optimisation. The objective travels once, as an artifact."""
+    machines share one optimisation. The objective travels once, as an artifact; each
+    child job evaluates a chunk of the batch on a per-process compiled objective."""
 
     def __init__(self, ctx: JobContext, objective: PlacementObjective, index: int) -> None:
+        from cellsvc.placement.cache import current
+
         self.ctx = ctx
+        self.path = current()
         data = json.dumps(_objective_spec(objective), sort_keys=True).encode()
         # One artifact per objective (TCP, base...): names are unique per job.
         self.sha = ctx.put_artifact(data, name=f"placement_objective_{index}.json",
                                     content_type="application/json")
         self.n_evals = 0
+        self.child_jobs = 0
+        self.setups_built = 0
 
-    def evaluate(self, batch: list[np.ndarray]) -> list[float]:
-        ids = self.ctx.spawn([("placement_eval", {"objective": self.sha,
-                                                  "x": np.asarray(x, dtype=float).tolist()})
-                              for x in batch])
+    def _run(self, batch: list[np.ndarray], summary: bool) -> list[dict[str, Any]]:
+        xs = [np.asarray(x, dtype=float).tolist() for x in batch]
+        if self.path.batch <= 1 and not summary:  # the earlier form: one x per child
+            specs = [{"objective": self.sha, "x": x, "cache": self.path.setup_cache}
+                     for x in xs]
+        else:
+            specs = [{"objective": self.sha, "xs": c, "cache": self.path.setup_cache,
+                      "summary": summary}
+                     for c in _chunks(xs, self.path.batch, self.path.spread)]
+        ids = self.ctx.spawn([("placement_eval", sp) for sp in specs])
         results = self.ctx.wait(ids)
         self.n_evals += len(batch)
-        return [float(r["value"]) for r in results]
+        self.child_jobs += len(ids)
+        self.setups_built += sum(bool(r.get("built")) for r in results)
+        rows: list[dict[str, Any]] = []
+        for r in results:
+            rows.extend(r["rows"] if "rows" in r else [r])
+        return rows
+
+    def evaluate(self, batch: list[np.ndarray]) -> list[float]:
+        return [float(r["value"]) for r in self._run(batch, False)]
+
+    def summaries(self, X: np.ndarray) -> list[tuple[float, int, float]]:
+        """(f_p, executable paths, worst min-margin) per row of X (placement maps)."""
+        rows = self._run(list(X), True)
+        return [(float(r["value"]), int(r["n_executable"]),
+                 float("-inf") if r["min_margin"] is None else float(r["min_margin"]))
+                for r in rows]
 
 
 class QueueEvaluatorFactory:
@@ -265,14 +314,37 @@ class QueueEvaluatorFactory:
 class PlacementEvalPayload(BaseModel):
     model_config = ConfigDict(extra="forbid")
     objective: str = Field(pattern=r"^[0-9a-f]{64}$", description="objective artifact sha256")
-    x: list[Annotated[float, Field(allow_inf_nan=False)]] = Field(min_length=1, max_length=32)
+    x: list[Annotated[float, Field(allow_inf_nan=False)]] | None = Field(
+        default=None, min_length=1, max_length=32)
+    xs: list[list[Annotated[float, Field(allow_inf_nan=False)]]] | None = Field(
+        default=None, min_length=1, max_length=64, description="a batch of candidates")
+    cache: bool = True  # reuse the per-process compiled objective (LRU)
+    summary: bool = False  # rows with the worst min-margin too (placement maps)
+
+    def candidates(self) -> list[list[float]]:
+        if (self.x is None) == (self.xs is None):
+            raise InvalidInput("give exactly one of x and xs", field="xs")
+        if self.xs is not None and any(not 1 <= len(x) <= 32 for x in self.xs):
+            raise InvalidInput("every candidate needs 1 to 32 values", field="xs")
+        return [self.x] if self.x is not None else list(self.xs or [])
+
+
+def _row(ev: Any, summary: bool) -> dict[str, Any]:
+    row: dict[str, Any] = {"value": float(ev.value), "n_executable": int(ev.n_executable)}
+    if summary:
+        m = [p.min_margin for p in ev.paths if p.executable]
+        row["min_margin"] = float(min(m)) if m else None  # JSON has no -inf
+    return row
 
 
 @register("placement_eval", payload=PlacementEvalPayload, max_attempts=3)
 def placement_eval_job(ctx: JobContext, payload: PlacementEvalPayload) -> dict[str, Any]:
-    obj = _objective_from_artifact(ctx, payload.objective)
-    ev = obj.details(np.asarray(payload.x, dtype=float))
-    return {"value": float(ev.value), "n_executable": int(ev.n_executable)}
+    xs = payload.candidates()
+    obj, built = _objective_from_artifact(ctx, payload.objective, payload.cache)
+    evs = obj.details_batch([np.asarray(x, dtype=float) for x in xs])
+    if payload.x is not None:
+        return {**_row(evs[0], payload.summary), "built": built}
+    return {"rows": [_row(e, payload.summary) for e in evs], "built": built}
 
 
 class CommissionSpec(BaseModel):
@@ -306,6 +378,7 @@ def commission_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict
     from pathlib import Path
 
     from cellsvc.placement import commission
+    from cellsvc.placement.cache import maps_on
 
     body, used = _resolve(ctx, _given(payload))
     spec = _validated(CommissionSpec, body)
@@ -313,7 +386,7 @@ def commission_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict
                else spec.process)
     factory = QueueEvaluatorFactory(ctx) if spec.distributed else None
     ctx.progress(0.05, f"commissioning {len(spec.paths)} paths")
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, maps_on(factory):
         rep = commission(
             spec.cell, spec.paths, process,
             tcp_bounds=None if spec.tcp_bounds is None else tuple(map(np.asarray,
@@ -344,6 +417,9 @@ def commission_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict
         "base_proposal": None if rep.base_proposal is None else
         {k: v for k, v in rep.base_proposal.items() if k != "optimizer"},
         "child_evaluations": sum(e.n_evals for e in factory.evaluators) if factory else 0,
+        "child_jobs": sum(e.child_jobs for e in factory.evaluators) if factory else 0,
+        "child_setups_built": sum(e.setups_built for e in factory.evaluators)
+        if factory else 0,
         "artifacts": artifacts,
         "inputs": used,
         "environment": _environment(),

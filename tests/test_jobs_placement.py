@@ -41,6 +41,7 @@ def test_commission_job_fans_out_and_matches_local(tmp_path: Path) -> None:
         assert job["state"] == "succeeded", job["error"]
         res = job["result"]
         assert res["child_evaluations"] >= 12
+        assert res["child_jobs"] >= 3  # batches of candidates per child job
         assert res["all_executable"] == local.all_executable
         assert [r["executable"] for r in res["paths"]] == [r["executable"]
                                                            for r in local.paths]
@@ -55,6 +56,6 @@ def test_commission_job_fans_out_and_matches_local(tmp_path: Path) -> None:
 
         with demo.queue.session() as s:
             kids, _ = repo.list_jobs(s, "demo", parent_id=job["id"], limit=200)
-        assert len(kids) >= 12
+        assert len(kids) == res["child_jobs"]
     finally:
         demo.close()

@@ -255,11 +255,11 @@ class CommissioningReport:
 
 def _per_path(cell: Cell, paths: list[ManufacturingPath], process: Any, opts: dict[str, Any]
               ) -> list[dict[str, Any]]:
+    from cellsvc.placement.cache import setup_for
     from cellsvc.planning import FastOptions, plan
-    from cellsvc.planning.setup import PlanningSetup
 
     options = FastOptions.parse(opts)
-    setup = PlanningSetup.build(cell, paths[0], process)  # the cell compiled once
+    setup = setup_for(cell, paths[0], process)  # the cell compiled once (per process LRU)
     out = []
     for i, p in enumerate(paths):
         r = plan(setup.with_path(p), options)

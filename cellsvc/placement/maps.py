@@ -20,7 +20,12 @@ def _summary(obj: PlacementObjective, x: np.ndarray) -> tuple[float, int, float]
 def evaluate_points(obj: PlacementObjective, X: np.ndarray, workers: int = 1
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """f_p, executable count and worst min-margin at each row of X (order preserved)."""
-    if workers > 1:
+    from cellsvc.placement.cache import map_factory
+
+    factory = map_factory()
+    if factory is not None:  # the service: batches of points as child jobs
+        out = factory.for_objective(obj).summaries(np.asarray(X, dtype=float))
+    elif workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             out = list(pool.map(_summary, [obj] * len(X), list(X), chunksize=4))
     else:

@@ -26,7 +26,14 @@ from cellsvc.kinematics.cell import tool_on_flange
 from cellsvc.model import Cell, ManufacturingPath
 from cellsvc.planning.options import Q_DIST
 from cellsvc.planning.setup import cell_kinematics, frame_chain
-from cellsvc.planning.solutions import normalized_joints, solve_sets
+from cellsvc.planning.solutions import (
+    _PAD,
+    algorithm1,
+    joint_margin,
+    nearest_next,
+    normalized_joints,
+    solve_sets,
+)
 from cellsvc.transforms import make_transform, matrix_to_rpy, rot_z, rpy_to_matrix
 
 VariableKind = Literal["tcp", "base_xy", "base_xyz_yaw", "base_w_in_b", "mount"]
@@ -163,6 +170,46 @@ def path_stats(sols: list[np.ndarray], q_min: np.ndarray, q_max: np.ndarray, q_d
                      s.graph.found if graph else None)
 
 
+def _pad_flat(flat: np.ndarray, counts: np.ndarray, q_min: np.ndarray, q_max: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~cellsvc.planning.solutions.pad_solutions` from one flat (sum e_k, dof) array
+    and the counts (the same rows in the same order, so the same Q, bit for bit)."""
+    N, dof = len(counts), flat.shape[1]
+    pose = np.repeat(np.arange(N), counts)
+    ok = np.all((flat >= q_min - 1e-9) & (flat <= q_max + 1e-9), axis=1)
+    if not ok.all():
+        flat, pose = flat[ok], pose[ok]
+    cnt = np.bincount(pose, minlength=N).astype(np.int64)
+    if len(pose) == 0:
+        return np.full((N, 1, dof), _PAD), cnt
+    K = max(int(cnt.max()), 1)
+    starts = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    Q = np.full((N, K, dof), _PAD)
+    Q[pose, np.arange(len(pose)) - starts[pose]] = flat
+    return Q, cnt
+
+
+def path_stats_flat(flat: np.ndarray, counts: np.ndarray, q_min: np.ndarray,
+                    q_max: np.ndarray, q_dist: float) -> PathStats:
+    """:func:`path_stats` (without the graph) from flat IK solutions: the same numbers,
+    without building per-pose arrays (the objective's hot path)."""
+    Q, cnt = _pad_flat(flat, counts, q_min, q_max)
+    n = len(counts)
+    a1 = algorithm1(Q, cnt, q_dist, nearest_next(Q))
+    P = a1.paths(Q)
+    if len(P):
+        dq = np.linalg.norm(np.diff(P, axis=1), axis=2)
+        motion_inv = float((1.0 / np.maximum(dq, _EPS_MOTION)).sum())
+        qb = np.linalg.norm(normalized_joints(P, q_min, q_max), axis=2)
+        qbar_inv = float((1.0 / np.maximum(qb, _EPS_QBAR)).sum())
+        m = joint_margin(Q, q_min, q_max)[np.arange(n)[None, :], a1.idx].min(axis=1)
+        min_margin = float(m.max())
+    else:
+        motion_inv = qbar_inv = 0.0
+        min_margin = float("-inf")
+    return PathStats(n, cnt, len(P), motion_inv, qbar_inv, min_margin, None)
+
+
 def f_p(stats: list[PathStats], e_max: int, weights: tuple[float, float, float, float]
         ) -> tuple[float, tuple[float, float, float, float]]:
     """(4.4) from per-path statistics; returns (value, (f1, f2, f3, f4))."""
@@ -248,10 +295,30 @@ class PlacementObjective:
             start = stop
         return out
 
+    def _flat_stats(self, x: np.ndarray) -> list[PathStats]:
+        """Per-path statistics from one flat IK call (same numbers as the per-pose path)."""
+        cell = self.variable.apply(self.cell, x)
+        H = frame_chain(cell, self._robot).flange_targets(self._poses)
+        psi = self.psi_step if self.psi_step is not None and getattr(
+            self._robot, "redundancy", 0) else None
+        flat, counts = self._robot.ik_batch_flat(H, psi, check=False)
+        ends = np.concatenate([[0], np.cumsum(counts)])
+        out, start = [], 0
+        for stop in [*self._splits.tolist(), len(counts)]:
+            out.append(path_stats_flat(flat[ends[start]:ends[stop]], counts[start:stop],
+                                       self.q_min, self.q_max, self.q_dist))
+            start = stop
+        return out
+
     def details(self, x: np.ndarray, graph: bool | None = None) -> Evaluation:
+        from cellsvc.placement.cache import current
+
         g = self.graph if graph is None else graph
-        stats = [path_stats(s, self.q_min, self.q_max, self.q_dist, graph=g)
-                 for s in self.ik_sets(x)]
+        if not g and current().vectorised:
+            stats = self._flat_stats(np.asarray(x, dtype=float))
+        else:
+            stats = [path_stats(s, self.q_min, self.q_max, self.q_dist, graph=g)
+                     for s in self.ik_sets(x)]
         val, terms = f_p(stats, self.e_max, self.weights)  # type: ignore[arg-type]
         if self.executable_bonus:
             val += self.executable_bonus * sum(p.executable for p in stats) / len(stats)
@@ -262,3 +329,7 @@ class PlacementObjective:
 
     def evaluate(self, batch: list[np.ndarray]) -> list[float]:
         return [self(x) for x in batch]
+
+    def details_batch(self, batch: list[np.ndarray]) -> list[Evaluation]:
+        """Evaluations of many candidates on this (compiled once) objective, in order."""
+        return [self.details(np.asarray(x, dtype=float)) for x in batch]
