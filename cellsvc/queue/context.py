@@ -60,8 +60,67 @@ def role_resources(pins: dict[str, ResourcePin]) -> dict[str, ResourcePin]:
     return {k: v for k, v in pins.items() if not k.startswith("payload.")}
 
 
+_HB_LOCK = threading.Lock()
+
+
+class _Heartbeat:
+    """One renewal thread per worker for all its running leases (a thread per job would
+    cost a thread start and join per job). Each lease is renewed every lease/3 s."""
+
+    def __init__(self, worker: Worker) -> None:
+        self.worker = worker
+        self.period = max(0.05, worker.queue.settings.lease_seconds / 3)
+        self._due: dict[Lease, float] = {}
+        self._cv = threading.Condition()
+        self._thread: threading.Thread | None = None
+
+    def add(self, lease: Lease) -> None:
+        with self._cv:
+            self._due[lease] = time.monotonic() + self.period
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, daemon=True,
+                                                name=f"heartbeat-{self.worker.worker_id}")
+                self._thread.start()
+            self._cv.notify()
+
+    def remove(self, lease: Lease) -> None:
+        with self._cv:
+            self._due.pop(lease, None)
+            # Wait for an in-flight renewal of this lease, as joining its thread did.
+            while lease._renewing:
+                self._cv.wait(0.05)
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                now = time.monotonic()
+                if not self._due:  # idle: end the thread (add() starts another)
+                    self._cv.wait(self.period)
+                    if not self._due:
+                        self._thread = None
+                        return
+                    continue
+                due = [lz for lz, t in self._due.items() if t <= now]
+                if not due:
+                    self._cv.wait(max(0.005, min(self._due.values()) - now))
+                    continue
+                for lz in due:
+                    self._due[lz] = now + self.period
+                    lz._renewing = True
+            for lz in due:
+                try:
+                    lz.beat()
+                finally:
+                    with self._cv:
+                        lz._renewing = False
+                        if lz.lost:
+                            self._due.pop(lz, None)
+                        self._cv.notify_all()
+
+
 class Lease:
-    """Heartbeat thread: renews the lease every lease/3 s and picks up cancel requests."""
+    """Heartbeat: renews the lease every lease/3 s and picks up cancel requests (on the
+    worker's heartbeat thread)."""
 
     def __init__(self, worker: Worker, job: Job) -> None:
         self.worker = worker
@@ -69,30 +128,34 @@ class Lease:
         self.cancelled = job.cancel_requested
         self.lost = False
         self.release = False
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True, name=f"lease-{job.id}")
+        self._renewing = False
+
+    def _heartbeat(self) -> _Heartbeat:
+        with _HB_LOCK:
+            hb: _Heartbeat | None = getattr(self.worker, "_heartbeat", None)
+            if hb is None:
+                hb = _Heartbeat(self.worker)
+                self.worker._heartbeat = hb  # type: ignore[attr-defined]
+            return hb
 
     def __enter__(self) -> Lease:
-        self._thread.start()
+        self._heartbeat().add(self)
         return self
 
     def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
                  tb: TracebackType | None) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
+        self._heartbeat().remove(self)
 
-    def _run(self) -> None:
-        period = max(0.05, self.worker.queue.settings.lease_seconds / 3)
-        while not self._stop.wait(period):
-            try:
-                # Queue.renew retries a lost connection itself (settings.db_retry_s).
-                r = self.worker.queue.renew(self.job, self.worker.worker_id)
-            except Exception:  # database still away: try again next period
-                continue
-            if r is None:
-                self.lost = True
-                return
-            self.cancelled = self.cancelled or r
+    def beat(self) -> None:
+        try:
+            # Queue.renew retries a lost connection itself (settings.db_retry_s).
+            r = self.worker.queue.renew(self.job, self.worker.worker_id)
+        except Exception:  # database still away: try again next period
+            return
+        if r is None:
+            self.lost = True
+            return
+        self.cancelled = self.cancelled or r
 
 
 class JobContext:

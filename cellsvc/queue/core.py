@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
 import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager
@@ -32,6 +33,7 @@ from dataclasses import dataclass
 from typing import TypeVar
 
 from sqlalchemy import (
+    Connection,
     Engine,
     Float,
     Select,
@@ -196,6 +198,39 @@ class Queue:
         self.sqlite = is_sqlite(self.engine)
         self.ro_sm: sessionmaker[Session] = make_sessionmaker(read_engine(self.engine))
         self._idle = True
+        # PostgreSQL hot path (claim, plain completion): one autocommit connection per
+        # thread, kept checked out, so each of those is one round trip (no pool ping, no
+        # BEGIN/COMMIT) and psycopg's prepared statements survive between jobs.
+        self._local = threading.local()
+
+    def _hot_conn(self) -> Connection:
+        c: Connection | None = getattr(self._local, "conn", None)
+        if c is None or c.closed or c.invalidated:
+            c = self.engine.connect().execution_options(isolation_level="AUTOCOMMIT")
+            self._local.conn = c
+        return c
+
+    def _hot(self, fn: Callable[[Connection], T]) -> T:
+        """``fn`` on this thread's autocommit connection (each statement is its own
+        transaction); a failed connection is dropped so the retry (``db``) opens another."""
+        c = self._hot_conn()
+        try:
+            return fn(c)
+        except BaseException:
+            self._local.conn = None
+            try:
+                c.invalidate()
+                c.close()
+            except Exception:  # already broken
+                pass
+            raise
+
+    def close_hot(self) -> None:
+        """Return this thread's hot-path connection (e.g. before disposing the engine)."""
+        c: Connection | None = getattr(self._local, "conn", None)
+        self._local.conn = None
+        if c is not None and not c.closed:
+            c.close()
 
     def session(self) -> AbstractContextManager[Session]:
         return session_scope(self.sm)
@@ -414,8 +449,11 @@ class Queue:
                     return None
 
         def tx() -> Job | None:
-            with self.session() as s:
-                row = s.connection().execute(stmt, params).mappings().first()
+            if self.sqlite:
+                with self.session() as s:
+                    row = s.connection().execute(stmt, params).mappings().first()
+            else:  # one statement: atomic on its own (autocommit), one round trip
+                row = self._hot(lambda c: c.execute(stmt, params).mappings().first())
             return None if row is None else Job.from_row(row)
 
         # A claim whose commit succeeded but whose answer was lost is not repeated blindly:
@@ -449,6 +487,9 @@ class Queue:
         transaction; re-queued/cancelled: they are dropped. ``staged=False`` (the attempt
         wrote no artifact) saves those statements on the first attempt."""
         tries = 0
+        # No artifact to publish or drop, no NOTIFY: the completion is a single statement.
+        plain = (not self.sqlite and not staged and job.attempts <= 1
+                 and outcome.state is not JobState.QUEUED)
 
         def tx() -> bool:
             nonlocal tries
@@ -466,9 +507,15 @@ class Queue:
                 else:
                     vals.update(error=outcome.error,
                                 run_after=t + float(outcome.retry_delay or 0.0))
+            fenced = self._fenced(job, worker_id).values(**vals).returning(_JOBS.c.id)
+            if plain:
+                # Nothing else to write in that transaction: the fenced UPDATE alone, one
+                # round trip on the autocommit connection.
+                row = self._hot(lambda c: c.execute(fenced).first())
+                if row is not None:
+                    return True
             with self.session() as s:
-                row = s.execute(self._fenced(job, worker_id).values(**vals)
-                                .returning(_JOBS.c.id)).first()
+                row = None if plain else s.execute(fenced).first()
                 if row is None:
                     return tries > 1 and self._already_finished(s, job, outcome)
                 if staged or job.attempts > 1:  # earlier attempts may have staged some

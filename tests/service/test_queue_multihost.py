@@ -143,7 +143,10 @@ def test_commission_children_spread_over_two_hosts(two_hosts: tuple[Hosts, Priva
             kids, _ = repo.list_jobs(s, "w", parent_id=job.id, limit=200)
             names = [a["name"] for a in repo.list_job_artifacts(s, job.id)]
         assert len(names) == len(set(names)) and "placement_objective_0.json" in names
-        assert len(kids) >= 8 and all(k["state"] == "succeeded" for k in kids)
+        # candidates go in batches (issue 30): 8 evaluations in 2 surrogate batches of 4,
+        # each split into 2 child jobs
+        assert len(kids) == res["child_jobs"] >= 4
+        assert all(k["state"] == "succeeded" for k in kids)
         pid_host = {w.pid: i for i, w in enumerate(workers)}
         hosts_of = [pid_host[int(k["worker_id"].split(":")[1])] for k in kids]
         print("children per namespace:", [hosts_of.count(i) for i in range(2)])
