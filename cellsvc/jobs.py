@@ -379,12 +379,14 @@ def commission_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict
 
     from cellsvc.placement import commission
     from cellsvc.placement.cache import maps_on
+    from cellsvc.placement.cache import stats as cache_stats
 
     body, used = _resolve(ctx, _given(payload))
     spec = _validated(CommissionSpec, body)
     process = (ProcessSpec.preset(spec.process) if isinstance(spec.process, str)
                else spec.process)
     factory = QueueEvaluatorFactory(ctx) if spec.distributed else None
+    built0 = cache_stats()["setups_built"]
     ctx.progress(0.05, f"commissioning {len(spec.paths)} paths")
     with tempfile.TemporaryDirectory() as tmp, maps_on(factory):
         rep = commission(
@@ -420,6 +422,7 @@ def commission_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict
         "child_jobs": sum(e.child_jobs for e in factory.evaluators) if factory else 0,
         "child_setups_built": sum(e.setups_built for e in factory.evaluators)
         if factory else 0,
+        "setups_built": cache_stats()["setups_built"] - built0,  # this job's re-planning
         "artifacts": artifacts,
         "inputs": used,
         "environment": _environment(),

@@ -158,6 +158,7 @@ def setup_for(cell: Cell, path: ManufacturingPath, process: Any = None) -> Any:
     from cellsvc.planning.setup import PlanningSetup
 
     if not current().setup_cache:
+        setup_cache.built += 1  # counted, not kept
         return PlanningSetup.build(cell, path, process)
     key = ("setup", content_key(cell, path, process))
     value, _ = setup_cache.get(key, lambda: PlanningSetup.build(cell, path, process))

@@ -29,7 +29,11 @@ def evaluate_points(obj: PlacementObjective, X: np.ndarray, workers: int = 1
         with ProcessPoolExecutor(max_workers=workers) as pool:
             out = list(pool.map(_summary, [obj] * len(X), list(X), chunksize=4))
     else:
-        out = [_summary(obj, x) for x in X]
+        out = []
+        for i in range(0, len(X), 32):  # batches share the stacked solution-set steps
+            for e in obj.details_batch(list(X[i:i + 32])):
+                m = [p.min_margin for p in e.paths if p.executable]
+                out.append((e.value, e.n_executable, float(min(m)) if m else float("-inf")))
     f = np.array([o[0] for o in out])
     n = np.array([o[1] for o in out], dtype=int)
     m = np.array([o[2] for o in out])

@@ -210,6 +210,44 @@ def path_stats_flat(flat: np.ndarray, counts: np.ndarray, q_min: np.ndarray,
     return PathStats(n, cnt, len(P), motion_inv, qbar_inv, min_margin, None)
 
 
+def path_stats_many(items: list[tuple[np.ndarray, np.ndarray]], q_min: np.ndarray,
+                    q_max: np.ndarray, q_dist: float) -> list[PathStats]:
+    """:func:`path_stats_flat` of many paths (flat solutions, counts) at once: paths with the
+    same (poses, K) are stacked so the nearest-neighbour step and Algorithm 1 run once per
+    group. Each stacked slice is computed exactly as alone (same shapes per matmul slice,
+    elementwise otherwise), so the numbers are the same bit for bit."""
+    padded = [_pad_flat(f, c, q_min, q_max) for f, c in items]
+    out: list[PathStats | None] = [None] * len(items)
+    groups: dict[tuple[int, ...], list[int]] = {}
+    for i, (Q, _) in enumerate(padded):
+        groups.setdefault(Q.shape, []).append(i)
+    for (N, K, dof), members in groups.items():
+        Qs = np.stack([padded[i][0] for i in members])  # (G, N, K, dof)
+        nn, dmin = nearest_next(Qs.reshape(-1, K, dof))
+        G = len(members)
+        # transitions g*N + k (k < N-1) belong to path g; those across paths are dropped
+        take = (np.arange(G)[:, None] * N + np.arange(N - 1)[None, :]).reshape(-1)
+        nn = nn[take].reshape(G, N - 1, K)
+        dmin = dmin[take].reshape(G, N - 1, K)
+        margins = joint_margin(Qs, q_min, q_max)
+        for g, i in enumerate(members):
+            cnt = padded[i][1]
+            a1 = algorithm1(Qs[g], cnt, q_dist, (nn[g], dmin[g]))
+            P = a1.paths(Qs[g])
+            if len(P):
+                dq = np.linalg.norm(np.diff(P, axis=1), axis=2)
+                motion_inv = float((1.0 / np.maximum(dq, _EPS_MOTION)).sum())
+                qb = np.linalg.norm(normalized_joints(P, q_min, q_max), axis=2)
+                qbar_inv = float((1.0 / np.maximum(qb, _EPS_QBAR)).sum())
+                m = margins[g][np.arange(N)[None, :], a1.idx].min(axis=1)
+                min_margin = float(m.max())
+            else:
+                motion_inv = qbar_inv = 0.0
+                min_margin = float("-inf")
+            out[i] = PathStats(N, cnt, len(P), motion_inv, qbar_inv, min_margin, None)
+    return [o for o in out if o is not None]
+
+
 def f_p(stats: list[PathStats], e_max: int, weights: tuple[float, float, float, float]
         ) -> tuple[float, tuple[float, float, float, float]]:
     """(4.4) from per-path statistics; returns (value, (f1, f2, f3, f4))."""
@@ -297,18 +335,21 @@ class PlacementObjective:
 
     def _flat_stats(self, x: np.ndarray) -> list[PathStats]:
         """Per-path statistics from one flat IK call (same numbers as the per-pose path)."""
+        return path_stats_many(self._flat_items(x), self.q_min, self.q_max, self.q_dist)
+
+    def _flat_items(self, x: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(flat solutions, counts) of every path at candidate x."""
         cell = self.variable.apply(self.cell, x)
         H = frame_chain(cell, self._robot).flange_targets(self._poses)
         psi = self.psi_step if self.psi_step is not None and getattr(
             self._robot, "redundancy", 0) else None
         flat, counts = self._robot.ik_batch_flat(H, psi, check=False)
         ends = np.concatenate([[0], np.cumsum(counts)])
-        out, start = [], 0
+        items, start = [], 0
         for stop in [*self._splits.tolist(), len(counts)]:
-            out.append(path_stats_flat(flat[ends[start]:ends[stop]], counts[start:stop],
-                                       self.q_min, self.q_max, self.q_dist))
+            items.append((flat[ends[start]:ends[stop]], counts[start:stop]))
             start = stop
-        return out
+        return items
 
     def details(self, x: np.ndarray, graph: bool | None = None) -> Evaluation:
         from cellsvc.placement.cache import current
@@ -319,6 +360,9 @@ class PlacementObjective:
         else:
             stats = [path_stats(s, self.q_min, self.q_max, self.q_dist, graph=g)
                      for s in self.ik_sets(x)]
+        return self._evaluation(stats)
+
+    def _evaluation(self, stats: list[PathStats]) -> Evaluation:
         val, terms = f_p(stats, self.e_max, self.weights)  # type: ignore[arg-type]
         if self.executable_bonus:
             val += self.executable_bonus * sum(p.executable for p in stats) / len(stats)
@@ -328,8 +372,17 @@ class PlacementObjective:
         return self.details(x).value
 
     def evaluate(self, batch: list[np.ndarray]) -> list[float]:
-        return [self(x) for x in batch]
+        return [e.value for e in self.details_batch(batch)]
 
     def details_batch(self, batch: list[np.ndarray]) -> list[Evaluation]:
-        """Evaluations of many candidates on this (compiled once) objective, in order."""
-        return [self.details(np.asarray(x, dtype=float)) for x in batch]
+        """Evaluations of many candidates on this (compiled once) objective, in order; the
+        paths of all candidates share the stacked solution-set steps (path_stats_many)."""
+        from cellsvc.placement.cache import current
+
+        if self.graph or not current().vectorised:
+            return [self.details(np.asarray(x, dtype=float)) for x in batch]
+        items = [self._flat_items(np.asarray(x, dtype=float)) for x in batch]
+        flat = path_stats_many([it for per in items for it in per], self.q_min, self.q_max,
+                               self.q_dist)
+        n = len(self.paths)
+        return [self._evaluation(flat[i * n:(i + 1) * n]) for i in range(len(batch))]

@@ -36,6 +36,10 @@ class SerialEvaluator:
         self.fn = fn
 
     def evaluate(self, batch: list[np.ndarray]) -> list[float]:
+        # An objective that evaluates batches itself (PlacementObjective) gets the batch.
+        many = getattr(self.fn, "evaluate", None)
+        if callable(many):
+            return [float(v) for v in many(batch)]
         return [float(self.fn(x)) for x in batch]
 
 

@@ -101,6 +101,27 @@ def _claim_stmt(with_ids: bool, sqlite: bool) -> Update:
     )
 
 
+def _batch_claim_stmt() -> Update:
+    """PostgreSQL: claim up to ``:n`` jobs in one statement (same candidates and order as
+    the single claim; ``max_running`` is lowered by the caller so a workspace can take all
+    ``n`` without passing its running quota)."""
+    c = _JOBS.alias("cand")
+    t = _server_now()
+    # A materialised CTE: "id IN (SELECT … LIMIT n FOR UPDATE SKIP LOCKED)" may be
+    # re-evaluated by the planner and then claims more than n rows.
+    ids = (_candidates(c, False, t).order_by(c.c.priority.desc(), c.c.created_at)
+           .limit(bindparam("n")).with_for_update(skip_locked=True)
+           .cte("claimable").prefix_with("MATERIALIZED"))
+    return (
+        _JOBS.update()
+        .where(_JOBS.c.id == ids.c.id, _JOBS.c.state == _Q)
+        .values(state=_R, worker_id=bindparam("worker"), attempts=_JOBS.c.attempts + 1,
+                lease_expires_at=t + bindparam("lease_s", type_=Float), started_at=t,
+                finished_at=None)
+        .returning(*_JOBS.c)
+    )
+
+
 def _candidates(c: object, with_ids: bool, t: ColumnElement[float]) -> Select[tuple[str]]:
     cc = c.c  # type: ignore[attr-defined]
     q = select(cc.id).where(cc.state == _Q, cc.run_after <= t,
@@ -119,6 +140,9 @@ _STMTS: dict[tuple[bool, bool], tuple[Update, Select[tuple[str]]]] = {
                                                        _clock(lite)).limit(1))
     for ids in (False, True) for lite in (False, True)
 }
+
+
+_BATCH_CLAIM = _batch_claim_stmt()
 
 
 def _payload_refs(payload: object, prefix: str = "payload") -> dict[str, dict[str, object]]:
@@ -461,6 +485,35 @@ class Queue:
         job = self.db(tx, "claim")
         self._idle = job is None
         return job
+
+    def claim_batch(self, worker_id: str, job_types: list[str], n: int) -> list[Job]:
+        """Claim up to ``n`` jobs in one statement (PostgreSQL; elsewhere one ``claim``).
+        Each is a normal claim — running, leased, fenced — only fetched together; jobs come
+        in priority order. A workspace takes a batch only while it stays within its running
+        quota with all of it; otherwise this falls back to a single claim."""
+        quota = self.settings.quota_running_jobs
+        n = min(int(n), quota)
+        if self.sqlite or n <= 1:
+            job = self.claim(worker_id, job_types)
+            return [] if job is None else [job]
+        params: dict[str, object] = {
+            "types": list(job_types), "worker": worker_id, "n": n,
+            "lease_s": self.settings.lease_seconds,
+            # busy = running >= quota - n + 1, i.e. running + n > quota
+            "max_running": quota - n + 1}
+
+        def tx() -> list[Job]:
+            rows = self._hot(lambda c: c.execute(_BATCH_CLAIM, params).mappings().all())
+            jobs = [Job.from_row(r) for r in rows]
+            jobs.sort(key=lambda j: (-j.priority, j.created_at))
+            return jobs
+
+        jobs = self.db(tx, "claim")
+        if not jobs:
+            one = self.claim(worker_id, job_types)
+            jobs = [] if one is None else [one]
+        self._idle = not jobs
+        return jobs
 
     def renew(self, job: Job, worker_id: str, *, progress: float | None = None,
               message: str | None = None) -> bool | None:

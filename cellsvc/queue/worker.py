@@ -48,6 +48,9 @@ log = logging.getLogger("cellsvc.worker")
 ProgressFn = Callable[[Job, float, str], None]
 
 
+PREFETCH_BELOW_S = 0.05  # a job this short lets the worker claim the next ones in a batch
+
+
 def _jsonable(result: object) -> JsonObject:
     if isinstance(result, BaseModel):
         result = result.model_dump(mode="json")
@@ -66,8 +69,15 @@ class Worker:
         types: list[str] | None = None,
         worker_id: str | None = None,
         on_progress: ProgressFn | None = None,
+        prefetch: int = 4,
     ) -> None:
         self.queue = queue
+        # Batch claims: after a short job (< PREFETCH_BELOW_S) claim up to ``prefetch`` jobs
+        # in one statement and run them in order; long jobs are claimed one at a time, so a
+        # worker never sits on queued work that another worker could run.
+        self.prefetch = max(1, int(prefetch))
+        self._buffer: list[tuple[Job, Lease]] = []
+        self._last_duration = float("inf")
         self.types = types if types is not None else job_types()
         self.worker_id = worker_id or f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
         self._on_progress = on_progress
@@ -98,13 +108,45 @@ class Worker:
 
     # ------------------------------------------------------------ one job
 
-    def execute(self, job: Job) -> str:
+    def _next_job(self) -> tuple[Job, Lease | None] | None:
+        """The next claimed job: from the batch already claimed, else a claim (a batch when
+        the last job was short)."""
+        if self._buffer:
+            return self._buffer.pop(0)
+        if self.prefetch > 1 and self._last_duration < PREFETCH_BELOW_S:
+            jobs = self.queue.claim_batch(self.worker_id, self.types, self.prefetch)
+        else:
+            one = self.claim()
+            jobs = [] if one is None else [one]
+        if not jobs:
+            return None
+        for j in jobs[1:]:
+            # Claimed and leased now: the heartbeat renews them while they wait their turn,
+            # and release_all (drain) reaches them.
+            lz = Lease(self, j)
+            lz.__enter__()
+            self._leases.append(lz)
+            self._buffer.append((j, lz))
+        return jobs[0], None
+
+    def release_buffered(self) -> None:
+        """Hand back the claimed jobs not started yet (attempt refunded)."""
+        while self._buffer:
+            job, lz = self._buffer.pop(0)
+            try:
+                self.queue.finish(job, self.worker_id, Outcome.released(), staged=False)
+            finally:
+                lz.__exit__(None, None, None)
+                self._leases.remove(lz)
+
+    def execute(self, job: Job, lease: Lease | None = None) -> str:
         """Run one claimed job to its next state; returns that state ("lost" if dropped)."""
         log.info("job %s (%s) attempt %d/%d started", job.id, job.type, job.attempts,
                  job.max_attempts)
         t0 = time.monotonic()
-        lease = Lease(self, job)
-        self._leases.append(lease)
+        if lease is None:
+            lease = Lease(self, job)
+            self._leases.append(lease)
         outcome: Outcome
         ctx: JobContext | None = None
         try:
@@ -141,6 +183,7 @@ class Worker:
                                staged=ctx is None or ctx.staged > 0)
         state = outcome.state.value if ok else "lost"
         self.jobs_done += 1
+        self._last_duration = time.monotonic() - t0
         log.info("job %s -> %s in %.3f s", job.id, state, time.monotonic() - t0)
         return state
 
@@ -180,12 +223,13 @@ class Worker:
                 log.info("retention: purged %s", self.queue.purge(settings.retention_days * 86400))
             except Exception:
                 log.exception("retention purge failed")
-        job = self.claim()
-        if job is None:
+        nxt = self._next_job()
+        if nxt is None:
             return False
+        job, lease = nxt
         self.current = job
         try:
-            self.execute(job)
+            self.execute(job, lease)
         finally:
             self.current = None
         return True
@@ -213,6 +257,7 @@ class Worker:
                     else:
                         stop.wait(poll)
         finally:
+            self.release_buffered()
             if listener is not None:
                 listener.close()
 
