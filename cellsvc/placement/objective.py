@@ -230,16 +230,29 @@ def path_stats_many(items: list[tuple[np.ndarray, np.ndarray]], q_min: np.ndarra
         nn = nn[take].reshape(G, N - 1, K)
         dmin = dmin[take].reshape(G, N - 1, K)
         margins = joint_margin(Qs, q_min, q_max)
+        # Algorithm 1 for the whole group: the same successor table and walk as
+        # solutions.algorithm1, one row per start solution of every path.
+        nxt = np.full((G, max(N - 1, 0), K + 1), K, dtype=np.int64)
+        nxt[:, :, :K] = np.where(dmin < q_dist * q_dist, nn, K)
+        n1 = np.array([int(padded[i][1][0]) for i in members], dtype=np.int64)
+        pid = np.repeat(np.arange(G), n1)
+        cur = np.arange(len(pid)) - np.repeat(np.cumsum(n1) - n1, n1)
+        walk = np.empty((len(pid), N), dtype=np.int64)
+        walk[:, 0] = cur
+        for k in range(N - 1):
+            cur = nxt[pid, k, cur]
+            walk[:, k + 1] = cur
+        alive_rows = walk[:, -1] != K
         for g, i in enumerate(members):
             cnt = padded[i][1]
-            a1 = algorithm1(Qs[g], cnt, q_dist, (nn[g], dmin[g]))
-            P = a1.paths(Qs[g])
+            idx = walk[(pid == g) & alive_rows]
+            P = Qs[g][np.arange(N)[None, :], idx] if len(idx) else np.empty((0, N, dof))
             if len(P):
                 dq = np.linalg.norm(np.diff(P, axis=1), axis=2)
                 motion_inv = float((1.0 / np.maximum(dq, _EPS_MOTION)).sum())
                 qb = np.linalg.norm(normalized_joints(P, q_min, q_max), axis=2)
                 qbar_inv = float((1.0 / np.maximum(qb, _EPS_QBAR)).sum())
-                m = margins[g][np.arange(N)[None, :], a1.idx].min(axis=1)
+                m = margins[g][np.arange(N)[None, :], idx].min(axis=1)
                 min_margin = float(m.max())
             else:
                 motion_inv = qbar_inv = 0.0
