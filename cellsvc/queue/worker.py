@@ -258,6 +258,7 @@ class Worker:
                         stop.wait(poll)
         finally:
             self.release_buffered()
+            self.queue.close_hot()  # this thread's hot-path connection back to the pool
             if listener is not None:
                 listener.close()
 
