@@ -20,11 +20,20 @@ def _summary(obj: PlacementObjective, x: np.ndarray) -> tuple[float, int, float]
 def evaluate_points(obj: PlacementObjective, X: np.ndarray, workers: int = 1
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """f_p, executable count and worst min-margin at each row of X (order preserved)."""
-    if workers > 1:
+    from cellsvc.placement.cache import map_factory
+
+    factory = map_factory()
+    if factory is not None:  # the service: batches of points as child jobs
+        out = factory.for_objective(obj).summaries(np.asarray(X, dtype=float))
+    elif workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             out = list(pool.map(_summary, [obj] * len(X), list(X), chunksize=4))
     else:
-        out = [_summary(obj, x) for x in X]
+        out = []
+        for i in range(0, len(X), 32):  # batches share the stacked solution-set steps
+            for e in obj.details_batch(list(X[i:i + 32])):
+                m = [p.min_margin for p in e.paths if p.executable]
+                out.append((e.value, e.n_executable, float(min(m)) if m else float("-inf")))
     f = np.array([o[0] for o in out])
     n = np.array([o[1] for o in out], dtype=int)
     m = np.array([o[2] for o in out])

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
 import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager
@@ -32,6 +33,7 @@ from dataclasses import dataclass
 from typing import TypeVar
 
 from sqlalchemy import (
+    Connection,
     Engine,
     Float,
     Select,
@@ -100,6 +102,27 @@ def _claim_stmt(with_ids: bool, sqlite: bool) -> Update:
     )
 
 
+def _batch_claim_stmt() -> Update:
+    """PostgreSQL: claim up to ``:n`` jobs in one statement (same candidates and order as
+    the single claim; ``max_running`` is lowered by the caller so a workspace can take all
+    ``n`` without passing its running quota)."""
+    c = _JOBS.alias("cand")
+    t = _server_now()
+    # A materialised CTE: "id IN (SELECT … LIMIT n FOR UPDATE SKIP LOCKED)" may be
+    # re-evaluated by the planner and then claims more than n rows.
+    ids = (_candidates(c, False, t).order_by(c.c.priority.desc(), c.c.created_at)
+           .limit(bindparam("n")).with_for_update(skip_locked=True)
+           .cte("claimable").prefix_with("MATERIALIZED"))
+    return (
+        _JOBS.update()
+        .where(_JOBS.c.id == ids.c.id, _JOBS.c.state == _Q)
+        .values(state=_R, worker_id=bindparam("worker"), attempts=_JOBS.c.attempts + 1,
+                lease_expires_at=t + bindparam("lease_s", type_=Float), started_at=t,
+                finished_at=None)
+        .returning(*_JOBS.c)
+    )
+
+
 def _candidates(c: object, with_ids: bool, t: ColumnElement[float]) -> Select[tuple[str]]:
     cc = c.c  # type: ignore[attr-defined]
     q = select(cc.id).where(cc.state == _Q, cc.run_after <= t,
@@ -118,6 +141,9 @@ _STMTS: dict[tuple[bool, bool], tuple[Update, Select[tuple[str]]]] = {
                                                        _clock(lite)).limit(1))
     for ids in (False, True) for lite in (False, True)
 }
+
+
+_BATCH_CLAIM = _batch_claim_stmt()
 
 
 def _payload_refs(payload: object, prefix: str = "payload") -> dict[str, dict[str, object]]:
@@ -197,6 +223,39 @@ class Queue:
         self.sqlite = is_sqlite(self.engine)
         self.ro_sm: sessionmaker[Session] = make_sessionmaker(read_engine(self.engine))
         self._idle = True
+        # PostgreSQL hot path (claim, plain completion): one autocommit connection per
+        # thread, kept checked out, so each of those is one round trip (no pool ping, no
+        # BEGIN/COMMIT) and psycopg's prepared statements survive between jobs.
+        self._local = threading.local()
+
+    def _hot_conn(self) -> Connection:
+        c: Connection | None = getattr(self._local, "conn", None)
+        if c is None or c.closed or c.invalidated:
+            c = self.engine.connect().execution_options(isolation_level="AUTOCOMMIT")
+            self._local.conn = c
+        return c
+
+    def _hot(self, fn: Callable[[Connection], T]) -> T:
+        """``fn`` on this thread's autocommit connection (each statement is its own
+        transaction); a failed connection is dropped so the retry (``db``) opens another."""
+        c = self._hot_conn()
+        try:
+            return fn(c)
+        except BaseException:
+            self._local.conn = None
+            try:
+                c.invalidate()
+                c.close()
+            except Exception:  # already broken
+                pass
+            raise
+
+    def close_hot(self) -> None:
+        """Return this thread's hot-path connection (e.g. before disposing the engine)."""
+        c: Connection | None = getattr(self._local, "conn", None)
+        self._local.conn = None
+        if c is not None and not c.closed:
+            c.close()
 
     def session(self) -> AbstractContextManager[Session]:
         return session_scope(self.sm)
@@ -421,8 +480,11 @@ class Queue:
                     return None
 
         def tx() -> Job | None:
-            with self.session() as s:
-                row = s.connection().execute(stmt, params).mappings().first()
+            if self.sqlite:
+                with self.session() as s:
+                    row = s.connection().execute(stmt, params).mappings().first()
+            else:  # one statement: atomic on its own (autocommit), one round trip
+                row = self._hot(lambda c: c.execute(stmt, params).mappings().first())
             return None if row is None else Job.from_row(row)
 
         # A claim whose commit succeeded but whose answer was lost is not repeated blindly:
@@ -430,6 +492,35 @@ class Queue:
         job = self.db(tx, "claim")
         self._idle = job is None
         return job
+
+    def claim_batch(self, worker_id: str, job_types: list[str], n: int) -> list[Job]:
+        """Claim up to ``n`` jobs in one statement (PostgreSQL; elsewhere one ``claim``).
+        Each is a normal claim — running, leased, fenced — only fetched together; jobs come
+        in priority order. A workspace takes a batch only while it stays within its running
+        quota with all of it; otherwise this falls back to a single claim."""
+        quota = self.settings.quota_running_jobs
+        n = min(int(n), quota)
+        if self.sqlite or n <= 1:
+            job = self.claim(worker_id, job_types)
+            return [] if job is None else [job]
+        params: dict[str, object] = {
+            "types": list(job_types), "worker": worker_id, "n": n,
+            "lease_s": self.settings.lease_seconds,
+            # busy = running >= quota - n + 1, i.e. running + n > quota
+            "max_running": quota - n + 1}
+
+        def tx() -> list[Job]:
+            rows = self._hot(lambda c: c.execute(_BATCH_CLAIM, params).mappings().all())
+            jobs = [Job.from_row(r) for r in rows]
+            jobs.sort(key=lambda j: (-j.priority, j.created_at))
+            return jobs
+
+        jobs = self.db(tx, "claim")
+        if not jobs:
+            one = self.claim(worker_id, job_types)
+            jobs = [] if one is None else [one]
+        self._idle = not jobs
+        return jobs
 
     def renew(self, job: Job, worker_id: str, *, progress: float | None = None,
               message: str | None = None) -> bool | None:
@@ -456,6 +547,9 @@ class Queue:
         transaction; re-queued/cancelled: they are dropped. ``staged=False`` (the attempt
         wrote no artifact) saves those statements on the first attempt."""
         tries = 0
+        # No artifact to publish or drop, no NOTIFY: the completion is a single statement.
+        plain = (not self.sqlite and not staged and job.attempts <= 1
+                 and outcome.state is not JobState.QUEUED)
 
         def tx() -> bool:
             nonlocal tries
@@ -473,9 +567,15 @@ class Queue:
                 else:
                     vals.update(error=outcome.error,
                                 run_after=t + float(outcome.retry_delay or 0.0))
+            fenced = self._fenced(job, worker_id).values(**vals).returning(_JOBS.c.id)
+            if plain:
+                # Nothing else to write in that transaction: the fenced UPDATE alone, one
+                # round trip on the autocommit connection.
+                row = self._hot(lambda c: c.execute(fenced).first())
+                if row is not None:
+                    return True
             with self.session() as s:
-                row = s.execute(self._fenced(job, worker_id).values(**vals)
-                                .returning(_JOBS.c.id)).first()
+                row = None if plain else s.execute(fenced).first()
                 if row is None:
                     return tries > 1 and self._already_finished(s, job, outcome)
                 if staged or job.attempts > 1:  # earlier attempts may have staged some
