@@ -14,7 +14,7 @@ from cellsvc.demo import demo_jobs
 from cellsvc.geometry import generate
 from cellsvc.model import Cell
 from cellsvc.planning import FastOptions, build_setup, plan
-from cellsvc.reports import build_report, plots
+from cellsvc.reports import ReportLimits, ReportScene, build_report, plots
 
 FIDELITY = {"plan": {"before_repair": {"round": 0, "poses": 90, "ok": True, "samples": 399,
                                        "max_x_mm": 0.0613, "violating_spans": 0},
@@ -49,7 +49,8 @@ def test_fidelity_and_controller_are_tables_with_units(timed: tuple[Any, Any, An
     setup, res, _traj = timed
     summary = {"plan_ok": True, "cycle_time_s": 6.62, "fidelity": FIDELITY,
                "controller": CONTROLLER}
-    html = build_report(title="t", summary=summary, plan=res, traj=None, setup=setup)
+    html = build_report(title="t", summary=summary, plan=res, traj=None,
+                        where=ReportScene(setup=setup))
     text = _text(html)
     assert "Before repair: Round" not in text and "Process tcp speed planned" not in text
     fid = re.search(r"<table class='grid fidelity'>(.*?)</table>", html, re.S)
@@ -77,7 +78,8 @@ def test_utilisation_percentages_have_one_source(timed: tuple[Any, Any, Any]) ->
     assert peaks["velocity"][0] == pytest.approx(max(traj.report["utilisation"]["velocity"]),
                                                  rel=1e-9)
     html = build_report(title="t", summary={"utilisation": traj.report["utilisation"]},
-                        plan=res, traj=traj, setup=setup, v_max=v_max, a_max=a_max)
+                        plan=res, traj=traj, where=ReportScene(setup=setup),
+                        limits=ReportLimits(v_max=v_max, a_max=a_max))
     cap = re.search(r"<figcaption>(1\.0 is the limit[^<]*)</figcaption>", html)
     assert cap
     pct = f"{peaks['acceleration'][0]:.0%}"
@@ -96,10 +98,11 @@ def test_low_margin_is_amber_in_the_report(timed: tuple[Any, Any, Any]) -> None:
     setup, res, _traj = timed
     html = build_report(title="t", summary={"plan_ok": True, "joint_margin_warning":
                                             "A4 comes within 0.27° of its limit"},
-                        plan=res, setup=setup)
+                        plan=res, where=ReportScene(setup=setup))
     assert "badge amber" in html and "<div class='amberbox'>" in html
     assert "badge ok" not in html
-    ok = build_report(title="t", summary={"plan_ok": True}, plan=res, setup=setup)
+    ok = build_report(title="t", summary={"plan_ok": True}, plan=res,
+                      where=ReportScene(setup=setup))
     assert "badge ok" in ok and "<div class='amberbox'>" not in ok
 
 
@@ -143,7 +146,8 @@ def test_unreachable_failure_states_units_and_the_reach() -> None:
                   r"from the shoulder \(A2\), beyond the arm's reach of (\d+\.\d+) m\)", msg)
     assert m, msg
     assert float(m.group(2)) > float(m.group(3)) > 1.0
-    html = build_report(title="t", summary={"plan_ok": False}, plan=res, setup=setup)
+    html = build_report(title="t", summary={"plan_ok": False}, plan=res,
+                        where=ReportScene(setup=setup))
     # the failure box: the constraint with its unit, not a bare number
     assert "flange target 3.0" in _text(html) and " m from the robot base" in _text(html)
     assert not re.search(r"distance_from_base = \d+\.\d+\)", _text(html))
