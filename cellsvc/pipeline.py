@@ -133,6 +133,11 @@ class PipelineSpec(BaseModel):
         if self.path is None and (self.workpiece is None or self.pattern is None):
             raise ValueError("give either path (poses) or workpiece + pattern to project")
         self._contact_targets()
+        if self.cell.external_axes and "kuka_sunrise" in self.targets:
+            # Sunrise (LBR iiwa) has no external axes to command (issue 26).
+            raise InvalidInput("targets: kuka_sunrise cannot command external axes; the cell "
+                               f"has {len(self.cell.external_axes)} (cell.external_axes); use "
+                               "kuka_krl", field="targets")
         return self
 
     def _contact_targets(self) -> None:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from cellsvc.kinematics.external import AugmentedRobot, ExternalChain
 from cellsvc.kinematics.factory import robot_model
 from cellsvc.kinematics.robot import FloatArray, RobotModel
 from cellsvc.model.cell import Cell
@@ -45,11 +46,20 @@ class CellKinematics:
         self.robot = r
         self.mounting = cell.mounting
         self.tool_on_flange = tool_on_flange(cell)
-        self.H_W_B = np.asarray(cell.base, dtype=float)
+        # External axes (issue 26): the constant frames below are those at the reference
+        # values e_ref (0 clipped to the axis limits); planners that schedule the axes use
+        # the *_at methods with per-pose values.
+        self.ext = ExternalChain.of(cell)
+        self.e_ref = np.clip(np.zeros(self.ext.m), self.ext.lo, self.ext.hi)
+        if self.ext.m:
+            self.H_W_B = self.ext.H_W_B(self.e_ref)[0]
+        else:
+            self.H_W_B = np.asarray(cell.base, dtype=float)
         self.H_B_W = inv(self.H_W_B)
         if self.tool_on_flange:
             self.H_E_T = np.asarray(cell.tool.tcp, dtype=float)
-            self.H_W_P = np.asarray(cell.workpiece_pose, dtype=float)
+            self.H_W_P = (self.ext.H_W_P(self.e_ref)[0] if self.ext.m
+                          else np.asarray(cell.workpiece_pose, dtype=float))
             # H_B_E = [inv(H_W_B) H_W_P] H_P_M [inv(H_E_T)]
             self._left = self.H_B_W @ self.H_W_P
             self._right = inv(self.H_E_T)
@@ -63,6 +73,40 @@ class CellKinematics:
         # fixed in B (the controller's $BASE relative to the robot base).
         self.H_E_carried = self.H_E_T if self.tool_on_flange else self.H_E_P
         self.H_B_fixed = self._left
+
+    # ------------------------------------------------------------------ external axes
+    def left_at(self, E: ArrayLike) -> FloatArray:
+        """The frame fixed in B (H_B_P flange, H_B_T stationary) for axis values E (K, m)."""
+        H_B_W = inv(self.ext.H_W_B(E))
+        if self.tool_on_flange:
+            return H_B_W @ self.ext.H_W_P(E)
+        return H_B_W @ self.H_W_T
+
+    def flange_targets_at(self, H_P_M: ArrayLike, E: ArrayLike) -> FloatArray:
+        """H_B_E for each path pose (N, 4, 4) with the external axes at E (N, m)."""
+        M = check_transforms(np.asarray(H_P_M, dtype=float), field="H_P_M")
+        L = self.left_at(E)
+        if self.tool_on_flange:
+            return L @ M @ self._right
+        return L @ inv(M) @ self._right
+
+    def tcp_in_workpiece_at(self, Q: ArrayLike, E: ArrayLike) -> FloatArray:
+        """H_P_T for robot joints Q (K, n) and external axes E (K, m): (K, 4, 4)."""
+        H_B_E = self.robot.fk_batch(np.asarray(Q, dtype=float))
+        L = self.left_at(E)
+        if self.tool_on_flange:
+            return inv(L) @ H_B_E @ self.H_E_T
+        return self._right @ inv(H_B_E) @ L
+
+    def tcp_in_workpiece_augmented(self, QE: ArrayLike) -> FloatArray:
+        """H_P_T for rows [q, e] (K, n + m): the timing stage's view of the joints."""
+        A = np.asarray(QE, dtype=float)
+        n = self.robot.dof
+        return self.tcp_in_workpiece_at(A[:, :n], A[:, n:])
+
+    def augmented(self) -> AugmentedKinematics:
+        """The robot + external axes as one n + m joint chain (timing, fidelity, posts)."""
+        return AugmentedKinematics(self)
 
     # ------------------------------------------------------------------ targets
     def flange_targets(self, H_P_M: ArrayLike, *, check: bool = True) -> FloatArray:
@@ -125,3 +169,21 @@ class CellKinematics:
         if targets.ndim == 2:
             targets = targets[None]
         return self.robot.ik_batch(targets, psi_step=psi_step, q_dist=q_dist)
+
+
+class AugmentedKinematics:
+    """View of a :class:`CellKinematics` whose joints are [q (n), e (m)]: the robot with
+    the external axes appended (issue 26). ``tcp_in_workpiece_batch`` takes (K, n + m)."""
+
+    def __init__(self, base: CellKinematics) -> None:
+        self.base = base
+        self.cell = base.cell
+        self.ext = base.ext
+        self.robot = AugmentedRobot(base.robot, base.ext)
+        self.tool_on_flange = base.tool_on_flange
+
+    def tcp_in_workpiece_batch(self, QE: ArrayLike) -> FloatArray:
+        return self.base.tcp_in_workpiece_augmented(QE)
+
+    def tcp_in_workpiece(self, qe: ArrayLike) -> FloatArray:
+        return self.base.tcp_in_workpiece_augmented(np.atleast_2d(qe))[0]

@@ -162,6 +162,95 @@ class Limits(BaseModel):
         return self
 
 
+EXTERNAL_CONTROLLER_NAMES = tuple(f"E{i}" for i in range(1, 7))
+MAX_EXTERNAL_TRAVEL = 100.0  # m: longer than any linear track; bounds the limits
+
+
+class ExternalAxis(BaseModel):
+    """One external axis of the cell (issue 26), SI inside.
+
+    type "linear" (track, m) or "rotary" (turntable / positioner axis, rad); ``carries``
+    "robot" (the axis moves the robot base: H_W_B(e)) or "workpiece" (it moves the part:
+    H_W_P(e)). ``pose`` is the axis's mounting frame at e = 0 in the frame of the previous
+    axis carrying the same thing (the first: W); ``axis`` the unit direction of motion /
+    rotation in that mounting frame. The carried frame at e is
+    pose @ (Trans(axis * e) or Rot(axis, e)), then the cell's ``base`` / ``workpiece_pose``
+    (given relative to the last axis's moving frame). Controller value (mm / deg) =
+    sign * e(SI converted) + offset.
+    """
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+    name: str = Field(min_length=1, max_length=24, pattern=r"^[A-Za-z][A-Za-z0-9_]*$")
+    type: Literal["linear", "rotary"]
+    carries: Literal["robot", "workpiece"]
+    axis: Vector = Field(description="unit direction in the mounting frame")
+    pose: Transform = Field(default_factory=lambda: np.eye(4),
+                            description="mounting frame at e = 0")
+    limits: tuple[float, float] = Field(description="lower, upper (m or rad)")
+    v_max: float = Field(gt=0, allow_inf_nan=False, description="m/s or rad/s")
+    a_max: float = Field(gt=0, allow_inf_nan=False, description="m/s^2 or rad/s^2")
+    j_max: float | None = Field(default=None, gt=0, allow_inf_nan=False,
+                                description="m/s^3 or rad/s^3; None: 10 a_max")
+    controller_name: str = Field(description="E1..E6")
+    controller_sign: Literal[1, -1] = 1
+    controller_offset: float = Field(default=0.0, allow_inf_nan=False,
+                                     description="controller units (mm or deg)")
+    # Collision body of the carriage / table, in the axis's moving frame (moves with it).
+    body: CollisionObject | None = None
+
+    @property
+    def jerk(self) -> float:
+        return float(self.j_max) if self.j_max is not None else 10.0 * self.a_max
+
+
+def check_external_axes(axes: list[ExternalAxis]) -> None:
+    """InvalidInput naming the field: zero / non-3 axis vectors, reversed or unbounded
+    limits, unknown or duplicate controller names, limits beyond the bounds."""
+    seen: dict[str, int] = {}
+    names: set[str] = set()
+    for i, ax in enumerate(axes):
+        f = f"external_axes[{i}]"
+        a = np.asarray(ax.axis, dtype=float)
+        if a.shape != (3,):
+            raise InvalidInput(f"{f}.axis must have 3 components, got {a.size}",
+                               field=f"{f}.axis")
+        nrm = float(np.linalg.norm(a))
+        if nrm < 1e-9:
+            raise InvalidInput(f"{f}.axis is the zero vector; give the unit direction of "
+                               "the axis in its mounting frame", field=f"{f}.axis")
+        if abs(nrm - 1.0) > 1e-6:
+            raise InvalidInput(f"{f}.axis must be a unit vector (norm {nrm:.6g})",
+                               field=f"{f}.axis")
+        lo, hi = ax.limits
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            raise InvalidInput(f"{f}.limits must be finite", field=f"{f}.limits")
+        if not lo < hi:
+            raise InvalidInput(f"{f}.limits are reversed or empty ({lo:g} >= {hi:g}); give "
+                               "[lower, upper]", field=f"{f}.limits")
+        bound = MAX_EXTERNAL_TRAVEL if ax.type == "linear" else 8 * np.pi
+        if max(abs(lo), abs(hi)) > bound:
+            raise InvalidInput(f"{f}.limits beyond +-{bound:g} "
+                               f"{'m' if ax.type == 'linear' else 'rad'} (SI units)",
+                               field=f"{f}.limits")
+        for nm, v in (("v_max", ax.v_max), ("a_max", ax.a_max), ("j_max", ax.jerk)):
+            try:
+                check_bounded(np.array([v]), f"{f}.{nm}", LIMIT_BOUNDS[nm])
+            except ValueError as exc:
+                raise InvalidInput(str(exc), field=f"{f}.{nm}") from None
+        cn = ax.controller_name
+        if cn not in EXTERNAL_CONTROLLER_NAMES:
+            raise InvalidInput(f"{f}.controller_name {cn!r} is not an external axis of a "
+                               f"KUKA controller; use one of {list(EXTERNAL_CONTROLLER_NAMES)}",
+                               field=f"{f}.controller_name")
+        if cn in seen:
+            raise InvalidInput(f"{f}.controller_name {cn} is already used by "
+                               f"external_axes[{seen[cn]}]", field=f"{f}.controller_name")
+        seen[cn] = i
+        if ax.name in names:
+            raise InvalidInput(f"{f}.name {ax.name!r} is used twice", field=f"{f}.name")
+        names.add(ax.name)
+
+
 class Cell(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
 
@@ -178,12 +267,20 @@ class Cell(BaseModel):
     limits: Limits = Field(default_factory=Limits)
     home: Vector | None = Field(default=None, description="home configuration, rad")
     base_controller_index: int | None = Field(default=None, ge=1, le=32)
+    # Issue 26: linear tracks under the robot, rotary tables under the part (ordered).
+    external_axes: list[ExternalAxis] = Field(default_factory=list, max_length=6)
 
     @model_validator(mode="after")
     def _robot_and_vectors(self) -> Cell:
         """Unknown robot names and wrong joint-vector lengths fail here, naming the field
         (not later, in a job). Raises InvalidInput (not a pydantic error) so the field name
         survives nesting; the API answers 422 with ``field`` = body.<field>."""
+        check_external_axes(self.external_axes)
+        if self.external_axes and self.mounting != "flange" and any(
+                a.carries == "workpiece" for a in self.external_axes):
+            raise InvalidInput("external_axes: an axis carrying the workpiece needs mounting "
+                               "'flange' (the workpiece is on the flange of a stationary-tool "
+                               "cell)", field="external_axes")
         dof: int | None = None
         r = self.robot
         if isinstance(r, str):

@@ -152,6 +152,11 @@ def plan_fast_setup(setup: PlanningSetup, options: FastOptions | None = None) ->
     t_ik = time.perf_counter() - t0
 
     checker = st.collision_checker(o.collision)
+    if checker is not None and st.axis_values is not None:
+        # Issue 26: the world moves with the external axes (one world per axis value).
+        from cellsvc.planning.external_collision import ScheduledCollision
+
+        checker = ScheduledCollision(st)
     sol = solve_sets(sols, q_min, q_max, q_dist, objective=o.objective)
     paths = sol.alg1_paths()
     distinct = sol.alg1.distinct()
@@ -191,6 +196,7 @@ def plan_fast_setup(setup: PlanningSetup, options: FastOptions | None = None) ->
         starts=starts,
         report=report,
         failure=failure,
+        external=np.array(st.axis_path) if st.ext.m and q is not None else None,
     )
 
 

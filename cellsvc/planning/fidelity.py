@@ -154,8 +154,8 @@ def _kinematics(x: Any) -> Any:
     from cellsvc.kinematics import CellKinematics
     from cellsvc.planning.setup import PlanningSetup, cell_kinematics
 
-    if isinstance(x, CellKinematics):
-        return x
+    if isinstance(x, CellKinematics) or hasattr(x, "tcp_in_workpiece_batch"):
+        return x  # a frame chain (also the robot + external axes view, issue 26)
     if isinstance(x, PlanningSetup):
         return x.kin
     return cell_kinematics(x)[0]

@@ -49,6 +49,8 @@ class PlanResult:
     clearance: (N, n_obstacles) minimum distance per obstacle (m); empty if none checked.
     starts: one dict per start configuration: {"q0", "reached" (poses), "ok", "cost"}.
     report: planner-specific figures (timings, counts, joint margins, singularity measures).
+    external: (N, m) external axis values per pose (m / rad) when the cell has external axes
+        planned or scheduled (issue 26), else None.
     """
 
     ok: bool
@@ -61,6 +63,8 @@ class PlanResult:
     starts: list[dict[str, Any]] = field(default_factory=list)
     report: dict[str, Any] = field(default_factory=dict)
     failure: PlanFailure | None = None
+    # External axis values per pose (N, m), SI (issue 26); None: no external axes moved.
+    external: np.ndarray | None = None
 
     def to_dict(self) -> dict[str, Any]:
         def arr(a: np.ndarray | None) -> Any:
@@ -80,4 +84,5 @@ class PlanResult:
             ],
             "report": self.report,
             "failure": None if self.failure is None else self.failure.to_dict(),
+            "external": arr(self.external),
         }

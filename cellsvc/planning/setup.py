@@ -174,6 +174,9 @@ class PlanningSetup:
     q_dist: float = Q_DIST
     seed: int = 0
     limit_overrides: tuple[Any, Any] = (None, None)
+    # External axis values per path pose (N, m) (issue 26: an axis schedule); None: the
+    # axes stand at the chain's reference values (kin.e_ref).
+    axis_values: np.ndarray | None = None
     # Setups derived with tighter joint limits (per path); collision worlds (per robot, shared
     # by the setups of other paths, :meth:`with_path`).
     _derived: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
@@ -212,14 +215,72 @@ class PlanningSetup:
         if got is None:
             ck = CellKinematics(self.cell, robot=self.robot.with_limits(q_min=lo, q_max=hi))
             got = PlanningSetup(self.cell, self.path, self.process, ck, self.machine,
-                                self.q_dist, self.seed, (q_min, q_max))
+                                self.q_dist, self.seed, (q_min, q_max), self.axis_values,
+                                _worlds=self._worlds)
             self._derived[key] = got
         return got
 
-    def with_path(self, path: ManufacturingPath) -> PlanningSetup:
-        """The same cell, robot and process for another path (feasibility, placement)."""
+    def with_path(self, path: ManufacturingPath, axis_values: Any = None) -> PlanningSetup:
+        """The same cell, robot and process for another path (feasibility, placement);
+        ``axis_values`` (len(path), m) the external axes along it."""
         return PlanningSetup(self.cell, path, self.process, self.kin, self.machine,
-                             self.q_dist, self.seed, self.limit_overrides, _worlds=self._worlds)
+                             self.q_dist, self.seed, self.limit_overrides,
+                             self._check_axis_values(axis_values, len(path)),
+                             _worlds=self._worlds)
+
+    # ------------------------------------------------------------------ external axes
+    @property
+    def ext(self) -> Any:
+        """The external-axis chain (:class:`~cellsvc.kinematics.external.ExternalChain`)."""
+        return self.kin.ext
+
+    def with_axis_values(self, E: Any) -> PlanningSetup:
+        """The setup with the external axes at E (N, m) along the path (an axis schedule):
+        flange targets, collision and timing follow them. InvalidInput outside the limits."""
+        return PlanningSetup(self.cell, self.path, self.process, self.kin, self.machine,
+                             self.q_dist, self.seed, self.limit_overrides,
+                             self._check_axis_values(E, len(self.path)), _worlds=self._worlds)
+
+    def _check_axis_values(self, E: Any, n: int) -> np.ndarray | None:
+        if E is None:
+            return None
+        m = self.ext.m
+        try:
+            a = np.array(E, dtype=float).reshape(n, m)
+        except (TypeError, ValueError):
+            raise InvalidInput(f"axis_values must be ({n}, {m}) numbers (one row per pose, "
+                               "one column per external axis)", field="axis_values") from None
+        if m == 0 or not np.all(np.isfinite(a)):
+            raise InvalidInput("axis_values need external axes and finite values",
+                               field="axis_values")
+        self.ext.check_limits(a, "axis_values")
+        a.setflags(write=False)
+        return a
+
+    @cached_property
+    def axis_path(self) -> np.ndarray:
+        """External axis values of every pose (N, m): the schedule or the reference."""
+        if self.axis_values is not None:
+            return np.asarray(self.axis_values)
+        return np.tile(self.kin.e_ref, (len(self.path), 1))
+
+    def collision_world_at(self, e: Any, *, workpiece_shapes: Any = (),
+                           self_collision: bool = True) -> Any:
+        """The collision world with the external axes at ``e`` (m,): the equivalent fixed
+        cell (carriage / table bodies included), cached per value and thread."""
+        from cellsvc.kinematics.external import cell_at
+        from cellsvc.planning.collision import CollisionChecker
+
+        ev = np.asarray(e, dtype=float).reshape(self.ext.m)
+        ws = tuple(workpiece_shapes or ())
+        key = ("collision_at", threading.get_ident(), ev.tobytes(),
+               tuple(w.model_dump_json() for w in ws), bool(self_collision))
+        got = self._worlds.get(key)
+        if got is None:
+            got = CollisionChecker(cell_at(self.cell, ev), self.robot, workpiece_shapes=ws,
+                                   self_collision=self_collision)
+            self._worlds[key] = got
+        return got
 
     # ------------------------------------------------------------------ path
     @cached_property
@@ -229,7 +290,10 @@ class PlanningSetup:
 
     @cached_property
     def flange_targets(self) -> np.ndarray:
-        """H_B_E of every path pose (the IK targets), (N, 4, 4)."""
+        """H_B_E of every path pose (the IK targets), (N, 4, 4); with an axis schedule, at
+        each pose's external axis values."""
+        if self.axis_values is not None:
+            return self.kin.flange_targets_at(self.poses, self.axis_values)
         return self.kin.flange_targets(self.poses)
 
     @cached_property
@@ -264,12 +328,14 @@ class PlanningSetup:
 
     # ------------------------------------------------------------------ collision
     def collision_enabled(self, flag: bool | None = None) -> bool:
-        """flag None: on when the cell has obstacles and the process (if any) enables it."""
+        """flag None: on when the cell has obstacles (or carriage / table bodies) and the
+        process (if any) enables it."""
         if flag is not None:
             return bool(flag)
         p = self.process
         enabled = p is None or getattr(p, "collision", None) is None or p.collision.enabled
-        return bool(self.cell.obstacles) and enabled
+        bodies = any(a.body is not None for a in self.cell.external_axes)
+        return (bool(self.cell.obstacles) or bodies) and enabled
 
     def collision_checker(self, flag: bool | None = None) -> Any:
         """The cell's collision world for this robot (None when off); built once."""
@@ -290,7 +356,12 @@ class PlanningSetup:
                bool(self_collision), ap)
         got = self._worlds.get(key)
         if got is None:
-            got = CollisionChecker(self.cell, self.robot, workpiece_shapes=ws,
+            cell = self.cell
+            if self.ext.m:  # the axes at their reference values (carriage / table bodies)
+                from cellsvc.kinematics.external import cell_at
+
+                cell = cell_at(cell, self.kin.e_ref)
+            got = CollisionChecker(cell, self.robot, workpiece_shapes=ws,
                                    self_collision=self_collision, allowed_pairs=ap)
             self._worlds[key] = got
         return got

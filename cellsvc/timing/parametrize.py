@@ -260,8 +260,28 @@ def time_parametrize(
 
     if isinstance(plan_or_q, PlanningSetup):
         opts = path if isinstance(path, TimingOptions) else TimingOptions.parse(options)
-        return _time(_job_from_setup(plan_or_q, cell, opts))
+        traj = _time(_job_from_setup(plan_or_q, cell, opts))
+        if traj.dof > plan_or_q.robot.dof:
+            traj.report["external_axes"] = _external_use(plan_or_q, traj)
+        return traj
     return _time(_job_from_arguments(plan_or_q, cell, path, process, options))
+
+
+def _external_use(setup: Any, traj: TimedTrajectory) -> list[dict[str, Any]]:
+    """Per external axis: its range and peak speed / acceleration (SI and as a fraction of
+    v_max / a_max) along the timed trajectory (issue 26)."""
+    n = setup.robot.dof
+    out = []
+    for i, ax in enumerate(setup.ext.axes):
+        j = n + i
+        v = float(np.abs(traj.qd[:, j]).max()) if len(traj.qd) else 0.0
+        a = float(np.abs(traj.qdd[:, j]).max()) if len(traj.qdd) else 0.0
+        out.append({"name": ax.name, "controller_name": ax.controller_name, "type": ax.type,
+                    "unit": "m" if ax.type == "linear" else "rad",
+                    "min": float(traj.q[:, j].min()), "max": float(traj.q[:, j].max()),
+                    "peak_speed": v, "speed_use": v / ax.v_max,
+                    "peak_acceleration": a, "acceleration_use": a / ax.a_max})
+    return out
 
 
 def _joint_path(plan_or_q: Any) -> tuple[np.ndarray, str]:
@@ -290,8 +310,23 @@ def _joint_path(plan_or_q: Any) -> tuple[np.ndarray, str]:
 def _job_from_setup(setup: Any, plan: Any, o: TimingOptions) -> _Job:
     """Resolve the inputs from the job's setup (nothing is rebuilt or re-coerced)."""
     q, qname = _joint_path(plan)
-    return _resolve(q, qname, setup.kin, setup.cell.home, setup.path, setup.process, o,
-                    setup.q_dist)
+    kin = setup.kin
+    home = setup.cell.home
+    ext = getattr(plan, "external", None)
+    if setup.ext.m and ext is not None:
+        # Issue 26: time robot + external axes together (n + m joints, each its limits).
+        E = np.asarray(ext, dtype=float)
+        if E.shape != (len(q), setup.ext.m):
+            raise _bad("plan.external", f"must have shape ({len(q)}, {setup.ext.m})")
+        q = np.hstack([q, E])
+        kin = kin.augmented()
+        if home is not None:
+            home = np.concatenate([np.asarray(home, float), kin.base.e_ref])
+        if o.torque_limited:
+            raise _bad("torque_limited", "not available with external axes (their drives "
+                       "are not modelled)")
+        o = o.model_copy(update={"torque_limited": False})
+    return _resolve(q, qname, kin, home, setup.path, setup.process, o, setup.q_dist)
 
 
 def _job_from_arguments(plan_or_q: Any, cell: Cell | None, path: ManufacturingPath | None,
