@@ -141,6 +141,23 @@ def _shape_geoms(shape: Any, piece_size: float, thickness: float,
     raise InvalidInput(f"{field}: unsupported shape {type(shape).__name__}", field=field)
 
 
+def shape_distance(a: Any, H_a: FloatArray, b: Any, H_b: FloatArray,
+                   piece_size: float = 0.15, thickness: float = 0.005) -> float:
+    """Signed distance (m) between two model shapes at poses H_a, H_b (same frame): the
+    minimum over their convex pieces (e.g. an external axis's carriage vs an obstacle)."""
+    req = coal.DistanceRequest()
+    req.gjk_tolerance = req.epa_tolerance = 1e-9
+    res = coal.DistanceResult()
+    best = np.inf
+    Ta = coal.Transform3s(np.asarray(H_a)[:3, :3], np.asarray(H_a)[:3, 3])
+    Tb = coal.Transform3s(np.asarray(H_b)[:3, :3], np.asarray(H_b)[:3, 3])
+    for ga, _, _ in _shape_geoms(a, piece_size, thickness, "shape"):
+        for gb, _, _ in _shape_geoms(b, piece_size, thickness, "shape"):
+            res.clear()
+            best = min(best, float(coal.distance(ga, Ta, gb, Tb, req, res)))
+    return best
+
+
 @dataclass
 class Body:
     name: str          # unique body name, e.g. "link3", "box", "box#2"

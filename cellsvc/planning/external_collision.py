@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from cellsvc.planning.collision import PathCollisionReport
+from cellsvc.planning.collision import PathCollisionReport, shape_distance
 from cellsvc.planning.setup import PlanningSetup
 
 __all__ = ["ScheduledCollision"]
@@ -75,6 +75,27 @@ class ScheduledCollision:
         self.pad = 0.5 * self.resolution * max(1.0 if lin else 0.0, reach)
         self.names = list(self.setup.collision_world_at(self.setup.kin.e_ref).names)
 
+    def body_hit(self, e: np.ndarray, min_distance: float
+                 ) -> tuple[float, tuple[str, str]] | None:
+        """The carriage / table bodies against the obstacles and each other at axis
+        values ``e`` (they do not depend on q; the robot checks do not see these pairs,
+        every body being fixed in B there): (distance, pair) below ``min_distance``."""
+        ch = self.setup.ext
+        ev = np.asarray(e, float).reshape(1, ch.m)
+        bodies = [(f"{a.name}:{a.body.name}", a.carries, a.body.shape,
+                   ch.axis_frame(i, ev)[0] @ np.asarray(a.body.pose, float))
+                  for i, a in enumerate(ch.axes) if a.body is not None]
+        worst: tuple[float, tuple[str, str]] | None = None
+        for k, (nm, carries, shape, H) in enumerate(bodies):
+            others = [(o.name, o.shape, np.asarray(o.pose, float))
+                      for o in self.setup.cell.obstacles]
+            others += [(n2, s2, H2) for n2, c2, s2, H2 in bodies[k + 1:] if c2 != carries]
+            for n2, s2, H2 in others:
+                d = shape_distance(shape, H, s2, H2)
+                if d < min_distance and (worst is None or d < worst[0]):
+                    worst = (d, (nm, n2))
+        return worst
+
     def key(self, e: np.ndarray) -> np.ndarray:
         k = np.round(np.asarray(e, float) / self.resolution) * self.resolution
         return np.where(self._fixed, self.setup.kin.e_ref, k)
@@ -103,7 +124,11 @@ class ScheduledCollision:
         pair: tuple[str, str] | None = None
         dist: float | None = None
         samples = 0
+        has_bodies = any(ax.body is not None for ax in self.setup.ext.axes)
         for a, b in zip(starts.tolist(), stops.tolist(), strict=True):
+            hit = self.body_hit(keys[a], dmin) if has_bodies else None
+            if hit is not None and first is None and first_tr is None:
+                first, dist, pair = a, hit[0], hit[1]
             rep = self.setup.collision_world_at(keys[a]).check_path(
                 Q[a:b], step=step, min_distance=dmin)
             samples += rep.samples
