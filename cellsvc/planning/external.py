@@ -118,15 +118,11 @@ def follow_schedule(setup: PlanningSetup, offsets: Any, smooth: int = 0) -> np.n
     off = np.asarray(offsets, dtype=float).reshape(m)
     E = np.tile(setup.kin.e_ref, (len(setup.path), 1))
     e0 = np.zeros((1, m))
+    # Tables first: where the part is turned decides where the track must follow to.
     for i, ax in enumerate(ch.axes):
-        frame = ch.axis_frame(i, e0)[0]  # the axis's frame at e = 0 in W
-        a = np.asarray(ax.axis, float)
-        if ax.type == "linear" and ax.carries == "robot":
-            # target in W (the part does not ride on a robot-carrying axis)
-            p_W = (ch.H_W_P(E[:1])[0] @ setup.poses)[:, :3, 3]
-            x = (p_W - frame[:3, 3]) @ (frame[:3, :3] @ a)
-            E[:, i] = x - off[i]
-        elif ax.type == "rotary" and ax.carries == "workpiece":
+        if ax.type == "rotary" and ax.carries == "workpiece":
+            frame = ch.axis_frame(i, e0)[0]  # the axis's frame at e = 0 in W
+            a = np.asarray(ax.axis, float)
             # target in the table frame at e = 0 (the part rides on it)
             H_T_P = np.linalg.inv(frame) @ ch.H_W_P(e0)[0]
             p = (H_T_P @ setup.poses)[:, :3, 3]
@@ -136,6 +132,15 @@ def follow_schedule(setup: PlanningSetup, offsets: Any, smooth: int = 0) -> np.n
             w = np.cross(a, u)
             phi = np.unwrap(np.arctan2(p @ w, p @ u))
             E[:, i] = off[i] - phi
+    E = np.clip(E, ch.lo, ch.hi)
+    for i, ax in enumerate(ch.axes):
+        if ax.type == "linear" and ax.carries == "robot":
+            frame = ch.axis_frame(i, e0)[0]
+            a = np.asarray(ax.axis, float)
+            # target in W with the part where the tables put it
+            p_W = (ch.H_W_P(E) @ setup.poses)[:, :3, 3]
+            x = (p_W - frame[:3, 3]) @ (frame[:3, :3] @ a)
+            E[:, i] = x - off[i]
         # other combinations (a track under the part, a rotary robot base): reference
     E = np.clip(E, ch.lo, ch.hi)
     if smooth > 0:

@@ -1,0 +1,28 @@
+"""Bad external-axis definitions are 422 problem+json naming the field (issue 26)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from tests.service.test_api import Api, _problem, api  # noqa: F401  (api: the fixture)
+
+TRACK: dict[str, Any] = {"name": "track", "type": "linear", "carries": "robot",
+                         "axis": [1.0, 0.0, 0.0], "limits": [-1.5, 1.5], "v_max": 1.0,
+                         "a_max": 2.0, "controller_name": "E1"}
+
+
+@pytest.mark.parametrize("over, field", [
+    ({"axis": [0.0, 0.0, 0.0]}, "body.external_axes[0].axis"),
+    ({"limits": [1.5, -1.5]}, "body.external_axes[0].limits"),
+    ({"controller_name": "E9"}, "body.external_axes[0].controller_name"),
+])
+def test_bad_axis_definition_is_422_naming_the_field(api: Api, over: dict[str, Any],  # noqa: F811
+                                                     field: str) -> None:
+    c, h = api.client, api.admin
+    body = {"name": "c", "robot": "kuka_kr8_r1620", "external_axes": [{**TRACK, **over}]}
+    p = _problem(c.post("/v1/cells", json={"name": "c", "body": body}, headers=h), 422)
+    assert p["field"] == field, p
+    ok = {"name": "c", "robot": "kuka_kr8_r1620", "external_axes": [TRACK]}
+    assert c.post("/v1/cells", json={"name": "c2", "body": ok}, headers=h).status_code == 201
