@@ -41,6 +41,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from postprocessors.parsers import ParsedProgram
+from postprocessors.program import (
+    CartesianSpeed,
+    CartesianTarget,
+    JointTarget,
+    Move,
+    Program,
+    SunriseDialect,
+    Wait,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -242,7 +251,7 @@ def simulate_moves(points: FloatArray, pct: FloatArray, v_max: FloatArray,
 def fit_speeds(points: FloatArray, pct: FloatArray, t_plan: FloatArray, v_max: FloatArray,
                a_max: FloatArray, *, exact_stop: NDArray[np.bool_], advance: int,
                faster: float | FloatArray = 0.0, ipo_s: float = KRC4_IPO_S, acc_pct: float = 100.0,
-               lo: float = 1.0, hi: float = 100.0, iterations: int = 10) -> FloatArray:
+               bounds: tuple[float, float] = (1.0, 100.0), iterations: int = 10) -> FloatArray:
     """Whole-percent speeds such that the controller model takes each move's planned time.
 
     A move's speed is a limit inside it: where the plan accelerates, the controller reaches
@@ -250,7 +259,8 @@ def fit_speeds(points: FloatArray, pct: FloatArray, t_plan: FloatArray, v_max: F
     takes longer than planned. Iterate: simulate, raise the percentage of moves that are
     slower than planned by their time ratio (rounded down), lower moves that got more than
     ``faster`` ahead of the plan. Never leaves a move more than ``faster`` faster than
-    planned (checked by the final simulation)."""
+    planned (checked by the final simulation). ``bounds``: the percentages' range."""
+    lo, hi = bounds
     P = np.asarray(points, float)
     p = np.asarray(pct, float).copy()
     t_plan = np.asarray(t_plan, float)
@@ -308,6 +318,111 @@ def simulate(target: str, program: ParsedProgram, *, v_max: FloatArray, a_max: F
                               waits_after=waits, kinds=kinds, advance=advance,
                               groups=groups, ipo_s=ipo_s)  # ipo_s: 0 = no minimum
     raise ValueError(f"no controller model for {target}")
+
+
+def sunrise_groups(program: Program) -> tuple[list[int], list[bool]]:
+    """Per move of a Sunrise program model the motion group (SplineJP/MotionBatch) it is
+    sent in and whether it blends into what follows, as the generated ``run()`` does: a
+    group closes after ``spline_points`` moves (sent asynchronously while motion follows
+    before the next wait) and at every wait and the end (sent with ``move``, a stop)."""
+    d = program.dialect
+    assert isinstance(d, SunriseDialect)
+    is_move = [isinstance(it, Move) for it in program.items() if isinstance(it, (Move, Wait))]
+    return sunrise_stops(is_move, spline_points=d.spline_points, blending_rel=d.blending_rel,
+                         spline=d.spline)
+
+
+def sunrise_stops(is_move: list[bool], *, spline_points: int, blending_rel: float,
+                  spline: bool) -> tuple[list[int], list[bool]]:
+    """:func:`sunrise_groups` on the sequence of items (True a move, False a wait)."""
+    groups: list[int] = []
+    approx: list[bool] = []
+    group, pending = 0, 0
+    blend = blending_rel > 0.0
+
+    def flush(more: bool) -> None:
+        nonlocal group, pending
+        if pending:
+            approx[-1] = bool(more and blend)
+            group += 1
+            pending = 0
+
+    n = len(is_move)
+    for i, mv in enumerate(is_move):
+        if mv:
+            groups.append(group)
+            # inside a spline every point is passed through; in a batch only with blending
+            approx.append(spline or blend)
+            pending += 1
+            if pending >= spline_points:
+                flush(i + 1 < n and is_move[i + 1])
+        else:
+            flush(False)
+    flush(False)
+    return groups, approx
+
+
+def _cartesian_as_joint(program: Program, moves: list[Move], v_max: FloatArray
+                        ) -> tuple[FloatArray, FloatArray]:
+    """Cartesian moves (SLIN/LIN) as the joint motion the controller runs: the planned joint
+    solution at each target (``CartesianTarget.joints``, the builder's; a parsed program has
+    none) reached in the commanded time ``max(chord / $VEL.CP, angle / $VEL.ORI1)``, i.e. at
+    the joint speed percentage that takes that time. The path acceleration ``$ACC.CP`` is
+    machine data we do not know: the axes' accelerations bound the replay instead."""
+    if any(not m.target.joints for m in moves):  # type: ignore[union-attr]
+        raise ValueError("Cartesian moves without their planned joint solution (a parsed "
+                         "program) cannot be replayed")
+    pts = np.array([program.start.values, *[m.target.joints for m in moves]],  # type: ignore[union-attr]
+                   dtype=float)
+    poses = [m.target.pose for m in moves]  # type: ignore[union-attr]
+    t_cmd = np.zeros(len(moves))
+    from cellsvc.units import kuka_frame_to_matrix
+
+    H = [kuka_frame_to_matrix(np.asarray(p, float)) for p in poses]
+    for k, m in enumerate(moves):
+        sp = m.speed
+        assert isinstance(sp, CartesianSpeed)
+        if k == 0:  # from the start point (a joint target): its planned time
+            t_cmd[k] = m.t_plan
+            continue
+        d = float(np.linalg.norm(H[k][:3, 3] - H[k - 1][:3, 3])) / 1000.0
+        R = H[k - 1][:3, :3].T @ H[k][:3, :3]
+        ang = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+        t_cmd[k] = max(d / sp.cp_m_s, ang / sp.ori_deg_s)
+    t_min = (np.abs(np.diff(pts, axis=0)) / v_max).max(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pct = np.where(t_cmd > 0, 100.0 * t_min / t_cmd, 100.0)
+    return pts, np.clip(pct, 1e-6, 100.0)
+
+
+def replay(program: Program, *, v_max: FloatArray, a_max: FloatArray, ipo_s: float,
+           advance: int | None = None) -> SimResult:
+    """Replay a program model (joint targets) the way the controller would; ``v_max``,
+    ``a_max`` in the targets' units (KRL: deg or mm; Sunrise: the model converts its
+    degrees) per s / s^2. KRL: ``$ADVANCE`` look-ahead, exact stops where a move is not
+    approximated; Sunrise: splines known whole, blended only when sent asynchronously."""
+    moves = program.moves()
+    if moves and all(isinstance(m.target, CartesianTarget) for m in moves):
+        pts, pct = _cartesian_as_joint(program, moves, np.asarray(v_max, float))
+    elif any(not isinstance(m.target, JointTarget) for m in moves):
+        raise ValueError("the controller model replays joint or Cartesian programs, not a mix")
+    else:
+        pts = np.array([program.start.values, *[m.target.values for m in moves]],
+                       dtype=float)
+        pct = np.array([m.speed.percent for m in moves], dtype=float)  # type: ignore[union-attr]
+    waits = np.asarray(program.waits_after(), dtype=float)
+    kinds = program.move_kinds()
+    d = program.dialect
+    if isinstance(d, SunriseDialect):
+        groups, approx = sunrise_groups(program)
+        return simulate_moves(pts, pct, v_max, a_max,
+                              exact_stop=~np.asarray(approx, dtype=bool), waits_after=waits,
+                              kinds=kinds, advance=advance,
+                              groups=np.asarray(groups, dtype=np.int64), ipo_s=ipo_s)
+    exact = np.array([not m.approximate for m in moves], dtype=bool)
+    return simulate_moves(pts, pct, v_max, a_max, exact_stop=exact, waits_after=waits,
+                          kinds=kinds, advance=d.advance if advance is None else advance,
+                          ipo_s=ipo_s, acc_pct=d.acc_pct)
 
 
 def figures(sim: SimResult, t_plan: FloatArray, chord_mm: FloatArray | None = None

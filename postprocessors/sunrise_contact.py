@@ -100,36 +100,33 @@ def _impedance_lines(spec: Any) -> list[str]:
 
 
 def render_contact(traj: TimedTrajectory, *, cell: Cell, name: str, contact: Any,
-                   package: str, cls: str, opts: dict[str, Any]
+                   package: str, cls: str, opts: dict[str, Any],
+                   ctx: dict[str, Any] | None = None
                    ) -> tuple[dict[str, str], dict[str, Any]]:
     """The Java class of a contact process (see the module docstring)."""
     from cellsvc.contact import ContactPlan
+    from postprocessors.options import SunriseOptions, parse_options
 
     if not isinstance(contact, ContactPlan):
         raise InvalidInput("contact must be a cellsvc.contact.ContactPlan", field="options.contact")
     spec = contact.spec
-    tool_name = str(opts.pop("tool_name", cell.tool.name))
-    home_vel = float(opts.pop("home_speed", 20.0)) / 100.0
-    if not 0 < home_vel <= 1:
-        raise InvalidInput("home_speed is a percentage (0..100]", field="options.home_speed")
-    for k in ("motion", "spline_points", "blending_rel", "points", "rows_per_method",
-              "attach_tool"):
-        opts.pop(k, None)  # the contact program has one fixed structure
-    if str(opts.pop("robot_access", "lookup")).lower() != "lookup":
+    o: SunriseOptions = parse_options(SunriseOptions, opts, "kuka_sunrise")
+    # the contact program has one fixed structure: motion, spline_points, blending_rel,
+    # points, rows_per_method and attach_tool do not apply
+    tool_name = o.tool_name if o.tool_name is not None else cell.tool.name
+    home_vel = o.home_speed / 100.0
+    if o.robot_access != "lookup":
         raise InvalidInput("contact programs build the tool with its load (robot_access "
                            "'lookup')", field="options.robot_access")
     cmd = contact.trajectory
     if cmd.q.shape != traj.q.shape:
         raise InvalidInput("the contact plan belongs to another trajectory",
                            field="options.contact")
-    prov = provenance(cmd, cell, opts)
-    data = controller_data(cmd, cell, opts, max_robot_axes=7, max_external_axes=0)
+    prov = provenance(cmd, cell, o)
+    data = controller_data(cmd, cell, o, ctx or {}, max_robot_axes=7, max_external_axes=0)
     if len(data.axis_names) != 7:
         raise InvalidInput("Sunrise contact processes need a 7-axis LBR", field="cell.robot")
-    prog = build_program(data, cell, opts, speed_decimals=2, speed_min=0.01)
-    if opts:
-        raise InvalidInput(f"unknown options for kuka_sunrise (contact): {sorted(opts)}",
-                           field="options")
+    prog = build_program(data, cell, o, speed_decimals=2, speed_min=0.01)
     stroke_starts = {cmd.segments[s.segment].start for s in contact.strokes}
     modes = _block_modes(prog.blocks, data.segments, stroke_starts)
     rad = deg_to_rad(prog.points)

@@ -6,7 +6,8 @@ RoboticsAPI forms used (public Sunrise applications; see tests/postprocessors/su
 inertia, ``new LoadData(mass, MatrixTransformation.ofTranslation(x, y, z), inertia)`` with
 ``new Inertia(jx, jy, jz)`` (kg m^2, principal moments about the centre of mass) otherwise.
 The tool's root frame is the TCP (``attachTo(flange, TCP)``), so the centre of mass and
-the inertia axes are written in the TCP frame.
+the inertia axes are written in the TCP frame. The program model carries the values
+(``program.Load``, already in the TCP frame); these helpers only spell them.
 """
 
 from __future__ import annotations
@@ -26,9 +27,46 @@ def _java_string(s: str) -> str:
     return js(s)
 
 
+def tcp_inertia(H_T_E: np.ndarray, inertia: Any, warnings: list[str]) -> list[float]:
+    """Principal moments (axes parallel to the flange) as the diagonal in the TCP frame."""
+    R = np.asarray(H_T_E, float)[:3, :3]
+    I_t = R @ np.diag(np.asarray(inertia, float)) @ R.T
+    off = np.abs(I_t - np.diag(np.diag(I_t))).max()
+    if off > 1e-9 * max(1.0, float(np.abs(I_t).max())):
+        warnings.append("Sunrise: the tool's principal inertia axes are not aligned with "
+                        "the TCP frame; the diagonal in the TCP frame is written")
+    return [float(v) for v in np.diag(I_t)]
+
+
+def load_imports(load: Any) -> list[str]:
+    """The imports a ``program.Load`` (or None) needs."""
+    if load is None:
+        return []
+    out = ["import com.kuka.roboticsAPI.geometricModel.LoadData;"]
+    if any(v > 0 for v in load.inertia):
+        out += ["import com.kuka.roboticsAPI.geometricModel.math.MatrixTransformation;",
+                "import com.kuka.roboticsAPI.geometricModel.physics.Inertia;"]
+    return out
+
+
+def load_data_lines(load: Any) -> list[str]:
+    """``LoadData load = ...`` for a ``program.Load`` (mass kg, com mm, inertia kg m^2)."""
+    cx, cy, cz = load.com
+    if not any(v > 0 for v in load.inertia):
+        return ["        LoadData load = new LoadData();",
+                f"        load.setMass({fixed(load.mass, 4)});",
+                f"        load.setCenterOfMass({fixed(cx, 3)}, {fixed(cy, 3)}, {fixed(cz, 3)});"]
+    jx, jy, jz = load.inertia
+    return [f"        LoadData load = new LoadData({fixed(load.mass, 4)}, "
+            f"MatrixTransformation.ofTranslation({fixed(cx, 3)}, {fixed(cy, 3)}, "
+            f"{fixed(cz, 3)}), new Inertia({fixed(jx, 6)}, {fixed(jy, 6)}, {fixed(jz, 6)}));"]
+
+
 def tool_load_lines(cell: Cell, tool_name: str, warnings: list[str]
                     ) -> tuple[list[str], list[str], dict[str, Any]]:
     """(imports, initialize() lines creating ``tool``, report) for robot_access "lookup"."""
+    from postprocessors.program import Load
+
     ld = cell.tool.load
     if ld is None:
         warnings.append("Sunrise: the cell's tool has no load data: the tool is created "
@@ -39,29 +77,13 @@ def tool_load_lines(cell: Cell, tool_name: str, warnings: list[str]
     cx, cy, cz = m_to_mm(H_T_E[:3, :3] @ np.asarray(ld.com, float) + H_T_E[:3, 3]).tolist()
     rep: dict[str, Any] = {"source": "cell", "mass_kg": ld.mass,
                            "com_tcp_mm": [cx, cy, cz]}
-    imports = ["import com.kuka.roboticsAPI.geometricModel.LoadData;"]
-    if not any(v > 0 for v in ld.inertia):
-        lines = ["        LoadData load = new LoadData();",
-                 f"        load.setMass({fixed(ld.mass, 4)});",
-                 f"        load.setCenterOfMass({fixed(cx, 3)}, {fixed(cy, 3)}, {fixed(cz, 3)});"]
-    else:
-        # principal moments about axes parallel to the flange, turned into the TCP frame
-        R = H_T_E[:3, :3]
-        I_t = R @ np.diag(np.asarray(ld.inertia, float)) @ R.T
-        off = np.abs(I_t - np.diag(np.diag(I_t))).max()
-        if off > 1e-9 * max(1.0, float(np.abs(I_t).max())):
-            warnings.append("Sunrise: the tool's principal inertia axes are not aligned with "
-                            "the TCP frame; the diagonal in the TCP frame is written")
-        jx, jy, jz = np.diag(I_t).tolist()
-        rep["inertia_tcp_kgm2"] = [jx, jy, jz]
-        imports += ["import com.kuka.roboticsAPI.geometricModel.math.MatrixTransformation;",
-                    "import com.kuka.roboticsAPI.geometricModel.physics.Inertia;"]
-        lines = [f"        LoadData load = new LoadData({fixed(ld.mass, 4)}, "
-                 f"MatrixTransformation.ofTranslation({fixed(cx, 3)}, {fixed(cy, 3)}, "
-                 f"{fixed(cz, 3)}), new Inertia({fixed(jx, 6)}, {fixed(jy, 6)}, "
-                 f"{fixed(jz, 6)}));"]
-    lines.append(f"        tool = new Tool({_java_string(tool_name)}, load);")
-    return imports, lines, rep
+    inertia = (0.0, 0.0, 0.0)
+    if any(v > 0 for v in ld.inertia):
+        inertia = tuple(tcp_inertia(H_T_E, ld.inertia, warnings))  # type: ignore[assignment]
+        rep["inertia_tcp_kgm2"] = list(inertia)
+    load = Load(ld.mass, (cx, cy, cz), inertia)
+    lines = [*load_data_lines(load), f"        tool = new Tool({_java_string(tool_name)}, load);"]
+    return load_imports(load), lines, rep
 
 
 def injected_load_report(cell: Cell, warnings: list[str]) -> dict[str, Any]:

@@ -65,6 +65,11 @@ class PlanResult:
     failure: PlanFailure | None = None
     # External axis values per pose (N, m), SI (issue 26); None: no external axes moved.
     external: np.ndarray | None = None
+    # The plan contract (cellsvc.planning.verified): the path as planned when the check
+    # between the poses densified it (q has its rows; None: the input path), and the
+    # check's figures for reports. Not part of to_dict (the plan JSON is unchanged).
+    path: Any = None
+    verification: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         def arr(a: np.ndarray | None) -> Any:
@@ -84,5 +89,6 @@ class PlanResult:
             ],
             "report": self.report,
             "failure": None if self.failure is None else self.failure.to_dict(),
-            "external": arr(self.external),
+            # only with external axes: the plan JSON of other cells is unchanged
+            **({"external": arr(self.external)} if self.external is not None else {}),
         }

@@ -310,6 +310,9 @@ def _joint_path(plan_or_q: Any) -> tuple[np.ndarray, str]:
 def _job_from_setup(setup: Any, plan: Any, o: TimingOptions) -> _Job:
     """Resolve the inputs from the job's setup (nothing is rebuilt or re-coerced)."""
     q, qname = _joint_path(plan)
+    planned = getattr(plan, "path", None)  # densified by the plan contract
+    if planned is not None and len(setup.path) != len(q):
+        setup = setup.with_path(planned)
     kin = setup.kin
     home = setup.cell.home
     ext = getattr(plan, "external", None)
@@ -333,6 +336,11 @@ def _job_from_arguments(plan_or_q: Any, cell: Cell | None, path: ManufacturingPa
                         process: Any, options: dict[str, Any]) -> _Job:
     """The earlier call form: coerce the arguments, compile the cell's kinematics."""
     q, qname = _joint_path(plan_or_q)
+    # a plan the core densified between its poses (cellsvc.planning.verified) carries the
+    # path it was planned on: one pose per row of q
+    planned = getattr(plan_or_q, "path", None)
+    if planned is not None and (path is None or len(path) != len(q)):
+        path = planned
     o = TimingOptions.parse(options)
     kin = None
     if cell is not None:
