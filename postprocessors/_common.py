@@ -154,6 +154,10 @@ def controller_data(
             f"trajectory was timed for robot {traj.robot!r}, cell robot is {robot.name!r}")
 
     ext = options.external_joints
+    if ext is None and cell.external_axes:  # issue 26: the trajectory's last m columns
+        from postprocessors.external_axes import external_columns
+
+        ext = external_columns(cell, n - len(cell.external_axes))
     if ext is None:
         ext = list(range(max_robot_axes, n))
     try:

@@ -69,6 +69,7 @@ from postprocessors.controller_sim import (
     replay,
     required_advance,
 )
+from postprocessors.external_axes import check_external_motion, machine_data
 from postprocessors.options import KrlOptions, parse_options, split_context
 from postprocessors.program import (
     CartesianSpeed,
@@ -308,6 +309,7 @@ def build_krl(traj: TimedTrajectory, cell: Cell, name: str, opts: KrlOptions,
     ctrl = ctx["controller"]
     main, name_warnings = program_names(name)
     prov = provenance(traj, cell, opts)
+    check_external_motion(cell, opts.motion)
     data = controller_data(traj, cell, opts, ctx)
     data.report["warnings"].extend(name_warnings)
     thinned = build_program(data, cell, opts, speed_decimals=0, speed_min=1.0,
@@ -318,6 +320,8 @@ def build_krl(traj: TimedTrajectory, cell: Cell, name: str, opts: KrlOptions,
     # controller units: axis accelerations (the cell's limits override the robot's)
     a_model = np.asarray(cell.limits.a_max if cell.limits.a_max is not None
                          else data.robot.a_max, dtype=float)
+    if len(a_model) < len(data.perm):  # the external axes' own (issue 26)
+        a_model = np.concatenate([a_model, np.asarray(data.robot.a_max)[len(a_model):]])
     lin_m = data.linear[np.argsort(data.perm)]
     a_ctrl = np.where(lin_m, m_to_mm(a_model), rad_to_deg(a_model))[data.perm]
     built = _Built(data, thinned, Hs, a_ctrl)
@@ -434,6 +438,7 @@ def _header(prov: dict[str, str], built: _Built, cell: Cell, ctrl: Any, motion: 
             ("motion", f"{motion}  points: {len(prog.points)}  knots: {th['knots']}  "
                        f"max_joint_step: {th['max_joint_step']:.4g}  tolerance: "
                        f"{th['tolerance']:.4g}  min_move_s: {th['min_move_s']:.4g}"),
+            *machine_data(cell),
             ("planned duration s", f"{prog.planned_duration:.3f}  replay s: "
                                    f"{prog.replay_duration:.3f}  modules: 1"))
 

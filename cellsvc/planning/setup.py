@@ -134,15 +134,17 @@ def frame_chain(cell: Cell, robot: RobotModel) -> CellKinematics:
 class ControllerFrames:
     """What a post-processor needs to know of the robot and the cell's frames.
 
-    robot: the machine's robot model (its own limits: machine data, not ``cell.limits``).
-    kin: the frame chain, for TCP poses in the workpiece frame (Cartesian targets).
+    robot: the machine's robot model (its own limits: machine data, not ``cell.limits``);
+        with external axes the robot + axes view (A1..An, E1..Em; ``AugmentedRobot``).
+    kin: the frame chain, for TCP poses in the workpiece frame (Cartesian targets); with
+        external axes over [q, e] (``AugmentedKinematics``).
     tool_frame: $TOOL, the frame carried by the flange (H_E_T, or H_E_P for a stationary
         tool). base_frame: $BASE relative to the robot base (H_B_P, or H_B_T).
     ipo_mode: "#BASE" (tool on the flange) or "#TCP" (stationary tool, external TCP).
     """
 
-    robot: RobotModel
-    kin: CellKinematics
+    robot: Any  # RobotModel; with external axes an AugmentedRobot (A1..An, E1..Em)
+    kin: Any  # CellKinematics; with external axes an AugmentedKinematics over [q, e]
     tool_frame: np.ndarray
     base_frame: np.ndarray
     ipo_mode: Literal["#BASE", "#TCP"]
@@ -156,8 +158,17 @@ def controller_frames(cell: Cell, robot: RobotModel | None = None) -> Controller
 
 
 def _controller_frames(machine: RobotModel, k: CellKinematics) -> ControllerFrames:
+    robot: Any = machine
+    kin: Any = k
+    if k.ext.m:
+        # Issue 26: the controller's axes are A1..An then E1..Em (the external axes'
+        # controller units and signs), the TCP a function of all of them.
+        from cellsvc.kinematics.external import AugmentedRobot
+
+        robot = AugmentedRobot(machine, k.ext)
+        kin = k.augmented()
     return ControllerFrames(
-        robot=machine, kin=k, tool_frame=np.asarray(k.H_E_carried), base_frame=k.H_B_fixed,
+        robot=robot, kin=kin, tool_frame=np.asarray(k.H_E_carried), base_frame=k.H_B_fixed,
         ipo_mode="#BASE" if k.tool_on_flange else "#TCP")
 
 

@@ -1,0 +1,97 @@
+"""KRL programs with external axes (issue 26): E6AXIS targets carry E1 (track, mm) and E2
+(turntable, deg, controller sign -1), the header states the machine data assumed, the
+program model round-trips, the controller model replays the axes in time, and the motion
+between the written points (what SPTP does) holds the process bands."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from cellsvc.errors import InvalidInput
+from cellsvc.model import Cell, ManufacturingPath
+from cellsvc.planning.external import choose_axis_values, follow_schedule, plan_scheduled
+from cellsvc.planning.fidelity import verify_written_points
+from cellsvc.planning.setup import PlanningSetup
+from cellsvc.timing import TimingOptions, time_parametrize
+from postprocessors import build_model, emit, parse, parse_model, render_with_report
+from tests.planning.test_external_axes import TOOL, TRACK, _edge, _ring, _table, _trim_cell
+
+
+def _timed(st: PlanningSetup, E: np.ndarray) -> tuple[PlanningSetup, Any, Any]:
+    res = plan_scheduled(st, E)
+    assert res.ok, res.failure
+    st2 = st.with_axis_values(res.external)
+    return st2, res, time_parametrize(st2, res, TimingOptions())
+
+
+@pytest.fixture(scope="module")
+def track_job() -> tuple[PlanningSetup, Any, Any]:
+    path = ManufacturingPath.from_poses(_edge(n=201))
+    st = PlanningSetup.build(_trim_cell([TRACK]), path, "trimming")
+    E = choose_axis_values(st, "follow", offsets=[[0.0]]).schedule
+    return _timed(st, E)
+
+
+def test_track_program_carries_e1_in_mm_and_the_machine_data(track_job: Any) -> None:
+    st, res, traj = track_job
+    files, rep = render_with_report("kuka_krl", traj, cell=st.cell, controller=st.controller)
+    src = next(v for k, v in files.items() if k.endswith(".src"))
+    assert "; external axes: $EX_AX_NUM=1" in src and "; E1: track  linear mm" in src
+    assert "$ERSYSROOT" in src
+    pp = parse("kuka_krl", files)
+    assert pp.axes == ["A1", "A2", "A3", "A4", "A5", "A6", "E1"]
+    e1 = pp.points[:, 6]
+    # mm, in the trajectory's range (the track follows the 2.5 m edge)
+    assert np.isclose(e1.min(), 1000 * res.external.min(), atol=0.05)
+    assert np.isclose(e1.max(), 1000 * res.external.max(), atol=0.05)
+    # the controller model replays the points (E1 at its own v_max) in the planned time
+    c = rep["controller"]
+    assert 0.97 < c["duration_ratio"] < 1.03 and c["process_speed_ratio_max"] <= 1.02
+    # the written points moved joint-linearly (robot + track, the SPTP chord model) stay
+    # within the post's thinning tolerance (0.01 deg / mm chord in joint space, ~0.2 mm at
+    # the TCP; the same thinning gives mm on a robot-only 1 m edge): E1 is converted back
+    # with the controller's sign/offset, a wrong unit would be metres off.
+    robot = st.controller.robot
+    Q = robot.from_controller(pp.points)
+    fr = verify_written_points(st.kin.augmented(), st.path, st.process, Q)
+    worst = max(fr.max_abs["x"], fr.max_abs["y"], fr.max_abs["z"])
+    assert worst < 2.5e-4, fr.summary()
+    # the model round-trips through the text
+    prog = build_model("kuka_krl", traj, cell=st.cell, controller=st.controller)
+    assert parse_model("kuka_krl", emit(prog)) == prog
+
+
+def test_track_and_turntable_write_e1_and_e2_with_the_controller_sign() -> None:
+    cell = Cell(robot="kuka_kr8_r1620", tool=TOOL, external_axes=[TRACK, _table()])
+    path = ManufacturingPath.from_poses(_ring(n=121))
+    st = PlanningSetup.build(cell, path, "spraying")
+    E = follow_schedule(st, [0.0, np.pi], smooth=2)
+    E[:, 0] = np.linspace(-0.05, 0.05, len(E))
+    st2, res, traj = _timed(st, E)
+    files, rep = render_with_report("kuka_krl", traj, cell=cell, controller=st2.controller)
+    src = next(v for k, v in files.items() if k.endswith(".src"))
+    assert "; E2: table  rotary deg  sign -1" in src and "$ET1_NAME" in src
+    pp = parse("kuka_krl", files)
+    assert pp.axes[-2:] == ["E1", "E2"]
+    # E2 is minus the table angle in degrees; the table turns the part once round
+    assert np.isclose(pp.points[:, 7].max(), -np.degrees(res.external[:, 1].min()), atol=0.01)
+    assert np.ptp(pp.points[:, 7]) > 350.0
+    assert np.abs(pp.points[:, 6]).max() <= 50.0 + 0.01
+    assert rep["controller"]["process_speed_ratio_max"] <= 1.02
+
+
+def test_refusals_name_the_field(track_job: Any) -> None:
+    st, _, traj = track_job
+    with pytest.raises(InvalidInput) as e:
+        render_with_report("kuka_krl", traj, cell=st.cell, controller=st.controller,
+                           motion="slin")
+    assert e.value.field == "options.motion"
+    with pytest.raises(InvalidInput):
+        render_with_report("kuka_sunrise", traj, cell=st.cell, controller=st.controller)
+    gap = _trim_cell([{**TRACK, "controller_name": "E2"}])
+    with pytest.raises(InvalidInput) as e:
+        render_with_report("kuka_krl", traj, cell=gap, controller=st.controller)
+    assert e.value.field == "cell.external_axes[0].controller_name"
