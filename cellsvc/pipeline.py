@@ -316,9 +316,16 @@ def _plan_stage(run: _Run) -> None:
     assert path is not None
     run.say(0.15, f"planning {len(path)} poses ({spec.planner})")
     t1 = time.perf_counter()
-    run.options = parse_planner_options(spec.planner, spec.planner_options)
+    popts = dict(spec.planner_options)
+    axes_opts = popts.pop("external_axes", None)
     run.setup = PlanningSetup.build(spec.cell, path, run.process, seed=spec.seed)
-    run.res = res = plan(run.setup, run.options)
+    if axes_opts is not None:  # issue 26: the fast planner chooses the axis values
+        run.options, res = _plan_external(run.setup, spec, popts, axes_opts)
+        run.setup = run.setup.with_axis_values(res.external)
+        run.res = res
+    else:
+        run.options = parse_planner_options(spec.planner, popts)
+        run.res = res = plan(run.setup, run.options)
     run.timings["plan_s"] = time.perf_counter() - t1
     n_input = len(path)
     if res.path is not None:
@@ -339,6 +346,32 @@ def _plan_stage(run: _Run) -> None:
         run.summary["job_id"] = run.job_id
     if res.verification:
         run.summary["fidelity"] = {"plan": dict(res.verification)}
+
+
+def _plan_external(setup: Any, spec: PipelineSpec, popts: dict[str, Any], axes: Any
+                   ) -> tuple[Any, Any]:
+    """``planner_options.external_axes`` = {"mode": "follow" | "fixed", "ext_step": ...,
+    "offsets": ...}: :func:`cellsvc.planning.external.choose_axis_values` with the fast
+    planner's options (the other planner options)."""
+    from cellsvc.planning.external import choose_axis_values
+    from cellsvc.planning.options import FastOptions
+
+    f = "planner_options.external_axes"
+    if not spec.cell.external_axes:
+        raise InvalidInput(f"{f}: the cell has no external axes", field=f)
+    if spec.planner not in ("fast", "auto"):
+        raise InvalidInput(f"{f}: external axes are planned by the fast planner (planner "
+                           f"'fast' or 'auto'), not {spec.planner!r}", field="planner")
+    if not isinstance(axes, dict) or set(axes) - {"mode", "ext_step", "offsets"}:
+        raise InvalidInput(f"{f} must be an object with mode, ext_step, offsets", field=f)
+    mode = axes.get("mode", "follow")
+    if mode not in ("follow", "fixed"):
+        raise InvalidInput(f"{f}.mode must be 'follow' or 'fixed'", field=f"{f}.mode")
+    opts = FastOptions.parse(popts)
+    choice = choose_axis_values(setup, mode, ext_step=axes.get("ext_step"), options=opts,
+                                offsets=axes.get("offsets"))
+    choice.plan.report["axis_choice"] = choice.report()
+    return opts, choice.plan
 
 
 def _time_stage(run: _Run) -> None:
@@ -375,7 +408,7 @@ def _post_stage(run: _Run) -> None:
 
     spec, traj, summary = run.spec, run.traj, run.summary
     summary["cycle_time_s"] = round(traj.duration, 3)
-    for k in ("speed_not_held", "utilisation"):
+    for k in ("speed_not_held", "utilisation", "external_axes"):
         if k in traj.report:
             summary[k] = traj.report[k]
     if "torque" in traj.report:  # issue 27: RNEA-verified torque use per joint

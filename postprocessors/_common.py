@@ -126,6 +126,16 @@ def tcp_kinematics(data: ControllerData, cell: Cell) -> Any:
     return data.controller.kin
 
 
+def held_external_axes(traj: TimedTrajectory, e: FloatArray) -> TimedTrajectory:
+    """``traj`` with the external axes standing at ``e`` (m,) appended as joints."""
+    from dataclasses import replace
+
+    M = len(traj.t)
+    z = np.zeros((M, len(e)))
+    return replace(traj, q=np.hstack([traj.q, np.tile(e, (M, 1))]),
+                   qd=np.hstack([traj.qd, z]), qdd=np.hstack([traj.qdd, z]))
+
+
 def controller_data(
     traj: TimedTrajectory,
     cell: Cell,
@@ -143,6 +153,10 @@ def controller_data(
         raise InvalidInput("cell must be a cellsvc.model.Cell", field="cell")
     robot, ctl = _controller(cell, ctx)
     n = int(robot.dof)
+    m_ext = len(cell.external_axes)
+    if m_ext and traj.dof == n - m_ext:
+        # issue 26: a plan without axis values holds the external axes at their reference
+        traj = held_external_axes(traj, np.asarray(ctl.kin.base.e_ref, dtype=float))
     if traj.dof != n:
         raise InvalidInput(
             f"trajectory has {traj.dof} joints, robot {robot.name} has {n}", field="traj.q")

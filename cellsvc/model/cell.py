@@ -11,10 +11,10 @@ The process is executed when H_P_T = H_P_M (up to the process tolerances).
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
 
 from cellsvc.errors import InvalidInput
 from cellsvc.model._types import Transform, Vector
@@ -314,6 +314,15 @@ class Cell(BaseModel):
                                    f"{self.robot_name} has {dof} axes (A1..A{dof}, rad)",
                                    field=name)
         return self
+
+    @model_serializer(mode="wrap")
+    def _drop_empty_axes(self, handler: Any) -> Any:
+        """A cell without external axes serialises as before issue 26 (its JSON, and so
+        every hash of it -- plan hash, snapshots -- unchanged)."""
+        out = handler(self)
+        if isinstance(out, dict) and not self.external_axes:
+            out.pop("external_axes", None)
+        return out
 
     @property
     def robot_name(self) -> str:

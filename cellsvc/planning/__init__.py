@@ -111,6 +111,18 @@ def verified(setup: PlanningSetup, res: PlanResult) -> PlanResult:
         return res
     from cellsvc.planning import fidelity
 
+    if res.external is not None:
+        # Issue 26: robot + external axes, joint-linear together; checked, not densified
+        # (densifying does not move the external axes yet).
+        rep = fidelity.verify_plan(setup.kin.augmented(), setup.path, setup.process,
+                                   np.hstack([res.q, res.external]))
+        res.verification = {"before_repair": rep.summary(), **rep.summary()}
+        res.report["fidelity"] = rep.to_dict()
+        if not rep.ok:
+            res.ok = False
+            res.failure = rep.failure()
+        return res
+
     res, path, figures = fidelity.check_plan(setup, setup.path, setup.process, res)
     res.verification = figures
     res.path = path if path is not setup.path else None

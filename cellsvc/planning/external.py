@@ -157,6 +157,7 @@ def plan_scheduled(setup: PlanningSetup, schedule: Any,
                    options: FastOptions | None = None) -> PlanResult:
     """The fast planner with the external axes on ``schedule`` (N, m); the result carries
     the schedule (``external``) and the axis motion in its report."""
+    from cellsvc.planning import verified
     from cellsvc.planning.fast import plan_fast_setup
 
     st = setup.with_axis_values(schedule)
@@ -175,7 +176,8 @@ def plan_scheduled(setup: PlanningSetup, schedule: Any,
         "tool_spin_used_rad": (float(np.abs(res.deviations[:, 5]).max())
                                if res.deviations is not None and len(res.deviations) else None),
     }
-    return res
+    # the plan contract: robot + axes checked in task space between the poses
+    return verified(st, res)
 
 
 @dataclass
@@ -303,7 +305,13 @@ def _choose_follow(setup: PlanningSetup, offsets: Any, o: FastOptions, quick: Fa
         mesh = np.meshgrid(*cols, indexing="ij")
         cand = np.stack([g.reshape(-1) for g in mesh], axis=1)
     else:
-        cand = np.asarray(offsets, dtype=float).reshape(-1, ch.m)
+        try:
+            cand = np.asarray(offsets, dtype=float).reshape(-1, ch.m)
+        except (TypeError, ValueError):
+            raise InvalidInput(f"offsets must be rows of {ch.m} numbers (m / rad)",
+                               field="offsets") from None
+        if not 0 < len(cand) <= 64 or not np.all(np.isfinite(cand)):
+            raise InvalidInput("offsets: 1 to 64 rows of finite numbers", field="offsets")
     rows: list[dict[str, Any]] = []
     best: tuple[float, np.ndarray] | None = None
     for off in cand:

@@ -196,7 +196,10 @@ def plan_fast_setup(setup: PlanningSetup, options: FastOptions | None = None) ->
         starts=starts,
         report=report,
         failure=failure,
-        external=np.array(st.axis_path) if st.ext.m and q is not None else None,
+        # scheduled external axes ride with the plan; without a schedule they stand at
+        # their reference values (posts write those)
+        external=(np.array(st.axis_values) if st.axis_values is not None and q is not None
+                  else None),
     )
 
 

@@ -157,7 +157,8 @@ def _kinematics(x: Any) -> Any:
     if isinstance(x, CellKinematics) or hasattr(x, "tcp_in_workpiece_batch"):
         return x  # a frame chain (also the robot + external axes view, issue 26)
     if isinstance(x, PlanningSetup):
-        return x.kin
+        # an external-axis schedule: the joints are [q, e] (issue 26)
+        return x.kin.augmented() if x.axis_values is not None else x.kin
     return cell_kinematics(x)[0]
 
 
@@ -604,6 +605,8 @@ def check_trajectory(cell: Any, path: ManufacturingPath, process: ProcessSpec | 
     rep = verify_trajectory(ck, path, process, traj, position_tol=position_tol,
                             angle_tol=angle_tol)
     out: dict[str, Any] = {}
+    if getattr(res, "external", None) is not None:
+        retime = None  # issue 26: densifying does not move the external axes (yet)
     if not rep.ok and retime is not None and res is not None:
         out["before_repair"] = rep.summary()
         inserted = 0

@@ -81,7 +81,9 @@ def figures(plan: PlanResult, traj: TimedTrajectory | None, *, path: Manufacturi
             out.append(("Joints normalised to their limits (3.66), per pose",
                         plots.joints_normalised(q, q_min, q_max, path=path),
                         "Every joint scaled to its range: −1 and +1 are the joint limits."))
-        m = joint_margin(q, q_min, q_max)
+        ext = getattr(plan, "external", None)  # issue 26: the axes' own margins too
+        qe = np.hstack([q, ext]) if ext is not None and q.shape[1] < len(q_min) else q
+        m = joint_margin(qe, q_min[:qe.shape[1]], q_max[:qe.shape[1]])
         out.append(("Joint margin per pose", plots.joint_margin_plot(m, path),
                     "Margin = 1 − max |normalised joint| (the same definition as in the "
                     "summary and the plan JSON)."))
@@ -164,6 +166,10 @@ def build_report(
         process = process if process is not None else setup.process
         q_min = q_min if q_min is not None else setup.q_min
         q_max = q_max if q_max is not None else setup.q_max
+        m = setup.ext.m
+        if m and traj is not None and traj.dof == len(q_min) + m:  # issue 26: [q, e]
+            q_min = np.concatenate([q_min, setup.ext.lo])
+            q_max = np.concatenate([q_max, setup.ext.hi])
     if scene is None and setup is not None:
         scene = scene_data(setup, plan, traj, mesh, title=title)
     elif scene is None and cell is not None and path is not None:

@@ -162,6 +162,21 @@ def _tcp_world(ck: Any, Q: np.ndarray) -> np.ndarray:
     return np.repeat(ck.H_W_T[None, :3, 3], len(Q), axis=0)
 
 
+def _external_samples(ck: Any, ts: np.ndarray, QE: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Robot joints, external axis values, TCP speed relative to the part (differences of
+    H_P_T along [q, e]) and TCP in W, for samples of a robot + external axes trajectory."""
+    n = ck.robot.dof
+    H_P_T = ck.tcp_in_workpiece_augmented(QE)
+    p = H_P_T[:, :3, 3]
+    dt = np.maximum(np.gradient(ts), 1e-12) if len(ts) > 1 else np.ones(1)
+    v = np.linalg.norm(np.gradient(p, axis=0), axis=1) / dt if len(ts) > 1 else np.zeros(1)
+    E = QE[:, n:]
+    world = (ck.ext.H_W_P(E) @ H_P_T)[:, :3, 3] if ck.tool_on_flange else \
+        np.repeat(ck.H_W_T[None, :3, 3], len(QE), axis=0)
+    return QE[:, :n], E, v, world
+
+
 def scene_data(setup: Any, plan: Any = None, traj: Any = None, mesh: Any = None, *,
                max_samples: int = MAX_SAMPLES, title: str = "") -> dict[str, Any]:
     """Everything the viewer draws and plays, as a JSON-ready dict (SI units).
@@ -213,9 +228,15 @@ def scene_data(setup: Any, plan: Any = None, traj: Any = None, mesh: Any = None,
         n = min(max_samples, max(len(traj.t), 2))
         ts = np.linspace(traj.t[0], traj.t[-1], n)
         q, qd, _ = traj.evaluate(ts)
-        # TCP speed from the Jacobian of the TCP relative to the part: what the process sees
-        v = np.array([np.linalg.norm(ck.jacobian_tcp(a)[:3] @ b) for a, b in zip(q, qd,
-                                                                                 strict=True)])
+        ext = None
+        if q.shape[1] > robot.dof:  # issue 26: [q, e]; the viewer animates the robot joints
+            q, ext, v, tcp_w = _external_samples(ck, ts, q)
+        else:
+            # TCP speed from the Jacobian of the TCP relative to the part: what the process
+            # sees
+            v = np.array([np.linalg.norm(ck.jacobian_tcp(a)[:3] @ b)
+                          for a, b in zip(q, qd, strict=True)])
+            tcp_w = _tcp_world(ck, q)
         knot_kind = np.empty(len(traj.t), dtype=object)
         knot_kind[:] = "air"
         for s in traj.segments:
@@ -226,11 +247,19 @@ def scene_data(setup: Any, plan: Any = None, traj: Any = None, mesh: Any = None,
         scene["trajectory"] = {
             "t": _r(ts, 5), "q": _r(q, 6), "tcp_speed": _r(v, 5),
             "process": [1 if x == "process" else 0 for x in kinds],
-            "tcp_world": _r(_tcp_world(ck, q), 5), "duration": float(traj.duration),
+            "tcp_world": _r(tcp_w, 5), "duration": float(traj.duration),
             "segments": [{"kind": s.kind, "t0": float(traj.t[s.start]),
                           "t1": float(traj.t[min(s.stop, len(traj.t) - 1)]), "name": s.name}
                          for s in traj.segments],
         }
+        if ext is not None:
+            # the axis values and the robot base in W per sample (carriage / table drawing
+            # is not in the viewer yet)
+            scene["trajectory"]["external"] = _r(ext, 6)
+            scene["trajectory"]["base_world"] = _r(ck.ext.H_W_B(ext), 5)
+            scene["external_axes"] = [{"name": a.name, "type": a.type, "carries": a.carries,
+                                       "controller_name": a.controller_name}
+                                      for a in ck.ext.axes]
     else:
         q_show = home
         if plan is not None and np.size(plan.q):
