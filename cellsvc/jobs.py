@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
-from cellsvc.errors import Infeasible
+from cellsvc.errors import Infeasible, InvalidInput
 from cellsvc.model import Cell, ManufacturingPath, ProcessSpec
 from cellsvc.model._types import Transform
 from cellsvc.naming import safe_name
@@ -160,8 +160,18 @@ PIPELINE_RESOURCES = {"cell": "cell", "workpiece": "workpiece", "path": "path"}
 PipelinePayload = submission_model(PipelineJob, PIPELINE_RESOURCES)
 
 
+def _pipeline_validate(payload: dict[str, Any], roles: set[str]) -> None:
+    """Issue 26: an inline cell with external axes and a Sunrise target is refused at
+    submission (a cell given as a resource is checked when the job runs)."""
+    cell, targets = payload.get("cell"), payload.get("targets") or []
+    if isinstance(cell, dict) and cell.get("external_axes") and "kuka_sunrise" in targets:
+        raise InvalidInput("payload.targets: kuka_sunrise cannot command external axes; the "
+                           "cell has external_axes; use kuka_krl", field="payload.targets")
+
+
 @register("pipeline", payload=PipelinePayload, max_attempts=2,
-          resource_fields=PIPELINE_RESOURCES, full_model=PipelineJob)
+          resource_fields=PIPELINE_RESOURCES, full_model=PipelineJob,
+          validate=_pipeline_validate)
 def pipeline_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict[str, Any]:
     from cellsvc.pipeline import content_type, run_pipeline
 

@@ -26,3 +26,22 @@ def test_bad_axis_definition_is_422_naming_the_field(api: Api, over: dict[str, A
     assert p["field"] == field, p
     ok = {"name": "c", "robot": "kuka_kr8_r1620", "external_axes": [TRACK]}
     assert c.post("/v1/cells", json={"name": "c2", "body": ok}, headers=h).status_code == 201
+
+
+def test_sunrise_target_with_external_axes_is_422_at_submission(sqlite_url: str) -> None:
+    from tests.service.test_api import _make
+
+    gen = _make(sqlite_url, load_app_handlers=True)
+    a = next(gen)
+    try:
+        cell = {"name": "c1", "robot": "kuka_kr8_r1620", "external_axes": [TRACK]}
+        body = {"type": "pipeline", "payload": {
+            "cell": cell, "pattern": {"generate": "star"}, "workpiece": {"generate": "blob"},
+            "targets": ["kuka_sunrise"]}}
+        p = _problem(a.client.post("/v1/jobs", json=body, headers=a.admin), 422)
+        assert p["field"] == "payload.targets" and "external axes" in p["detail"]
+        body["payload"]["targets"] = ["kuka_krl"]
+        r = a.client.post("/v1/jobs", json=body, headers=a.admin)
+        assert r.status_code in (200, 201, 202), r.text
+    finally:
+        gen.close()
