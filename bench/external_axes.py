@@ -2,14 +2,16 @@
 """Bench of issue 26: the fast planner with external axes vs without, 1,024-pose paths.
 
 1. none: a 1.0 m trim edge a KR8 R1620 reaches from a fixed base (1,024 poses), the fast
-   planner (IK of every pose, Algorithm 1, layered graph).
+   planner (IK of every pose, Algorithm 1, layered graph) with the plan contract (task-space
+   check between the poses), as ``plan_scheduled`` runs it.
 2. track (1 axis): a 2.5 m edge with the robot on a 3 m track following the TCP
    (``follow_schedule``), same planner through ``plan_scheduled``.
 3. track + table (2 axes): a ring around a cylinder on a turntable (disc collision body,
    collision checked per axis value) with the robot on the track (profile schedule).
 4. Track feasibility map: ``choose_axis_values(mode="fixed")`` on one 0.8 m segment over
    31 track positions (0.1 m grid) -- one fast plan per position.
-5. Timing (TOPPRA + Ruckig) over 6 vs 7 joints (robot alone vs robot + track).
+5. Timing (TOPPRA + Ruckig) over 6 vs 7 joints: the 1.0 m edge (robot alone) vs the 2.5 m
+   edge (robot + track) -- different paths, so only indicative.
 Medians of ``--repeats`` runs (default 5; ``--quick`` 2). Last line: JSON figures.
 
 Run: .venv/bin/python bench/external_axes.py [--quick] [--repeats N]
@@ -33,13 +35,14 @@ from typing import Any
 import numpy as np
 
 from cellsvc.model import Cell, ManufacturingPath, Segment, Tool
+from cellsvc.planning import plan
 from cellsvc.planning.external import (
     choose_axis_values,
     follow_schedule,
     plan_scheduled,
     profile_schedule,
 )
-from cellsvc.planning.fast import plan_fast_setup
+from cellsvc.planning.options import FastOptions
 from cellsvc.planning.setup import PlanningSetup
 from cellsvc.timing import TimingOptions, time_parametrize
 from cellsvc.transforms import make_transform
@@ -103,8 +106,9 @@ def main() -> None:
     base = make_transform(None, [0.0, -0.9, 0.0])
     st0 = PlanningSetup.build(Cell(robot="kuka_kr8_r1620", tool=TOOL, base=base),
                               ManufacturingPath.from_poses(edge(1.0, N)))
-    plan_fast_setup(st0)  # warm up (numba, pinocchio)
-    t_none, r0 = median_ms(lambda: plan_fast_setup(st0), rep)
+    plan(st0, FastOptions())  # warm up (numba, pinocchio)
+    # plan() = the fast stage + the plan contract, as plan_scheduled does it
+    t_none, r0 = median_ms(lambda: plan(st0, FastOptions()), rep)
     print(f"none: {t_none:.1f} ms ok={r0.ok}")
 
     cell1 = Cell(robot="kuka_kr8_r1620", tool=TOOL, base=make_transform(None, [0, -1.2, 0]),

@@ -11,10 +11,10 @@ The process is executed when H_P_T = H_P_M (up to the process tolerances).
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from cellsvc.errors import InvalidInput
 from cellsvc.files import check_local_file
@@ -274,7 +274,10 @@ class Cell(BaseModel):
     home: Vector | None = Field(default=None, description="home configuration, rad")
     base_controller_index: int | None = Field(default=None, ge=1, le=32)
     # Issue 26: linear tracks under the robot, rotary tables under the part (ordered).
-    external_axes: list[ExternalAxis] = Field(default_factory=list, max_length=6)
+    # A cell without external axes serialises as before issue 26 (its JSON, and so every
+    # hash of it -- plan hash, snapshots -- unchanged).
+    external_axes: list[ExternalAxis] = Field(default_factory=list, max_length=6,
+                                              exclude_if=lambda v: not v)
 
     @model_validator(mode="after")
     def _robot_and_vectors(self) -> Cell:
@@ -328,15 +331,6 @@ class Cell(BaseModel):
                                    f"{self.robot_name} has {dof} axes (A1..A{dof}, rad)",
                                    field=name)
         return self
-
-    @model_serializer(mode="wrap")
-    def _drop_empty_axes(self, handler: Any) -> Any:
-        """A cell without external axes serialises as before issue 26 (its JSON, and so
-        every hash of it -- plan hash, snapshots -- unchanged)."""
-        out = handler(self)
-        if isinstance(out, dict) and not self.external_axes:
-            out.pop("external_axes", None)
-        return out
 
     @property
     def robot_name(self) -> str:
