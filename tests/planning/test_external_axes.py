@@ -258,3 +258,23 @@ def test_carriage_collision_is_found_along_the_track() -> None:
     # the same path with the carriage stopping short of the post is collision free
     free = plan_scheduled(st, np.minimum(E, 1.0))
     assert free.failure is None or free.failure.reason != "collision"
+
+
+def test_two_axis_grid_search_places_track_and_table() -> None:
+    # a quarter ring on the far side of the part: the 2-D search (track x table) finds a
+    # track position and a table angle that bring it to the robot
+    ring = _ring(n=241)
+    arc = np.concatenate([ring[220:240], ring[0:21]])  # azimuth -30..30 deg: the far side
+    cell = Cell(robot=ROBOT, tool=TOOL, external_axes=[TRACK, _table()])
+    st = PlanningSetup.build(cell, ManufacturingPath.from_poses(arc), "spraying")
+    assert not plan_fast_setup(st).ok  # axes at their reference: out of reach
+    choice = choose_axis_values(st, "fixed", ext_step=[0.5, np.pi / 2])
+    rows = choice.candidates[0]
+    assert len(rows) == 7 * 9
+    assert any(r["feasible"] for r in rows) and not all(r["feasible"] for r in rows)
+    assert choice.plan.ok, choice.plan.failure
+    best = choice.values[0]
+    assert best is not None
+    won = max(r["min_joint_margin"] for r in rows if r["feasible"])
+    assert np.isclose(choice.plan.report["min_joint_margin"], won)
+    assert np.all(choice.schedule == best)  # held during the (only) segment
