@@ -226,8 +226,7 @@ class PlanningSetup:
         if got is None:
             ck = CellKinematics(self.cell, robot=self.robot.with_limits(q_min=lo, q_max=hi))
             got = PlanningSetup(self.cell, self.path, self.process, ck, self.machine,
-                                self.q_dist, self.seed, (q_min, q_max), self.axis_values,
-                                _worlds=self._worlds)
+                                self.q_dist, self.seed, (q_min, q_max), self.axis_values)
             self._derived[key] = got
         return got
 
