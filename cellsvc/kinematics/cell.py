@@ -90,6 +90,14 @@ class CellKinematics:
             return L @ M @ self._right
         return L @ inv(M) @ self._right
 
+    def flange_targets_grouped(self, H_P_M: FloatArray, E: ArrayLike) -> FloatArray:
+        """H_B_E for (K, S, 4, 4) targets, group k with the external axes at E[k] (the
+        graph planner's rungs of one pose); products of validated transforms."""
+        L = self.left_at(E)[:, None]
+        if self.tool_on_flange:
+            return L @ H_P_M @ self._right
+        return L @ inv(H_P_M) @ self._right
+
     def tcp_in_workpiece_at(self, Q: ArrayLike, E: ArrayLike) -> FloatArray:
         """H_P_T for robot joints Q (K, n) and external axes E (K, m): (K, 4, 4)."""
         H_B_E = self.robot.fk_batch(np.asarray(Q, dtype=float))

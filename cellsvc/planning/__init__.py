@@ -140,15 +140,16 @@ def _run_stage(setup: PlanningSetup, options: PlannerOptions) -> PlanResult:
         from cellsvc.planning.fast import plan_fast_setup
 
         return plan_fast_setup(setup, options)
-    if setup.axis_values is not None:
-        # Issue 26: only the fast planner follows an external-axis schedule so far.
-        raise InvalidInput("an external-axis schedule (axis_values) is planned by the fast "
-                           "planner only; the graph and optimal planners hold the axes at "
-                           "their reference values", field="planner")
     if isinstance(options, GraphOptions):
         from cellsvc.planning.graph import plan_graph_setup
 
         return plan_graph_setup(setup, options)
+    if setup.axis_values is not None:
+        # Issue 26: the fast and graph planners follow an external-axis schedule; the
+        # optimisation planner does not yet.
+        raise InvalidInput("an external-axis schedule (axis_values) is planned by the fast "
+                           "or graph planner; the optimal planner holds the axes at their "
+                           "reference values", field="planner")
     if isinstance(options, OptimalOptions):
         from cellsvc.planning.optimal import plan_optimal_setup
 

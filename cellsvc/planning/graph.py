@@ -169,7 +169,7 @@ def _ordered_map(fn: Any, items: list[Any], threads: int) -> Any:
 
 def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any],
                   lo: np.ndarray, hi: np.ndarray, samples: Any = None,
-                  threads: int = 1) -> dict[str, Any]:
+                  threads: int = 1, axis_values: np.ndarray | None = None) -> dict[str, Any]:
     """Flat node arrays of all rungs, within the joint limits, sorted by pose (``threads``:
     IK chunks solved concurrently, the same arrays).
 
@@ -208,11 +208,15 @@ def _ladder_nodes(ck: Any, path: Any, process: ProcessSpec, opts: dict[str, Any]
         chunk_poses = max(1, _TARGET_CHUNK // S)
 
         def solve(kc: np.ndarray, Hd: np.ndarray = Hd) -> tuple[np.ndarray, np.ndarray, int]:
-            targets = (poses[kc][:, None] @ Hd[None]).reshape(-1, 4, 4)
+            grouped = poses[kc][:, None] @ Hd[None]
             # Products of validated poses and rotations: no re-validation of 10^5 targets;
-            # one flat solution array (no array per target).
-            flat, lens = robot.ik_batch_flat(ck.flange_targets(targets, check=False),
-                                             psi_step=opts["psi_step"], q_dist=fd, check=False)
+            # one flat solution array (no array per target). An external-axis schedule
+            # (issue 26): every rung of pose k at that pose's axis values.
+            F = (ck.flange_targets(grouped.reshape(-1, 4, 4), check=False)
+                 if axis_values is None else
+                 ck.flange_targets_grouped(grouped, axis_values[kc]).reshape(-1, 4, 4))
+            flat, lens = robot.ik_batch_flat(F, psi_step=opts["psi_step"], q_dist=fd,
+                                             check=False)
             # within the limits, with the target of each row (compiled: on this thread)
             q_in, tid = limit_filter(np.ascontiguousarray(flat, dtype=float),
                                      np.asarray(lens, dtype=np.int64), lo_c, hi_c)
@@ -511,14 +515,22 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
     opts = _options(o, bool(getattr(robot, "redundancy", 0)), setup.q_dist)
     N = len(st.poses)
     checker = st.collision_checker(opts["collision"])
+    node_checker = checker
+    if checker is not None and st.axis_values is not None:
+        # Issue 26: the world moves with the axes; the result is checked in the world of
+        # each pose's axis values, the ladder's nodes are not pruned.
+        from cellsvc.planning.external_collision import ScheduledCollision
+
+        checker, node_checker = ScheduledCollision(st), None
 
     compiled = opts["engine"] == "compiled"
     nodes = _ladder_nodes(ck, st.path, process, opts, lo, hi,
                           samples=lambda seg: st.deviation_samples(seg, opts, sample_deviations),
-                          threads=_bound_threads(opts["threads"]) if compiled else 1)
+                          threads=_bound_threads(opts["threads"]) if compiled else 1,
+                          axis_values=st.axis_values)
     t_ik = time.perf_counter() - t0
     Qn, pose_n, samp, pen, n_exact = _prune_colliding(
-        nodes, checker, robot, process, compiled,
+        nodes, node_checker, robot, process, compiled,
         _bound_threads(opts["threads"]) if compiled else 1)
     t_nodes = time.perf_counter() - t0
     counts = np.bincount(pose_n, minlength=N)
@@ -588,7 +600,8 @@ def plan_graph_setup(setup: PlanningSetup, options: GraphOptions | None = None) 
                    "max_abs_deviation": np.abs(dev).max(axis=0).tolist()})
     report["timings"]["total_s"] = time.perf_counter() - t0
     return PlanResult(ok=failure is None, planner="graph", q=q, deviations=dev,
-                      clearance=clearance, obstacle_names=names, report=report, failure=failure)
+                      clearance=clearance, obstacle_names=names, report=report, failure=failure,
+                      external=None if st.axis_values is None else np.array(st.axis_values))
 
 
 def _prune_colliding(nodes: dict[str, Any], checker: Any, robot: Any, process: ProcessSpec,

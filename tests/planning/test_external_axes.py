@@ -203,11 +203,29 @@ def test_schedules_are_checked() -> None:
         fixed_schedule(st, [None])
     assert e.value.field == "per_segment"
     from cellsvc.planning import plan
-    from cellsvc.planning.options import GraphOptions
+    from cellsvc.planning.options import OptimalOptions
 
     with pytest.raises(InvalidInput) as e:
-        plan(st.with_axis_values(E), GraphOptions())
+        plan(st.with_axis_values(E), OptimalOptions())
     assert e.value.field == "planner"
+
+
+def test_graph_planner_follows_the_schedule() -> None:
+    from cellsvc.planning import plan
+    from cellsvc.planning.options import GraphOptions
+
+    path = ManufacturingPath.from_poses(_edge(n=121))
+    st = PlanningSetup.build(_trim_cell([TRACK]), path, "trimming")
+    E = follow_schedule(st, [0.0], smooth=2)
+    res = plan(st.with_axis_values(E), GraphOptions())
+    assert res.ok, res.failure
+    assert res.planner == "graph" and np.array_equal(res.external, E)
+    assert res.verification["ok"]  # robot + track between the poses (the plan contract)
+    # the rungs were solved at each pose's track value: FK of (q, e) is the pose x deviation
+    from cellsvc.planning.graph import deviation_transforms
+
+    H = st.kin.tcp_in_workpiece_at(res.q, E)
+    assert np.allclose(H, st.poses @ deviation_transforms(res.deviations), atol=1e-6)
 
 
 # ----------------------------------------------------------------------------- table
