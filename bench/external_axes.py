@@ -10,7 +10,9 @@
    collision checked per axis value) with the robot on the track (profile schedule).
 4. Track feasibility map: ``choose_axis_values(mode="fixed")`` on one 0.8 m segment over
    31 track positions (0.1 m grid) -- one fast plan per position.
-5. Timing (TOPPRA + Ruckig) over 6 vs 7 joints: the 1.0 m edge (robot alone) vs the 2.5 m
+5. The graph planner on the same three paths (trimming bands on the edges, the spraying
+   process on the ring), the axes on the same schedules.
+6. Timing (TOPPRA + Ruckig) over 6 vs 7 joints: the 1.0 m edge (robot alone) vs the 2.5 m
    edge (robot + track) -- different paths, so only indicative.
 Medians of ``--repeats`` runs (default 5; ``--quick`` 2). Last line: JSON figures.
 
@@ -42,7 +44,7 @@ from cellsvc.planning.external import (
     plan_scheduled,
     profile_schedule,
 )
-from cellsvc.planning.options import FastOptions
+from cellsvc.planning.options import FastOptions, GraphOptions
 from cellsvc.planning.setup import PlanningSetup
 from cellsvc.timing import TimingOptions, time_parametrize
 from cellsvc.transforms import make_transform
@@ -135,6 +137,19 @@ def main() -> None:
     feas = sum(c["feasible"] for c in ch.candidates[0])
     print(f"track map: {t_map:.1f} ms, {len(ch.candidates[0])} positions, {feas} feasible")
 
+    # graph planner on the same paths (trimming / spraying bands), axes on the schedules
+    g_rep = max(1, rep // 2)
+    gt = {}
+    for key, s_, E_ in (("none", st0.with_path(st0.path), None), ("track", st1, E1),
+                        ("track_table", st2, E2)):
+        s2 = s_ if E_ is None else s_.with_axis_values(E_)
+        if key != "track_table":  # the edges: trimming bands
+            s2 = PlanningSetup.build(s_.cell, s_.path, "trimming")
+            s2 = s2 if E_ is None else s2.with_axis_values(E_)
+        t_g, rg = median_ms(lambda s2=s2: plan(s2, GraphOptions()), g_rep)
+        gt[key] = (t_g, bool(rg.ok))
+        print(f"graph {key}: {t_g:.0f} ms ok={rg.ok}")
+
     t_tim6, _ = median_ms(lambda: time_parametrize(st0, r0, TimingOptions()), rep)
     st1s = st1.with_axis_values(E1)
     t_tim7, tr = median_ms(lambda: time_parametrize(st1s, r1, TimingOptions()), rep)
@@ -146,6 +161,10 @@ def main() -> None:
         "fast_track_1024_ms_median": round(t_one, 1),
         "fast_track_table_1024_collision_ms_median": round(t_two, 1),
         "track_map_31_positions_256_poses_ms_median": round(t_map, 1),
+        "graph_none_1024_ms_median": round(gt["none"][0], 1),
+        "graph_track_1024_ms_median": round(gt["track"][0], 1),
+        "graph_track_table_1024_collision_ms_median": round(gt["track_table"][0], 1),
+        "ok_graph": [gt[k][1] for k in ("none", "track", "track_table")],
         "timing_6_joints_ms_median": round(t_tim6, 1),
         "timing_7_joints_ms_median": round(t_tim7, 1),
         "ok_none": bool(r0.ok), "ok_track": bool(r1.ok), "ok_track_table": bool(r2.ok),
