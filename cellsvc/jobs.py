@@ -160,8 +160,18 @@ PIPELINE_RESOURCES = {"cell": "cell", "workpiece": "workpiece", "path": "path"}
 PipelinePayload = submission_model(PipelineJob, PIPELINE_RESOURCES)
 
 
+def _pipeline_validate(payload: dict[str, Any], roles: set[str]) -> None:
+    """Issue 26: an inline cell with external axes and a Sunrise target is refused at
+    submission (a cell given as a resource is checked when the job runs)."""
+    cell, targets = payload.get("cell"), payload.get("targets") or []
+    if isinstance(cell, dict) and cell.get("external_axes") and "kuka_sunrise" in targets:
+        raise InvalidInput("payload.targets: kuka_sunrise cannot command external axes; the "
+                           "cell has external_axes; use kuka_krl", field="payload.targets")
+
+
 @register("pipeline", payload=PipelinePayload, max_attempts=2,
-          resource_fields=PIPELINE_RESOURCES, full_model=PipelineJob)
+          resource_fields=PIPELINE_RESOURCES, full_model=PipelineJob,
+          validate=_pipeline_validate)
 def pipeline_job(ctx: JobContext, payload: BaseModel | dict[str, Any]) -> dict[str, Any]:
     from cellsvc.pipeline import content_type, run_pipeline
 

@@ -147,6 +147,11 @@ class PipelineSpec(BaseModel):
         if self.path is None and (self.workpiece is None or self.pattern is None):
             raise ValueError("give either path (poses) or workpiece + pattern to project")
         self._contact_targets()
+        if self.cell.external_axes and "kuka_sunrise" in self.targets:
+            # Sunrise (LBR iiwa) has no external axes to command (issue 26).
+            raise InvalidInput("targets: kuka_sunrise cannot command external axes; the cell "
+                               f"has {len(self.cell.external_axes)} (cell.external_axes); use "
+                               "kuka_krl", field="targets")
         return self
 
     def _contact_targets(self) -> None:
@@ -317,16 +322,24 @@ def _plan_stage(run: _Run) -> None:
     assert path is not None
     run.say(0.15, f"planning {len(path)} poses ({spec.planner})")
     t1 = time.perf_counter()
-    run.options = parse_planner_options(spec.planner, spec.planner_options)
-    from cellsvc.planning.connect import plan_ordered
+    popts = dict(spec.planner_options)
+    axes_opts = popts.pop("external_axes", None)
+    if axes_opts is not None:  # issue 26: the fast planner chooses the axis values
+        run.setup = PlanningSetup.build(spec.cell, path, run.process, seed=spec.seed)
+        run.options, res = _plan_external(run.setup, spec, popts, axes_opts)
+        run.setup = run.setup.with_axis_values(res.external)
+        run.res = res
+    else:
+        run.options = parse_planner_options(spec.planner, popts)
+        from cellsvc.planning.connect import plan_ordered
 
-    cell = spec.cell if spec.strict_margin is None else spec.cell.model_copy(
-        update={"strict_margin": spec.strict_margin})
-    setup = PlanningSetup.build(cell, path, run.process, seed=spec.seed)
-    # issue 22: separate strokes planned each on their own, in the order asked for
-    run.setup, res = plan_ordered(setup, run.options, spec.order, plan)
-    run.res = res
-    run.path = run.setup.path
+        cell = spec.cell if spec.strict_margin is None else spec.cell.model_copy(
+            update={"strict_margin": spec.strict_margin})
+        setup = PlanningSetup.build(cell, path, run.process, seed=spec.seed)
+        # issue 22: separate strokes planned each on their own, in the order asked for
+        run.setup, res = plan_ordered(setup, run.options, spec.order, plan)
+        run.res = res
+        run.path = run.setup.path
     run.timings["plan_s"] = time.perf_counter() - t1
     n_input = len(path)
     if res.path is not None:
@@ -349,6 +362,32 @@ def _plan_stage(run: _Run) -> None:
         run.summary["order"] = res.report["order"]
     if res.verification:
         run.summary["fidelity"] = {"plan": dict(res.verification)}
+
+
+def _plan_external(setup: Any, spec: PipelineSpec, popts: dict[str, Any], axes: Any
+                   ) -> tuple[Any, Any]:
+    """``planner_options.external_axes`` = {"mode": "follow" | "fixed", "ext_step": ...,
+    "offsets": ...}: :func:`cellsvc.planning.external.choose_axis_values` with the fast
+    planner's options (the other planner options)."""
+    from cellsvc.planning.external import choose_axis_values
+    from cellsvc.planning.options import FastOptions
+
+    f = "planner_options.external_axes"
+    if not spec.cell.external_axes:
+        raise InvalidInput(f"{f}: the cell has no external axes", field=f)
+    if spec.planner not in ("fast", "auto"):
+        raise InvalidInput(f"{f}: external axes are planned by the fast planner (planner "
+                           f"'fast' or 'auto'), not {spec.planner!r}", field="planner")
+    if not isinstance(axes, dict) or set(axes) - {"mode", "ext_step", "offsets"}:
+        raise InvalidInput(f"{f} must be an object with mode, ext_step, offsets", field=f)
+    mode = axes.get("mode", "follow")
+    if mode not in ("follow", "fixed"):
+        raise InvalidInput(f"{f}.mode must be 'follow' or 'fixed'", field=f"{f}.mode")
+    opts = FastOptions.parse(popts)
+    choice = choose_axis_values(setup, mode, ext_step=axes.get("ext_step"), options=opts,
+                                offsets=axes.get("offsets"))
+    choice.plan.report["axis_choice"] = choice.report()
+    return opts, choice.plan
 
 
 def _time_stage(run: _Run) -> None:
@@ -414,7 +453,7 @@ def _post_stage(run: _Run) -> None:
 
     spec, traj, summary = run.spec, run.traj, run.summary
     summary["cycle_time_s"] = round(traj.duration, 3)
-    for k in ("speed_not_held", "utilisation"):
+    for k in ("speed_not_held", "utilisation", "external_axes"):
         if k in traj.report:
             summary[k] = traj.report[k]
     if "torque" in traj.report:  # issue 27: RNEA-verified torque use per joint

@@ -125,6 +125,18 @@ def verified(setup: PlanningSetup, res: PlanResult) -> PlanResult:
         return res
     from cellsvc.planning import fidelity
 
+    if res.external is not None:
+        # Issue 26: robot + external axes, joint-linear together; checked, not densified
+        # (densifying does not move the external axes yet).
+        rep = fidelity.verify_plan(setup.kin.augmented(), setup.path, setup.process,
+                                   np.hstack([res.q, res.external]))
+        res.verification = {"before_repair": rep.summary(), **rep.summary()}
+        res.report["fidelity"] = rep.to_dict()
+        if not rep.ok:
+            res.ok = False
+            res.failure = rep.failure()
+        return res
+
     res, path, figures = fidelity.check_plan(setup, setup.path, setup.process, res)
     res.verification = figures
     res.path = path if path is not setup.path else None
@@ -146,6 +158,12 @@ def _run_stage(setup: PlanningSetup, options: PlannerOptions) -> PlanResult:
         from cellsvc.planning.graph import plan_graph_setup
 
         return plan_graph_setup(setup, options)
+    if setup.axis_values is not None:
+        # Issue 26: the fast and graph planners follow an external-axis schedule; the
+        # optimisation planner does not yet.
+        raise InvalidInput("an external-axis schedule (axis_values) is planned by the fast "
+                           "or graph planner; the optimal planner holds the axes at their "
+                           "reference values", field="planner")
     if isinstance(options, OptimalOptions):
         from cellsvc.planning.optimal import plan_optimal_setup
 

@@ -49,6 +49,8 @@ class PlanResult:
     clearance: (N, n_obstacles) minimum distance per obstacle (m); empty if none checked.
     starts: one dict per start configuration: {"q0", "reached" (poses), "ok", "cost"}.
     report: planner-specific figures (timings, counts, joint margins, singularity measures).
+    external: (N, m) external axis values per pose (m / rad) when the cell has external axes
+        planned or scheduled (issue 26), else None.
     """
 
     ok: bool
@@ -61,6 +63,8 @@ class PlanResult:
     starts: list[dict[str, Any]] = field(default_factory=list)
     report: dict[str, Any] = field(default_factory=dict)
     failure: PlanFailure | None = None
+    # External axis values per pose (N, m), SI (issue 26); None: no external axes moved.
+    external: np.ndarray | None = None
     # The plan contract (cellsvc.planning.verified): the path as planned when the check
     # between the poses densified it (q has its rows; None: the input path), and the
     # check's figures for reports. Not part of to_dict (the plan JSON is unchanged).
@@ -85,4 +89,6 @@ class PlanResult:
             ],
             "report": self.report,
             "failure": None if self.failure is None else self.failure.to_dict(),
+            # only with external axes: the plan JSON of other cells is unchanged
+            **({"external": arr(self.external)} if self.external is not None else {}),
         }
