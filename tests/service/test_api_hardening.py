@@ -386,8 +386,8 @@ def test_hostile_uploads_and_bodies_are_422_with_nothing_stored(api: Api,
     monkeypatch.undo()
     nan_obj = b"v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n"
     assert "NaN" in up(nan_obj, "x.obj")["detail"]
-    for units in ("cm", "in", "furlong"):
-        assert up(_stl(), "x.stl", units)["field"] == "units"
+    # cm and in are length units of cellsvc.units (issue 25: the form offers them); others not
+    assert up(_stl(), "x.stl", "furlong")["field"] == "units"
     # Random bytes named .stl: a plain "cannot read", not the server's missing modules.
     monkeypatch.setitem(sys.modules, "charset_normalizer", None)
     rnd = np.random.default_rng(5).bytes(5000)
