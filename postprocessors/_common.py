@@ -552,6 +552,7 @@ def build_program(
     speed_decimals: int,
     speed_min: float,
     speed_grid: bool = False,
+    slow_process: str = "step",
 ) -> Thinned:
     """Thin, compute per-interval speeds and group into blocks (one per trajectory segment).
 
@@ -622,8 +623,18 @@ def build_program(
     # of the planned time (where the rest is at least dwell_min), so they never get ahead of
     # the plan. Other moves (reorientations at a corner, approach) just run at the minimum:
     # a wait would stop the robot where the plan does not.
-    pad = np.where(slow & in_process, t_plan - np.maximum(100.0 * t_min / speed_min, ipo),
-                   0.0)
+    if slow_process == "refuse" and np.any(slow & in_process):
+        k = int(np.argmax(slow & in_process))
+        seg = next(i for i, sg in enumerate(data.segments)
+                   if sg.start <= int(keep[k]) < sg.stop)
+        raise Infeasible(
+            f"process segment {seg} needs {100.0 * t_min[k] / t_plan[k]:.3g} % axis speed "
+            f"(knot {int(keep[k])}), below the controller's {speed_min:g} % floor: joint "
+            "motion could only step it (minimum speed, stop, wait); write it as Cartesian "
+            "motion (motion='slin') instead",
+            details={"constraint": "min_speed", "segment": seg, "knot": int(keep[k])})
+    stepped = slow & in_process if slow_process == "step" else np.zeros_like(slow)
+    pad = np.where(stepped, t_plan - np.maximum(100.0 * t_min / speed_min, ipo), 0.0)
     pad = np.where(pad >= dwell_min, np.round(pad, 3), 0.0)
     if slow.any():
         data.report["warnings"].append(

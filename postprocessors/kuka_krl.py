@@ -90,6 +90,8 @@ MAX_NAME = 24
 MIN_LINES_PER_FILE = 12
 MOTIONS = ("sptp", "ptp", "slin", "lin")
 HEADER = ["&ACCESS RVP", "&REL 1"]
+# a move's commanded speed on its own is at most this ratio of its planned mean speed
+COMMANDED_MAX_RATIO = 1.02
 
 
 def krl_name(name: str) -> str:
@@ -310,10 +312,12 @@ def build_krl(traj: TimedTrajectory, cell: Cell, name: str, opts: KrlOptions,
     prov = provenance(traj, cell, opts)
     data = controller_data(traj, cell, opts, ctx)
     data.report["warnings"].extend(name_warnings)
-    thinned = build_program(data, cell, opts, speed_decimals=0, speed_min=1.0,
-                            speed_grid=True)
     motion = opts.motion
     cart = motion in ("slin", "lin")
+    # joint forms refuse the 1 %-then-WAIT stepping of slow processes (issue 23); Cartesian
+    # forms hold the process speed with $VEL.CP and need no stepping
+    thinned = build_program(data, cell, opts, speed_decimals=0, speed_min=1.0,
+                            speed_grid=True, slow_process="none" if cart else "refuse")
     Hs = tcp_kinematics(data, cell).tcp_in_workpiece_batch(data.q[thinned.knots])
     # controller units: axis accelerations (the cell's limits override the robot's)
     a_model = np.asarray(cell.limits.a_max if cell.limits.a_max is not None
@@ -416,6 +420,16 @@ def _joint_speeds(built: _Built, moves: list[PlanMove], reasons: list[str],
             if again <= advance:
                 break
             advance = again
+    if moves:
+        # issue 23: the commanded speed alone is never above plan + 2 % (the fit may raise a
+        # move where the plan accelerates, counting on an acceleration limit the program
+        # does not know): at most the whole percent below 1.02 x the planned mean speed
+        t_plan_arr = np.array([m.t_plan for m in moves])
+        t_min = (np.abs(np.diff(sim_pts, axis=0)) / data.v_max).max(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            exact = np.where(t_plan_arr > 0, 100.0 * t_min / t_plan_arr, 100.0)
+        cap = np.maximum(1.0, np.floor(exact * COMMANDED_MAX_RATIO + 1e-9))
+        pct_arr = np.minimum(pct_arr, np.minimum(cap, 100.0))
     return [float(p) for p in pct_arr.tolist()], advance
 
 
@@ -435,7 +449,22 @@ def _header(prov: dict[str, str], built: _Built, cell: Cell, ctrl: Any, motion: 
                        f"max_joint_step: {th['max_joint_step']:.4g}  tolerance: "
                        f"{th['tolerance']:.4g}  min_move_s: {th['min_move_s']:.4g}"),
             ("planned duration s", f"{prog.planned_duration:.3f}  replay s: "
-                                   f"{prog.replay_duration:.3f}  modules: 1"))
+                                   f"{prog.replay_duration:.3f}  modules: 1"),
+            *machine_data_lines(data.axis_names, data.v_max, built.a_ctrl, data.linear))
+
+
+def machine_data_lines(names: list[str], v_max: np.ndarray, a_max: np.ndarray,
+                       linear: np.ndarray) -> list[tuple[str, str]]:
+    """The machine data the speeds assume (issue 23), one header line per axis: the axis
+    speed at 100 % and the acceleration at 100 %, controller units. The program is correct
+    only when the controller's machine data agree (not read from the cabinet)."""
+    out = [("machine data assumed", "axis speed at 100 % and acceleration at 100 % per "
+            "axis; every move's commanded speed <= planned + 2 % with these speeds")]
+    for n, v, a, lin in zip(names, np.asarray(v_max).tolist(), np.asarray(a_max).tolist(),
+                            np.asarray(linear).tolist(), strict=True):
+        u = "mm" if lin else "deg"
+        out.append((f"machine data {n}", f"v_max {v:.3f} {u}/s  a_max {a:.3f} {u}/s^2"))
+    return out
 
 
 def _check(program: Program, built: _Built, opts: KrlOptions
@@ -488,7 +517,8 @@ def _per_move(sim: Any, t_plan: np.ndarray, chord: np.ndarray) -> dict[str, Any]
     def speed(t: np.ndarray) -> list[float]:
         return np.where(t > 0, chord / np.maximum(t, 1e-12), 0.0).round(3).tolist()
 
-    return {"t_plan_s": t_plan.round(5).tolist(), "t_cmd_s": sim.t_cmd.round(5).tolist(),
+    return {"kind": list(sim.kinds), "t_plan_s": t_plan.round(5).tolist(),
+            "t_cmd_s": sim.t_cmd.round(5).tolist(),
             "t_sim_s": sim.t_sim.round(5).tolist(), "tcp_mm_s_planned": speed(t_plan),
             "tcp_mm_s_commanded": speed(sim.t_cmd), "tcp_mm_s_simulated": speed(sim.t_sim)}
 

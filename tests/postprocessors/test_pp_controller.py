@@ -65,18 +65,36 @@ def spraying_1ms(n: int = 200):
                                      mode="process_speed")
 
 
-def _done_when(rep, *, cycle_tol: float) -> None:
+def _done_when(rep, *, cycle_tol: float, slower_tol: float | None = None) -> None:
+    """The controller model's verdict; ``slower_tol``: how much longer than planned the
+    joint form may take (issue 23: commanded speeds never above plan + 2 %, so where the plan
+    accelerates the joint form runs behind it)."""
     c = rep["controller"]
     assert c["min_process_move_s"] >= MIN_MOVE - 1e-9
     assert c["process_speed_ratio_max"] <= 1.02
     assert c["process_stops"] == 0
-    assert abs(c["duration_ratio"] - 1.0) <= cycle_tol, c
+    _commanded_within_plan(rep)
+    lo, hi = 1.0 - cycle_tol, 1.0 + (cycle_tol if slower_tol is None else slower_tol)
+    assert lo <= c["duration_ratio"] <= hi, c
+
+
+def _commanded_within_plan(rep) -> None:
+    """Issue 23 item 2: every move's commanded duration (its written speed on its own, no
+    acceleration assumed) is at least the planned one / 1.02 (process moves; an air move
+    below the 1 % floor runs at 1 %)."""
+    pm = rep["controller_per_move"]
+    t_plan, t_cmd = np.array(pm["t_plan_s"]), np.array(pm["t_cmd_s"])
+    # a move at the IPO floor is commanded by the floor
+    moving = (t_cmd > 0.012 + 1e-9) & (np.array(pm["kind"]) == "process")
+    assert np.all(t_plan[moving] / t_cmd[moving] <= 1.02 + 1e-3), \
+        float(np.max(t_plan[moving] / t_cmd[moving]))
 
 
 def test_demo_star_runs_as_planned_on_the_controller_model():
     cell, traj = demo_star()
     files, rep = render_with_report("kuka_krl", traj, cell=cell, name="DEMO_KR8_STAR")
-    _done_when(rep, cycle_tol=0.03)
+    # joint form, speeds never above plan: behind the plan where it accelerates (issue 23)
+    _done_when(rep, cycle_tol=0.03, slower_tol=0.10)
     src = files["DEMO_KR8_STAR.src"]
     p = parse("kuka_krl", files)
     assert np.all(p.speeds[1:] == np.round(p.speeds[1:])) and np.all(p.speeds[1:] >= 1)
@@ -84,13 +102,13 @@ def test_demo_star_runs_as_planned_on_the_controller_model():
     assert "BAS(#TOOL,1)" in src and "BAS(#BASE,1)" in src and "$TOOL=TOOL_DATA" not in src
     assert "GLOBAL INTERRUPT DECL 3 WHEN $STOPMESS==TRUE DO IR_STOPM ( )" in src
     assert src.index("INTERRUPT ON 3") < src.index("BAS(#INITMOV,0)")
-    # the findings, reproduced on the same plan without the fixes: moves shorter than an IPO
-    # cycle, and (speeds not fitted, the template's $ADVANCE=3) slower than planned
-    _, old = render_with_report("kuka_krl", traj, cell=cell, name="OLD", min_move_s=0.0,
-                                fit_speeds=False, grid_aware_thinning=False, advance=3,
-                                controller_check="warn")
-    assert old["controller"]["min_process_move_s"] < 0.012
-    assert old["controller"]["duration_ratio"] > rep["controller"]["duration_ratio"]
+    # the findings, reproduced on the same plan without the fixes: without a minimum move
+    # duration the thinned corner moves need less than 1 % axis speed, which the joint form
+    # now refuses instead of stepping (issue 23)
+    with pytest.raises(Infeasible, match="1 % floor"):
+        render_with_report("kuka_krl", traj, cell=cell, name="OLD", min_move_s=0.0,
+                           fit_speeds=False, grid_aware_thinning=False, advance=3,
+                           controller_check="warn")
 
 
 def test_pipeline_summary_carries_the_controller_figures():
@@ -106,18 +124,19 @@ def test_pipeline_summary_carries_the_controller_figures():
     out = run_pipeline(spec)
     c = out.summary["controller"]["kuka_krl"]
     assert c["model"] == "krc4-spline-lookahead" and c["process_stops"] == 0
-    # (a 50 mm/s circle needs 5..15 % axis speed: whole percent, rounded down, costs ~5 % of
-    # the process time; the star above stays within 3 % overall)
-    assert 0.97 <= c["duration_ratio"] <= 1.06 and c["process_speed_ratio_max"] <= 1.02
+    # (a 50 mm/s circle needs 5..15 % axis speed: whole percent, rounded down, and speeds
+    # never above plan (issue 23) cost ~6 % of the process time in the joint form)
+    assert 0.97 <= c["duration_ratio"] <= 1.10 and c["process_speed_ratio_max"] <= 1.02
 
 
 def test_dense_spraying_path_at_1_m_s():
     cell, traj = spraying_1ms()
     files, rep = render_with_report("kuka_krl", traj, cell=cell, name="SPRAY_1MS")
     # no short process move, at most 2 % faster than planned, no unplanned stop, the cycle
-    # within 3 % of the plan; where the plan rests (the joins of TOPPRA pieces at sharp
-    # corners) the program stops exactly, and nowhere else
-    _done_when(rep, cycle_tol=0.03)
+    # not ahead of the plan (the joint form, speeds never above plan, runs up to ~17 % behind
+    # it: issue 23); where the plan rests (the joins of TOPPRA pieces at sharp corners) the
+    # program stops exactly, and nowhere else
+    _done_when(rep, cycle_tol=0.03, slower_tol=0.20)
     assert krl_check.check(files) == []
     c = rep["controller"]
     rest = np.flatnonzero(np.all(np.abs(traj.qd) <= 1e-6 * kr8().v_max, axis=1))
@@ -130,7 +149,7 @@ def test_dense_spraying_path_at_1_m_s():
     _, strict = render_with_report("kuka_krl", traj, cell=cell, name="SPRAY_STRICT",
                                    speed_tolerance=0.0, controller_check="warn")
     assert strict["controller"]["process_speed_ratio_max"] <= 1.0 + 1e-3
-    assert strict["controller"]["duration_ratio"] > c["duration_ratio"]
+    assert strict["controller"]["duration_ratio"] >= c["duration_ratio"] - 1e-3
 
 
 def test_model_single_move_and_acceleration():
@@ -234,7 +253,7 @@ def test_classic_ptp_lines_per_file_counts_physical_lines():
     srcs = {fn: v for fn, v in files.items() if fn.endswith(".src")}
     assert len(srcs) > 3
     assert all(v.count("\n") <= 200 for v in srcs.values())
-    assert sum(v.count("\n$VEL_AXIS[1]=") for v in srcs.values()) > 50  # speeds cost lines
+    assert sum(v.count("\n$VEL_AXIS[1]=") for v in srcs.values()) > 25  # speeds cost lines
     assert krl_check.check(files) == []
 
 
@@ -249,15 +268,18 @@ def test_slin_sets_orientation_speed():
     assert krl_check.check(files) == []
 
 
-def test_sub_percent_process_moves_wait_instead_of_running_ahead():
+def test_sub_percent_process_moves_are_refused_in_joint_form():
+    # issue 23: 1 %, stop, WAIT SEC, repeat is not a process speed: the joint form refuses it
+    # (naming the segment), the Cartesian form holds it with $VEL.CP, without waits
     tr = synthetic(n=80, duration=40.0, speed=0.004, seed=1)
-    files, rep = render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(),
-                                    controller_check="warn")
-    p = parse("kuka_krl", files)
-    proc = [m for m in p.structure["timeline"] if m["kind"] == "process"]
-    assert sum(m["wait_after"] for m in proc) > 1.0
-    assert rep["controller"]["process_speed_ratio_max"] <= 1.02
-    assert np.all(p.speeds[1:] >= 1)
+    with pytest.raises(Infeasible) as e:
+        render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(),
+                           controller_check="warn")
+    assert "process segment" in str(e.value) and "slin" in str(e.value)
+    assert e.value.details["constraint"] == "min_speed"
+    files, _ = render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8(),
+                                  motion="slin", controller_check="warn")
+    assert "WAIT SEC" not in files["PART_1.src"]
 
 
 def test_advance_and_min_move_options_are_validated():

@@ -300,10 +300,11 @@ def test_bad_inputs_are_named():
         _render(TimedTrajectory(tr.t, q, tr.qd, tr.qdd))
 
 
-def test_speed_below_one_percent_is_reported():
+def test_speed_below_one_percent_is_refused_in_process():
     tr = synthetic(n=50, duration=10.0, speed=0.003)
-    _, rep = _render(tr)
-    assert any("minimum speed" in w for w in rep["warnings"])
+    with pytest.raises(Infeasible) as e:
+        _render(tr)
+    assert "1 % floor" in str(e.value)
 
 
 def test_speed_decimals_are_refused_on_kss8():
