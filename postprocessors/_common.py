@@ -552,7 +552,7 @@ def build_program(
     speed_decimals: int,
     speed_min: float,
     speed_grid: bool = False,
-    slow_process: str = "step",
+    slow_process: str | dict[int, str] = "step",
 ) -> Thinned:
     """Thin, compute per-interval speeds and group into blocks (one per trajectory segment).
 
@@ -623,8 +623,16 @@ def build_program(
     # of the planned time (where the rest is at least dwell_min), so they never get ahead of
     # the plan. Other moves (reorientations at a corner, approach) just run at the minimum:
     # a wait would stop the robot where the plan does not.
-    if slow_process == "refuse" and np.any(slow & in_process):
-        k = int(np.argmax(slow & in_process))
+    # per interval what a slow process move gets: "step" (minimum speed + wait), "refuse",
+    # "none" (the speed is not a joint percentage: Cartesian form)
+    mode = np.full(len(t_plan), slow_process if isinstance(slow_process, str) else "step",
+                   dtype=object)
+    if isinstance(slow_process, dict):
+        for si, sg in enumerate(data.segments):
+            mode[pos0[sg.start]:pos0[sg.stop]] = slow_process.get(si, "step")
+    refuse = slow & in_process & (mode == "refuse")
+    if refuse.any():
+        k = int(np.argmax(refuse))
         seg = next(i for i, sg in enumerate(data.segments)
                    if sg.start <= int(keep[k]) < sg.stop)
         raise Infeasible(
@@ -633,7 +641,7 @@ def build_program(
             "motion could only step it (minimum speed, stop, wait); write it as Cartesian "
             "motion (motion='slin') instead",
             details={"constraint": "min_speed", "segment": seg, "knot": int(keep[k])})
-    stepped = slow & in_process if slow_process == "step" else np.zeros_like(slow)
+    stepped = slow & in_process & (mode == "step")
     pad = np.where(stepped, t_plan - np.maximum(100.0 * t_min / speed_min, ipo), 0.0)
     pad = np.where(pad >= dwell_min, np.round(pad, 3), 0.0)
     if slow.any():

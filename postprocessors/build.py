@@ -35,7 +35,8 @@ from postprocessors.program import (
 
 # which reason wins when several apply to one move (the last move of a program before a
 # wait is an "end")
-_PRIORITY = {"end": 4, "before_wait": 3, "rest": 2, "exact_option": 1, "blend": 0}
+_PRIORITY = {"end": 5, "before_wait": 4, "form_change": 3, "rest": 2, "exact_option": 1,
+             "blend": 0}
 
 
 def stop_reasons(thinned: Thinned, approximate: bool) -> list[Reason]:
@@ -66,7 +67,8 @@ def stop_reasons(thinned: Thinned, approximate: bool) -> list[Reason]:
     return [reason[id(m)] for m in moves]
 
 
-def blocks_of(thinned: Thinned, *, form: str, targets: Callable[[int], Target],
+def blocks_of(thinned: Thinned, *, form: str | Callable[[int], str],
+              targets: Callable[[int], Target],
               speeds: list[Speed], reasons: list[Reason],
               point_name: Callable[[int, int], str]) -> tuple[Block, ...]:
     """The model's blocks from the thinned plan: one per trajectory segment, the timed moves
@@ -81,7 +83,8 @@ def blocks_of(thinned: Thinned, *, form: str, targets: Callable[[int], Target],
                 items.append(Wait(float(it.seconds)))
                 continue
             r = reasons[k]
-            items.append(Move(point_name(it.point, k + 1), targets(it.point), form, speeds[k],
+            fm = form(k) if callable(form) else form
+            items.append(Move(point_name(it.point, k + 1), targets(it.point), fm, speeds[k],
                               r == "blend", r, float(it.t_plan),
                               int(thinned.knots[it.point])))
             k += 1

@@ -34,6 +34,7 @@ kinematic model, stated in the README. The figures go into every render's report
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -385,7 +386,7 @@ def _cartesian_as_joint(program: Program, moves: list[Move], v_max: FloatArray
         if k == 0:  # from the start point (a joint target): its planned time
             t_cmd[k] = m.t_plan
             continue
-        d = float(np.linalg.norm(H[k][:3, 3] - H[k - 1][:3, 3])) / 1000.0
+        d = float(np.linalg.norm(H[k][:3, 3] - H[k - 1][:3, 3]))  # m (the frames are in m)
         R = H[k - 1][:3, :3].T @ H[k][:3, :3]
         ang = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
         t_cmd[k] = max(d / sp.cp_m_s, ang / sp.ori_deg_s)
@@ -396,12 +397,20 @@ def _cartesian_as_joint(program: Program, moves: list[Move], v_max: FloatArray
 
 
 def replay(program: Program, *, v_max: FloatArray, a_max: FloatArray, ipo_s: float,
-           advance: int | None = None) -> SimResult:
-    """Replay a program model (joint targets) the way the controller would; ``v_max``,
-    ``a_max`` in the targets' units (KRL: deg or mm; Sunrise: the model converts its
-    degrees) per s / s^2. KRL: ``$ADVANCE`` look-ahead, exact stops where a move is not
-    approximated; Sunrise: splines known whole, blended only when sent asynchronously."""
+           advance: int | None = None, machine: CartesianMachine | None = None) -> SimResult:
+    """Replay a program model the way the controller would; ``v_max``, ``a_max`` in the
+    targets' units (KRL: deg or mm; Sunrise: the model converts its degrees) per s / s^2.
+    KRL: ``$ADVANCE`` look-ahead, exact stops where a move is not approximated; Sunrise:
+    splines known whole, blended only when sent asynchronously. KRL programs with Cartesian
+    moves (SLIN/LIN, alone or mixed with SPTP) are replayed by :func:`replay_mixed` when a
+    ``machine`` (FK/IK, path acceleration) is given — the same function for both forms, so
+    a parsed program of either form replays here."""
     moves = program.moves()
+    has_cart = any(isinstance(m.target, CartesianTarget) for m in moves)
+    if has_cart and (machine is not None or not all(
+            isinstance(m.target, CartesianTarget) for m in moves)):
+        return replay_mixed(program, v_max=v_max, a_max=a_max, ipo_s=ipo_s, machine=machine,
+                            advance=advance)
     if moves and all(isinstance(m.target, CartesianTarget) for m in moves):
         pts, pct = _cartesian_as_joint(program, moves, np.asarray(v_max, float))
     elif any(not isinstance(m.target, JointTarget) for m in moves):
@@ -475,3 +484,169 @@ def figures(sim: SimResult, t_plan: FloatArray, chord_mm: FloatArray | None = No
                                                                    3)
             out["process_tcp_speed_simulated_mm_s_max"] = round(float(vs[proc].max()), 3)
     return out
+
+
+# --------------------------------------------------------------------------- Cartesian
+
+
+@dataclass(frozen=True)
+class CartesianMachine:
+    """What the Cartesian replay needs of the robot (issue 23): ``fk(values)`` the TCP pose
+    (4x4, mm) in the base (workpiece) frame of controller axis values; ``ik(H, near)`` per
+    pose (N, 4, 4 mm) the joint solution (controller units) nearest to ``near`` (N, n), NaN
+    rows where none exists; ``acc_mm_s2`` the path acceleration ($ACC.CP at 100 %, machine
+    data we assume, not read from the cabinet)."""
+
+    fk: Any
+    ik: Any
+    acc_mm_s2: float = 2000.0
+
+
+def _rot_angle_deg(R0: FloatArray, R1: FloatArray) -> float:
+    R = R0.T @ R1
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+
+
+def _slerp(R0: FloatArray, R1: FloatArray, u: FloatArray) -> FloatArray:
+    """Rotations from R0 to R1 at fractions ``u`` (the controller's #VAR orientation
+    interpolation between two points, modelled as the shortest rotation)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    s = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([R0, R1])))
+    return s(np.clip(u, 0.0, 1.0)).as_matrix()
+
+
+def _target_joints(m: Move, cm: CartesianMachine | None, prev: FloatArray) -> FloatArray:
+    tg = m.target
+    if isinstance(tg, JointTarget):
+        return np.asarray(tg.values, float)
+    if tg.joints:  # the builder's planned solution (checked against the IK there)
+        return np.asarray(tg.joints, float)
+    if cm is None:
+        raise ValueError("Cartesian moves of a parsed program need a CartesianMachine (IK)")
+    from cellsvc.units import kuka_frame_to_matrix
+
+    H = kuka_frame_to_matrix(np.asarray(tg.pose, float))
+    H[:3, 3] *= 1000.0  # mm, as the machine's poses
+    q = np.asarray(cm.ik(H[None], prev[None]), float)[0]
+    if not np.all(np.isfinite(q)):
+        raise ValueError(f"no IK solution for {m.point}")
+    return q
+
+
+def _pose(m: Move | None, joints: FloatArray, cm: CartesianMachine | None) -> FloatArray:
+    from cellsvc.units import kuka_frame_to_matrix
+
+    if m is not None and isinstance(m.target, CartesianTarget):
+        H = kuka_frame_to_matrix(np.asarray(m.target.pose, float))
+        H[:3, 3] *= 1000.0  # mm
+        return H
+    if cm is None:
+        raise ValueError("a Cartesian move after a joint move needs a CartesianMachine (FK)")
+    return np.asarray(cm.fk(joints), float)
+
+
+def replay_mixed(program: Program, *, v_max: FloatArray, a_max: FloatArray, ipo_s: float,
+                 machine: CartesianMachine | None, advance: int | None = None) -> SimResult:
+    """Replay a KRL program whose moves are joint (SPTP/PTP) and Cartesian (SLIN/LIN):
+    runs of one form are replayed as one motion each (joint runs as :func:`simulate_moves`,
+    Cartesian runs along the TCP chord at ``$VEL.CP``/``$VEL.ORI1`` with the path
+    acceleration ``machine.acc_mm_s2`` and the ``$ADVANCE`` look-ahead); the robot stops
+    where the form changes (the builder writes an exact stop there). Cartesian moves are
+    then followed at the IPO cycle through the IK (``machine.ik``): ``extra`` carries the
+    largest axis speed / v_max and the IK failures on the way."""
+    moves = program.moves()
+    d = program.dialect
+    adv = int(getattr(d, "advance", 3) if advance is None else advance)
+    acc_pct = float(getattr(d, "acc_pct", 100.0))
+    waits = np.asarray(program.waits_after(), dtype=float)
+    kinds = program.move_kinds()
+    n = len(moves)
+    joints = np.zeros((n + 1, len(program.start.values)))
+    joints[0] = program.start.values
+    for k, m in enumerate(moves):
+        joints[k + 1] = _target_joints(m, machine, joints[k])
+    cart = np.array([isinstance(m.target, CartesianTarget) for m in moves], dtype=bool)
+    t_cmd, t_sim = np.zeros(n), np.zeros(n)
+    v_in, v_out = np.ones(n), np.ones(n)
+    exact = np.array([not m.approximate for m in moves], dtype=bool) | (waits > 0)
+    extra: dict[str, Any] = {"forms": ["slin" if c else "sptp" for c in cart],
+                             "cart_axis_speed_ratio_max": 0.0, "cart_ik_failures": 0,
+                             "cart_joint_deviation_max": 0.0}
+    k = 0
+    while k < n:
+        e = k
+        while e + 1 < n and cart[e + 1] == cart[k]:
+            e += 1
+        idx = np.arange(k, e + 1)
+        exact[e] = True  # a form change (or the end) is an exact stop
+        if not cart[k]:
+            pct = np.array([moves[i].speed.percent for i in idx])  # type: ignore[union-attr]
+            sim = simulate_moves(joints[k:e + 2], pct, v_max, a_max, exact_stop=exact[idx],
+                                 waits_after=waits[idx], kinds=[kinds[i] for i in idx],
+                                 advance=adv, ipo_s=ipo_s, acc_pct=acc_pct)
+            t_cmd[idx], t_sim[idx] = sim.t_cmd, sim.t_sim
+            v_in[idx], v_out[idx] = sim.v_entry, sim.v_exit
+        else:
+            _cartesian_run(moves, idx, joints, exact, machine, ipo_s, adv, (t_cmd, t_sim,
+                           v_in, v_out), extra, np.asarray(v_max, float))
+        k = e + 1
+    return SimResult(t_cmd, t_sim, v_in, v_out, exact, waits, kinds, adv, ipo_s,
+                     float(t_sim.sum() + waits.sum()), extra)
+
+
+def _cartesian_run(moves: list[Move], idx: NDArray[np.int64], joints: FloatArray,
+                   exact: NDArray[np.bool_], machine: CartesianMachine | None, ipo_s: float,
+                   adv: int, out: tuple[FloatArray, ...], extra: dict[str, Any],
+                   v_max: FloatArray) -> None:
+    """One run of Cartesian moves: path profile along the chords, then the IPO-cycle IK."""
+    t_cmd_o, t_sim_o, v_in_o, v_out_o = out
+    k0 = int(idx[0])
+    H = [_pose(moves[k0 - 1] if k0 > 0 else None, joints[k0], machine)]
+    H += [_pose(moves[i], joints[i + 1], machine) for i in idx]
+    L = np.zeros(len(idx))
+    cap = np.zeros(len(idx))
+    for j, i in enumerate(idx.tolist()):
+        sp = moves[i].speed
+        assert isinstance(sp, CartesianSpeed)
+        dist = float(np.linalg.norm(H[j + 1][:3, 3] - H[j][:3, 3]))
+        ang = _rot_angle_deg(H[j][:3, :3], H[j + 1][:3, :3])
+        t = max(dist / (1000.0 * sp.cp_m_s), ang / max(sp.ori_deg_s, 1e-9), ipo_s)
+        # path parameter: mm, or deg for a pure reorientation (its own speed limit)
+        L[j] = dist if dist > 1e-6 else ang
+        cap[j] = L[j] / t if L[j] > 0 else 1.0
+        t_cmd_o[i] = t
+    acc = np.full(len(idx), float(machine.acc_mm_s2 if machine else 2000.0))
+    horizon = np.arange(len(idx)) + adv
+    vi, vo, t = profile(L, cap, acc, exact[idx], horizon.astype(np.int64))
+    t = np.maximum(t, ipo_s)
+    t_sim_o[idx] = t
+    v_in_o[idx] = np.where(cap > 0, vi / cap, 1.0)
+    v_out_o[idx] = np.minimum(np.where(cap > 0, vo / np.minimum(cap, np.append(
+        cap[1:], cap[-1])), 1.0), 1.0)
+    if machine is None or machine.ik is None:
+        return
+    # the controller's interpolation: poses at the IPO cycle (uniform in time inside a move,
+    # chord + shortest rotation) through the IK, nearest to the planned joints
+    poses, near, steps = [], [], []
+    for j, i in enumerate(idx.tolist()):
+        m_ticks = max(1, math.ceil(t[j] / ipo_s))
+        u = np.arange(1, m_ticks + 1) / m_ticks
+        R = _slerp(H[j][:3, :3], H[j + 1][:3, :3], u)
+        P = H[j][:3, 3][None] + u[:, None] * (H[j + 1][:3, 3] - H[j][:3, 3])[None]
+        Hs = np.tile(np.eye(4), (m_ticks, 1, 1))
+        Hs[:, :3, :3], Hs[:, :3, 3] = R, P
+        poses.append(Hs)
+        near.append(joints[i][None] + u[:, None] * (joints[i + 1] - joints[i])[None])
+        steps.append(np.full(m_ticks, t[j] / m_ticks))
+    Hall, Nall, dts = np.concatenate(poses), np.concatenate(near), np.concatenate(steps)
+    Q = np.asarray(machine.ik(Hall, Nall), float)
+    ok = np.all(np.isfinite(Q), axis=1)
+    extra["cart_ik_failures"] += int((~ok).sum())
+    Qf = np.concatenate([joints[k0][None], np.where(ok[:, None], Q, Nall)])
+    nax = min(Qf.shape[1], len(v_max))
+    rate = np.abs(np.diff(Qf[:, :nax], axis=0)) / dts[:, None] / v_max[None, :nax]
+    extra["cart_axis_speed_ratio_max"] = max(extra["cart_axis_speed_ratio_max"],
+                                             float(rate.max(initial=0.0)))
+    dev = np.abs(Qf[1:] - Nall).max(initial=0.0)
+    extra["cart_joint_deviation_max"] = max(extra["cart_joint_deviation_max"], float(dev))

@@ -47,6 +47,7 @@ _assign_re = re.compile(
     r"\s*=\s*(" + NUM + r")\s*$"
     r"|^\$BWDSTART\s*=\s*(TRUE|FALSE)\s*$"
     r"|^\$IPO_MODE\s*=\s*#(BASE|TCP)\s*$"
+    r"|^\$ORI_TYPE\s*=\s*#(VAR|CONSTANT|JOINT)\s*$"
     r"|^\$(TOOL|BASE)\s*=\s*(?:(TOOL_DATA|BASE_DATA)\[(\d+)\]|(\{.*\}))\s*$", re.I)
 # LOAD aggregate: mass kg, centre of mass frame (mm, deg), principal inertia kg m^2
 _LOAD = (rf"\{{M ({NUM}),CM \{{X {NUM},Y {NUM},Z {NUM},A {NUM},B {NUM},C {NUM}\}},"
@@ -309,8 +310,8 @@ def _check_src(fn: str, text: str, stem: str, points: dict[str, str], modules: s
             if g[3] is not None and g[3].upper() == "ADVANCE" and not (
                     float(g[4]).is_integer() and 0 <= float(g[4]) <= 5):
                 errs.append(f"{fn}:{i}: $ADVANCE is an integer 0..5")
-            if g[10] is not None:
-                errs.extend(_agg_errors(f"{fn}:{i}", "FRAME", g[10]))
+            if g[-1] is not None:  # the FRAME aggregate of $TOOL/$BASE={...}
+                errs.extend(_agg_errors(f"{fn}:{i}", "FRAME", g[-1]))
             continue
         ld = _load_re.match(code)
         if ld:

@@ -64,6 +64,7 @@ from postprocessors._common import Move as PlanMove
 from postprocessors.build import blocks_of, frame_values, stop_reasons, tool_base
 from postprocessors.controller_sim import (
     MAX_SPEED_RATIO,
+    CartesianMachine,
     figures,
     fit_speeds,
     replay,
@@ -176,6 +177,25 @@ class StatusTurn:
         H = self.robot.fk(q)
         return H[:3, 3] - self.L * H[:3, 0]
 
+    def batch(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(status, turn, margins) per row of model joint values ``Q`` (N, dof); margins
+        (N, 3): distance of the wrist point from the A1 axis plane (mm), of A3 from the
+        stretched-arm angle (deg), |A5| (deg) — how near each status bit is to flipping
+        (a singularity)."""
+        Q = np.atleast_2d(np.asarray(Q, float))
+        A = np.asarray(self.robot.to_controller(Q), float).reshape(Q.shape)
+        turn = sum(((A[:, i] < 0).astype(np.int64) << i) for i in range(6))
+        Q0 = Q.copy()
+        Q0[:, 0] = float(self.q0[0])
+        H = np.asarray(self.robot.fk_batch(Q0), float)
+        w = H[:, :3, 3] - self.L * H[:, :3, 0]
+        x = (w - self.c1) @ self.f0
+        d3 = ((A[:, 2] - self.phi + 180.0) % 360.0) - 180.0
+        status = (x < 0).astype(np.int64) | ((d3 >= 0).astype(np.int64) << 1) | (
+            (A[:, 4] <= 0).astype(np.int64) << 2)
+        margins = np.stack([np.abs(x) * 1000.0, np.abs(d3), np.abs(A[:, 4])], axis=1)
+        return status, turn, margins
+
     def __call__(self, q: np.ndarray) -> tuple[int, int]:
         a = np.asarray(self.robot.to_controller(q), float).reshape(-1)
         turn = sum(1 << i for i in range(6) if a[i] < 0)
@@ -250,11 +270,50 @@ def load_literal(mass: float, com_mm: np.ndarray, inertia: np.ndarray) -> str:
 # --------------------------------------------------------------------------- render
 
 
+def cartesian_machine(data: ControllerData, cell: Cell, acc_cp_m_s2: float = 2.0
+                      ) -> CartesianMachine:
+    """The robot as the Cartesian replay needs it (controller units, poses in mm in the
+    workpiece frame): FK and the project's IK (nearest solution to a hint). Public: tests
+    replay parsed programs with it."""
+    kin = tcp_kinematics(data, cell)
+    robot = data.robot
+    inv_perm = np.argsort(data.perm)
+
+    def to_model(values: np.ndarray) -> np.ndarray:
+        V = np.atleast_2d(np.asarray(values, float))
+        return np.asarray(robot.from_controller(V[:, inv_perm]), float)
+
+    def fk(values: np.ndarray) -> np.ndarray:
+        H = np.array(kin.tcp_in_workpiece(to_model(values)[0]))
+        H[:3, 3] *= 1000.0
+        return H
+
+    def ik(H_mm: np.ndarray, near: np.ndarray) -> np.ndarray:
+        H = np.array(H_mm, float)
+        H[:, :3, 3] /= 1000.0
+        F = kin.flange_targets(H, check=False)
+        Q, counts = robot.ik_batch_flat(F, check=False)
+        out = np.full((len(H), near.shape[1]), np.nan)
+        if len(Q) == 0:
+            return out
+        A = data.convert(Q)
+        row = np.repeat(np.arange(len(H)), counts)
+        dist = np.abs(A - near[row]).max(axis=1)
+        best = np.full(len(H), np.inf)
+        np.minimum.at(best, row, dist)
+        pick = dist <= best[row]
+        out[row[pick]] = A[pick]
+        return out
+
+    return CartesianMachine(fk, ik, 1000.0 * acc_cp_m_s2)
+
+
 @dataclass
 class _Built:
     """What the builder knows beyond the program: for the report and the controller check."""
 
     data: ControllerData
+    cell: Cell
     thinned: Thinned
     tcp: np.ndarray  # (P, 4, 4) TCP in the workpiece frame at the kept points
     a_ctrl: np.ndarray  # axis accelerations, controller units / s^2
@@ -314,27 +373,45 @@ def build_krl(traj: TimedTrajectory, cell: Cell, name: str, opts: KrlOptions,
     data.report["warnings"].extend(name_warnings)
     motion = opts.motion
     cart = motion in ("slin", "lin")
+    spans = span_forms(data, motion)
+    data.report["forms"] = [{"segment": i, "kind": sg.kind, "form": f, "why": why}
+                            for i, (sg, (f, why)) in enumerate(zip(data.segments, spans,
+                                                                   strict=True))]
     # joint forms refuse the 1 %-then-WAIT stepping of slow processes (issue 23); Cartesian
     # forms hold the process speed with $VEL.CP and need no stepping
     thinned = build_program(data, cell, opts, speed_decimals=0, speed_min=1.0,
-                            speed_grid=True, slow_process="none" if cart else "refuse")
+                            speed_grid=True, slow_process={
+                                i: "none" if f in ("slin", "lin") else "refuse"
+                                for i, (f, _) in enumerate(spans)})
     Hs = tcp_kinematics(data, cell).tcp_in_workpiece_batch(data.q[thinned.knots])
     # controller units: axis accelerations (the cell's limits override the robot's)
     a_model = np.asarray(cell.limits.a_max if cell.limits.a_max is not None
                          else data.robot.a_max, dtype=float)
     lin_m = data.linear[np.argsort(data.perm)]
     a_ctrl = np.where(lin_m, m_to_mm(a_model), rad_to_deg(a_model))[data.perm]
-    built = _Built(data, thinned, Hs, a_ctrl)
+    built = _Built(data, cell, thinned, Hs, a_ctrl)
     reasons = stop_reasons(thinned, opts.approximate)
     plan_moves = [it for b in thinned.blocks for it in b.items if isinstance(it, PlanMove)]
+    forms = [spans[b.seg_index][0] for b in thinned.blocks for it in b.items
+             if isinstance(it, PlanMove)]
+    # the move before a change of form is an exact stop (see controller_sim.replay_mixed)
+    for k in range(len(forms) - 1):
+        if (forms[k] in ("slin", "lin")) != (forms[k + 1] in ("slin", "lin")) \
+                and reasons[k] == "blend":
+            reasons[k] = "form_change"
     pct, advance = _joint_speeds(built, plan_moves, reasons, opts, fit=not cart)
-    speeds: list[Speed] = [JointSpeed(p) for p in pct]
-    targets = _joint_targets(thinned)
-    if cart:
-        speeds = _cartesian_speeds(Hs, plan_moves)
-        targets = _cartesian_targets(data, thinned, Hs)
-    blocks = blocks_of(thinned, form=motion, targets=targets, speeds=speeds, reasons=reasons,
-                       point_name=lambda i, k: f"XP{i}")
+    jt = _joint_targets(thinned)
+    ct = _cartesian_targets(data, thinned, Hs) if any(
+        f in ("slin", "lin") for f in forms) else jt
+    cs = _cartesian_speeds(Hs, plan_moves)
+    speeds: list[Speed] = [cs[k] if f in ("slin", "lin") else JointSpeed(pct[k])
+                           for k, f in enumerate(forms)]
+    tmap = {m.point: (ct if f in ("slin", "lin") else jt)(m.point)
+            for m, f in zip(plan_moves, forms, strict=True)}
+    if ct is not jt:
+        _check_cartesian_targets(data, cell, thinned, tmap)
+    blocks = blocks_of(thinned, form=lambda k: forms[k], targets=lambda i: tmap[i],
+                       speeds=speeds, reasons=reasons, point_name=lambda i, k: f"XP{i}")
     tool, base = tool_base(cell, ctrl, opts.tool_index if "tool_index" in opts.model_fields_set
                            else cell.tool.controller_index,
                            opts.base_index if "base_index" in opts.model_fields_set
@@ -349,6 +426,76 @@ def build_krl(traj: TimedTrajectory, cell: Cell, name: str, opts: KrlOptions,
                       dialect, _header(prov, built, cell, ctrl, motion))
     unsupported_items(program, "kuka_krl")
     return layout(program, name, opts.lines_per_file), built
+
+
+# a span is written in joint space when it passes this near a singularity (a status bit
+# would flip): wrist point within 20 mm of the A1 plane, A3 within 3 deg of the stretched
+# arm, |A5| below 3 deg (the wrist singularity)
+SINGULAR_MARGIN = (20.0, 3.0, 3.0)
+
+
+def span_forms(data: ControllerData, motion: str) -> list[tuple[str, str]]:
+    """Per trajectory segment the motion form and why (issue 23): with ``motion="auto"``
+    process segments with a process speed are Cartesian (``slin``) unless the planned
+    configuration changes (a status bit flips: a wrist flip or an elbow/overhead change,
+    which Cartesian motion cannot do) or the span passes near a singularity; everything
+    else is joint space (``sptp``)."""
+    if motion != "auto":
+        return [(motion, f"motion={motion!r} option")] * len(data.segments)
+    out: list[tuple[str, str]] = []
+    st: StatusTurn | None = None
+    for sg in data.segments:
+        if sg.kind != "process":
+            out.append(("sptp", f"{sg.kind}: air move, joint space"))
+            continue
+        if sg.process_speed is None:
+            out.append(("sptp", "process without a process speed (time-optimal): joint "
+                                "space"))
+            continue
+        if data.robot.dof != 6 or data.robot_axes != 6:
+            out.append(("sptp", "Cartesian form needs a 6-axis robot without external "
+                                "axes here"))
+            continue
+        st = st or StatusTurn(data.robot)
+        status, _, margin = st.batch(data.q[sg.start:sg.stop + 1])
+        if np.any(status != status[0]):
+            k = sg.start + int(np.argmax(status != status[0]))
+            out.append(("sptp", f"configuration changes (status {int(status[0])} -> "
+                                f"{int(status[k - sg.start])} at knot {k}): joint space"))
+            continue
+        near = margin < np.asarray(SINGULAR_MARGIN)[None]
+        if near.any():
+            k, which = np.argwhere(near)[0]
+            what = ("overhead (wrist point near the A1 axis)", "stretched arm (A3)",
+                    "wrist singularity (A5 near 0)")[int(which)]
+            out.append(("sptp", f"near a singularity: {what} at knot {sg.start + int(k)}: "
+                                "joint space"))
+            continue
+        out.append(("slin", f"process speed {sg.process_speed:g} m/s held by $VEL.CP, "
+                            f"configuration status {int(status[0])} kept"))
+    return out
+
+
+def _check_cartesian_targets(data: ControllerData, cell: Cell, thinned: Thinned,
+                             tmap: dict[int, Target]) -> None:
+    """Every E6POS target's pose, solved by the project's IK, has the planned joint
+    values among its solutions (within 1e-3 deg): the controller can reach the plan's
+    configuration there. An internal error (not a user error) otherwise."""
+    pts = [i for i, tg in tmap.items() if isinstance(tg, CartesianTarget)]
+    if not pts:
+        return
+    kin = tcp_kinematics(data, cell)
+    q_plan = data.q[thinned.knots[pts]]
+    H = kin.flange_targets(kin.tcp_in_workpiece_batch(q_plan), check=False)
+    Q, counts = data.robot.ik_batch_flat(H, check=False)
+    row = np.repeat(np.arange(len(pts)), counts)
+    err = np.full(len(pts), np.inf)
+    if len(Q):
+        np.minimum.at(err, row, np.abs(Q - q_plan[row]).max(axis=1))
+    bad = np.flatnonzero(np.degrees(err) > 1e-3)
+    if len(bad):
+        raise Infeasible(f"IK does not reproduce the planned joints at XP{pts[int(bad[0])]} "
+                         f"({len(bad)} Cartesian targets)", details={"constraint": "ik"})
 
 
 def _joint_targets(thinned: Thinned) -> Any:
@@ -378,10 +525,14 @@ def _cartesian_speeds(Hs: np.ndarray, moves: list[PlanMove]) -> list[Speed]:
     for it in moves:
         H0, H1 = Hs[it.point - 1], Hs[it.point]
         t = max(it.t_plan, 1e-9)
-        v = max(round(float(np.linalg.norm(H1[:3, 3] - H0[:3, 3])) / t, 4), 0.0001)
+        # $VEL.CP never above the planned chord speed (rounded down to the written 0.1 mm/s;
+        # issue 23); $VEL.ORI1/2 not below the planned orientation speed (rounded up: a
+        # lower limit would slow the path)
+        v_plan = float(np.linalg.norm(H1[:3, 3] - H0[:3, 3])) / t
+        v = max(math.floor(v_plan * 1e4 + 1e-9) / 1e4, 0.0001)
         R = H0[:3, :3].T @ H1[:3, :3]
         ang = math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(R)) - 1) / 2))))
-        out.append(CartesianSpeed(v, max(round(ang / t, 2), 0.01)))
+        out.append(CartesianSpeed(v, max(math.ceil(ang / t * 100 - 1e-9) / 100, 0.01)))
     return out
 
 
@@ -488,8 +639,11 @@ def _check(program: Program, built: _Built, opts: KrlOptions
         "replay_duration_s": prog.replay_duration,
         "advance": program.dialect.advance, **data.report}  # type: ignore[union-attr]
     problems: list[str] = []
-    if moves and isinstance(moves[0].target, JointTarget):
-        sim = replay(program, v_max=data.v_max, a_max=built.a_ctrl, ipo_s=float(opts.ipo_s))
+    if moves:
+        cart = any(isinstance(m.target, CartesianTarget) for m in moves)
+        machine = cartesian_machine(data, built.cell, float(opts.acc_cp)) if cart else None
+        sim = replay(program, v_max=data.v_max, a_max=built.a_ctrl, ipo_s=float(opts.ipo_s),
+                     machine=machine)
         pts = np.concatenate([[0], np.array([int(m.point[2:]) for m in moves])])
         chord = 1000.0 * np.linalg.norm(np.diff(built.tcp[pts, :3, 3], axis=0), axis=1)  # mm
         t_plan = np.array([m.t_plan for m in moves])
@@ -497,19 +651,19 @@ def _check(program: Program, built: _Built, opts: KrlOptions
         report["controller_per_move"] = _per_move(sim, t_plan, chord)
         seg = [b.index for b in program.blocks for it in b.items if isinstance(it, Move)]
         problems = controller_problems(sim, t_plan, [m.point for m in moves], seg)
-    elif moves:
-        # Cartesian: replayed as the joint motion of the planned solutions at the commanded
-        # path speed; reported, not refused ($ACC.CP and the spline's own time scaling are
-        # not modelled)
-        sim = replay(program, v_max=data.v_max, a_max=built.a_ctrl, ipo_s=float(opts.ipo_s))
-        pts = np.concatenate([[0], np.array([int(m.point[2:]) for m in moves])])
-        chord = 1000.0 * np.linalg.norm(np.diff(built.tcp[pts, :3, 3], axis=0), axis=1)
-        t_plan = np.array([m.t_plan for m in moves])
-        report["controller"] = {**figures(sim, t_plan, chord),
-                                "model": "krc4-cartesian-as-joint",
-                                "note": "Cartesian moves replayed as the joint motion of the "
-                                "planned solutions at the commanded path speed (reported, "
-                                "not refused)"}
+        if cart:
+            ex = sim.extra
+            report["controller"].update({
+                "model": "krc4-mixed-cartesian", "acc_cp_m_s2": float(opts.acc_cp),
+                "cart_axis_speed_ratio_max": round(ex["cart_axis_speed_ratio_max"], 4),
+                "cart_ik_failures": ex["cart_ik_failures"]})
+            if ex["cart_ik_failures"]:
+                problems.append(f"the IK finds no solution at {ex['cart_ik_failures']} IPO "
+                                "cycles of the Cartesian motion")
+            if ex["cart_axis_speed_ratio_max"] > 1.0:
+                problems.append("Cartesian motion needs "
+                                f"{100 * ex['cart_axis_speed_ratio_max']:.0f} % of an axis "
+                                "speed at some IPO cycle")
     return files, report, problems
 
 
@@ -596,7 +750,7 @@ def _body(p: Program) -> list[Entry]:
 
 def _untimed(p: Program, pt: str) -> list[str]:
     d: KrlDialect = p.dialect  # type: ignore[assignment]
-    if d.motion in ("sptp", "slin"):
+    if d.motion in ("sptp", "slin", "auto"):
         return [f"SPTP {pt} WITH $VEL_AXIS[1] = SVEL_JOINT({fixed(d.home_speed, 1)})"]
     return [*_vel_lines(p, d.home_speed), f"PTP {pt}"]
 
@@ -657,6 +811,8 @@ def _head(p: Program) -> list[str]:
         *acc_lines,
         "$VEL.CP=0.2",
         f"$ADVANCE={d.advance}",
+        # Cartesian motion: the orientation follows the targets' (interpolated between them)
+        *(["$ORI_TYPE=#VAR"] if any(m.form in ("slin", "lin") for m in p.moves()) else []),
         f"$APO.CPTP={d.apo_cptp}",
         f"$APO.CDIS={fixed(d.apo_cdis, 3)}",
         ";ENDFOLD",

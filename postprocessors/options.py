@@ -94,7 +94,13 @@ def _whole_pct(name: str, v: float, lo: float = 0.0) -> float:
 class KrlOptions(_TimedOptions):
     """Options of ``kuka_krl`` (see :mod:`postprocessors.kuka_krl`)."""
 
-    motion: Literal["sptp", "ptp", "slin", "lin"] = "sptp"
+    # "auto" (default, issue 23): process segments with a process speed as SLIN to E6POS
+    # targets, air moves and spans near a singularity / wrist flip as SPTP; "sptp" the
+    # joint form everywhere
+    motion: Literal["auto", "sptp", "ptp", "slin", "lin"] = "auto"
+    # path acceleration the controller model assumes for Cartesian motion ($ACC.CP at
+    # 100 %, machine data; m/s^2)
+    acc_cp: float = Field(2.0, gt=0, le=50)
     controller_check: Literal["refuse", "warn"] = "refuse"
     lines_per_file: int = Field(2000, ge=12)
     approximate: bool = True

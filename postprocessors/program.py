@@ -26,7 +26,8 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 # Why a move has its form (an exact stop or an approximated one), decided by the builder.
-Reason = Literal["blend", "rest", "before_wait", "end", "exact_option", "parsed"]
+Reason = Literal["blend", "rest", "before_wait", "end", "exact_option", "form_change",
+                 "parsed"]
 
 
 @dataclass(frozen=True)

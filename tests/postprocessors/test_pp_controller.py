@@ -93,11 +93,17 @@ def _commanded_within_plan(rep) -> None:
 def test_demo_star_runs_as_planned_on_the_controller_model():
     cell, traj = demo_star()
     files, rep = render_with_report("kuka_krl", traj, cell=cell, name="DEMO_KR8_STAR")
-    # joint form, speeds never above plan: behind the plan where it accelerates (issue 23)
-    _done_when(rep, cycle_tol=0.03, slower_tol=0.10)
+    # default (issue 23): the star's lines as SLIN at $VEL.CP, the air moves SPTP
+    _done_when(rep, cycle_tol=0.03)
+    assert {f["form"] for f in rep["forms"] if f["kind"] == "process"} == {"slin"}
+    # the joint form, speeds never above plan: behind the plan where it accelerates
+    _, joint = render_with_report("kuka_krl", traj, cell=cell, name="DEMO_JOINT",
+                                  motion="sptp")
+    _done_when(joint, cycle_tol=0.03, slower_tol=0.10)
     src = files["DEMO_KR8_STAR.src"]
     p = parse("kuka_krl", files)
-    assert np.all(p.speeds[1:] == np.round(p.speeds[1:])) and np.all(p.speeds[1:] >= 1)
+    pct = [float(v) for v in re.findall(r"SVEL_JOINT\((\S+)\)", src)]
+    assert pct and all(v == round(v) and v >= 1 for v in pct)
     assert 3 <= p.structure["advance"] <= 5 and f"$ADVANCE={rep['advance']}" in src
     assert "BAS(#TOOL,1)" in src and "BAS(#BASE,1)" in src and "$TOOL=TOOL_DATA" not in src
     assert "GLOBAL INTERRUPT DECL 3 WHEN $STOPMESS==TRUE DO IR_STOPM ( )" in src
@@ -108,7 +114,7 @@ def test_demo_star_runs_as_planned_on_the_controller_model():
     with pytest.raises(Infeasible, match="1 % floor"):
         render_with_report("kuka_krl", traj, cell=cell, name="OLD", min_move_s=0.0,
                            fit_speeds=False, grid_aware_thinning=False, advance=3,
-                           controller_check="warn")
+                           controller_check="warn", motion="sptp")
 
 
 def test_pipeline_summary_carries_the_controller_figures():
@@ -123,7 +129,8 @@ def test_pipeline_summary_carries_the_controller_figures():
         "feasibility_map": False, "targets": ["kuka_krl"]})
     out = run_pipeline(spec)
     c = out.summary["controller"]["kuka_krl"]
-    assert c["model"] == "krc4-spline-lookahead" and c["process_stops"] == 0
+    assert c["model"] in ("krc4-spline-lookahead", "krc4-mixed-cartesian")
+    assert c["process_stops"] == 0
     # (a 50 mm/s circle needs 5..15 % axis speed: whole percent, rounded down, and speeds
     # never above plan (issue 23) cost ~6 % of the process time in the joint form)
     assert 0.97 <= c["duration_ratio"] <= 1.10 and c["process_speed_ratio_max"] <= 1.02
@@ -131,7 +138,8 @@ def test_pipeline_summary_carries_the_controller_figures():
 
 def test_dense_spraying_path_at_1_m_s():
     cell, traj = spraying_1ms()
-    files, rep = render_with_report("kuka_krl", traj, cell=cell, name="SPRAY_1MS")
+    files, rep = render_with_report("kuka_krl", traj, cell=cell, name="SPRAY_1MS",
+                                    motion="sptp")
     # no short process move, at most 2 % faster than planned, no unplanned stop, the cycle
     # not ahead of the plan (the joint form, speeds never above plan, runs up to ~17 % behind
     # it: issue 23); where the plan rests (the joins of TOPPRA pieces at sharp corners) the
@@ -147,7 +155,8 @@ def test_dense_spraying_path_at_1_m_s():
     assert len(exact) == len(inner) + 1  # and the last point
     # strict (never faster than planned): slower, as the README says
     _, strict = render_with_report("kuka_krl", traj, cell=cell, name="SPRAY_STRICT",
-                                   speed_tolerance=0.0, controller_check="warn")
+                                   speed_tolerance=0.0, controller_check="warn",
+                                   motion="sptp")
     assert strict["controller"]["process_speed_ratio_max"] <= 1.0 + 1e-3
     assert strict["controller"]["duration_ratio"] >= c["duration_ratio"] - 1e-3
 

@@ -244,7 +244,9 @@ def test_external_axis_on_a_track():
 def test_cartesian_slin_status_turn_pick_the_planned_branch():
     cell = cell_for()
     tr = synthetic(n=40, speed=0.2, seed=7)
-    files, _rep = _render(tr, cell=cell, motion="slin", thin=False)
+    # a joint-space test path written as SLIN: the controller model reports what the
+    # straight Cartesian lines do to the axes (warn: this path is no Cartesian process)
+    files, _rep = _render(tr, cell=cell, motion="slin", thin=False, controller_check="warn")
     p = parse("kuka_krl", files)
     ck = CellKinematics(cell, kr8())
     st = StatusTurn(kr8())
@@ -261,7 +263,7 @@ def test_cartesian_slin_status_turn_pick_the_planned_branch():
         distinct |= {st(q) for q in sols}
     assert len(distinct) > 1  # the bits do distinguish branches
     assert np.all((p.speeds > 0) & (p.speeds < 3.0))  # $VEL.CP in m/s
-    files, _ = _render(tr, cell=cell, motion="lin")
+    files, _ = _render(tr, cell=cell, motion="lin", controller_check="warn")
     assert re.search(r"^LIN XP\d+ C_DIS$", files["PART_1.src"], re.M)
 
 
@@ -337,7 +339,7 @@ def test_stationary_tool_uses_external_tcp_frames():
     cell = cell_for().model_copy(update={"mounting": "stationary", "workpiece_pose": H_E_P,
                                          "tool": Tool(name="spindle", tcp=H_W_T)})
     tr = synthetic(n=30, speed=0.2)
-    files, _ = _render(tr, cell=cell, motion="slin", thin=False)
+    files, _ = _render(tr, cell=cell, motion="slin", thin=False, controller_check="warn")
     src = files["PART_1.src"]
     assert "$IPO_MODE=#TCP" in src
 
@@ -402,8 +404,9 @@ def test_deterministic_and_memory_budget():
 def test_cartesian_speed_is_tcp_chord_over_planned_time():
     cell = cell_for()
     tr = synthetic(n=30, speed=0.2, seed=4)
-    files, _ = _render(tr, cell=cell, motion="slin", thin=False)
+    files, _ = _render(tr, cell=cell, motion="slin", thin=False, controller_check="warn")
     p = parse("kuka_krl", files)
     P = CellKinematics(cell, kr8()).tcp_in_workpiece_batch(tr.q)[:, :3, 3]
     v = np.linalg.norm(np.diff(P, axis=0), axis=1) / np.diff(tr.t)
-    assert np.allclose(p.speeds, v, atol=6e-5)  # written with 4 decimals
+    # written with 4 decimals, rounded down: never above the plan (issue 23)
+    assert np.all(p.speeds <= v + 1e-9) and np.allclose(p.speeds, v, atol=1.01e-4)

@@ -168,9 +168,9 @@ def test_cartesian_moves_are_replayed(kr8):
     ratio = slow.t_sim[proc].sum() / base.t_sim[proc].sum()
     assert 1.7 < ratio < 2.1
     _, rep = render_with_report("kuka_krl", tr, cell=cell_for(), robot_model=kr8,
-                                motion="slin")
-    assert rep["controller"]["model"] == "krc4-cartesian-as-joint"
-    assert rep["controller"]["moves"] == len(model.moves())
+                                motion="slin", controller_check="warn")
+    assert rep["controller"]["model"] == "krc4-mixed-cartesian"
+    assert rep["controller"]["moves"] == rep["moves"] > 0
 
 
 def test_items_no_target_writes_yet_are_refused(kr8, iiwa):
