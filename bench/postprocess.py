@@ -93,6 +93,79 @@ def scenarios() -> list[tuple[str, Cell, TimedTrajectory]]:
     return [("star", spec.cell, star), ("spray", sc.cell, spray)]
 
 
+def circle_scenarios() -> list[tuple[str, Cell, TimedTrajectory]]:
+    """The demo cell drawing a 20 mm circle at 0.01, 0.1 and 1.5 m/s and a 60 mm line at
+    0.1 m/s (process-speed timing; 1.5 m/s is held where the joints allow)."""
+    from cellsvc.demo import demo_jobs
+    from cellsvc.geometry import project
+    from cellsvc.pipeline import PipelineSpec, _load_mesh, _load_pattern
+    from cellsvc.planning import plan
+    from cellsvc.timing import time_parametrize
+
+    job = demo_jobs()[0]
+    out = []
+    for tag, pattern, speed in (("circle_0.01", ("circle", {"radius": 0.02}), 0.01),
+                                ("circle_0.1", ("circle", {"radius": 0.02}), 0.1),
+                                ("circle_1.5", ("circle", {"radius": 0.02}), 1.5),
+                                ("line_0.1", ("polygon", {"vertices": [[-0.03, 0.0], [0.03, 0.0]],
+                                                  "closed": False}), 0.1)):
+        try:
+            spec = PipelineSpec.model_validate({
+                **job["payload"], "cell": job["resources"]["cell"]["body"],
+                "workpiece": {"generate": "blob"},
+                "pattern": {"generate": pattern[0], "params": pattern[1]}})
+            path = project(_load_mesh(spec.workpiece, None), _load_pattern(spec.pattern),
+                           method="lscm")
+            proc = spec.process_spec().model_copy(update={"speed": speed})
+            res = plan(spec.cell, path, proc, planner="auto")
+            out.append((tag, spec.cell, time_parametrize(res, cell=spec.cell, path=path,
+                                                         process=proc,
+                                                         mode="process_speed")))
+        except Exception as exc:  # a scenario the planner refuses is reported, not fatal
+            print(f"{tag}: not planned ({type(exc).__name__}: {exc})"[:200])
+    return out
+
+
+def issue23_figures(res: dict[str, float], scen: list[tuple[str, Cell, TimedTrajectory]]
+                    ) -> None:
+    """Per program and form: commanded / planned and simulated / planned time, process
+    moves commanded > 2 % faster than planned, the worst move, the forms per span."""
+    print("issue 23 (commanded = written speeds alone; simulated = controller model):")
+    print(f"{'program':12s} {'motion':6s} {'cmd/plan':>8s} {'sim/plan':>8s} {'proc sim':>8s} "
+          f"{'fast>2%':>7s} {'worst':>6s}  forms")
+    for tag, cell, tr in scen:
+        r = robot_model(cell.robot)
+        for motion in ("auto", "sptp"):
+            try:
+                _f, rep = render_with_report("kuka_krl", tr, cell=cell, robot_model=r,
+                                             motion=motion, controller_check="warn")
+            except Exception as exc:
+                print(f"{tag:12s} {motion:6s} refused: {exc}"[:160])
+                res[f"{tag}_{motion}_refused"] = 1
+                continue
+            pm, c = rep["controller_per_move"], rep["controller"]
+            tp, tc = np.array(pm["t_plan_s"]), np.array(pm["t_cmd_s"])
+            proc = np.array(pm["kind"]) == "process"
+            ratio = np.where(tc > 0, tp / np.maximum(tc, 1e-12), 1.0)
+            cmd = float(tc.sum() / tp.sum())
+            fast = int(np.sum(proc & (ratio > 1.02)))
+            worst = float(ratio[proc].max()) if proc.any() else 1.0
+            forms = ",".join(f"{f['segment']}:{f['form']}" for f in rep["forms"]
+                             if f["kind"] == "process")
+            key = f"{tag}_{motion}"
+            res[f"{key}_commanded_over_planned"] = round(cmd, 4)
+            res[f"{key}_sim_over_planned"] = c["duration_ratio"]
+            res[f"{key}_process_sim_over_planned"] = c["process_duration_ratio"]
+            res[f"{key}_process_moves_fast_count"] = fast
+            res[f"{key}_worst_move_ratio"] = round(worst, 4)
+            res[f"{key}_process_stops"] = c["process_stops"]
+            print(f"{tag:12s} {motion:6s} {cmd:8.4f} {c['duration_ratio']:8.4f} "
+                  f"{c['process_duration_ratio'] or 0:8.4f} {fast:7d} {worst:6.3f}  {forms}")
+            if motion == "auto":
+                for f in rep["forms"]:
+                    print(f"    seg {f['segment']} {f['kind']}: {f['form']} ({f['why']})")
+
+
 def controller_figures(res: dict[str, float], repeat: int) -> None:
     print("controller model (KRC4, IPO 12 ms, min move 36 ms):")
     print(f"{'program':8s} {'moves':>6s} {'sim/plan time':>13s} {'proc time':>9s} "
@@ -163,6 +236,7 @@ def main() -> None:
           f"parse: {res['krl_all_parse_s_median']:.4f} s; target <= 0.3 s per render")
     if not args.no_scenarios:
         controller_figures(res, min(args.repeat, 3))
+        issue23_figures(res, circle_scenarios() + scenarios())
     res["cpu_count"] = os.cpu_count() or 0
     res["load_avg_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(res))

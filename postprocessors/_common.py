@@ -746,6 +746,22 @@ def check_program_name(name: str, field: str = "name") -> str:
     return s
 
 
+def program_identifier(name: str, *, max_len: int, reserved: set[str], upper_reserved: bool,
+                       prefix: str = "P_") -> str:
+    """The file/class name for a program name (issue 23): the name itself when it is a
+    valid identifier, else its ASCII folding (``Ä`` -> ``A``) sanitised, cut and followed by
+    ``_`` + a 4-hex-digit hash of the original name, so that two names that map to the same
+    identifier (``my part-1`` / ``my_part_1``, ``Teil_Ä`` / ``Teil_A``) stay two programs."""
+    import unicodedata
+
+    folded = unicodedata.normalize("NFKD", str(name)).encode("ascii", "ignore").decode()
+    full = sanitize_identifier(folded, max_len=10_000, reserved=reserved,
+                               upper_reserved=upper_reserved, prefix=prefix)
+    if full == str(name) and len(full) <= max_len:
+        return full
+    return f"{full[:max_len - 5].rstrip('_')}_{short_hash(name)}"
+
+
 def short_hash(s: str, n: int = 4) -> str:
     """``n`` upper-case hex digits of a hash of ``s`` (stable across runs)."""
     return hashlib.sha256(str(s).encode()).hexdigest()[:n].upper()

@@ -54,6 +54,7 @@ from postprocessors._common import (
     controller_data,
     fixed,
     peak_speed_pct,
+    program_identifier,
     provenance,
     safe_comment,
     sanitize_identifier,
@@ -235,15 +236,13 @@ def program_names(name: str) -> tuple[str, list[str]]:
     that differ only after the cut stay two programs."""
     check_program_name(name)
     warnings: list[str] = []
-    full = sanitize_identifier(name, max_len=10_000, reserved=KRL_RESERVED,
-                               upper_reserved=True)
-    main = krl_name(name)
-    if len(full) > MAX_NAME:
-        main = f"{full[:MAX_NAME - 5].rstrip('_')}_{short_hash(name)}"
-        warnings.append(f"program name {name!r} is longer than {MAX_NAME} characters; "
-                        f"written as {main}")
-    elif main != str(name):
-        warnings.append(f"program name {name!r} written as {main}")
+    main = program_identifier(name, max_len=MAX_NAME, reserved=KRL_RESERVED,
+                              upper_reserved=True)
+    if main != str(name):
+        why = f"longer than {MAX_NAME} characters" if len(str(name)) > MAX_NAME else \
+            "not a KRL identifier"
+        warnings.append(f"program name {name!r} is {why}; written as {main} (ASCII-folded, "
+                        "with a hash of the name)")
     return main, warnings
 
 

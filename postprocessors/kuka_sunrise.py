@@ -33,6 +33,7 @@ from postprocessors._common import (
     build_program,
     controller_data,
     fixed,
+    program_identifier,
     provenance,
     safe_comment,
     sanitize_identifier,
@@ -70,6 +71,13 @@ def java_identifier(name: str, max_len: int = 64) -> str:
                                upper_reserved=False, prefix="P")
 
 
+def class_name(name: str) -> str:
+    """The application class (and file) name: ASCII-folded with a hash of the name when the
+    name is not a Java identifier itself (issue 23: two names never give one file)."""
+    return program_identifier(name, max_len=64, reserved=JAVA_RESERVED, upper_reserved=False,
+                              prefix="P")
+
+
 def java_package(pkg: str) -> str:
     parts = [p for p in str(pkg).split(".") if p]
     if not parts:
@@ -105,7 +113,7 @@ def render(traj: TimedTrajectory, *, cell: Cell, name: str = "PART_1",
 
         return render_contact(traj, cell=cell, name=name, contact=contact,
                               package=java_package(raw.get("package", "application")),
-                              cls=java_identifier(name), opts=raw, ctx=ctx)
+                              cls=class_name(name), opts=raw, ctx=ctx)
     opts: SunriseOptions = parse_options(SunriseOptions, raw, "kuka_sunrise")
     program, data, thinned = build_sunrise(traj, cell, name, opts, ctx)
     files = emit_sunrise(program)
@@ -180,7 +188,7 @@ def build_sunrise(traj: TimedTrajectory, cell: Cell, name: str, opts: SunriseOpt
                          f"{thinned.planned_duration:.3f} s, replay "
                          f"{thinned.replay_duration:.3f} s"))
     home = tuple(_q(v, 8) for v in deg_to_rad(thinned.home).tolist())
-    program = Program("kuka_sunrise", java_identifier(name), tuple(data.axis_names), 7,
+    program = Program("kuka_sunrise", class_name(name), tuple(data.axis_names), 7,
                       JointTarget(home), JointTarget(rad_w[0]), blocks, tool, None,
                       dialect, header)
     unsupported_items(program, "kuka_sunrise")

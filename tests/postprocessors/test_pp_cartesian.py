@@ -170,3 +170,18 @@ def test_replay_of_parsed_programs_needs_the_machine_and_gives_the_same_figures(
     sim_j = replay(parse_krl_program(files_j), v_max=data.v_max, a_max=a, ipo_s=IPO)
     assert sim_j.duration_s == pytest.approx(rep_j["controller"]["simulated_duration_s"],
                                              rel=0.01)
+
+
+def test_names_fold_to_ascii_with_a_hash_and_never_collide():
+    from postprocessors.kuka_krl import program_names
+    from postprocessors.kuka_sunrise import class_name
+
+    assert program_names("PART_1")[0] == "PART_1"  # the identity keeps the name
+    names = ["Teil_Ä", "Teil_A", "my part-1", "my_part_1", "my-part-1", "Straße_7"]
+    krl = [program_names(n)[0] for n in names]
+    java = [class_name(n) for n in names]
+    for out in (krl, java):
+        assert len(set(out)) == len(names), out
+        assert all(re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", v) for v in out)
+    assert krl[0].startswith("Teil_A_") and krl[1] == "Teil_A"
+    assert all(len(v) <= 24 for v in krl)
