@@ -544,6 +544,47 @@ def _regrid(keep: NDArray[np.int64], qc: FloatArray, t: FloatArray, data: Contro
     return np.asarray(out, dtype=np.int64)
 
 
+def _slow_process_pads(data: ControllerData, keep: NDArray[np.int64], t_min: FloatArray,
+                       t_plan: FloatArray, in_process: NDArray[np.bool_], pos0: dict[int, int],
+                       slow_process: str | dict[int, str], *, speed_min: float, ipo: float,
+                       dwell_min: float) -> FloatArray:
+    """Per interval the wait after a process move slower than the minimum speed ("step"),
+    or an Infeasible where such stepping is refused (joint-form KRL, issue 23)."""
+    slow = (t_min > DWELL_MOTION_S) & (100.0 * t_min / np.maximum(t_plan, 1e-12) < speed_min)
+    # Process moves slower than the minimum speed: run at the minimum and wait for the rest
+    # of the planned time (where the rest is at least dwell_min), so they never get ahead of
+    # the plan. Other moves (reorientations at a corner, approach) just run at the minimum:
+    # a wait would stop the robot where the plan does not.
+    # per interval what a slow process move gets: "step" (minimum speed + wait), "refuse",
+    # "none" (the speed is not a joint percentage: Cartesian form)
+    mode = np.full(len(t_plan), slow_process if isinstance(slow_process, str) else "step",
+                   dtype=object)
+    if isinstance(slow_process, dict):
+        for si, sg in enumerate(data.segments):
+            mode[pos0[sg.start]:pos0[sg.stop]] = slow_process.get(si, "step")
+    refuse = slow & in_process & (mode == "refuse")
+    if refuse.any():
+        k = int(np.argmax(refuse))
+        seg = next(i for i, sg in enumerate(data.segments)
+                   if sg.start <= int(keep[k]) < sg.stop)
+        raise Infeasible(
+            f"process segment {seg} needs {100.0 * t_min[k] / t_plan[k]:.3g} % axis speed "
+            f"(knot {int(keep[k])}), below the controller's {speed_min:g} % floor: joint "
+            "motion could only step it (minimum speed, stop, wait); write it as Cartesian "
+            "motion (motion='slin') instead",
+            details={"constraint": "min_speed", "segment": seg, "knot": int(keep[k])})
+    stepped = slow & in_process & (mode == "step")
+    pad = np.where(stepped, t_plan - np.maximum(100.0 * t_min / speed_min, ipo), 0.0)
+    pad = np.where(pad >= dwell_min, np.round(pad, 3), 0.0)
+    if slow.any():
+        data.report["warnings"].append(
+            f"{int(slow.sum())} intervals are slower than the minimum speed {speed_min} %; "
+            f"{int((pad > 0).sum())} of them (in process segments) run at {speed_min} % "
+            "followed by a wait, the others run faster than planned")
+
+    return pad
+
+
 def build_program(
     data: ControllerData,
     cell: Cell,
@@ -618,37 +659,8 @@ def build_program(
     # transition moves may run up to NON_PROCESS_FASTER faster (rounding to the grid)
     pct = quantise_speeds(t_min, t_plan, decimals=speed_decimals, lo=speed_min, hi=pct_hi,
                           faster=np.where(in_process, faster, NON_PROCESS_FASTER))
-    slow = (t_min > DWELL_MOTION_S) & (100.0 * t_min / np.maximum(t_plan, 1e-12) < speed_min)
-    # Process moves slower than the minimum speed: run at the minimum and wait for the rest
-    # of the planned time (where the rest is at least dwell_min), so they never get ahead of
-    # the plan. Other moves (reorientations at a corner, approach) just run at the minimum:
-    # a wait would stop the robot where the plan does not.
-    # per interval what a slow process move gets: "step" (minimum speed + wait), "refuse",
-    # "none" (the speed is not a joint percentage: Cartesian form)
-    mode = np.full(len(t_plan), slow_process if isinstance(slow_process, str) else "step",
-                   dtype=object)
-    if isinstance(slow_process, dict):
-        for si, sg in enumerate(data.segments):
-            mode[pos0[sg.start]:pos0[sg.stop]] = slow_process.get(si, "step")
-    refuse = slow & in_process & (mode == "refuse")
-    if refuse.any():
-        k = int(np.argmax(refuse))
-        seg = next(i for i, sg in enumerate(data.segments)
-                   if sg.start <= int(keep[k]) < sg.stop)
-        raise Infeasible(
-            f"process segment {seg} needs {100.0 * t_min[k] / t_plan[k]:.3g} % axis speed "
-            f"(knot {int(keep[k])}), below the controller's {speed_min:g} % floor: joint "
-            "motion could only step it (minimum speed, stop, wait); write it as Cartesian "
-            "motion (motion='slin') instead",
-            details={"constraint": "min_speed", "segment": seg, "knot": int(keep[k])})
-    stepped = slow & in_process & (mode == "step")
-    pad = np.where(stepped, t_plan - np.maximum(100.0 * t_min / speed_min, ipo), 0.0)
-    pad = np.where(pad >= dwell_min, np.round(pad, 3), 0.0)
-    if slow.any():
-        data.report["warnings"].append(
-            f"{int(slow.sum())} intervals are slower than the minimum speed {speed_min} %; "
-            f"{int((pad > 0).sum())} of them (in process segments) run at {speed_min} % "
-            "followed by a wait, the others run faster than planned")
+    pad = _slow_process_pads(data, keep, t_min, t_plan, in_process, pos0, slow_process,
+                             speed_min=speed_min, ipo=ipo, dwell_min=dwell_min)
 
     # knot -> interval index (interval k ends at kept point k+1)
     pos = {int(kn): i for i, kn in enumerate(keep.tolist())}

@@ -400,21 +400,30 @@ def build_krl(traj: TimedTrajectory, cell: Cell, name: str, opts: KrlOptions,
             reasons[k] = "form_change"
     pct, advance = _joint_speeds(built, plan_moves, reasons, opts, fit=not cart)
     jt = _joint_targets(thinned)
-    ct = _cartesian_targets(data, thinned, Hs) if any(
-        f in ("slin", "lin") for f in forms) else jt
-    cs = _cartesian_speeds(Hs, plan_moves)
-    speeds: list[Speed] = [cs[k] if f in ("slin", "lin") else JointSpeed(pct[k])
-                           for k, f in enumerate(forms)]
-    tmap = {m.point: (ct if f in ("slin", "lin") else jt)(m.point)
-            for m, f in zip(plan_moves, forms, strict=True)}
-    if ct is not jt:
+    speeds: list[Speed] = [JointSpeed(p) for p in pct]
+    if any(f in ("slin", "lin") for f in forms):
+        ct = _cartesian_targets(data, thinned, Hs)
+        cs = _cartesian_speeds(Hs, plan_moves)
+        speeds = [cs[k] if f in ("slin", "lin") else speeds[k] for k, f in enumerate(forms)]
+        tmap = {m.point: (ct if f in ("slin", "lin") else jt)(m.point)
+                for m, f in zip(plan_moves, forms, strict=True)}
         _check_cartesian_targets(data, cell, thinned, tmap)
-    blocks = blocks_of(thinned, form=lambda k: forms[k], targets=lambda i: tmap[i],
-                       speeds=speeds, reasons=reasons, point_name=lambda i, k: f"XP{i}")
+        blocks = blocks_of(thinned, form=lambda k: forms[k], targets=lambda i: tmap[i],
+                           speeds=speeds, reasons=reasons, point_name=lambda i, k: f"XP{i}")
+    else:  # one joint form (the fast path of large programs)
+        blocks = blocks_of(thinned, form=forms[0] if forms else motion, targets=jt,
+                           speeds=speeds, reasons=reasons, point_name=lambda i, k: f"XP{i}")
     tool, base = tool_base(cell, ctrl, opts.tool_index if "tool_index" in opts.model_fields_set
                            else cell.tool.controller_index,
                            opts.base_index if "base_index" in opts.model_fields_set
                            else cell.base_controller_index, data.report)
+    if tool.index is not None and tool.load is not None and not opts.write_tool_data:
+        # the controller's LOAD_DATA[n] is configuration shared by every program: selected,
+        # not overwritten (write_tool_data=True for a commissioning program)
+        data.report["warnings"].append(
+            f"LOAD_DATA[{tool.index}] is not written (write_tool_data=False): the "
+            f"controller's configured payload must be the planned {tool.load.mass:g} kg")
+        tool = replace(tool, load=None)
     names = tuple(data.axis_names)
     dialect = KrlDialect(motion, int(advance), int(opts.apo_cptp), float(opts.apo_cdis),
                          float(opts.acc_pct), float(opts.home_speed), ctrl.ipo_mode,

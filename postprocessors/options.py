@@ -115,6 +115,9 @@ class KrlOptions(_TimedOptions):
     public: bool = False
     max_program_bytes: int = 3_500_000
     tool_index: int | None = None  # not given: the cell tool's controller index
+    # issue 23: LOAD_DATA[n] is the cell's configured payload for every program; only a
+    # commissioning program writes it (True); by default BAS(#TOOL,n) uses it as configured
+    write_tool_data: bool = False
     base_index: int | None = None  # not given: the cell's base controller index
     fit_speeds: bool = True
     max_points: int | None = 12_000

@@ -235,8 +235,14 @@ def test_tool_load_written_with_bas_and_checked():
     load = ToolLoad(mass=2.5, com=(0.01, 0.0, 0.08), inertia=(0.002, 0.003, 0.001))
     cell = cell_for().model_copy(update={"tool": Tool(name="spindle", controller_index=2,
                                                       load=load)})
+    # by default the controller's LOAD_DATA[2] is selected, not overwritten (issue 23)
     files, rep = render_with_report("kuka_krl", synthetic(n=30), cell=cell,
                                     robot_model=kr8())
+    assert "LOAD_DATA" not in files["PART_1.src"] and "BAS(#TOOL,2)" in files["PART_1.src"]
+    assert any("LOAD_DATA[2] is not written" in w for w in rep["warnings"])
+    # a commissioning program writes it
+    files, rep = render_with_report("kuka_krl", synthetic(n=30), cell=cell,
+                                    robot_model=kr8(), write_tool_data=True)
     src = files["PART_1.src"]
     m = re.search(r"^LOAD_DATA\[2\]=\{M 2\.5000,CM \{X 10\.000,Y 0\.000,Z 80\.000,"
                   r"A 0\.0,B 0\.0,C 0\.0\},J \{X 0\.002000,Y 0\.003000,Z 0\.001000\}\}$", src, re.M)
