@@ -18,7 +18,8 @@ from cellsvc.queue.registry import load_handlers
 from cellsvc.settings import Settings, get_settings
 from cellsvc.store.migrate import ensure_migrated
 
-PUBLIC_PATHS = ("/healthz", "/metrics")
+PUBLIC_PATHS = ("/healthz", "/livez")
+METRICS_PATH = "/metrics"  # the operator's scraper token (CELLSVC_METRICS_TOKEN)
 
 
 def _openapi(app: FastAPI) -> dict[str, Any]:
@@ -34,12 +35,20 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
     for name in ("HTTPValidationError", "ValidationError"):
         comps.pop(name, None)
     _typed_resource_bodies(doc, comps)
+    _server_bounds(comps, app.state.settings)
     for path, ops_ in doc.get("paths", {}).items():
         for method, op in ops_.items():
             resp = op.setdefault("responses", {})
             statuses = dict(problems.COMMON_ERRORS)
             if path in PUBLIC_PATHS:
                 statuses = {k: v for k, v in statuses.items() if k in (405, 422, 503)}
+            elif path == METRICS_PATH:
+                statuses = {k: v for k, v in statuses.items() if k in (401, 405, 503)}
+                op["security"] = [{"metricsToken": []}]
+                doc["components"].setdefault("securitySchemes", {})["metricsToken"] = {
+                    "type": "http", "scheme": "bearer",
+                    "description": "CELLSVC_METRICS_TOKEN (the operator's scraper, not an "
+                                   "API token)"}
             if method in ("post", "put", "delete"):
                 statuses.update(problems.EXTRA_ERRORS)
             else:
@@ -52,6 +61,15 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
                     resp[str(st)] = {**d, "description": cur["description"]}
     app.openapi_schema = doc
     return doc
+
+
+def _server_bounds(comps: dict[str, Any], settings: Settings) -> None:
+    """Bounds the server enforces from its settings, in the document too (the model's
+    static bound is only the settings' own upper limit)."""
+    ma = comps.get("JobIn", {}).get("properties", {}).get("max_attempts", {})
+    for alt in ma.get("anyOf", [ma]):
+        if alt.get("type") == "integer":
+            alt["maximum"] = settings.max_job_attempts
 
 
 def _typed_resource_bodies(doc: dict[str, Any], comps: dict[str, Any]) -> None:
