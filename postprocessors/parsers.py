@@ -642,3 +642,42 @@ def parse_sunrise_program(files: dict[str, str]) -> Any:
     return replace(prog, blocks=tuple(replace(b, items=tuple(
         replace(x, approximate=next(it)) if isinstance(x, Move) else x for x in b.items))
         for b in prog.blocks))
+
+
+def krl_joint_path(files: dict[str, str], robot: Any) -> np.ndarray:
+    """The axis values (controller degrees, A1..An) a KRL program moves through: its start
+    point and the target of every timed move, Cartesian (E6POS) targets solved with
+    ``robot.ik`` through the tool and base frames of the PROVENANCE fold (flange tool:
+    ``$BASE · pose · $TOOL⁻¹``; stationary tool, ``$IPO_MODE=#TCP``:
+    ``$BASE · pose⁻¹ · $TOOL⁻¹``), the solution nearest to the previous point (the
+    controller's Cartesian motion keeps the configuration). Joint programs: their points."""
+    from cellsvc.units import kuka_frame_to_matrix
+    from postprocessors.program import CartesianTarget
+
+    prog = parse_krl_program(files)
+    hd = dict(prog.header)
+    n = int(robot.dof)
+    prev = np.asarray(prog.start.values[:n], float)
+    out = [prev]
+    moves = prog.moves()
+    if not any(isinstance(m.target, CartesianTarget) for m in moves):
+        return np.array([prev, *[np.asarray(m.target.values[:n], float) for m in moves]])
+    tool = kuka_frame_to_matrix(np.asarray(_frame(hd["tool frame (H_E_T or H_E_P)"])))
+    base = kuka_frame_to_matrix(np.asarray(_frame(hd["base frame (in robot base)"])))
+    stationary = "#TCP" in hd.get("mounting", "")
+    tool_inv = np.linalg.inv(tool)
+    for m in moves:
+        tg = m.target
+        if not isinstance(tg, CartesianTarget):
+            prev = np.asarray(tg.values[:n], float)
+            out.append(prev)
+            continue
+        P = kuka_frame_to_matrix(np.asarray(tg.pose, float))
+        H = base @ (np.linalg.inv(P) if stationary else P) @ tool_inv
+        sols = np.asarray(robot.ik(H), float).reshape(-1, n)
+        if not len(sols):
+            raise ValueError(f"no IK solution for {m.point}")
+        A = np.asarray(robot.to_controller(sols), float).reshape(-1, n)
+        prev = A[int(np.argmin(np.abs(A - prev[None]).max(axis=1)))]
+        out.append(prev)
+    return np.array(out)

@@ -240,6 +240,12 @@ def written_motion(target: str, files: dict[str, str], robot: Any) -> tuple[np.n
 
     prog = parse(target, files)
     pts = np.asarray(prog.points_deg, float)
+    if target == "kuka_krl" and any("DECL E6POS" in t for n, t in files.items()
+                                    if n.lower().endswith(".dat")):
+        # Cartesian (SLIN) targets: their axis values through the IK (issue 23)
+        from postprocessors.parsers import krl_joint_path
+
+        pts = krl_joint_path(files, robot)
     Q = robot.from_controller(pts[:, :robot.dof])
     kinds = [mv.get("kind", "motion") for mv in (prog.structure.get("timeline") or [])]
     kinds = ["start", *kinds] if kinds else ["motion"] * len(Q)

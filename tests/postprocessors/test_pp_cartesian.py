@@ -185,3 +185,21 @@ def test_names_fold_to_ascii_with_a_hash_and_never_collide():
         assert all(re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", v) for v in out)
     assert krl[0].startswith("Teil_A_") and krl[1] == "Teil_A"
     assert all(len(v) <= 24 for v in krl)
+
+
+def test_written_joint_path_of_a_cartesian_program_is_the_plan():
+    # what the free-move clearance check replays (cellsvc.planning.program_check)
+    from postprocessors.parsers import krl_joint_path
+
+    cell, traj = circle(0.1)
+    r = robot_model(cell.robot)
+    files, _rep = render_with_report("kuka_krl", traj, cell=cell, name="CIRCLE", robot_model=r)
+    assert "SLIN" in files["CIRCLE.src"]
+    pts = krl_joint_path(files, r)
+    prog = parse_krl_program(files)
+    assert len(pts) == len(prog.moves()) + 1
+    from postprocessors import build_model
+
+    knots = [m.knot for m in build_model("kuka_krl", traj, cell=cell, robot_model=r).moves()]
+    q_plan = np.asarray(r.to_controller(traj.q[knots]), float)
+    assert np.abs(pts[1:] - q_plan).max() < 0.01  # deg (E6POS written with 3/4 decimals)
