@@ -203,3 +203,26 @@ def test_written_joint_path_of_a_cartesian_program_is_the_plan():
     knots = [m.knot for m in build_model("kuka_krl", traj, cell=cell, robot_model=r).moves()]
     q_plan = np.asarray(r.to_controller(traj.q[knots]), float)
     assert np.abs(pts[1:] - q_plan).max() < 0.01  # deg (E6POS written with 3/4 decimals)
+
+
+def test_stationary_nozzle_spraying_is_cartesian_and_replays_to_the_plan():
+    # the robot holds the part, the nozzle is fixed ($IPO_MODE=#TCP): E6POS targets solved
+    # back through $BASE * pose^-1 * $TOOL^-1 give the planned joints
+    from postprocessors import build_model
+    from postprocessors.parsers import krl_joint_path
+    from tests.postprocessors.test_pp_controller import spraying_1ms
+
+    cell, traj = spraying_1ms()
+    assert cell.mounting == "stationary"
+    r = robot_model(cell.robot)
+    files, rep = render_with_report("kuka_krl", traj, cell=cell, name="SPRAY", robot_model=r,
+                                    controller_check="warn")
+    assert [f["form"] for f in rep["forms"] if f["kind"] == "process"] == ["slin"]
+    assert "$IPO_MODE=#TCP" in files["SPRAY.src"]
+    c = rep["controller"]
+    assert c["process_stops"] == 0 and c["process_speed_ratio_max"] <= 1.02
+    assert c["cart_ik_failures"] == 0
+    knots = [m.knot for m in build_model("kuka_krl", traj, cell=cell, robot_model=r,
+                                         controller_check="warn").moves()]
+    pts = krl_joint_path(files, r)
+    assert np.abs(pts[1:] - np.asarray(r.to_controller(traj.q[knots]))).max() < 0.01
