@@ -94,7 +94,13 @@ def _whole_pct(name: str, v: float, lo: float = 0.0) -> float:
 class KrlOptions(_TimedOptions):
     """Options of ``kuka_krl`` (see :mod:`postprocessors.kuka_krl`)."""
 
-    motion: Literal["sptp", "ptp", "slin", "lin"] = "sptp"
+    # "auto" (default, issue 23): process segments with a process speed as SLIN to E6POS
+    # targets, air moves and spans near a singularity / wrist flip as SPTP; "sptp" the
+    # joint form everywhere
+    motion: Literal["auto", "sptp", "ptp", "slin", "lin"] = "auto"
+    # path acceleration the controller model assumes for Cartesian motion ($ACC.CP at
+    # 100 %, machine data; m/s^2)
+    acc_cp: float = Field(2.0, gt=0, le=50)
     controller_check: Literal["refuse", "warn"] = "refuse"
     lines_per_file: int = Field(2000, ge=12)
     approximate: bool = True
@@ -109,6 +115,9 @@ class KrlOptions(_TimedOptions):
     public: bool = False
     max_program_bytes: int = 3_500_000
     tool_index: int | None = None  # not given: the cell tool's controller index
+    # issue 23: LOAD_DATA[n] is the cell's configured payload for every program; only a
+    # commissioning program writes it (True); by default BAS(#TOOL,n) uses it as configured
+    write_tool_data: bool = False
     base_index: int | None = None  # not given: the cell's base controller index
     fit_speeds: bool = True
     max_points: int | None = 12_000
