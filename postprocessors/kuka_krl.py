@@ -379,10 +379,13 @@ def build_krl(traj: TimedTrajectory, cell: Cell, name: str, opts: KrlOptions,
                             for i, (sg, (f, why)) in enumerate(zip(data.segments, spans,
                                                                    strict=True))]
     # joint forms refuse the 1 %-then-WAIT stepping of slow processes (issue 23); Cartesian
-    # forms hold the process speed with $VEL.CP and need no stepping
+    # forms hold the process speed with $VEL.CP and need no stepping. Where the Cartesian
+    # form is not available (external axes, not a 6-axis arm) the stepping stays, warned.
+    no_cart = {i for i, (f, why) in enumerate(spans) if "Cartesian form needs" in why}
     thinned = build_program(data, cell, opts, speed_decimals=0, speed_min=1.0,
                             speed_grid=True, slow_process={
-                                i: "none" if f in ("slin", "lin") else "refuse"
+                                i: "none" if f in ("slin", "lin") else
+                                "step" if i in no_cart else "refuse"
                                 for i, (f, _) in enumerate(spans)})
     Hs = tcp_kinematics(data, cell).tcp_in_workpiece_batch(data.q[thinned.knots])
     # controller units: axis accelerations (the cell's limits override the robot's)

@@ -305,12 +305,16 @@ def test_plan_verification_lives_in_the_core() -> None:
     assert set(callers) <= {"cellsvc/planning/__init__.py", "cellsvc/planning/fidelity.py"}, \
         callers
     tree = ast.parse((PKG / "planning" / "__init__.py").read_text())
-    run = next(f for f in tree.body if isinstance(f, ast.FunctionDef)
-               and f.name == "run_planner")
-    calls = {n.func.id for n in ast.walk(run) if isinstance(n, ast.Call)
-             and isinstance(n.func, ast.Name)}
-    assert "verified" in calls and "_auto" in calls
-    auto = next(f for f in tree.body if isinstance(f, ast.FunctionDef) and f.name == "_auto")
-    stage_calls = {n.func.id for n in ast.walk(auto) if isinstance(n, ast.Call)
-                   and isinstance(n.func, ast.Name)}
-    assert "run_planner" in stage_calls  # each stage through the contract
+    def calls_of(name: str) -> set[str]:
+        fn = next(f for f in tree.body if isinstance(f, ast.FunctionDef) and f.name == name)
+        return {n.func.id for n in ast.walk(fn) if isinstance(n, ast.Call)
+                and isinstance(n.func, ast.Name)}
+
+    # run_planner applies the joint-margin policy over run_one (issue 25); run_one verifies
+    # every single-planner run and runs auto, whose stages go through run_one again
+    assert "prefer_margin" in calls_of("run_planner")
+    assert "run_one" in {n.id for n in ast.walk(next(
+        f for f in tree.body if isinstance(f, ast.FunctionDef) and f.name == "run_planner"))
+        if isinstance(n, ast.Name)}
+    assert {"verified", "_auto"} <= calls_of("run_one")
+    assert "run_one" in calls_of("_auto")  # each stage through the contract

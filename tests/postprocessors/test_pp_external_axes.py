@@ -49,7 +49,9 @@ def test_track_program_carries_e1_in_mm_and_the_machine_data(track_job: Any) -> 
     assert np.isclose(e1.max(), 1000 * res.external.max(), atol=0.05)
     # the controller model replays the points (E1 at its own v_max) in the planned time
     c = rep["controller"]
-    assert 0.97 < c["duration_ratio"] < 1.03 and c["process_speed_ratio_max"] <= 1.02
+    # never ahead of plan; behind by the commanded-speed cap of issue 23 (no move is written
+    # faster than planned + 2 %, so a plan that accelerates runs a few % behind)
+    assert 0.99 < c["duration_ratio"] < 1.06 and c["process_speed_ratio_max"] <= 1.02
     # the written points moved joint-linearly (robot + track, the SPTP chord model) stay
     # within the post's thinning tolerance (0.01 deg / mm chord in joint space, ~0.2 mm at
     # the TCP; the same thinning gives mm on a robot-only 1 m edge): E1 is converted back
