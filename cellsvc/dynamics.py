@@ -20,7 +20,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from cellsvc.errors import InvalidInput
-from cellsvc.kinematics.robot import RobotModel
+from cellsvc.kinematics.robot import PerThreadData, RobotModel
 
 FloatArray = NDArray[np.float64]
 GRAVITY_W = np.array([0.0, 0.0, -9.81])  # m/s^2, world z up
@@ -35,7 +35,7 @@ def load_inertia(mass: float, com: ArrayLike, moments: ArrayLike) -> pin.Inertia
 
 
 @dataclass(eq=False)
-class DynamicsModel:
+class DynamicsModel(PerThreadData):
     """A pinocchio model with the tool load on the last link and gravity in the base frame.
 
     ``tau_max`` is the torque limit in force for the cell (None: no limit known).
@@ -52,22 +52,6 @@ class DynamicsModel:
     @property
     def dof(self) -> int:
         return int(self.model.nv)
-
-    @property
-    def data(self) -> pin.Data:
-        d = getattr(self._tls, "data", None)
-        if d is None:
-            d = self._tls.data = self.model.createData()
-        return d
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(self.__dict__)
-        state.pop("_tls", None)
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._tls = threading.local()
 
     def rnea(self, q: FloatArray, qd: FloatArray, qdd: FloatArray) -> FloatArray:
         """Joint torques of one state (N m); toppra's ``inv_dyn`` signature."""

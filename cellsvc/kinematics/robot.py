@@ -40,8 +40,34 @@ class Capsule:
     radius: float
 
 
+class PerThreadData:
+    """pinocchio's Model/Data split: ``model`` is shared, the ``data`` work buffer is per
+    thread (created on first use) and per process (never pickled). Subclasses set
+    ``self._tls = threading.local()`` when they are built."""
+
+    model: pin.Model
+    _tls: threading.local
+
+    @property
+    def data(self) -> pin.Data:
+        """This thread's pinocchio work buffer for :attr:`model` (created on first use)."""
+        d = getattr(self._tls, "data", None)
+        if d is None:
+            d = self._tls.data = self.model.createData()
+        return d
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("_tls", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._tls = threading.local()
+
+
 @dataclass(eq=False)
-class RobotModel:
+class RobotModel(PerThreadData):
     """A robot: pinocchio model, limits (SI), controller mapping, IK.
 
     Build one with :func:`cellsvc.kinematics.robot_model`.
@@ -89,24 +115,6 @@ class RobotModel:
         # cache), the Data work buffer is per thread (see :attr:`data`).
         self._tls = threading.local()
         self._link_joint_ids = list(range(1, self.model.njoints))
-
-    @property
-    def data(self) -> pin.Data:
-        """This thread's pinocchio work buffer for :attr:`model` (created on first use)."""
-        d = getattr(self._tls, "data", None)
-        if d is None:
-            d = self._tls.data = self.model.createData()
-        return d
-
-    def __getstate__(self) -> dict[str, Any]:
-        # Work buffers are per thread and per process: never pickled.
-        state = dict(self.__dict__)
-        state.pop("_tls", None)
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._tls = threading.local()
 
     def __repr__(self) -> str:
         return (f"RobotModel(name={self.name!r}, dof={self.dof}, ik={self.ik_kind!r}, "
