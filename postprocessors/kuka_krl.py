@@ -381,11 +381,14 @@ def build_krl(traj: TimedTrajectory, cell: Cell, name: str, opts: KrlOptions,
     # joint forms refuse the 1 %-then-WAIT stepping of slow processes (issue 23); Cartesian
     # forms hold the process speed with $VEL.CP and need no stepping. Where the Cartesian
     # form is not available (external axes, not a 6-axis arm) the stepping stays, warned.
-    no_cart = {i for i, (f, why) in enumerate(spans) if "Cartesian form needs" in why}
+    # (the process spans span_forms left in joint space only because of the robot)
+    joint_only = {i for i, sg in enumerate(data.segments)
+                  if motion == "auto" and not cartesian_available(data)
+                  and sg.kind == "process" and sg.process_speed is not None}
     thinned = build_program(data, cell, opts, speed_decimals=0, speed_min=1.0,
                             speed_grid=True, slow_process={
                                 i: "none" if f in ("slin", "lin") else
-                                "step" if i in no_cart else "refuse"
+                                "step" if i in joint_only else "refuse"
                                 for i, (f, _) in enumerate(spans)})
     Hs = tcp_kinematics(data, cell).tcp_in_workpiece_batch(data.q[thinned.knots])
     # controller units: axis accelerations (the cell's limits override the robot's)
@@ -449,6 +452,12 @@ def build_krl(traj: TimedTrajectory, cell: Cell, name: str, opts: KrlOptions,
 SINGULAR_MARGIN = (20.0, 3.0, 3.0)
 
 
+def cartesian_available(data: ControllerData) -> bool:
+    """Whether this robot can be written in the Cartesian form here: a 6-axis arm without
+    external axes (E6POS + S/T through our IK)."""
+    return bool(data.robot.dof == 6 and data.robot_axes == 6)
+
+
 def span_forms(data: ControllerData, motion: str) -> list[tuple[str, str]]:
     """Per trajectory segment the motion form and why (issue 23): with ``motion="auto"``
     process segments with a process speed are Cartesian (``slin``) unless the planned
@@ -467,7 +476,7 @@ def span_forms(data: ControllerData, motion: str) -> list[tuple[str, str]]:
             out.append(("sptp", "process without a process speed (time-optimal): joint "
                                 "space"))
             continue
-        if data.robot.dof != 6 or data.robot_axes != 6:
+        if not cartesian_available(data):
             out.append(("sptp", "Cartesian form needs a 6-axis robot without external "
                                 "axes here"))
             continue
